@@ -1,0 +1,2 @@
+name: fold_towel
+shaped_reward: false

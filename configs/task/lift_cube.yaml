@@ -1,0 +1,2 @@
+name: lift_cube
+shaped_reward: false

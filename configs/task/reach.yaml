@@ -1,0 +1,2 @@
+name: reach
+shaped_reward: false

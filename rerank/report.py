@@ -1,0 +1,495 @@
+"""Write an evaluation report (markdown tables + PNG plots) from a report dict.
+
+The report dict is produced by the evaluation driver; every section is optional and a missing
+section (or a missing optional sub-key such as ``offline.scatter``) is skipped, both in
+``report.md`` and in the plots::
+
+    {"config": {...}, "hashes": {...},
+     "online": {"variants": str, "episodes": int,
+                "arms": [{"arm": "base|random|reranked|oracle", "n": int, "success_rate": float,
+                          "ci_low": float, "ci_high": float, "mean_return": float,
+                          "episodes": int}, ...],
+                "headroom_captured": {"16": float, ...}, "mcnemar_p": {"16": float, ...}},
+     "offline": {"mse", "r2", "spearman", "kendall", "auroc", "ece", "soft_opc": float,
+                 "n_decisions": int,
+                 "scatter": {"pred": [...], "observed": [...]},
+                 "calibration": {"centres", "predicted", "observed", "counts": [...]}},
+     "branched": {"within_state_spearman", "top1_agreement", "regret_ratio": float,
+                  "states", "n", "rollouts": int,
+                  "example": {"pred": [...], "truth": [...]}}}
+
+Rates (``success_rate``, ``ci_low``, ``ci_high``) are fractions in [0, 1]; the report shows them
+as percentages. ``nan`` / ``None`` values print as "n/a". Plots are drawn on
+:class:`matplotlib.figure.Figure` objects with the Agg canvas, so writing a report neither
+changes the global pyplot backend nor leaves figures open.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import FixedLocator, NullLocator, PercentFormatter
+
+from rerank import metrics
+
+__all__ = ["write_report", "ARM_ORDER"]
+
+ARM_ORDER = ("base", "random", "reranked", "oracle")
+_ARM_STYLE = {
+    "base": {"color": "0.35", "marker": "s"},
+    "random": {"color": "tab:orange", "marker": "v"},
+    "reranked": {"color": "tab:blue", "marker": "o"},
+    "oracle": {"color": "tab:green", "marker": "^"},
+}
+_DPI = 120
+
+_OFFLINE_ROWS = (
+    ("mse", "MSE (pred vs observed return)"),
+    ("r2", "R²"),
+    ("spearman", "Spearman ρ"),
+    ("kendall", "Kendall τ-b"),
+    ("auroc", "Success AUROC"),
+    ("ece", "ECE (expected calibration error)"),
+    ("soft_opc", "SoftOPC"),
+    ("n_decisions", "Decisions"),
+)
+_BRANCHED_ROWS = (
+    ("within_state_spearman", "Within-state Spearman ρ"),
+    ("top1_agreement", "Top-1 agreement"),
+    ("regret_ratio", "Regret ratio (critic / random pick)"),
+    ("states", "States (M)"),
+    ("n", "Candidates per state (N)"),
+    ("rollouts", "Rollouts per candidate (R)"),
+)
+
+
+# --------------------------------------------------------------------------------------------
+# number formatting
+# --------------------------------------------------------------------------------------------
+
+
+def _is_missing(x: Any) -> bool:
+    return x is None or (isinstance(x, float) and math.isnan(x))
+
+
+def _fmt(x: Any, decimals: int = 3) -> str:
+    """A number for a table: ints as ints; floats fixed-point with ``decimals`` places, or in
+    scientific notation (``decimals - 1`` places) when nonzero and below 1e-3 or from 1e5 up."""
+    if _is_missing(x):
+        return "n/a"
+    if isinstance(x, bool):
+        return str(x)
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        if math.isinf(v):
+            return "∞" if v > 0 else "−∞"
+        if v != 0.0 and (abs(v) >= 1e5 or abs(v) < 1e-3):
+            return f"{v:.{max(1, decimals - 1)}e}"
+        return f"{v:.{decimals}f}"
+    return str(x)
+
+
+def _pct(x: Any, decimals: int = 1) -> str:
+    """A fraction in [0, 1] as a percentage."""
+    return "n/a" if _is_missing(x) else f"{100.0 * float(x):.{decimals}f}"
+
+
+def _fmt_p(p: Any) -> str:
+    """A p-value: three decimals, scientific below 0.001."""
+    if _is_missing(p):
+        return "n/a"
+    p = float(p)
+    return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
+
+
+def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]], align: str) -> list[str]:
+    """Markdown table lines; ``align`` has one of 'l'/'r' per column."""
+    sep = ["---:" if a == "r" else ":---" for a in align]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(sep) + " |"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return lines
+
+
+# --------------------------------------------------------------------------------------------
+# input checks
+# --------------------------------------------------------------------------------------------
+
+
+def _section(report: Mapping[str, Any], key: str) -> Mapping[str, Any] | None:
+    sec = report.get(key)
+    if sec is None:
+        return None
+    if not isinstance(sec, Mapping):
+        raise ValueError(f"report[{key!r}] must be a dict, got {type(sec).__name__}")
+    return sec
+
+
+def _vector(sec: Mapping[str, Any], key: str, where: str) -> np.ndarray:
+    if key not in sec:
+        raise ValueError(f"{where} needs a {key!r} list, got keys {sorted(sec)}")
+    a = np.asarray(sec[key], dtype=float)
+    if a.ndim != 1:
+        raise ValueError(f"{where}[{key!r}] must be a flat list, got shape {a.shape}")
+    return a
+
+
+def _paired_vectors(
+    sec: Mapping[str, Any], keys: Sequence[str], where: str
+) -> list[np.ndarray]:
+    vecs = [_vector(sec, k, where) for k in keys]
+    lengths = {k: v.size for k, v in zip(keys, vecs)}
+    if len(set(lengths.values())) != 1:
+        raise ValueError(f"{where} lists must have equal lengths, got {lengths}")
+    return vecs
+
+
+def _arms(online: Mapping[str, Any]) -> list[Mapping[str, Any]]:
+    arms = online.get("arms") or []
+    for i, arm in enumerate(arms):
+        if not isinstance(arm, Mapping) or "arm" not in arm or "n" not in arm:
+            raise ValueError(
+                f"online['arms'][{i}] must be a dict with at least 'arm' and 'n', got {arm!r}"
+            )
+    rank = {name: i for i, name in enumerate(ARM_ORDER)}
+    return sorted(arms, key=lambda a: (int(a["n"]), rank.get(a["arm"], len(rank)), a["arm"]))
+
+
+def _per_n(online: Mapping[str, Any], key: str) -> dict[int, Any]:
+    d = online.get(key) or {}
+    if not isinstance(d, Mapping):
+        raise ValueError(f"online[{key!r}] must be a dict keyed by N, got {type(d).__name__}")
+    try:
+        return {int(k): v for k, v in d.items()}
+    except (TypeError, ValueError):
+        msg = f"online[{key!r}] keys must be N values like '16', got {list(d)}"
+        raise ValueError(msg) from None
+
+
+# --------------------------------------------------------------------------------------------
+# plots
+# --------------------------------------------------------------------------------------------
+
+
+def _new_figure(width: float = 6.4, height: float = 4.8) -> Figure:
+    fig = Figure(figsize=(width, height), dpi=_DPI)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=_DPI)
+    return path
+
+
+def _rate_bounds(arm: Mapping[str, Any]) -> tuple[float, float, float]:
+    rate = arm.get("success_rate")
+    rate = math.nan if _is_missing(rate) else float(rate)
+    lo = arm.get("ci_low")
+    hi = arm.get("ci_high")
+    lo = rate if _is_missing(lo) else float(lo)
+    hi = rate if _is_missing(hi) else float(hi)
+    return rate, lo, hi
+
+
+def plot_success_vs_n(online: Mapping[str, Any], path: Path) -> Path | None:
+    """Success rate against N (log2 axis), Wilson intervals as error bars, base as a band."""
+    arms = [a for a in _arms(online) if not _is_missing(a.get("success_rate"))]
+    if not arms:
+        return None
+    base = [a for a in arms if a["arm"] == "base"]
+    others = [a for a in arms if a["arm"] != "base"]
+    ns = sorted({int(a["n"]) for a in others}) or [1]
+    x_lo, x_hi = min(ns) / 1.4, max(ns) * 1.4
+
+    fig = _new_figure()
+    ax = fig.add_subplot()
+    lows, highs = [], []
+    if base:
+        rate, lo, hi = _rate_bounds(base[0])  # protocol: one base arm, N = 1
+        style = _ARM_STYLE["base"]
+        ax.axhspan(lo, hi, color=style["color"], alpha=0.15, lw=0, label="base 95% CI")
+        ax.axhline(rate, color=style["color"], ls="--", lw=1.5, label=f"base (N=1): {rate:.1%}")
+        lows.append(lo)
+        highs.append(hi)
+
+    names = [n for n in ARM_ORDER if n != "base"]
+    names += sorted({a["arm"] for a in others} - set(names))
+    present = [n for n in names if any(a["arm"] == n for a in others)]
+    # small multiplicative offsets so overlapping intervals at one N stay distinguishable
+    offsets = {n: 2 ** (0.06 * (i - (len(present) - 1) / 2)) for i, n in enumerate(present)}
+    for name in present:
+        rows = [a for a in others if a["arm"] == name]
+        x = np.array([int(a["n"]) for a in rows], dtype=float) * offsets[name]
+        bounds = np.array([_rate_bounds(a) for a in rows])
+        y, lo, hi = bounds[:, 0], bounds[:, 1], bounds[:, 2]
+        style = _ARM_STYLE.get(name, {"marker": "D"})
+        ax.errorbar(
+            x, y, yerr=np.vstack([y - lo, hi - y]), label=name, capsize=4, lw=1.8, ms=6, **style
+        )
+        lows.extend(lo)
+        highs.extend(hi)
+
+    ax.set_xscale("log", base=2)
+    ax.set_xlim(x_lo, x_hi)
+    ax.xaxis.set_major_locator(FixedLocator(ns))
+    ax.xaxis.set_minor_locator(NullLocator())
+    ax.set_xticklabels([str(n) for n in ns])
+    pad = 0.05
+    ax.set_ylim(max(-0.02, min(lows) - pad), min(1.02, max(highs) + pad))
+    ax.yaxis.set_major_formatter(PercentFormatter(1.0))
+    ax.set_xlabel("N (candidate chunks per decision, log₂ scale)")
+    ax.set_ylabel("Success rate (95% Wilson CI)")
+    title = "Success rate vs N"
+    details = [f"{online['variants']} variants" if online.get("variants") else None,
+               f"{online['episodes']} episodes per arm" if online.get("episodes") else None]
+    details = [d for d in details if d]
+    if details:
+        title += " (" + ", ".join(details) + ")"
+    ax.set_title(title)
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return _save(fig, path)
+
+
+def _lim_with_margin(*arrays: np.ndarray) -> tuple[float, float]:
+    lo = min(float(np.min(a)) for a in arrays)
+    hi = max(float(np.max(a)) for a in arrays)
+    span = hi - lo if hi > lo else max(abs(hi), 1.0)
+    return lo - 0.05 * span, hi + 0.05 * span
+
+
+def plot_pred_vs_observed(offline: Mapping[str, Any], path: Path) -> Path | None:
+    """Scatter of predicted value against observed return with the y = x line."""
+    scatter = offline.get("scatter")
+    if not scatter:
+        return None
+    pred, observed = _paired_vectors(scatter, ("pred", "observed"), "offline['scatter']")
+    if pred.size == 0:
+        return None
+    fig = _new_figure(5.6, 5.2)
+    ax = fig.add_subplot()
+    alpha = float(np.clip(30.0 / math.sqrt(pred.size), 0.15, 0.8))
+    ax.scatter(observed, pred, s=12, alpha=alpha, color="tab:blue", edgecolors="none",
+               label=f"decisions (n={pred.size})")
+    lo, hi = _lim_with_margin(pred, observed)
+    ax.plot([lo, hi], [lo, hi], color="k", ls="--", lw=1, label="y = x")
+    ax.set_xlim(lo, hi)
+    ax.set_ylim(lo, hi)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("Observed return-to-go")
+    ax.set_ylabel("Predicted value (critic)")
+    stats = [f"{label} = {_fmt(offline[k])}" for k, label in
+             (("spearman", "ρ"), ("r2", "R²")) if not _is_missing(offline.get(k))]
+    title = "Critic prediction vs observed return"
+    ax.set_title(title + ("\n" + ", ".join(stats) if stats else ""))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize="small")
+    return _save(fig, path)
+
+
+def plot_calibration(offline: Mapping[str, Any], path: Path) -> Path | None:
+    """Reliability diagram (observed frequency vs mean predicted probability) plus bin counts."""
+    calib = offline.get("calibration")
+    if not calib:
+        return None
+    keys = ("centres", "predicted", "observed", "counts")
+    centres, predicted, observed, counts = _paired_vectors(calib, keys, "offline['calibration']")
+    if centres.size == 0:
+        return None
+    ok = np.isfinite(predicted) & np.isfinite(observed) & (counts > 0)
+    width = float(np.min(np.diff(centres))) if centres.size > 1 else 1.0
+
+    fig = _new_figure(5.6, 6.0)
+    gs = fig.add_gridspec(2, 1, height_ratios=(3, 1), hspace=0.08)
+    ax = fig.add_subplot(gs[0])
+    axc = fig.add_subplot(gs[1], sharex=ax)
+    ax.plot([0, 1], [0, 1], color="k", ls="--", lw=1, label="perfect calibration")
+    ax.bar(centres[ok], observed[ok], width=0.9 * width, color="tab:blue", alpha=0.25,
+           edgecolor="tab:blue", label="observed frequency per bin")
+    ax.plot(predicted[ok], observed[ok], "o-", color="tab:blue", ms=5,
+            label="(mean predicted, observed)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("Observed success frequency")
+    ax.tick_params(labelbottom=False)
+    ece = offline.get("ece")
+    ax.set_title("Reliability diagram" + ("" if _is_missing(ece) else f" (ECE = {_fmt(ece)})"))
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="upper left", fontsize="small")
+    axc.bar(centres, counts, width=0.9 * width, color="0.5")
+    axc.set_xlabel("Predicted success probability")
+    axc.set_ylabel("Count")
+    axc.grid(True, axis="y", alpha=0.3)
+    fig.subplots_adjust(left=0.14, right=0.97, top=0.93, bottom=0.09)
+    fig.savefig(path, dpi=_DPI)  # gridspec layout set by hand: no tight_layout
+    return path
+
+
+def _ranks_desc(v: np.ndarray) -> np.ndarray:
+    """1-based rank with 1 = largest; ties share the smallest rank ("competition" ranking)."""
+    return (v[None, :] > v[:, None]).sum(axis=1) + 1
+
+
+def plot_ranking_example(branched: Mapping[str, Any], path: Path) -> Path | None:
+    """One state's candidates: predicted vs true value, each labelled with its true/pred rank."""
+    example = branched.get("example")
+    if not example:
+        return None
+    pred, truth = _paired_vectors(example, ("pred", "truth"), "branched['example']")
+    if pred.size == 0:
+        return None
+    r_true, r_pred = _ranks_desc(truth), _ranks_desc(pred)
+    pick = int(np.argmax(pred))
+    best = truth == truth.max()
+
+    fig = _new_figure(6.4, 5.2)
+    ax = fig.add_subplot()
+    ax.scatter(truth, pred, s=36, color="tab:blue", zorder=2, label="candidate")
+    ax.scatter(truth[best], pred[best], s=140, facecolors="none", edgecolors="tab:green", lw=2,
+               zorder=3, label="truly best")
+    ax.scatter([truth[pick]], [pred[pick]], s=220, marker="*", color="tab:red", zorder=4,
+               label="critic's pick")
+    fontsize = 8 if pred.size <= 16 else 6
+    for i in range(pred.size):
+        ax.annotate(f"{r_true[i]}/{r_pred[i]}", (truth[i], pred[i]), textcoords="offset points",
+                    xytext=(4, 4), fontsize=fontsize, color="0.2")
+    ax.set_xlabel("True value (mean return over rollouts)")
+    ax.set_ylabel("Predicted value (critic)")
+    rho = metrics.spearman(pred, truth) if pred.size > 1 else math.nan
+    ax.set_title(f"One state's {pred.size} candidates (Spearman ρ = {_fmt(rho)})\n"
+                 "labels: true rank / predicted rank, 1 = best", fontsize="medium")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------------------------
+# markdown
+# --------------------------------------------------------------------------------------------
+
+
+def _online_md(online: Mapping[str, Any], plot: Path | None) -> list[str]:
+    lines = ["## Online evaluation", ""]
+    meta = []
+    if online.get("variants") is not None:
+        meta.append(f"Variants: **{online['variants']}**")
+    if online.get("episodes") is not None:
+        meta.append(f"episodes per arm: **{online['episodes']}**")
+    if meta:
+        lines += [", ".join(meta) + ". Paired starts; intervals are 95% Wilson.", ""]
+    arms = _arms(online)
+    if arms:
+        rows = []
+        for a in arms:
+            lo, hi = a.get("ci_low"), a.get("ci_high")
+            ci = "n/a" if _is_missing(lo) or _is_missing(hi) else f"[{_pct(lo)}, {_pct(hi)}]"
+            rows.append([str(a["arm"]), str(int(a["n"])), _pct(a.get("success_rate")), ci,
+                         _fmt(a.get("mean_return"), 2), _fmt(a.get("episodes"))])
+        header = ["Arm", "N", "Success %", "95% CI (%)", "Mean return", "Episodes"]
+        lines += _md_table(header, rows, "lrrrrr") + [""]
+
+    headroom, mcn = _per_n(online, "headroom_captured"), _per_n(online, "mcnemar_p")
+    ns = sorted(set(headroom) | set(mcn))
+    if ns:
+        lines += ["### Reranked vs base, per N", "",
+                  "Headroom captured = (reranked − base) / (oracle − base); McNemar p is the "
+                  "paired test of reranked against base.", ""]
+        rows = [[str(n), _pct(headroom.get(n)) + ("" if _is_missing(headroom.get(n)) else " %"),
+                 _fmt_p(mcn.get(n))] for n in ns]
+        lines += _md_table(["N", "Headroom captured", "McNemar p"], rows, "rrr") + [""]
+    if plot is not None:
+        lines += [f"![Success rate vs N]({plot.name})", ""]
+    return lines
+
+
+def _metric_rows(sec: Mapping[str, Any], spec: Sequence[tuple[str, str]]) -> list[list[str]]:
+    return [[label, _fmt(sec[key])] for key, label in spec if key in sec]
+
+
+def _offline_md(offline: Mapping[str, Any], plots: Sequence[Path | None]) -> list[str]:
+    lines = ["## Offline evaluation (held-out episodes)", ""]
+    rows = _metric_rows(offline, _OFFLINE_ROWS)
+    if rows:
+        lines += _md_table(["Metric", "Value"], rows, "lr") + [""]
+    for p, title in zip(plots, ("Predicted vs observed", "Calibration")):
+        if p is not None:
+            lines += [f"![{title}]({p.name})", ""]
+    return lines
+
+
+def _branched_md(branched: Mapping[str, Any], plot: Path | None) -> list[str]:
+    lines = ["## Offline evaluation (branched rollouts)", "",
+             "Regret ratio: the critic pick's regret divided by a uniform random pick's "
+             "(0 = always best, 1 = no better than random).", ""]
+    rows = _metric_rows(branched, _BRANCHED_ROWS)
+    if rows:
+        lines += _md_table(["Metric", "Value"], rows, "lr") + [""]
+    if plot is not None:
+        lines += [f"![Ranking example]({plot.name})", ""]
+    return lines
+
+
+def _provenance_md(report: Mapping[str, Any]) -> list[str]:
+    lines: list[str] = []
+    hashes = _section(report, "hashes")
+    if hashes:
+        lines += ["## Hashes", ""]
+        lines += _md_table(["Item", "Hash"], [[str(k), f"`{v}`"] for k, v in hashes.items()], "ll")
+        lines += [""]
+    config = _section(report, "config")
+    if config:
+        lines += ["## Config", "", "```json",
+                  json.dumps(config, indent=2, sort_keys=True, default=str), "```", ""]
+    return lines
+
+
+# --------------------------------------------------------------------------------------------
+# entry point
+# --------------------------------------------------------------------------------------------
+
+
+def write_report(report: dict, out_dir: Path) -> list[Path]:
+    """Write ``report.md`` and the PNG plots for ``report`` into ``out_dir`` (created if needed).
+
+    Returns the written paths, ``report.md`` first, then the plots in the order
+    ``success_vs_n.png``, ``pred_vs_observed.png``, ``calibration.png``, ``ranking_example.png``;
+    a plot whose data is missing from the report is not written (and not linked).
+    Raises ``ValueError`` if a present section is malformed.
+    """
+    if not isinstance(report, Mapping):
+        raise ValueError(f"report must be a dict, got {type(report).__name__}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    online = _section(report, "online")
+    offline = _section(report, "offline")
+    branched = _section(report, "branched")
+
+    p_success = plot_success_vs_n(online, out_dir / "success_vs_n.png") if online else None
+    p_scatter = (plot_pred_vs_observed(offline, out_dir / "pred_vs_observed.png")
+                 if offline else None)
+    p_calib = plot_calibration(offline, out_dir / "calibration.png") if offline else None
+    p_rank = plot_ranking_example(branched, out_dir / "ranking_example.png") if branched else None
+
+    lines = ["# chunk-rerank evaluation report", ""]
+    if online:
+        lines += _online_md(online, p_success)
+    if offline:
+        lines += _offline_md(offline, (p_scatter, p_calib))
+    if branched:
+        lines += _branched_md(branched, p_rank)
+    lines += _provenance_md(report)
+
+    md = out_dir / "report.md"
+    md.write_text("\n".join(lines).rstrip() + "\n", encoding="utf-8")
+    return [md] + [p for p in (p_success, p_scatter, p_calib, p_rank) if p is not None]

@@ -1,0 +1,220 @@
+"""``rerank-collect``: record rewarded episodes of a base policy into an episode dataset.
+
+Workers are processes, each stepping ``envs_per_worker`` simulations together; each commits
+whole episodes as shards (see :mod:`rl.data.store`). Our own pool rather than torchrl's
+multi-process collectors: those yield fixed-size frame batches, our commit unit is an episode.
+Episode ``e`` always gets the same variant and seed (derived from ``seed`` and ``e``), so a
+resumed collection runs exactly the missing episodes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from rl import __version__ as package_version
+from rl.data import store
+from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
+from rl.envs.registry import task_class
+
+CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "configs")
+# manifest fields that must agree for a resume to continue an existing dataset
+IDENTITY_FIELDS = ("task", "variant_set", "policy", "gamma", "replan_every", "seed", "chunk_len")
+
+
+def episode_spec(task: str, variant_set: str, seed: int, episode: int) -> EpisodeSpec:
+    """The fixed initial condition of episode ``episode`` of a run."""
+    variants = task_class(task).variants(variant_set)
+    s = np.random.SeedSequence([seed, episode]).generate_state(2)
+    return EpisodeSpec(episode=episode, variant=variants[int(s[0]) % len(variants)].id, seed=int(s[1]))
+
+
+def build_policy(policy_cfg: dict, seed: int):
+    """Instantiate a policy config (``_target_`` + arguments), seeding it where it takes a seed."""
+    from hydra.utils import instantiate
+
+    cfg = {k: v for k, v in policy_cfg.items() if k != "name"}
+    if "_target_" not in cfg:
+        raise ValueError(f"policy config needs a _target_; got keys {sorted(policy_cfg)}")
+    policy = instantiate(cfg, _convert_="all")
+    if hasattr(policy, "seed"):
+        policy.seed(seed)
+    return policy
+
+
+def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> None:
+    torch.set_num_threads(int(cfg.get("torch_threads", 1)))
+    from rl.envs.env import make_env
+
+    parent = os.getppid()
+    task = cfg["task"]
+    env = make_env(task["name"], num_envs=min(int(cfg["envs_per_worker"]), max(1, len(episodes))),
+                   variant_set=cfg["variant_set"], shaped_reward=bool(task.get("shaped_reward", False)),
+                   seed=int(cfg["seed"]) * 1000 + worker)
+    policy = build_policy(cfg["policy"], seed=int(cfg["seed"]) * 1000 + worker)
+    runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]))
+    buffer: list[EpisodeRecord] = []
+    steps_committed = 0
+
+    def flush() -> None:
+        nonlocal steps_committed
+        if not buffer:
+            return
+        steps = torch.cat([r.steps for r in buffer])
+        decisions = torch.cat([r.decisions for r in buffer])
+        meta = {"episodes": [r.episode for r in buffer], "success": [bool(r.success) for r in buffer],
+                "steps": int(steps.shape[0]), "worker": worker}
+        store.commit_shard(Path(out), f"w{worker:02d}-e{buffer[0].episode:07d}-{time.time_ns() % 10**9:09d}", steps, decisions, meta)
+        if queue is not None:
+            queue.put(("shard", meta))
+        buffer.clear()
+
+    def on_episode(rec: EpisodeRecord) -> None:
+        if os.getppid() != parent:  # the collector was killed: stop, leaving committed shards
+            raise SystemExit(1)
+        buffer.append(rec)
+        if queue is not None:
+            queue.put(("episode", {"success": rec.success, "steps": int(rec.steps.shape[0])}))
+        if len(buffer) >= int(cfg["shard_episodes"]):
+            flush()
+
+    specs = [episode_spec(task["name"], cfg["variant_set"], int(cfg["seed"]), e) for e in episodes]
+    runner.run(specs, on_episode)
+    flush()
+    if queue is not None:
+        queue.put(("done", worker))
+
+
+def _manifest(cfg: dict, out: Path) -> dict:
+    shards = store.committed_shards(out)
+    metas = [store.read_meta(s) for s in shards]
+    n = sum(len(m["episodes"]) for m in metas)
+    policy = {k: v for k, v in cfg["policy"].items()}
+    return {
+        "schema_version": store.SCHEMA_VERSION,
+        "package_version": package_version,
+        "task": cfg["task"]["name"],
+        "task_config": cfg["task"],
+        "variant_set": cfg["variant_set"],
+        "variant_ids": [v.id for v in task_class(cfg["task"]["name"]).variants(cfg["variant_set"])],
+        "state_layout": [list(x) for x in task_class(cfg["task"]["name"]).state_layout],
+        "policy": policy,
+        "gamma": float(cfg["gamma"]),
+        "chunk_len": int(cfg["policy"].get("chunk_len", 16)),
+        "replan_every": int(cfg["replan_every"]),
+        "seed": int(cfg["seed"]),
+        "episodes_requested": int(cfg["episodes"]),
+        "episodes": n,
+        "success_rate": (sum(sum(m["success"]) for m in metas) / n) if n else None,
+        "env_steps": sum(m["steps"] for m in metas),
+        "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+
+
+def collect(cfg: dict) -> Path:
+    """Run (or resume) a collection described by a plain config dict; returns the dataset path."""
+    out = Path(cfg["out"]).expanduser().resolve()
+    task_class(cfg["task"]["name"])  # unknown task: clear error before any process starts
+    if cfg["variant_set"] not in ("seen", "unseen"):
+        raise ValueError(f"variant_set must be 'seen' or 'unseen', got {cfg['variant_set']!r}")
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / store.MANIFEST
+    fresh = _manifest(cfg, out)
+    if manifest_path.exists():
+        import json
+
+        old = json.loads(manifest_path.read_text())
+        diff = [f for f in IDENTITY_FIELDS if old.get(f) != fresh.get(f)]
+        if diff and not cfg.get("overwrite", False):
+            raise ValueError(
+                f"{out} holds a dataset collected with a different config ({', '.join(f'{f}: {old.get(f)!r} -> {fresh.get(f)!r}' for f in diff)}); "
+                "choose another out=, or pass overwrite=true to delete it"
+            )
+        if diff:
+            import shutil
+
+            shutil.rmtree(out / store.SHARDS, ignore_errors=True)
+    store.clean_partial_shards(out)
+    done = {e for s in store.committed_shards(out) for e in store.read_meta(s)["episodes"]}
+    todo = [e for e in range(int(cfg["episodes"])) if e not in done]
+    store.write_json_atomic(manifest_path, _manifest(cfg, out))
+    if not todo:
+        print(f"{out}: all {cfg['episodes']} episodes already collected")
+        return out
+    workers = max(1, min(int(cfg["workers"]), len(todo)))
+    parts = [todo[w::workers] for w in range(workers)]
+    bar = None
+    if cfg.get("progress", True):
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(cfg["episodes"]), initial=len(done), desc=f"collect {cfg['task']['name']}", unit="ep")
+    t0, steps, successes, finished = time.time(), 0, 0, 0
+    physics_per_step = None
+
+    def handle(kind: str, payload) -> None:
+        nonlocal steps, successes, finished
+        if kind == "episode":
+            steps += payload["steps"]
+            successes += int(payload["success"])
+            finished += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(success=f"{successes / finished:.2f}", steps_s=f"{steps / max(time.time() - t0, 1e-9):.0f}")
+        elif kind == "shard":
+            store.write_json_atomic(manifest_path, _manifest(cfg, out))
+
+    if workers == 1:
+        class _Inline:
+            def put(self, msg):
+                handle(*msg)
+
+        _worker(cfg, 0, parts[0], str(out), _Inline())
+    else:
+        ctx = mp.get_context("spawn")
+        queue = ctx.Queue()
+        procs = [ctx.Process(target=_worker, args=(cfg, w, parts[w], str(out), queue), daemon=True) for w in range(workers)]
+        for p in procs:
+            p.start()
+        alive = workers
+        while alive:
+            try:
+                kind, payload = queue.get(timeout=1.0)
+            except Exception:
+                if any(p.exitcode not in (None, 0) for p in procs):
+                    bad = [p.exitcode for p in procs]
+                    raise RuntimeError(f"a collection worker failed (exit codes {bad}); committed episodes are kept, rerun to resume")
+                continue
+            if kind == "done":
+                alive -= 1
+            else:
+                handle(kind, payload)
+        for p in procs:
+            p.join()
+    if bar is not None:
+        bar.close()
+    manifest = _manifest(cfg, out)
+    manifest["collect_seconds"] = time.time() - t0
+    store.write_json_atomic(manifest_path, manifest)
+    rate = manifest["success_rate"]
+    print(f"dataset {out}: {manifest['episodes']} episodes, success rate {rate:.3f}, {manifest['env_steps']} env steps")
+    return out
+
+
+@hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="collect")
+def _hydra_main(cfg: DictConfig) -> None:
+    collect(OmegaConf.to_container(cfg, resolve=True))
+
+
+def main() -> None:
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,70 @@
+"""Offline critics ``Q(s, chunk)`` that score candidate action chunks.
+
+Two variants behind one protocol (:class:`~rl.critics.base.Critic`):
+
+* :class:`MCCritic` (``name="mc"``): a vectorised ensemble regressing Monte Carlo returns
+  (squared error or the HL-Gauss histogram loss).
+* :class:`LatentPlanCritic` (``name="cql_latent"``): a TACO-RL-style plan VAE and a twin CQL(H)
+  critic over its latent plans, which can also :meth:`~LatentPlanCritic.propose` chunks.
+
+Train with :func:`train_critic`, save with ``critic.save(path, dataset_hash=...)``, read back
+with :func:`load`.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+
+from rl.critics.base import Critic
+from rl.critics.config import CriticConfig, register_configs
+from rl.critics.layout import ObsLayout
+from rl.critics.latent import LatentPlanCritic
+from rl.critics.mc import MCCritic
+from rl.critics.offline import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, OfflineCritic
+from rl.critics.train import CRITIC_CLASSES, build_critic, train_critic
+
+
+def load(
+    path: str | os.PathLike[str],
+    expect_layout: Mapping[str, Any] | ObsLayout | None = None,
+    *,
+    map_location: str | torch.device = "cpu",
+) -> OfflineCritic:
+    """Read a checkpoint written by ``critic.save`` and return the right critic class, in eval mode.
+
+    ``expect_layout`` (any subset of the :class:`ObsLayout` fields, e.g.
+    ``{"task": "lift_cube", "state_dim": 30, "chunk_len": 16}``) is compared with the saved layout;
+    a ``ValueError`` names every field that differs, saved vs expected.
+    """
+    ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{os.fspath(path)} is not a chunk-rerank critic checkpoint (no format {CHECKPOINT_FORMAT!r})")
+    if ckpt.get("format_version") != CHECKPOINT_VERSION:
+        raise ValueError(
+            f"{os.fspath(path)}: checkpoint format_version {ckpt.get('format_version')!r}, "
+            f"this code reads version {CHECKPOINT_VERSION}"
+        )
+    name = ckpt.get("critic")
+    if name not in CRITIC_CLASSES:
+        raise ValueError(f"{os.fspath(path)}: unknown critic {name!r}; known: {sorted(CRITIC_CLASSES)}")
+    if expect_layout is not None:
+        ObsLayout.from_dict(ckpt["obs_layout"]).check(expect_layout, what=f"checkpoint {os.fspath(path)}")
+    return CRITIC_CLASSES[name].from_checkpoint(ckpt)
+
+
+__all__ = [
+    "Critic",
+    "CriticConfig",
+    "LatentPlanCritic",
+    "MCCritic",
+    "ObsLayout",
+    "OfflineCritic",
+    "build_critic",
+    "load",
+    "register_configs",
+    "train_critic",
+]

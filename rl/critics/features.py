@@ -1,0 +1,141 @@
+"""The critic's input vector, built from an observation and a chunk.
+
+For an observation ``o`` (state, optionally the 16D pose and the 12D joints) and a chunk
+``c [T, D]`` the critic sees two standardised vectors::
+
+    x_obs   = N_obs([state, pose?, joints?])                       [O]
+    x_chunk = N_chunk(flatten(frame(c, pose)))                     [T * D]
+
+where ``N_obs`` and ``N_chunk`` are :class:`~rl.critics.normalize.RunningNormalizer` fitted on the
+training rows (``N_chunk`` per ``(t, d)`` entry, since in the relative frame the spread grows with
+``t``) and ``frame`` is one of
+
+* ``absolute``: the chunk as stored, camera-frame pose targets;
+* ``relative``: per arm, the target positions minus the arm's *current* tool position,
+  ``c[t, 8a:8a+3] - pose[8a:8a+3]`` for ``a`` in {left, right}; quaternions and gripper as is.
+
+Why relative helps (seed 000, lesson 2, "delta actions were the main missed training choice";
+seed 003, appendix D.1 and G, relative actions beat absolute ones): in the absolute frame a chunk's
+value depends on where it goes *relative to where the tool is*, which the network must rebuild by
+subtracting two inputs it sees only through separate weights, and it has to memorise that for
+every place in the workspace where an interaction happened. In the relative frame "how far and
+which way this chunk moves the tool" is the input itself: the input distribution is narrower (the
+chunks of all states overlap), the same displacement means the same thing everywhere, and the
+critic extrapolates better to variants whose objects sit elsewhere (the unseen split). It matters
+most for precise grasps, where a centimetre decides success. Quaternions are left absolute because
+the 16D contract keeps them sign-continuous and unit already, and a difference of quaternions is
+not a rotation; the gripper command is already a relative quantity (open..closed).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from rl import keys
+from rl.critics.layout import ObsLayout
+from rl.critics.normalize import RunningNormalizer
+
+#: indices of the tool positions inside the 16D pose ``[x, y, z, qw, qx, qy, qz, g] x (left, right)``
+POSITION_INDEX = (0, 1, 2, keys.ARM_POSE_DIM + 0, keys.ARM_POSE_DIM + 1, keys.ARM_POSE_DIM + 2)
+
+
+class FeatureBuilder(nn.Module):
+    """Observation and chunk features of one critic, with their normalisers.
+
+    Args:
+        layout: the training data's layout.
+        chunk_frame: ``"absolute"`` or ``"relative"`` (needs a 16D pose chunk and the pose).
+        use_pose, use_joints: append pose / joints to the state when the layout has them.
+    """
+
+    position_mask: torch.Tensor
+
+    def __init__(
+        self,
+        layout: ObsLayout,
+        *,
+        chunk_frame: str = "absolute",
+        use_pose: bool = True,
+        use_joints: bool = False,
+    ) -> None:
+        super().__init__()
+        if chunk_frame not in ("absolute", "relative"):
+            raise ValueError(f"chunk_frame must be 'absolute' or 'relative', got {chunk_frame!r}")
+        if chunk_frame == "relative" and not (layout.has_pose and layout.action_dim == keys.POSE_DIM):
+            raise ValueError(
+                "chunk_frame='relative' subtracts the current tool positions from the chunk's, so it "
+                f"needs ('observation', 'pose') and 16D pose chunks; this dataset has "
+                f"has_pose={layout.has_pose}, action_dim={layout.action_dim}. Use chunk_frame='absolute'."
+            )
+        self.layout = layout
+        self.chunk_frame = chunk_frame
+        self.use_pose = bool(use_pose and layout.has_pose)
+        self.use_joints = bool(use_joints and layout.has_joints)
+        self.needs_pose = self.use_pose or chunk_frame == "relative"
+        self.obs_dim = (
+            layout.state_dim
+            + (keys.POSE_DIM if self.use_pose else 0)
+            + (keys.JOINT_DIM if self.use_joints else 0)
+        )
+        self.chunk_dim = layout.chunk_len * layout.action_dim
+        mask = torch.zeros(max(layout.action_dim, keys.POSE_DIM))
+        mask[list(POSITION_INDEX)] = 1.0
+        self.register_buffer("position_mask", mask[: layout.action_dim].clone(), persistent=False)
+        self.obs_norm = RunningNormalizer(self.obs_dim)
+        self.chunk_norm = RunningNormalizer(self.chunk_dim)
+
+    # ----------------------------------------------------------------------------- raw features
+    def raw_obs(self, group: TensorDictBase) -> torch.Tensor:
+        """``[state, pose?, joints?]`` of an observation group (``td["observation"]``), ``[B, O]``."""
+        parts = [group.get("state")]
+        if self.use_pose:
+            parts.append(group.get("pose"))
+        if self.use_joints:
+            parts.append(group.get("joints"))
+        return torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0]
+
+    def raw_chunk(self, chunks: torch.Tensor, pose: torch.Tensor | None) -> torch.Tensor:
+        """Chunks ``[B, ..., T, D]`` in the configured frame, flattened to ``[B, ..., T * D]``."""
+        if self.chunk_frame == "relative":
+            assert pose is not None  # checked by the caller
+            offset = pose * self.position_mask  # [B, D]: current positions, zeros elsewhere
+            chunks = chunks - offset.view(offset.shape[0], *([1] * (chunks.dim() - 2)), offset.shape[-1])
+        return chunks.flatten(-2)
+
+    # ------------------------------------------------------------------------ normalised features
+    def obs(self, group: TensorDictBase) -> torch.Tensor:
+        """Standardised observation vector ``[B, O]``."""
+        return self.obs_norm(self.raw_obs(group))
+
+    def chunk(self, chunks: torch.Tensor, pose: torch.Tensor | None) -> torch.Tensor:
+        """Standardised chunk vector ``[B, ..., T * D]``."""
+        return self.chunk_norm(self.raw_chunk(chunks, pose))
+
+    def chunk_from_features(self, features: torch.Tensor, pose: torch.Tensor | None) -> torch.Tensor:
+        """Inverse of :meth:`chunk`: ``[B, ..., T * D]`` standardised -> chunks ``[B, ..., T, D]``."""
+        flat = self.chunk_norm.denormalize(features)
+        chunks = flat.unflatten(-1, (self.layout.chunk_len, self.layout.action_dim))
+        if self.chunk_frame == "relative":
+            assert pose is not None
+            offset = pose * self.position_mask
+            chunks = chunks + offset.view(offset.shape[0], *([1] * (chunks.dim() - 2)), offset.shape[-1])
+        return chunks
+
+    def pose_of(self, group: TensorDictBase) -> torch.Tensor | None:
+        """The group's pose when the features need it, else ``None``."""
+        return group.get("pose") if self.chunk_frame == "relative" else None
+
+    # ------------------------------------------------------------------------------------ fitting
+    @torch.no_grad()
+    def fit(self, td: TensorDictBase) -> None:
+        """Accumulate the normalisers' statistics over decision rows ``[N]``."""
+        group = td.get(keys.OBS)
+        self.obs_norm.update(self.raw_obs(group).float())
+        self.chunk_norm.update(self.raw_chunk(td.get(keys.CHUNK).float(), self.pose_of(group)))
+
+    def decision_features(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(x_obs [N, O], x_chunk [N, T*D])`` of decision rows ``[N]`` (each row's own chunk)."""
+        group = td.get(keys.OBS)
+        return self.obs(group), self.chunk(td.get(keys.CHUNK), self.pose_of(group))

@@ -1,0 +1,105 @@
+"""Monte Carlo return critic: a vectorised ensemble of K MLPs regressing ``return_to_go``.
+
+Each member ``k`` models ``Q_k(s, c) ~ G_t``, the discounted return observed after executing chunk
+``c`` from state ``s`` and then following the data's policy, on the input
+``x = [x_obs(s), x_chunk(c)]`` of :mod:`rl.critics.features`. The head is either
+
+* ``mse``: ``Q_k = mu_G + sigma_G f_k(x)`` with ``f_k`` fit by squared error to the standardised
+  return ``(G - mu_G) / sigma_G``, or
+* ``hl_gauss``: ``Q_k = sum_i softmax(f_k(x))_i c_i``, ``f_k`` fit by the HL-Gauss cross-entropy on
+  bins spanning the training returns (:mod:`rl.critics.losses`).
+
+With ``bootstrap`` each member weights each row by its own ``w_{k,n} ~ Poisson(1)`` (the online
+bootstrap), so the members see different resamplings of the data in one shared minibatch.
+
+``score`` returns ``mean = (1/K) sum_k Q_k`` and ``std = sqrt((1/K) sum_k (Q_k - mean)^2)``, the
+population spread of the members (exactly 0 when K = 1 or when all members agree).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+
+from rl import keys
+from rl.critics.config import CriticConfig
+from rl.critics.layout import ObsLayout
+from rl.critics.losses import HLGauss, squared_error, value_range
+from rl.critics.networks import EnsembleMLP
+from rl.critics.normalize import RunningNormalizer
+from rl.critics.offline import OfflineCritic
+
+
+class MCCritic(OfflineCritic):
+    """``Q(s, chunk)`` ensemble trained on Monte Carlo returns. Build it with :func:`rl.critics.train_critic`."""
+
+    name = "mc"
+
+    def __init__(self, cfg: CriticConfig, layout: ObsLayout) -> None:
+        super().__init__(cfg, layout)
+        self.in_dim = self.features.obs_dim + self.features.chunk_dim
+        head = 1 if cfg.loss == "mse" else cfg.num_bins
+        self.ensemble = EnsembleMLP(cfg.ensemble_size, self.in_dim, cfg.hidden_sizes, head)
+        self.return_norm = RunningNormalizer(())
+        self.hl_gauss = HLGauss(cfg.num_bins, sigma_ratio=cfg.hl_gauss_sigma) if cfg.loss == "hl_gauss" else None
+
+    @property
+    def ensemble_size(self) -> int:
+        return self.ensemble.k
+
+    # ------------------------------------------------------------------------------- statistics
+    def fit_statistics(self, td: TensorDictBase) -> None:
+        returns = td.get(keys.RETURN_TO_GO).float().reshape(-1)
+        if not torch.isfinite(returns).all():
+            raise ValueError("return_to_go contains NaN or inf")
+        self.features.fit(td)
+        self.return_norm.update(returns)
+        if self.hl_gauss is not None:
+            self.hl_gauss.set_range(*value_range(returns, self.cfg.value_margin))
+
+    def value_range(self) -> list[float] | None:
+        return None if self.hl_gauss is None else [self.hl_gauss.v_min, self.hl_gauss.v_max]
+
+    # ---------------------------------------------------------------------------------- forward
+    def inputs(self, td: TensorDictBase) -> torch.Tensor:
+        """Critic inputs ``[N, O + T*D]`` of decision rows (each row's own chunk)."""
+        x_obs, x_chunk = self.features.decision_features(td)
+        return torch.cat([x_obs, x_chunk], dim=-1)
+
+    def member_values(self, x: torch.Tensor) -> torch.Tensor:
+        """Each member's predicted return, ``[N, in] -> [K, N]``."""
+        out = self.ensemble(x)
+        if self.hl_gauss is None:
+            return self.return_norm.denormalize(out[..., 0])
+        return self.hl_gauss.value(out)
+
+    def loss(self, x: torch.Tensor, returns: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+        """Training loss of a minibatch: mean over members of the (weighted) mean row loss.
+
+        ``weights [K, N]`` are per-member row weights (bootstrap); ``None`` weights every row 1.
+        """
+        out = self.ensemble(x)  # [K, N, head]
+        if self.hl_gauss is None:
+            per_row = squared_error(out[..., 0], self.return_norm(returns))  # [K, N]
+        else:
+            per_row = self.hl_gauss.loss(out, returns)  # [K, N]: targets' histograms built once
+        if weights is None:
+            return per_row.mean()
+        return ((per_row * weights).sum(-1) / weights.sum(-1).clamp_min(1.0)).mean()
+
+    def score(self, obs: TensorDictBase, chunks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(mean [B, n], std [B, n])`` of ``n`` candidate chunks per state, in one forward pass.
+
+        ``obs`` holds ``("observation", ...)`` of batch ``[B]``; ``chunks`` is ``[B, n, T, D]``.
+        """
+        out_device = chunks.device
+        group, chunks = self.check_inputs(obs, chunks)
+        b, n = chunks.shape[:2]
+        with torch.no_grad():
+            x_obs = self.features.obs(group)  # [B, O]
+            x_chunk = self.features.chunk(chunks, self.features.pose_of(group))  # [B, n, T*D]
+            x = torch.cat([x_obs.unsqueeze(1).expand(b, n, x_obs.shape[-1]), x_chunk], dim=-1)
+            values = self.member_values(x.reshape(b * n, self.in_dim))  # [K, B*n]
+            mean = values.mean(0)
+            std = values.std(0, correction=0)
+        return mean.view(b, n).to(out_device), std.view(b, n).to(out_device)

@@ -1,0 +1,111 @@
+"""MLPs, and a vectorised ensemble of K MLPs evaluated as one batched matmul per layer.
+
+An ensemble member ``k`` is the MLP ``f_k(x) = W^L_k relu(... relu(x W^1_k + b^1_k) ...) + b^L_k``.
+All K members share their input, so the first layer stacks the K weight matrices side by side,
+``W^1 = [W^1_1 | ... | W^1_K]  [in, K * h]``, and computes every member's first hidden layer with a
+single ``x @ W^1``; the later layers hold ``[K, h_in, h_out]`` weights and run as one ``baddbmm``.
+No Python loop over members, at training or at inference.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+
+def _uniform_init_(t: torch.Tensor, fan_in: int) -> None:
+    """``U(-1/sqrt(fan_in), 1/sqrt(fan_in))``, PyTorch's default for ``nn.Linear``, per member."""
+    bound = 1.0 / math.sqrt(fan_in)
+    nn.init.uniform_(t, -bound, bound)
+
+
+class SharedInputEnsembleLinear(nn.Module):
+    """First ensemble layer: ``[N, in] -> [K, N, out]``, one matmul for all K members."""
+
+    def __init__(self, k: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.k, self.in_features, self.out_features = k, in_features, out_features
+        self.weight = nn.Parameter(torch.empty(in_features, k, out_features))  # member dim 1
+        self.bias = nn.Parameter(torch.empty(k, 1, out_features))
+        _uniform_init_(self.weight, in_features)
+        _uniform_init_(self.bias, in_features)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n = x.shape[0]
+        h = (x @ self.weight.view(self.in_features, self.k * self.out_features)).view(n, self.k, self.out_features)
+        return h.transpose(0, 1) + self.bias
+
+    def extra_repr(self) -> str:
+        return f"k={self.k}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+class EnsembleLinear(nn.Module):
+    """Later ensemble layer: ``[K, N, in] -> [K, N, out]``, ``y_k = x_k W_k + b_k`` as one ``baddbmm``."""
+
+    def __init__(self, k: int, in_features: int, out_features: int) -> None:
+        super().__init__()
+        self.k, self.in_features, self.out_features = k, in_features, out_features
+        self.weight = nn.Parameter(torch.empty(k, in_features, out_features))  # member dim 0
+        self.bias = nn.Parameter(torch.empty(k, 1, out_features))
+        _uniform_init_(self.weight, in_features)
+        _uniform_init_(self.bias, in_features)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+    def extra_repr(self) -> str:
+        return f"k={self.k}, in_features={self.in_features}, out_features={self.out_features}"
+
+
+class EnsembleMLP(nn.Module):
+    """K independent ReLU MLPs on a shared input: ``[N, in] -> [K, N, out]``.
+
+    Members differ only by their initialisation (and, when trained with bootstrap weights, by
+    the rows they weight), so their spread measures disagreement away from the data.
+    """
+
+    def __init__(self, k: int, in_features: int, hidden_sizes: Sequence[int], out_features: int) -> None:
+        super().__init__()
+        if k < 1:
+            raise ValueError(f"ensemble size must be >= 1, got {k}")
+        if not hidden_sizes:
+            raise ValueError("EnsembleMLP needs at least one hidden layer")
+        self.k = k
+        sizes = [int(h) for h in hidden_sizes]
+        layers: list[nn.Module] = [SharedInputEnsembleLinear(k, in_features, sizes[0]), nn.ReLU()]
+        for h_in, h_out in zip(sizes[:-1], sizes[1:]):
+            layers += [EnsembleLinear(k, h_in, h_out), nn.ReLU()]
+        layers.append(EnsembleLinear(k, sizes[-1], out_features))
+        self.layers = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() != 2:
+            raise ValueError(f"EnsembleMLP expects a shared input [N, in], got shape {list(x.shape)}")
+        return self.layers(x)
+
+    @torch.no_grad()
+    def broadcast_member(self, index: int) -> None:
+        """Overwrite every member with member ``index``: afterwards all members agree exactly."""
+        if not 0 <= index < self.k:
+            raise ValueError(f"member index must be in [0, {self.k}), got {index}")
+        for layer in self.layers:
+            if isinstance(layer, SharedInputEnsembleLinear):
+                layer.weight.copy_(layer.weight[:, index : index + 1].clone().expand_as(layer.weight))
+                layer.bias.copy_(layer.bias[index : index + 1].clone().expand_as(layer.bias))
+            elif isinstance(layer, EnsembleLinear):
+                layer.weight.copy_(layer.weight[index : index + 1].clone().expand_as(layer.weight))
+                layer.bias.copy_(layer.bias[index : index + 1].clone().expand_as(layer.bias))
+
+
+def mlp(in_features: int, hidden_sizes: Sequence[int], out_features: int) -> nn.Sequential:
+    """Plain ReLU MLP ``in -> hidden... -> out``."""
+    layers: list[nn.Module] = []
+    last = in_features
+    for h in hidden_sizes:
+        layers += [nn.Linear(last, int(h)), nn.ReLU()]
+        last = int(h)
+    layers.append(nn.Linear(last, out_features))
+    return nn.Sequential(*layers)

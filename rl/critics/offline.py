@@ -1,0 +1,188 @@
+"""What every offline critic shares: input checks, batched row prediction and the checkpoint.
+
+Checkpoint format (one ``.pt`` written by :meth:`OfflineCritic.save`, read by
+:func:`rl.critics.load`; only tensors and builtins, so ``torch.load(weights_only=True)`` reads it)::
+
+    {
+      "format": "chunk-rerank/critic",
+      "format_version": 1,
+      "critic": "mc" | "cql_latent",
+      "config": CriticConfig.to_dict(),
+      "obs_layout": ObsLayout.to_dict(),   # task, state_dim, state_names, chunk_len, action_dim, has_pose, has_joints
+      "dataset_hash": str,                 # given by the caller: which data this critic learned from
+      "normalization": {module_name: {"count", "mean", "var", "std"}},  # every RunningNormalizer
+      "value_range": [v_min, v_max] | None,  # HL-Gauss support (also inside "weights")
+      "weights": state_dict without the normaliser entries,
+      "torch_version": str,
+    }
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, ClassVar
+
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from rl import keys
+from rl.critics.config import CriticConfig
+from rl.critics.features import FeatureBuilder
+from rl.critics.layout import ObsLayout
+from rl.critics.normalize import RunningNormalizer
+
+CHECKPOINT_FORMAT = "chunk-rerank/critic"
+CHECKPOINT_VERSION = 1
+
+
+class OfflineCritic(nn.Module):
+    """Base of :class:`~rl.critics.mc.MCCritic` and :class:`~rl.critics.latent.LatentPlanCritic`.
+
+    Subclasses implement :meth:`score` (the :class:`~rl.critics.base.Critic` protocol) and
+    :meth:`fit_statistics`; they build all their modules in ``__init__(cfg, layout)`` so that a
+    checkpoint can rebuild them.
+    """
+
+    name: ClassVar[str]
+
+    def __init__(self, cfg: CriticConfig, layout: ObsLayout) -> None:
+        super().__init__()
+        if cfg.name != self.name:
+            raise ValueError(f"{type(self).__name__} needs CriticConfig.name={self.name!r}, got {cfg.name!r}")
+        self.cfg = cfg
+        self.layout = layout
+        self.dataset_hash = ""
+        self.features = FeatureBuilder(
+            layout, chunk_frame=cfg.chunk_frame, use_pose=cfg.use_pose, use_joints=cfg.use_joints
+        )
+
+    # ----------------------------------------------------------------------------- the protocol
+    def score(self, obs: TensorDictBase, chunks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        raise NotImplementedError
+
+    def fit_statistics(self, td: TensorDictBase) -> None:
+        """Fit normalisers (and any data-derived constants) on the training rows."""
+        raise NotImplementedError
+
+    @property
+    def device(self) -> torch.device:
+        return self.features.obs_norm.mean.device
+
+    # ---------------------------------------------------------------------------------- checks
+    def check_inputs(self, obs: TensorDictBase, chunks: torch.Tensor) -> tuple[TensorDictBase, torch.Tensor]:
+        """Validate ``score`` inputs against the layout; return ``(obs group, chunks)`` on the critic's device.
+
+        Raises ``ValueError`` saying what was given and what the checkpoint expects.
+        """
+        group = self.obs_group(obs)
+        batch = group.get("state").shape[0]
+        lay = self.layout
+        if not isinstance(chunks, torch.Tensor) or chunks.dim() != 4:
+            shape = list(chunks.shape) if isinstance(chunks, torch.Tensor) else type(chunks).__name__
+            raise ValueError(
+                f"chunks must be [B, n, T, D] = [B, n, {lay.chunk_len}, {lay.action_dim}], got {shape}"
+            )
+        if chunks.shape[0] != batch or tuple(chunks.shape[2:]) != (lay.chunk_len, lay.action_dim):
+            raise ValueError(
+                f"chunks shape {list(chunks.shape)} does not match the critic: expected "
+                f"[{batch}, n, {lay.chunk_len}, {lay.action_dim}] (B from the observation; T={lay.chunk_len}, "
+                f"D={lay.action_dim} from the checkpoint)"
+            )
+        device = self.device
+        if chunks.device != device or chunks.dtype != torch.float32:
+            chunks = chunks.to(device=device, dtype=torch.float32)
+        if group.device != device:
+            group = group.to(device)
+        return group, chunks
+
+    def obs_group(self, obs: TensorDictBase) -> TensorDictBase:
+        """``obs["observation"]``, checked: state ``[B, S]`` and pose / joints where the features use them."""
+        if not isinstance(obs, TensorDictBase) or keys.STATE not in obs.keys(include_nested=True):
+            raise ValueError(f"obs must be a TensorDict holding {keys.STATE} [B, S]")
+        group = obs.get(keys.OBS)
+        lay = self.layout
+        state = group.get("state")
+        if state.dim() != 2 or state.shape[-1] != lay.state_dim:
+            raise ValueError(
+                f"observation state has shape {list(state.shape)}, but the critic was trained on "
+                f"state_dim={lay.state_dim} (task {lay.task!r}): expected [B, {lay.state_dim}]"
+            )
+        f = self.features
+        for name, needed, dim in (("pose", f.needs_pose, keys.POSE_DIM), ("joints", f.use_joints, keys.JOINT_DIM)):
+            if not needed:
+                continue
+            if name not in group.keys():
+                raise ValueError(f"the critic uses ('observation', {name!r}) [B, {dim}], which obs lacks")
+            shape = tuple(group.get(name).shape)
+            if shape != (state.shape[0], dim):
+                raise ValueError(f"('observation', {name!r}) must be [{state.shape[0]}, {dim}], got {list(shape)}")
+        return group
+
+    # ---------------------------------------------------------------------------- row prediction
+    @torch.no_grad()
+    def predict(self, td: TensorDictBase, batch_size: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Score each decision row's own chunk: ``(mean [N], std [N])``, in batches."""
+        batch_size = batch_size or self.cfg.eval_batch_size
+        means, stds = [], []
+        for start in range(0, td.shape[0], batch_size):
+            part = td[start : start + batch_size]
+            m, s = self.score(part, part.get(keys.CHUNK).unsqueeze(1))
+            means.append(m[:, 0])
+            stds.append(s[:, 0])
+        if not means:
+            empty = torch.zeros(0, device=self.device)
+            return empty, empty
+        return torch.cat(means), torch.cat(stds)
+
+    # -------------------------------------------------------------------------------- checkpoint
+    def _normalizer_names(self) -> list[str]:
+        return [name for name, m in self.named_modules() if isinstance(m, RunningNormalizer)]
+
+    def value_range(self) -> list[float] | None:
+        """``[v_min, v_max]`` of a histogram value head, ``None`` otherwise."""
+        return None
+
+    def save(self, path: str | os.PathLike[str], dataset_hash: str | None = None) -> Path:
+        """Write the checkpoint (format in this module's docstring); returns the path."""
+        if dataset_hash is not None:
+            self.dataset_hash = str(dataset_hash)
+        norm_names = self._normalizer_names()
+        state = {k: v.detach().cpu() for k, v in self.state_dict().items()}
+        normalization = {
+            n: {k[len(n) + 1 :]: v for k, v in state.items() if k.startswith(n + ".")} for n in norm_names
+        }
+        weights = {k: v for k, v in state.items() if not any(k.startswith(n + ".") for n in norm_names)}
+        ckpt: dict[str, Any] = {
+            "format": CHECKPOINT_FORMAT,
+            "format_version": CHECKPOINT_VERSION,
+            "critic": self.name,
+            "config": self.cfg.to_dict(),
+            "obs_layout": self.layout.to_dict(),
+            "dataset_hash": self.dataset_hash,
+            "normalization": normalization,
+            "value_range": self.value_range(),
+            "weights": weights,
+            "torch_version": str(torch.__version__),
+        }
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(ckpt, tmp)
+        os.replace(tmp, path)
+        return path
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict[str, Any]) -> OfflineCritic:
+        """Rebuild from a loaded checkpoint dict (see :func:`rl.critics.load`)."""
+        cfg = CriticConfig.from_dict(ckpt["config"])
+        layout = ObsLayout.from_dict(ckpt["obs_layout"])
+        critic = cls(cfg, layout)
+        state = dict(ckpt["weights"])
+        for name, stats in ckpt["normalization"].items():
+            state.update({f"{name}.{k}": v for k, v in stats.items()})
+        critic.load_state_dict(state, strict=True)
+        critic.dataset_hash = str(ckpt.get("dataset_hash", ""))
+        critic.eval()
+        return critic

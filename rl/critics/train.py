@@ -1,0 +1,393 @@
+"""Offline training of both critic variants: ``train_critic(cfg, train_td, val_td)``.
+
+``train_td`` and ``val_td`` are decision-level TensorDicts of batch ``[N]`` (keys of
+:mod:`rl.keys`), split by whole episodes or variants by the caller (never random rows: seed 000,
+lesson 3). Every epoch records train and validation loss and, on the validation rows, R^2 and
+Spearman of the predicted against the observed ``return_to_go`` and the AUROC of the predicted
+value for the episode's ``success``. Optimiser: Adam with decoupled weight decay (AdamW; with
+``weight_decay = 0`` it is plain Adam).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+from tqdm.auto import tqdm
+
+from rl import keys
+from rl.critics.config import CriticConfig
+from rl.critics.cql import cql_h_loss, polyak_update, td_target
+from rl.critics.evaluation import value_report
+from rl.critics.latent import LatentPlanCritic, next_decision_index
+from rl.critics.layout import ObsLayout
+from rl.critics.mc import MCCritic
+from rl.critics.offline import OfflineCritic
+
+CRITIC_CLASSES: dict[str, type[OfflineCritic]] = {"mc": MCCritic, "cql_latent": LatentPlanCritic}
+
+
+def resolve_device(name: str) -> torch.device:
+    """``"auto"`` -> CUDA when available, else CPU; ``"cuda"`` without a GPU is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("CriticConfig.device='cuda' but torch.cuda.is_available() is False; use 'auto' or 'cpu'")
+    return torch.device(name)
+
+
+def build_critic(cfg: CriticConfig, layout: ObsLayout) -> OfflineCritic:
+    """An untrained critic of the configured variant."""
+    return CRITIC_CLASSES[cfg.name](cfg, layout)
+
+
+def train_critic(
+    cfg: CriticConfig | Mapping[str, Any],
+    train_td: TensorDictBase,
+    val_td: TensorDictBase | None,
+    *,
+    progress: bool = True,
+    logger: Any | None = None,
+    task: str = "unknown",
+    state_names: Sequence[str] | None = None,
+    dataset_hash: str = "",
+) -> tuple[OfflineCritic, dict[str, Any]]:
+    """Train the critic ``cfg.name`` on decision rows; return ``(critic in eval mode, metrics)``.
+
+    Args:
+        cfg: a :class:`CriticConfig` (or a dict / Hydra node with its fields).
+        train_td, val_td: decision TensorDicts ``[N]``; ``val_td`` may be ``None`` (no val metrics).
+        progress: show a tqdm bar with the running validation Spearman.
+        logger: optional torchrl logger (e.g. ``torchrl.record.loggers.CSVLogger``); every
+            per-epoch scalar is sent through ``logger.log_scalar(name, value, step=epoch)``.
+        task, state_names: recorded in the checkpoint's ``obs_layout``.
+        dataset_hash: recorded in the checkpoint (``critic.save(path)`` writes it).
+
+    Returns:
+        ``metrics`` with the final epoch's ``train_loss``, ``val_loss``, ``val_mse``, ``val_r2``,
+        ``val_spearman``, ``val_auroc``, the per-epoch ``history``, ``train_time_s``,
+        ``train_samples_per_s`` (rows through the optimiser per second, evaluation excluded) and
+        ``device``; ``cql_latent`` adds ``val_q_gap`` and ``vae_val_recon``.
+    """
+    cfg = CriticConfig.coerce(cfg)
+    _check_decisions(train_td, cfg, "train_td")
+    layout = ObsLayout.from_decisions(train_td, task=task, state_names=state_names)
+    if val_td is not None and val_td.shape[0] > 0:
+        _check_decisions(val_td, cfg, "val_td")
+        ObsLayout.from_decisions(val_td, task=task, state_names=state_names).check(layout, what="val_td")
+    else:
+        val_td = None
+    device = resolve_device(cfg.device)
+    torch.manual_seed(cfg.seed)
+    critic = build_critic(cfg, layout)
+    critic.fit_statistics(train_td)
+    critic.dataset_hash = str(dataset_hash)
+    loop = _Loop(cfg, progress, logger)
+    if cfg.name == "mc":
+        assert isinstance(critic, MCCritic)
+        _train_mc(critic, cfg, train_td, val_td, device, loop)
+    else:
+        assert isinstance(critic, LatentPlanCritic)
+        _train_latent(critic, cfg, train_td, val_td, device, loop)
+    loop.close()
+    critic.eval()
+    metrics: dict[str, Any] = dict(loop.history[-1]) if loop.history else {}
+    metrics.pop("epoch", None)
+    metrics.pop("phase", None)
+    metrics.update(
+        history=loop.history,
+        epochs=len(loop.history),
+        train_rows=int(train_td.shape[0]),
+        val_rows=0 if val_td is None else int(val_td.shape[0]),
+        train_time_s=loop.step_time,
+        train_samples_per_s=loop.samples / loop.step_time if loop.step_time > 0 else math.nan,
+        device=str(device),
+    )
+    if cfg.name == "cql_latent":
+        vae_rows = [h for h in loop.history if h["phase"] == "vae"]
+        metrics["vae_val_recon"] = vae_rows[-1]["val_recon"] if vae_rows else math.nan
+    return critic, metrics
+
+
+# ----------------------------------------------------------------------------------- helpers
+class _Loop:
+    """Epoch bookkeeping: history, tqdm bar, logger, optimiser-step timing."""
+
+    def __init__(self, cfg: CriticConfig, progress: bool, logger: Any | None) -> None:
+        total = cfg.epochs + (cfg.vae_epochs if cfg.name == "cql_latent" else 0)
+        self.bar = tqdm(total=total, desc=f"critic[{cfg.name}]", disable=not progress, leave=False)
+        self.logger = logger
+        self.history: list[dict[str, Any]] = []
+        self.step_time = 0.0
+        self.samples = 0
+
+    def record(self, row: dict[str, Any]) -> None:
+        self.history.append(row)
+        epoch = len(self.history)
+        if self.logger is not None:
+            for name, value in row.items():
+                if isinstance(value, (int, float)) and name != "epoch":
+                    prefix = "vae/" if row.get("phase") == "vae" else ""
+                    self.logger.log_scalar(prefix + name, float(value), step=epoch)
+        postfix = {"loss": f"{row['train_loss']:.4g}"}
+        if "val_spearman" in row:
+            postfix["val_spearman"] = f"{row['val_spearman']:.3f}"
+        self.bar.set_postfix(postfix)
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _check_decisions(td: TensorDictBase, cfg: CriticConfig, what: str) -> None:
+    required: list[Any] = [keys.STATE, keys.CHUNK, keys.RETURN_TO_GO]
+    if cfg.name == "cql_latent":
+        required += [keys.REWARD_K, keys.EXEC_LEN, keys.DONE_K, keys.EPISODE, keys.DECISION_T, keys.NEXT_STATE]
+    have = set(td.keys(include_nested=True))
+    missing = [k for k in required if k not in have]
+    if missing:
+        raise ValueError(f"{what} lacks key(s) {missing} needed to train critic {cfg.name!r}")
+    if td.batch_dims != 1 or td.shape[0] == 0:
+        raise ValueError(f"{what} must be a non-empty decision TensorDict [N], got batch size {list(td.batch_size)}")
+
+
+def _optimiser(params: Any, lr: float, weight_decay: float) -> torch.optim.Optimizer:
+    return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay)
+
+
+def _step(opt: torch.optim.Optimizer, loss: torch.Tensor, params: list[torch.nn.Parameter], clip: float) -> None:
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if clip > 0:
+        torch.nn.utils.clip_grad_norm_(params, clip)
+    opt.step()
+
+
+def _batches(n: int, batch_size: int, generator: torch.Generator, device: torch.device) -> list[torch.Tensor]:
+    return list(torch.randperm(n, generator=generator).to(device).split(batch_size))
+
+
+def _success(td: TensorDictBase) -> torch.Tensor | None:
+    return td.get(keys.SUCCESS).reshape(-1) if keys.SUCCESS in td.keys() else None
+
+
+# ---------------------------------------------------------------------------------------- MC
+def _train_mc(
+    critic: MCCritic,
+    cfg: CriticConfig,
+    train_td: TensorDictBase,
+    val_td: TensorDictBase | None,
+    device: torch.device,
+    loop: _Loop,
+) -> None:
+    with torch.no_grad():
+        x_train = critic.inputs(train_td).to(device)
+        y_train = train_td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device)
+        if val_td is not None:
+            x_val = critic.inputs(val_td).to(device)
+            y_val = val_td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device)
+            s_val = _success(val_td)
+    critic.to(device)
+    params = list(critic.ensemble.parameters())
+    opt = _optimiser(params, cfg.lr, cfg.weight_decay)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    k, n = critic.ensemble_size, x_train.shape[0]
+    for epoch in range(cfg.epochs):
+        critic.train()
+        start, total = time.perf_counter(), 0.0
+        for idx in _batches(n, cfg.batch_size, gen, device):
+            weights = None
+            if cfg.bootstrap and k > 1:
+                weights = torch.poisson(torch.ones(k, idx.numel()), generator=gen).to(device)
+            loss = critic.loss(x_train[idx], y_train[idx], weights)
+            _step(opt, loss, params, cfg.grad_clip_norm)
+            total += float(loss.detach()) * idx.numel()
+        loop.step_time += time.perf_counter() - start
+        loop.samples += n
+        row: dict[str, Any] = {"phase": "mc", "epoch": epoch + 1, "train_loss": total / n}
+        if val_td is not None:
+            row.update(_eval_mc(critic, cfg, x_val, y_val, s_val))
+        loop.record(row)
+
+
+@torch.no_grad()
+def _eval_mc(
+    critic: MCCritic, cfg: CriticConfig, x: torch.Tensor, y: torch.Tensor, success: torch.Tensor | None
+) -> dict[str, float]:
+    critic.eval()
+    preds, loss_sum = [], 0.0
+    for start in range(0, x.shape[0], cfg.eval_batch_size):
+        xb, yb = x[start : start + cfg.eval_batch_size], y[start : start + cfg.eval_batch_size]
+        preds.append(critic.member_values(xb).mean(0))
+        loss_sum += float(critic.loss(xb, yb)) * xb.shape[0]
+    report = value_report(torch.cat(preds), y, success)
+    return {"val_loss": loss_sum / x.shape[0], **{f"val_{k}": v for k, v in report.items()}}
+
+
+# ---------------------------------------------------------------------------------- latent CQL
+class _Transitions:
+    """Standardised tensors of decision rows for the latent critic, on one device."""
+
+    def __init__(self, critic: LatentPlanCritic, td: TensorDictBase, cfg: CriticConfig, device: torch.device) -> None:
+        f = critic.features
+        with torch.no_grad():
+            x_obs, x_chunk = f.decision_features(td)
+            self.obs = x_obs.to(device)
+            self.chunk = x_chunk.to(device)
+            self.next_obs = f.obs(_next_group(td, f.needs_pose, f.use_joints)).to(device)
+        self.returns = td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device)
+        self.reward = td.get(keys.REWARD_K).float().reshape(-1).to(device)
+        k = td.get(keys.EXEC_LEN).reshape(-1)
+        self.discount = (cfg.gamma ** k.double()).float().to(device)
+        self.done = td.get(keys.DONE_K).reshape(-1).bool().to(device)
+        self.next_index = next_decision_index(td.get(keys.EPISODE), td.get(keys.DECISION_T), k).to(device)
+        success = _success(td)
+        self.success = None if success is None else success.to(device)
+        self.z: torch.Tensor | None = None
+        self.z_next: torch.Tensor | None = None
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    def check_discount(self, gamma: float, what: str) -> None:
+        """``return_to_go = reward_k + gamma^k (1 - done_k) return_to_go(next)`` must hold where the next row exists."""
+        has = self.next_index >= 0
+        if not has.any():
+            return
+        nxt = self.next_index[has]
+        backed_up = self.reward[has] + self.discount[has] * (~self.done[has]).float() * self.returns[nxt]
+        err = float((backed_up - self.returns[has]).abs().max())
+        tol = 1e-3 * max(1.0, float(self.returns.abs().max()))
+        if err > tol:
+            raise ValueError(
+                f"{what}: return_to_go != reward_k + gamma**k * return_to_go(next decision) with "
+                f"CriticConfig.gamma={gamma} (max error {err:.4g} > {tol:.2g}); gamma must equal the "
+                "discount the dataset's returns and reward_k were computed with"
+            )
+
+    @torch.no_grad()
+    def encode(self, critic: LatentPlanCritic, batch_size: int) -> None:
+        """Freeze each row's plan ``z = tanh(mu_q)`` and its successor's ``z'`` (prior mean where none)."""
+        vae = critic.vae
+        z = torch.cat([
+            vae.encode_mean(self.obs[s : s + batch_size], self.chunk[s : s + batch_size])
+            for s in range(0, len(self), batch_size)
+        ])
+        prior_mean = torch.cat([
+            torch.tanh(vae.prior_params(self.next_obs[s : s + batch_size])[0])
+            for s in range(0, len(self), batch_size)
+        ])
+        has = (self.next_index >= 0).unsqueeze(-1)
+        self.z = z
+        self.z_next = torch.where(has, z[self.next_index.clamp_min(0)], prior_mean)
+
+
+def _next_group(td: TensorDictBase, needs_pose: bool, needs_joints: bool) -> TensorDictBase:
+    group = td.get(keys.NEXT_OBS)
+    for name, needed in (("pose", needs_pose), ("joints", needs_joints)):
+        if needed and name not in group.keys():
+            raise ValueError(f"the latent critic's features use {name}, so the data needs ('next_obs', {name!r})")
+    return group
+
+
+def _cql_batch_loss(
+    critic: LatentPlanCritic, cfg: CriticConfig, data: _Transitions, idx: torch.Tensor, gen: torch.Generator
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    assert data.z is not None and data.z_next is not None
+    obs, z = data.obs[idx], data.z[idx]
+    b, m, latent = idx.numel(), cfg.cql_num_random, critic.latent_dim
+    with torch.no_grad():
+        next_q = critic.q_features(data.next_obs[idx], data.z_next[idx], target=True)  # [2, B]
+        target = td_target(data.reward[idx], data.discount[idx], data.done[idx], next_q)
+    z_random = (torch.rand(b, m, latent, generator=gen) * 2 - 1).to(obs.device)
+    obs_all = torch.cat([obs, obs.unsqueeze(1).expand(b, m, obs.shape[-1]).reshape(b * m, -1)])
+    q_all = critic.q_features(obs_all, torch.cat([z, z_random.reshape(b * m, latent)]))  # one forward
+    q_data, q_random = q_all[:, :b], q_all[:, b:].reshape(-1, b, m)
+    return cql_h_loss(q_data, q_random, target, cql_weight=cfg.cql_weight, temperature=cfg.cql_temperature)
+
+
+def _train_latent(
+    critic: LatentPlanCritic,
+    cfg: CriticConfig,
+    train_td: TensorDictBase,
+    val_td: TensorDictBase | None,
+    device: torch.device,
+    loop: _Loop,
+) -> None:
+    train = _Transitions(critic, train_td, cfg, device)
+    train.check_discount(cfg.gamma, "train_td")
+    val = None if val_td is None else _Transitions(critic, val_td, cfg, device)
+    critic.to(device)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    n = len(train)
+
+    # phase 1: plan VAE warm start (BC of the decoder, prior over plans)
+    vae_params = list(critic.vae.parameters())
+    opt_vae = _optimiser(vae_params, cfg.vae_lr, cfg.weight_decay)
+    kl = {"kl_weight": cfg.kl_weight, "kl_balance": cfg.kl_balance}
+    for epoch in range(cfg.vae_epochs):
+        critic.train()
+        start, total = time.perf_counter(), 0.0
+        for idx in _batches(n, cfg.batch_size, gen, device):
+            loss, _ = critic.vae.loss(train.obs[idx], train.chunk[idx], **kl)
+            _step(opt_vae, loss, vae_params, cfg.grad_clip_norm)
+            total += float(loss.detach()) * idx.numel()
+        loop.step_time += time.perf_counter() - start
+        loop.samples += n
+        row: dict[str, Any] = {"phase": "vae", "epoch": epoch + 1, "train_loss": total / n}
+        if val is not None:
+            with torch.no_grad():
+                critic.eval()
+                vloss, info = critic.vae.loss(val.obs, val.chunk, sample=False, **kl)
+            row.update(val_loss=float(vloss), val_recon=float(info["recon"]), val_kl=float(info["kl"]))
+        loop.record(row)
+
+    # phase 2: freeze the VAE, encode every decision once, CQL(H) on the twin Q nets
+    critic.vae.requires_grad_(False)
+    critic.eval()
+    train.encode(critic, cfg.eval_batch_size)
+    if val is not None:
+        val.encode(critic, cfg.eval_batch_size)
+    q_params = list(critic.q.parameters())
+    opt_q = _optimiser(q_params, cfg.lr, cfg.weight_decay)
+    for epoch in range(cfg.epochs):
+        critic.train()
+        start, total = time.perf_counter(), 0.0
+        for idx in _batches(n, cfg.batch_size, gen, device):
+            loss, _ = _cql_batch_loss(critic, cfg, train, idx, gen)
+            _step(opt_q, loss, q_params, cfg.grad_clip_norm)
+            polyak_update(critic.q_target, critic.q, cfg.tau)
+            total += float(loss.detach()) * idx.numel()
+        loop.step_time += time.perf_counter() - start
+        loop.samples += n
+        row = {"phase": "cql", "epoch": cfg.vae_epochs + epoch + 1, "train_loss": total / n}
+        if val is not None:
+            row.update(_eval_latent(critic, cfg, val, gen))
+        loop.record(row)
+    critic.vae.requires_grad_(True)
+
+
+@torch.no_grad()
+def _eval_latent(critic: LatentPlanCritic, cfg: CriticConfig, val: _Transitions, gen: torch.Generator) -> dict[str, float]:
+    critic.eval()
+    preds, loss_sum, gap_sum, td_sum = [], 0.0, 0.0, 0.0
+    n = len(val)
+    for start in range(0, n, cfg.eval_batch_size):
+        idx = torch.arange(start, min(n, start + cfg.eval_batch_size), device=val.obs.device)
+        loss, info = _cql_batch_loss(critic, cfg, val, idx, gen)
+        assert val.z is not None
+        preds.append(critic.q_features(val.obs[idx], val.z[idx]).min(dim=0).values)
+        loss_sum += float(loss) * idx.numel()
+        gap_sum += float(info["q_gap"]) * idx.numel()
+        td_sum += float(info["td"]) * idx.numel()
+    report = value_report(torch.cat(preds), val.returns, val.success)
+    return {
+        "val_loss": loss_sum / n,
+        "val_td": td_sum / n,
+        "val_q_gap": gap_sum / n,
+        **{f"val_{k}": v for k, v in report.items()},
+    }

@@ -1,0 +1,113 @@
+"""``EpisodeDataset``: the reader API over a dataset folder, with splits by episode and variant."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from rl import keys
+from rl.data import store
+
+
+@dataclass
+class Split:
+    train: TensorDict
+    val: TensorDict
+    val_episodes: list[int]
+    val_variants: list[int]
+
+
+class EpisodeDataset:
+    """A collected dataset: ``steps()`` and ``decisions()`` tables plus its manifest."""
+
+    def __init__(self, root: Path, manifest: dict, shards: list[Path]):
+        self.root = Path(root)
+        self.manifest = manifest
+        self.shards = shards
+        self._steps: TensorDict | None = None
+        self._decisions: TensorDict | None = None
+
+    @classmethod
+    def open(cls, path: str | Path) -> "EpisodeDataset":
+        root = Path(path)
+        mpath = root / store.MANIFEST
+        if not mpath.exists():
+            raise FileNotFoundError(f"{root} is not a chunk-rerank dataset: no {store.MANIFEST} (collect one with rerank-collect)")
+        manifest = json.loads(mpath.read_text())
+        if manifest.get("schema_version") != store.SCHEMA_VERSION:
+            raise ValueError(f"{root}: schema_version {manifest.get('schema_version')} but this reader needs {store.SCHEMA_VERSION}")
+        return cls(root, manifest, store.committed_shards(root))
+
+    # ------------------------------------------------------------------ tables
+    def steps(self) -> TensorDict:
+        if self._steps is None:
+            self._steps = store.cat_tables([store.load_table(s, "steps") for s in self.shards])
+        return self._steps
+
+    def decisions(self) -> TensorDict:
+        if self._decisions is None:
+            self._decisions = store.cat_tables([store.load_table(s, "decisions") for s in self.shards])
+        return self._decisions
+
+    # ------------------------------------------------------------------ summary
+    def episode_ids(self) -> list[int]:
+        return sorted(e for s in self.shards for e in store.read_meta(s)["episodes"])
+
+    @property
+    def num_episodes(self) -> int:
+        return sum(len(store.read_meta(s)["episodes"]) for s in self.shards)
+
+    def success_rate(self) -> float:
+        metas = [store.read_meta(s) for s in self.shards]
+        n = sum(len(m["episodes"]) for m in metas)
+        return sum(sum(m["success"]) for m in metas) / n if n else float("nan")
+
+    @property
+    def task(self) -> str:
+        return self.manifest["task"]
+
+    @property
+    def hash(self) -> str:
+        """Identifies the data: manifest config plus the committed episode ids."""
+        return store.config_hash({"manifest": {k: v for k, v in self.manifest.items() if k not in ("episodes", "success_rate", "env_steps", "updated")},
+                                  "episodes": self.episode_ids()})
+
+    # ------------------------------------------------------------------ splits
+    def split(self, by: str = "episode", val_fraction: float = 0.2, seed: int = 0, table: str = "decisions") -> Split:
+        """Hold out whole episodes (``by="episode"``) or whole variants (``by="variant"``).
+
+        Never random rows: rows of one episode are strongly correlated, so a row-level split
+        would leak (the seed's lesson 3).
+        """
+        if not 0.0 < val_fraction < 1.0:
+            raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
+        td = self.decisions() if table == "decisions" else self.steps()
+        ep_key = keys.EPISODE
+        g = torch.Generator().manual_seed(seed)
+        if by == "episode":
+            eps = torch.unique(td[ep_key])
+            perm = eps[torch.randperm(len(eps), generator=g)]
+            n_val = max(1, int(round(val_fraction * len(eps))))
+            val_eps = perm[:n_val]
+            mask = torch.isin(td[ep_key], val_eps)
+            val_vars: list[int] = []
+        elif by == "variant":
+            variants = torch.unique(td[keys.VARIANT])
+            if len(variants) < 2:
+                raise ValueError(f"split by variant needs >= 2 variants in the data, found {variants.tolist()}")
+            perm = variants[torch.randperm(len(variants), generator=g)]
+            n_val = max(1, int(round(val_fraction * len(variants))))
+            val_v = perm[:n_val]
+            mask = torch.isin(td[keys.VARIANT], val_v)
+            val_eps = torch.unique(td[ep_key][mask])
+            val_vars = sorted(val_v.tolist())
+        else:
+            raise ValueError(f"split 'by' must be 'episode' or 'variant', got {by!r}")
+        return Split(td[~mask], td[mask], sorted(val_eps.tolist()), val_vars)
+
+    def __repr__(self) -> str:
+        return f"EpisodeDataset({self.root}, task={self.manifest.get('task')}, episodes={self.num_episodes}, shards={len(self.shards)})"

@@ -1,0 +1,215 @@
+"""Batched receding-horizon rollouts that record whole episodes at step and decision level.
+
+Every ``replan_every`` steps (or when its chunk runs out) a slot asks the policy for a chunk
+``[T, D]`` and executes its first ``k`` steps, one per control step, through the env's
+pose-to-joint transform. The policy is called once per decision step for all slots deciding
+together. When a slot's episode ends, its rows are cut out and handed to ``on_episode``, and
+the slot starts the next episode spec, so all slots stay busy.
+
+Why not torchrl's collectors and ``MultiStepActorWrapper``: they deliver fixed-size frame
+batches, while our unit of commit is a whole episode with decision-level rows (the full sampled
+chunk, its executed length, per-decision diagnostics, the simulator state for branching).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from rl import keys
+from rl.data.returns import discounted_return_to_go, discounted_window_sum
+from rl.envs.env import DIK_ORIENTATION_ERROR, DIK_POSITION_ERROR, JOINT_COMMAND, POSE_ACTION, TaskEnv
+
+
+@dataclass
+class EpisodeSpec:
+    """Which episode to run: its id, the variant and seed of its initial state, and optionally
+    a saved simulator state to start from instead (branched evaluation)."""
+
+    episode: int
+    variant: int
+    seed: int
+    state: np.ndarray | None = None
+    first_chunk: torch.Tensor | None = None  # [T, D]: execute this chunk at the first decision
+
+
+@dataclass
+class EpisodeRecord:
+    episode: int
+    variant: int
+    success: bool
+    steps: TensorDict
+    decisions: TensorDict
+    episode_return: float
+    extras: dict = field(default_factory=dict)
+
+
+def _task_env(env) -> TaskEnv:
+    base = getattr(env, "base_env", env)
+    if not isinstance(base, TaskEnv):
+        raise TypeError(f"rollouts need a TaskEnv (optionally transformed), got {type(base).__name__}")
+    return base
+
+
+class RolloutRunner:
+    """Runs episode specs on a batched env with a chunk policy.
+
+    ``policy.sample(obs, 1)`` is called with the observations of the deciding slots. If the
+    policy exposes ``last_decision_info`` (a TensorDict with the deciding slots' batch size)
+    after sampling, its entries are recorded in the decision rows (rerankers use this for their
+    diagnostics).
+    """
+
+    def __init__(self, env, policy, replan_every: int = 8, gamma: float = 0.99, record_sim_state: bool = True):
+        self.env = env
+        self.task_env = _task_env(env)
+        self.policy = policy
+        self.replan_every = int(replan_every)
+        self.gamma = float(gamma)
+        self.record_sim_state = record_sim_state
+        if self.replan_every < 1:
+            raise ValueError(f"replan_every must be >= 1, got {replan_every}")
+        if self.replan_every > policy.chunk_len:
+            raise ValueError(f"replan_every={replan_every} exceeds the policy's chunk length {policy.chunk_len}")
+        self.env_steps = 0
+
+    def run(self, specs: Iterable[EpisodeSpec], on_episode: Callable[[EpisodeRecord], None]) -> None:
+        env, tenv = self.env, self.task_env
+        b = tenv.num_envs
+        queue: Iterator[EpisodeSpec] = iter(specs)
+        slot_spec: list[EpisodeSpec | None] = [None] * b
+        slot_rows: list[list[dict]] = [[] for _ in range(b)]
+        slot_decisions: list[list[dict]] = [[] for _ in range(b)]
+        slot_t = np.zeros(b, dtype=np.int64)
+        chunk: torch.Tensor | None = None
+        chunk_pos = np.zeros(b, dtype=np.int64)
+
+        def start(slots: list[int]) -> list[int]:
+            started = []
+            for i in slots:
+                spec = next(queue, None)
+                slot_spec[i] = spec
+                slot_rows[i], slot_decisions[i] = [], []
+                slot_t[i] = 0
+                chunk_pos[i] = self.replan_every  # forces a decision
+                if spec is not None:
+                    started.append(i)
+            if started:
+                mask = torch.zeros(b, 1, dtype=torch.bool)
+                mask[started] = True
+                seeds = torch.tensor([s.seed if s else 0 for s in slot_spec])
+                variants = torch.tensor([s.variant if s else tenv.variants[0].id for s in slot_spec])
+                env.reset(TensorDict({"_reset": mask, "reset_seed": seeds, "reset_variant": variants}, batch_size=[b]))
+                for i in started:
+                    if slot_spec[i].state is not None:
+                        tenv.set_state(i, slot_spec[i].state)
+            return started
+
+        start(list(range(b)))
+        self.policy.reset(b)
+        obs = tenv.observation()
+        while any(s is not None for s in slot_spec):
+            active = [i for i in range(b) if slot_spec[i] is not None]
+            deciding = [i for i in active if chunk_pos[i] >= self.replan_every]
+            if deciding:
+                sub = obs[deciding]
+                new = self.policy.sample(sub, 1)[:, 0]
+                info = getattr(self.policy, "last_decision_info", None)
+                if chunk is None:
+                    chunk = torch.zeros(b, *new.shape[1:])
+                for j, i in enumerate(deciding):
+                    spec = slot_spec[i]
+                    if slot_t[i] == 0 and spec.first_chunk is not None:
+                        new[j] = spec.first_chunk.to(new.dtype)
+                    chunk[i] = new[j]
+                    chunk_pos[i] = 0
+                    row = {"obs": sub[j], "chunk": new[j].clone(), "t": int(slot_t[i])}
+                    if info is not None:
+                        row["info"] = info[j]
+                    if self.record_sim_state:
+                        row["sim_state"] = torch.as_tensor(tenv.get_state(i))
+                    slot_decisions[i].append(row)
+            idx = torch.as_tensor(chunk_pos.clip(0, chunk.shape[1] - 1))
+            target = chunk[torch.arange(b), idx]
+            td = obs.clone()
+            inactive = [i for i in range(b) if slot_spec[i] is None]
+            if chunk.shape[-1] == keys.POSE_DIM and hasattr(env, "transform"):
+                if inactive:
+                    target[inactive] = obs[keys.POSE][inactive]
+                td.set(POSE_ACTION, target)
+            else:
+                if inactive:
+                    target[inactive] = obs[keys.JOINTS][inactive]
+                td.set(keys.ACTION, target)
+            out = env.step(td)
+            nxt = out.get("next")
+            self.env_steps += len(active)
+            for i in active:
+                slot_rows[i].append({
+                    "obs": obs[i], "target": target[i], "next": nxt[i], "step": int(slot_t[i]),
+                })
+            chunk_pos[active] += 1
+            slot_t[active] += 1
+            obs = nxt.select(keys.OBS).clone()
+            done_slots = [i for i in active if bool(nxt["done"][i])]
+            for i in done_slots:
+                on_episode(self._finish(slot_spec[i], slot_rows[i], slot_decisions[i]))
+            if done_slots:
+                start(done_slots)
+                obs = tenv.observation()
+
+    # ------------------------------------------------------------------ episode assembly
+    def _finish(self, spec: EpisodeSpec, rows: list[dict], decisions: list[dict]) -> EpisodeRecord:
+        n = len(rows)
+        nxt = torch.stack([r["next"] for r in rows])
+        rewards = nxt["reward"].reshape(n)
+        rtg = discounted_return_to_go(rewards, self.gamma)
+        success = bool(nxt["success"].any())
+        ep = torch.full((n,), spec.episode, dtype=torch.int64)
+        steps = TensorDict(
+            {
+                keys.OBS: torch.stack([r["obs"] for r in rows])[keys.OBS],
+                "target": torch.stack([r["target"] for r in rows]),
+                keys.ACTION: nxt.get(JOINT_COMMAND) if JOINT_COMMAND in nxt.keys() else torch.stack([r["target"] for r in rows]),
+                "next": nxt.exclude(JOINT_COMMAND, DIK_POSITION_ERROR, DIK_ORIENTATION_ERROR),
+                keys.EPISODE: ep,
+                keys.STEP: torch.arange(n, dtype=torch.int64),
+                keys.VARIANT: torch.full((n,), spec.variant, dtype=torch.int64),
+                keys.RETURN_TO_GO: rtg,
+            },
+            batch_size=[n],
+        )
+        if DIK_POSITION_ERROR in nxt.keys():
+            steps.set(DIK_POSITION_ERROR, nxt[DIK_POSITION_ERROR])
+            steps.set(DIK_ORIENTATION_ERROR, nxt[DIK_ORIENTATION_ERROR])
+        terminated = nxt["terminated"].reshape(n)
+        d_rows = []
+        for j, d in enumerate(decisions):
+            t = d["t"]
+            t_next = decisions[j + 1]["t"] if j + 1 < len(decisions) else n
+            k = t_next - t
+            last = t_next - 1
+            row = {
+                keys.OBS: d["obs"][keys.OBS],
+                keys.CHUNK: d["chunk"],
+                keys.EXEC_LEN: torch.tensor(k),
+                keys.RETURN_TO_GO: rtg[t],
+                keys.REWARD_K: torch.tensor(discounted_window_sum(rewards, t, k, self.gamma), dtype=torch.float32),
+                keys.NEXT_OBS: nxt[last][keys.OBS],
+                keys.DONE_K: terminated[t:t_next].any(),
+                keys.SUCCESS: torch.tensor(success),
+                keys.EPISODE: torch.tensor(spec.episode),
+                keys.DECISION_T: torch.tensor(t),
+                keys.VARIANT: torch.tensor(spec.variant),
+            }
+            if "sim_state" in d:
+                row["sim_state"] = d["sim_state"]
+            if "info" in d:
+                row["info"] = d["info"]
+            d_rows.append(TensorDict(row, batch_size=[]))
+        dec = torch.stack(d_rows)
+        return EpisodeRecord(spec.episode, spec.variant, success, steps, dec, float(rtg[0]) if n else 0.0)

@@ -1,0 +1,211 @@
+"""The tasks as batched torchrl environments in joint space, and the pose-to-joint transform.
+
+``TaskEnv`` steps ``num_envs`` independent simulations inside one ``step`` call. torchrl's
+per-step overhead is large next to one MuJoCo control step (ANCHORS: ~2,000 steps/s through
+``GymEnv.rollout`` against ~15,000 raw), so batching inside the step is what lets collection
+keep up with the physics.
+
+Resets may be partial: pass ``"_reset"`` ``[B, 1]`` and, optionally, ``"reset_seed"`` ``[B]``
+and ``"reset_variant"`` ``[B]`` (variant ids) in the reset TensorDict to choose exactly which
+initial state each slot starts from, which is what paired evaluation needs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded, Categorical
+from torchrl.envs import EnvBase, Transform
+
+from rl import keys
+from rl.envs.registry import task_class
+from rl.envs.sim import TaskSim
+from rl.robot.dik import DIKConfig, DifferentialIK
+from rl.robot.kinematics import DualArmKinematics
+
+POSE_ACTION = "pose_action"
+DIK_POSITION_ERROR = "dik_position_error"
+DIK_ORIENTATION_ERROR = "dik_orientation_error"
+JOINT_COMMAND = "joint_command"  # the 12D command DIK produced, as written into ("next", ...)
+
+
+class TaskEnv(EnvBase):
+    """``num_envs`` simulations of one task, stepped with 12D joint commands ``"action"``."""
+
+    batch_locked = True
+
+    def __init__(self, task: str | type[TaskSim], num_envs: int = 1, variant_set: str = "seen",
+                 shaped_reward: bool = False, seed: int = 0, device: str = "cpu"):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        cls = task_class(task) if isinstance(task, str) else task
+        self.task_cls = cls
+        self.variant_set = variant_set
+        self.variants = cls.variants(variant_set)
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.sims: list[TaskSim] = [cls(shaped_reward=shaped_reward) for _ in range(num_envs)]
+        self.kin = DualArmKinematics(self.sims[0].model)
+        b, s = num_envs, cls.state_dim()
+        lo = torch.as_tensor(self.sims[0].index.lower, dtype=torch.float32)
+        hi = torch.as_tensor(self.sims[0].index.upper, dtype=torch.float32)
+        self.observation_spec = Composite(
+            observation=Composite(
+                state=Unbounded(shape=(b, s)),
+                pose=Unbounded(shape=(b, keys.POSE_DIM)),
+                joints=Unbounded(shape=(b, 12)),  # measured joints may sit just past soft limits
+                shape=(b,),
+            ),
+            success=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            shape=(b,),
+        )
+        self.action_spec = Bounded(lo.expand(b, 12), hi.expand(b, 12), shape=(b, 12))
+        self.reward_spec = Unbounded(shape=(b, 1))
+        self.full_done_spec = Composite(
+            done=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            terminated=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            truncated=Categorical(2, shape=(b, 1), dtype=torch.bool),
+            shape=(b,),
+        )
+        self._rng = np.random.default_rng(seed)
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def num_envs(self) -> int:
+        return self.batch_size[0]
+
+    def _observation(self) -> TensorDict:
+        joints = torch.as_tensor(np.stack([s.joints() for s in self.sims]))
+        state = torch.as_tensor(np.stack([s.state() for s in self.sims]), dtype=torch.float32)
+        return TensorDict(
+            {keys.OBS: TensorDict({"state": state, "pose": self.kin.fk(joints).float(), "joints": joints.float()},
+                                  batch_size=self.batch_size)},
+            batch_size=self.batch_size,
+        )
+
+    def get_state(self, i: int) -> np.ndarray:
+        return self.sims[i].get_state()
+
+    def set_state(self, i: int, state: np.ndarray) -> None:
+        self.sims[i].set_state(state)
+
+    def observation(self) -> TensorDict:
+        """The current observation of every slot (no stepping)."""
+        return self._observation()
+
+    # ------------------------------------------------------------------ EnvBase
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        b = self.num_envs
+        mask = torch.ones(b, dtype=torch.bool)
+        seeds = variants = None
+        if tensordict is not None:
+            if "_reset" in tensordict.keys():
+                mask = tensordict.get("_reset").reshape(b)
+            if "reset_seed" in tensordict.keys():
+                seeds = tensordict.get("reset_seed").reshape(b)
+            if "reset_variant" in tensordict.keys():
+                variants = tensordict.get("reset_variant").reshape(b)
+        for i in torch.nonzero(mask).flatten().tolist():
+            seed = int(seeds[i]) if seeds is not None else int(self._rng.integers(2**31))
+            if variants is not None:
+                variant = self.task_cls.variant_by_id(int(variants[i]))
+            else:
+                variant = self.variants[int(self._rng.integers(len(self.variants)))]
+            self.sims[i].reset(variant, seed)
+        out = self._observation()
+        false = torch.zeros(b, 1, dtype=torch.bool)
+        out.update({"done": false.clone(), "terminated": false.clone(), "truncated": false.clone(), "success": false.clone()})
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        if action.shape != (self.num_envs, 12):
+            raise ValueError(f"action must be [{self.num_envs}, 12] joint commands, got {tuple(action.shape)}")
+        cmd = action.detach().to(torch.float64).cpu().numpy()
+        if not np.isfinite(cmd).all():
+            raise ValueError("action contains NaN or inf; refusing to send it to the actuators")
+        b = self.num_envs
+        reward = np.zeros((b, 1), np.float32)
+        flags = np.zeros((b, 3), bool)  # terminated, truncated, success
+        for i, sim in enumerate(self.sims):
+            r, term, trunc, succ = sim.step(cmd[i])
+            reward[i, 0] = r
+            flags[i] = (term, trunc, succ)
+        out = self._observation()
+        term = torch.as_tensor(flags[:, 0:1])
+        trunc = torch.as_tensor(flags[:, 1:2])
+        out.update({"reward": torch.as_tensor(reward), "terminated": term, "truncated": trunc,
+                    "done": term | trunc, "success": torch.as_tensor(flags[:, 2:3])})
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+
+
+class PoseToJoint(Transform):
+    """Inverse transform: 16D camera-frame pose targets ``"pose_action"`` to 12D joint ``"action"``.
+
+    Every policy acts in pose space through this transform and every task stays in joint space.
+    The joint command and the DIK residual of each step come back in the step's ``"next"``
+    TensorDict (``joint_command``, ``dik_position_error``, ``dik_orientation_error``), so
+    collectors can log them (torchrl steps a copy of the input, so they cannot go there).
+    Non-finite targets never reach the actuators: the row holds its current joints and the
+    event is counted in ``nonfinite_count``.
+    """
+
+    def __init__(self, ik: DifferentialIK | None = None, pose_key: str = POSE_ACTION):
+        super().__init__(in_keys=[], out_keys=[], in_keys_inv=[pose_key], out_keys_inv=["action"])
+        self.ik = ik if ik is not None else DifferentialIK(config=DIKConfig(on_nonfinite="hold"))
+        self.pose_key = pose_key
+        self.nonfinite_count = 0
+        self._last: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if self.pose_key not in tensordict.keys():
+            return tensordict  # a joint action was given directly
+        pose = tensordict.get(self.pose_key)
+        joints = tensordict.get(keys.JOINTS)
+        res = self.ik.solve(pose, joints)
+        self.nonfinite_count += int(res.nonfinite.sum())
+        action = res.joints.to(torch.float32)
+        tensordict.set("action", action)
+        self._last = (action, res.position_error.to(torch.float32), res.orientation_error.to(torch.float32))
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if self._last is not None:
+            action, pos_err, ori_err = self._last
+        else:  # stepped with joint actions directly: zero residual
+            action = tensordict.get("action")
+            pos_err = ori_err = torch.zeros(*action.shape[:-1], 2)
+        next_tensordict.set(JOINT_COMMAND, action)
+        next_tensordict.set(DIK_POSITION_ERROR, pos_err)
+        next_tensordict.set(DIK_ORIENTATION_ERROR, ori_err)
+        self._last = None
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        b = tensordict_reset.batch_size
+        tensordict_reset.set(JOINT_COMMAND, tensordict_reset.get(keys.JOINTS).clone())
+        tensordict_reset.set(DIK_POSITION_ERROR, torch.zeros(*b, 2))
+        tensordict_reset.set(DIK_ORIENTATION_ERROR, torch.zeros(*b, 2))
+        return tensordict_reset
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        b = observation_spec.shape
+        observation_spec[JOINT_COMMAND] = Unbounded(shape=(*b, 12))
+        observation_spec[DIK_POSITION_ERROR] = Unbounded(shape=(*b, 2))
+        observation_spec[DIK_ORIENTATION_ERROR] = Unbounded(shape=(*b, 2))
+        return observation_spec
+
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
+        action = input_spec["full_action_spec", "action"]
+        input_spec["full_action_spec", self.pose_key] = Unbounded(shape=(*action.shape[:-1], keys.POSE_DIM), device=action.device)
+        return input_spec
+
+
+def make_env(task: str, num_envs: int = 1, variant_set: str = "seen", shaped_reward: bool = False, seed: int = 0):
+    """A task env with the pose-to-joint transform: step it with ``"pose_action"`` [B, 16]."""
+    from torchrl.envs import TransformedEnv
+
+    return TransformedEnv(TaskEnv(task, num_envs, variant_set, shaped_reward, seed), PoseToJoint())

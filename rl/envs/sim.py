@@ -1,0 +1,215 @@
+"""One simulated task instance: a MuJoCo model of the robot plus task objects, in joint space.
+
+A :class:`TaskSim` owns one ``MjModel``/``MjData`` pair. It is stepped with 12D joint position
+commands at the control rate (``substeps`` physics steps per control step), reports a flat task
+state, a sparse success reward, and can save and restore its whole simulation exactly
+(:meth:`get_state` / :meth:`set_state`), which is what branched evaluation relies on.
+
+Batching, torchrl specs and the pose-to-joint path live in :mod:`rl.envs.env`; this module is
+plain numpy + MuJoCo so that it stays cheap and picklable.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import mujoco
+import numpy as np
+
+from rl.robot.model import RobotIndex, load_model
+
+# What mj_getState must capture for a continuation to match bit for bit: positions, velocities,
+# actuator activations, controls, the solver warm start, mocap poses and equality activations.
+_MJ_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A task variant: an id, the split it belongs to, and its physical parameters."""
+
+    id: int
+    split: str  # "seen" | "unseen"
+    params: dict[str, float] = field(default_factory=dict)
+
+
+class TaskSim(ABC):
+    """Base class of the simulated tasks. Subclasses define the scene, state, success and reset.
+
+    Reward: ``1`` on the control step where the task first succeeds (the episode then
+    terminates), else ``0``; with ``shaped_reward=True`` a dense task-specific term is added.
+    """
+
+    name: ClassVar[str]
+    control_hz: ClassVar[float] = 30.0
+    max_steps: ClassVar[int] = 150
+    #: named blocks of the flat ``("observation", "state")`` vector, in order
+    state_layout: ClassVar[tuple[tuple[str, int], ...]]
+
+    def __init__(self, shaped_reward: bool = False):
+        self.shaped_reward = shaped_reward
+        self.model = self._compile(self.initial_variant())
+        self.data = mujoco.MjData(self.model)
+        self.index = RobotIndex.from_model(self.model)
+        self.substeps = max(1, round(1.0 / (self.control_hz * self.model.opt.timestep)))
+        self.variant: Variant = self.initial_variant()
+        self.t = 0
+        self._succeeded = False
+        self.unstable = False
+
+    # ----------------------------------------------------------------- to implement
+    @classmethod
+    @abstractmethod
+    def variants(cls, split: str) -> list[Variant]:
+        """The task's variants of a split ("seen" or "unseen"); the two never overlap."""
+
+    @classmethod
+    def initial_variant(cls) -> Variant:
+        return cls.variants("seen")[0]
+
+    @abstractmethod
+    def scene_xml(self, variant: Variant) -> str:
+        """Task MJCF sections to add to the robot scene (see :func:`rl.robot.model.scene_xml`)."""
+
+    @abstractmethod
+    def _reset_task(self, rng: np.random.Generator) -> None:
+        """Place objects and the robot for a new episode (``data`` already reset to defaults)."""
+
+    @abstractmethod
+    def task_state(self) -> np.ndarray:
+        """Task-specific part of the state (object poses, sizes, ...), float64."""
+
+    @abstractmethod
+    def is_success(self) -> bool: ...
+
+    def is_failure(self) -> bool:
+        """The episode cannot succeed any more (e.g. the object fell off the table)."""
+        return False
+
+    def shaped_term(self) -> float:
+        return 0.0
+
+    def task_extra_state(self) -> np.ndarray:
+        """Task bookkeeping outside MuJoCo's state that ``set_state`` must restore."""
+        return np.zeros(0)
+
+    def set_task_extra_state(self, extra: np.ndarray) -> None:
+        pass
+
+    def _apply_variant_params(self, variant: Variant) -> None:
+        """Write a variant's parameters into the compiled model, when no recompile is needed."""
+
+    def _needs_recompile(self, old: Variant, new: Variant) -> bool:
+        return False
+
+    # ----------------------------------------------------------------- machinery
+    def _compile(self, variant: Variant) -> mujoco.MjModel:
+        return load_model(self.scene_xml(variant), model_name=self.name)
+
+    @classmethod
+    def variant_by_id(cls, vid: int) -> Variant:
+        for split in ("seen", "unseen"):
+            for v in cls.variants(split):
+                if v.id == vid:
+                    return v
+        raise ValueError(f"{cls.name} has no variant {vid}; seen ids {[v.id for v in cls.variants('seen')]}, "
+                         f"unseen ids {[v.id for v in cls.variants('unseen')]}")
+
+    @classmethod
+    def state_dim(cls) -> int:
+        return sum(n for _, n in cls.state_layout)
+
+    def set_variant(self, variant: Variant) -> None:
+        if variant.id != self.variant.id:
+            if self._needs_recompile(self.variant, variant):
+                self.model = self._compile(variant)
+                self.data = mujoco.MjData(self.model)
+            self._apply_variant_params(variant)
+            self.variant = variant
+
+    def reset(self, variant: Variant, seed: int) -> None:
+        """Start a new episode of ``variant``; all randomness comes from ``seed``."""
+        self.set_variant(variant)
+        self._apply_variant_params(variant)
+        mujoco.mj_resetData(self.model, self.data)
+        self.t = 0
+        self._succeeded = False
+        self.unstable = False
+        self._reset_task(np.random.default_rng(seed))
+        self.data.ctrl[self.index.ctrl] = self.joints()
+        mujoco.mj_forward(self.model, self.data)
+
+    def joints(self) -> np.ndarray:
+        return self.data.qpos[self.index.qpos].copy()
+
+    def joint_velocities(self) -> np.ndarray:
+        return self.data.qvel[self.index.qvel].copy()
+
+    def state(self) -> np.ndarray:
+        """The flat state: joints, joint velocities, task part, time fraction (layout: ``state_layout``)."""
+        s = np.concatenate([self.joints(), self.joint_velocities(), self.task_state(), [self.t / self.max_steps]])
+        return s
+
+    def step(self, command: np.ndarray) -> tuple[float, bool, bool, bool]:
+        """Apply a 12D joint command for one control step; returns ``(reward, terminated, truncated, success)``."""
+        cmd = np.asarray(command, dtype=np.float64)
+        if cmd.shape != (12,) or not np.all(np.isfinite(cmd)):
+            raise ValueError(f"joint command must be 12 finite values; got shape {cmd.shape}, finite={np.isfinite(cmd).all()}")
+        self.data.ctrl[self.index.ctrl] = np.clip(cmd, self.index.lower, self.index.upper)
+        self._before_physics()
+        bad_before = self._divergence_count()
+        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        # MuJoCo resets the state when the solver diverges; an episode that did so is void, so it
+        # ends here as a failure instead of going on from a teleported state.
+        if self._divergence_count() > bad_before:
+            self.unstable = True
+        self._after_physics()
+        self.t += 1
+        success = self.is_success() and not self.unstable
+        first = success and not self._succeeded
+        self._succeeded = self._succeeded or success
+        reward = 1.0 if first else 0.0
+        if self.shaped_reward:
+            reward += self.shaped_term()
+        terminated = success or self.unstable or self.is_failure()
+        truncated = (not terminated) and self.t >= self.max_steps
+        return reward, terminated, truncated, success
+
+    def _divergence_count(self) -> int:
+        w = self.data.warning
+        return int(w[mujoco.mjtWarning.mjWARN_BADQACC].number + w[mujoco.mjtWarning.mjWARN_BADQVEL].number
+                   + w[mujoco.mjtWarning.mjWARN_BADQPOS].number)
+
+    def _before_physics(self) -> None:
+        """Hook for tasks that act between control steps (e.g. attaching a grasped cloth vertex)."""
+
+    def _after_physics(self) -> None:
+        pass
+
+    def get_state(self) -> np.ndarray:
+        """Everything needed to continue this episode exactly: variant, time, task extras, physics."""
+        n = mujoco.mj_stateSize(self.model, _MJ_STATE_SPEC)
+        phys = np.empty(n)
+        mujoco.mj_getState(self.model, self.data, phys, _MJ_STATE_SPEC)
+        extra = self.task_extra_state()
+        head = np.array([self.variant.id, self.t, float(self._succeeded) + 2.0 * float(self.unstable), extra.size], dtype=np.float64)
+        return np.concatenate([head, extra, phys])
+
+    def set_state(self, state: np.ndarray) -> None:
+        state = np.asarray(state, dtype=np.float64)
+        if state.ndim != 1 or state.size < 4:
+            raise ValueError(f"not a {self.name} state vector (got shape {state.shape})")
+        vid, t, succ, n_extra = state[:4]
+        self.set_variant(self.variant_by_id(int(vid)))
+        n_extra = int(n_extra)
+        phys = state[4 + n_extra :]
+        expected = mujoco.mj_stateSize(self.model, _MJ_STATE_SPEC)
+        if phys.size != expected:
+            raise ValueError(f"{self.name} state has {phys.size} physics values, model expects {expected}")
+        self.set_task_extra_state(state[4 : 4 + n_extra])
+        mujoco.mj_setState(self.model, self.data, phys, _MJ_STATE_SPEC)
+        mujoco.mj_forward(self.model, self.data)
+        self.t = int(t)
+        self._succeeded = bool(int(succ) & 1)
+        self.unstable = bool(int(succ) & 2)

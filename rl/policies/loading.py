@@ -1,0 +1,135 @@
+"""One entry point that turns a path or a policy config into a :class:`ChunkPolicy`.
+
+Accepted forms:
+
+* a path ending in ``.pt``/``.pth``: a flow checkpoint (:meth:`FlowChunkPolicy.load`);
+* a path ending in ``.zip``: an SB3 model (:meth:`SB3ChunkPolicy.load`);
+* a mapping or Hydra ``DictConfig`` with ``name``:
+
+  - ``flow``: ``checkpoint`` (path), optional ``expect_layout``, ``device``. The training
+    fields of ``configs/policy/flow.yaml`` (:class:`FlowConfig`) may be present and are not
+    used: the checkpoint holds the trained values.
+  - ``sb3``: ``path`` (the ``.zip``), optional ``algo``, ``td3_noise_std``, ``device``,
+    ``env_action_space``.
+  - ``scripted``: ``task`` and optional ``noise``, ``seed``, passed to
+    ``rl.policies.scripted.make_scripted(task, noise=..., seed=...)``.
+
+Keyword arguments are merged over the config (or passed to the loader for a path).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import os
+from collections.abc import Mapping
+from typing import Any
+
+from rl.policies.base import ChunkPolicy
+
+POLICY_NAMES = ("flow", "sb3", "scripted")
+FLOW_SUFFIXES = (".pt", ".pth")
+SB3_SUFFIXES = (".zip",)
+
+
+def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw: Any) -> ChunkPolicy:
+    """Build the policy a path or a config names (see the module docstring)."""
+    if isinstance(path_or_config, (str, os.PathLike)):
+        return _load_path(os.fspath(path_or_config), kw)
+    cfg = _as_dict(path_or_config)
+    cfg.update(kw)
+    name = cfg.pop("name", None)
+    if name is None:
+        raise ValueError(f"policy config needs a 'name' (one of {POLICY_NAMES}); got keys {sorted(cfg)}")
+    if name == "flow":
+        return _load_flow_config(cfg)
+    if name == "sb3":
+        return _load_sb3_config(cfg)
+    if name == "scripted":
+        return _load_scripted(cfg)
+    raise ValueError(f"unknown policy name {name!r}; valid names are {list(POLICY_NAMES)}")
+
+
+def _load_path(path: str, kw: dict[str, Any]) -> ChunkPolicy:
+    lower = path.lower()
+    if lower.endswith(FLOW_SUFFIXES):
+        from rl.policies.flow import FlowChunkPolicy
+
+        return FlowChunkPolicy.load(path, **kw)
+    if lower.endswith(SB3_SUFFIXES):
+        from rl.policies.sb3 import SB3ChunkPolicy
+
+        return SB3ChunkPolicy.load(path, **kw)
+    raise ValueError(
+        f"cannot tell the policy kind of {path!r} from its suffix: use {FLOW_SUFFIXES} for a flow checkpoint, "
+        f"{SB3_SUFFIXES} for an SB3 model, or pass a config with name in {list(POLICY_NAMES)}"
+    )
+
+
+def _as_dict(cfg: Any) -> dict[str, Any]:
+    """A plain dict of a mapping; a Hydra ``DictConfig`` is resolved into plain containers first."""
+    try:
+        from omegaconf import DictConfig, OmegaConf
+    except ImportError:  # pragma: no cover - omegaconf ships with hydra-core
+        DictConfig = None  # type: ignore[assignment,misc]
+    if DictConfig is not None and isinstance(cfg, DictConfig):
+        out = OmegaConf.to_container(cfg, resolve=True)
+        assert isinstance(out, dict)
+        return {str(k): v for k, v in out.items()}
+    if isinstance(cfg, Mapping):
+        return dict(cfg)
+    raise TypeError(
+        f"load() takes a path (str or os.PathLike) or a mapping/DictConfig with 'name', got {type(cfg).__name__}"
+    )
+
+
+def _take(cfg: dict[str, Any], allowed: set[str], ignored: set[str], name: str) -> dict[str, Any]:
+    unknown = sorted(set(cfg) - allowed - ignored)
+    if unknown:
+        raise ValueError(f"unknown keys {unknown} for policy {name!r}; it takes {sorted(allowed)}")
+    return {k: v for k, v in cfg.items() if k in allowed and v is not None}
+
+
+def _load_flow_config(cfg: dict[str, Any]) -> ChunkPolicy:
+    from rl.policies.flow import FlowChunkPolicy, FlowConfig
+
+    training_fields = {f.name for f in dataclasses.fields(FlowConfig)} - {"device"}
+    args = _take(cfg, {"checkpoint", "expect_layout", "device"}, training_fields, "flow")
+    if "checkpoint" not in args:
+        raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by FlowChunkPolicy.save")
+    expect = args.get("expect_layout")
+    if expect is not None:
+        expect = _as_dict(expect)
+    return FlowChunkPolicy.load(args["checkpoint"], expect, device=args.get("device", "cpu"))
+
+
+def _load_sb3_config(cfg: dict[str, Any]) -> ChunkPolicy:
+    from rl.policies.sb3 import SB3ChunkPolicy
+
+    args = _take(cfg, {"path", "algo", "td3_noise_std", "device", "env_action_space"}, set(), "sb3")
+    if "path" not in args:
+        raise ValueError("policy 'sb3' needs 'path': the .zip written by model.save()")
+    path = args.pop("path")
+    algo = args.pop("algo", None)
+    return SB3ChunkPolicy.load(path, algo, **args)
+
+
+def _load_scripted(cfg: dict[str, Any]) -> ChunkPolicy:
+    try:
+        module = importlib.import_module("rl.policies.scripted")
+    except ModuleNotFoundError as e:
+        if e.name not in ("rl.policies.scripted", "rl.policies"):
+            raise
+        raise ImportError(
+            "policy 'scripted' needs rl.policies.scripted.make_scripted, but the module rl.policies.scripted "
+            "is not installed in this tree yet"
+        ) from e
+    make = getattr(module, "make_scripted", None)
+    if make is None:
+        raise ImportError("rl.policies.scripted has no make_scripted(task_name, noise=..., seed=...)")
+    task = cfg.pop("task", None)
+    if task is None:
+        task = cfg.pop("task_name", None)
+    if task is None:
+        raise ValueError("policy 'scripted' needs 'task': the task name (e.g. 'reach')")
+    return make(task, **{k: v for k, v in cfg.items() if v is not None})

@@ -1,0 +1,462 @@
+"""rerank.metrics against hand-computed values, plus property tests.
+
+The arithmetic behind each expected value is written next to it, so a failure can be checked by
+hand rather than against another implementation.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rerank import metrics as M
+
+FAST = settings(max_examples=60, deadline=None)
+
+
+def _no_warnings(fn, *args, **kwargs):
+    """Call fn and fail on any warning it emits."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        return fn(*args, **kwargs)
+
+
+# ---------------------------------------------------------------------------------------------
+# mse / r2
+# ---------------------------------------------------------------------------------------------
+
+
+def test_mse_hand():
+    # errors 0, 1, 2 -> (0 + 1 + 4) / 3
+    assert M.mse([1, 2, 3], [1, 1, 1]) == pytest.approx(5 / 3)
+    assert M.mse([0.5], [0.5]) == 0.0
+
+
+def test_r2_hand():
+    # target mean 2: SS_tot = 1 + 0 + 1 = 2; SS_res = 0 + 0 + 1 = 1 -> 1 - 1/2
+    assert M.r2([1, 2, 4], [1, 2, 3]) == pytest.approx(0.5)
+    # predicting the mean: SS_res = SS_tot -> 0
+    assert M.r2([2, 2, 2], [1, 2, 3]) == pytest.approx(0.0)
+    # SS_res = 4 + 0 + 4 = 8 -> 1 - 8/2 = -3
+    assert M.r2([3, 2, 1], [1, 2, 3]) == pytest.approx(-3.0)
+    assert M.r2([1, 2, 3], [1, 2, 3]) == 1.0
+
+
+def test_r2_constant_target_is_nan():
+    assert math.isnan(_no_warnings(M.r2, [1.0, 2.0], [3.0, 3.0]))
+    # nan even when the prediction is exact: SS_res = SS_tot = 0
+    assert math.isnan(_no_warnings(M.r2, [3.0, 3.0], [3.0, 3.0]))
+    assert math.isnan(_no_warnings(M.r2, [1.0], [2.0]))
+
+
+# ---------------------------------------------------------------------------------------------
+# spearman / kendall
+# ---------------------------------------------------------------------------------------------
+
+
+def test_spearman_hand_no_ties():
+    # ranks pred (3,1,2) vs (1,2,3): d = (2,-1,-1), sum d^2 = 6 -> 1 - 6*6 / (3*(9-1)) = -0.5
+    assert M.spearman([3, 1, 2], [1, 2, 3]) == pytest.approx(-0.5)
+
+
+def test_spearman_hand_ties_average_ranks():
+    # pred ranks (1, 2.5, 2.5, 4), target ranks (1, 2, 3, 4), both mean 2.5
+    # deviations (-1.5, 0, 0, 1.5) and (-1.5, -0.5, 0.5, 1.5)
+    # cov = 2.25 + 2.25 = 4.5; var_p = 4.5; var_t = 2.25+0.25+0.25+2.25 = 5
+    # rho = 4.5 / sqrt(4.5 * 5) = sqrt(0.9)
+    assert M.spearman([1, 2, 2, 3], [1, 2, 3, 4]) == pytest.approx(math.sqrt(0.9))
+
+
+def test_kendall_hand():
+    # (3,1,2) vs (1,2,3): pairs (0,1) disc, (0,2) disc, (1,2) conc -> (1 - 2) / 3
+    assert M.kendall([3, 1, 2], [1, 2, 3]) == pytest.approx(-1 / 3)
+
+
+def test_kendall_tau_b_ties():
+    # (1,2,2,3) vs (1,2,3,4): n0 = 6 pairs, one tied in pred (n1 = 1), none in target
+    # the other 5 pairs are concordant -> tau_b = 5 / sqrt((6-1) * (6-0)) = 5 / sqrt(30)
+    # (tau-a would give 5/6, so this tells the variants apart)
+    assert M.kendall([1, 2, 2, 3], [1, 2, 3, 4]) == pytest.approx(5 / math.sqrt(30))
+
+
+@pytest.mark.parametrize("fn", [M.spearman, M.kendall])
+def test_correlation_constant_input_is_nan_without_warning(fn):
+    assert math.isnan(_no_warnings(fn, [1.0, 1.0, 1.0], [1.0, 2.0, 3.0]))
+    assert math.isnan(_no_warnings(fn, [1.0, 2.0, 3.0], [5.0, 5.0, 5.0]))
+    assert math.isnan(_no_warnings(fn, [1.0], [2.0]))
+
+
+@FAST
+@given(st.lists(st.integers(-50, 50), min_size=2, max_size=30), st.data())
+def test_spearman_invariant_to_monotone_transform(xs, data):
+    x = np.array(xs, dtype=float)
+    y = np.array(data.draw(st.lists(st.integers(-50, 50), min_size=len(xs), max_size=len(xs))))
+    rho = M.spearman(x, y)
+    tau = M.kendall(x, y)
+    if np.all(x == x[0]) or np.all(y == y[0]):
+        assert math.isnan(rho) and math.isnan(tau)
+        return
+    # exp(x / 50) is strictly increasing, so the ranks and both correlations are unchanged
+    assert M.spearman(np.exp(x / 50), y) == pytest.approx(rho)
+    assert M.kendall(np.exp(x / 50), y) == pytest.approx(tau)
+    assert M.spearman(x, x) == pytest.approx(1.0)
+    assert -1.0 - 1e-12 <= rho <= 1.0 + 1e-12
+    assert M.kendall(x, y) == pytest.approx(M.kendall(y, x))
+
+
+# ---------------------------------------------------------------------------------------------
+# auroc
+# ---------------------------------------------------------------------------------------------
+
+
+def test_auroc_hand():
+    # positives 0.35, 0.8; negatives 0.1, 0.4
+    # (0.35>0.1)=1 (0.35>0.4)=0 (0.8>0.1)=1 (0.8>0.4)=1 -> 3/4
+    assert M.auroc([0.1, 0.4, 0.35, 0.8], [0, 0, 1, 1]) == pytest.approx(0.75)
+
+
+def test_auroc_ties_count_half():
+    # positives 0.5, 0.9; negatives 0.5, 0.2
+    # (0.5=0.5)=1/2 (0.5>0.2)=1 (0.9>0.5)=1 (0.9>0.2)=1 -> 3.5/4
+    assert M.auroc([0.5, 0.5, 0.2, 0.9], [True, False, False, True]) == pytest.approx(0.875)
+    # constant score: every pair tied -> 1/2
+    assert M.auroc([0.3] * 5, [1, 0, 1, 0, 0]) == pytest.approx(0.5)
+
+
+def test_auroc_single_class_is_nan():
+    assert math.isnan(_no_warnings(M.auroc, [0.1, 0.2], [1, 1]))
+    assert math.isnan(_no_warnings(M.auroc, [0.1, 0.2], [False, False]))
+
+
+def _auroc_pairs(s, y):
+    pos, neg = s[y], s[~y]
+    wins = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    return wins / (len(pos) * len(neg))
+
+
+@FAST
+@given(st.lists(st.tuples(st.integers(-5, 5), st.booleans()), min_size=2, max_size=40))
+def test_auroc_properties(pairs):
+    s = np.array([p[0] for p in pairs], dtype=float)
+    y = np.array([p[1] for p in pairs])
+    a = M.auroc(s, y)
+    if y.all() or not y.any():
+        assert math.isnan(a)
+        return
+    assert a == pytest.approx(_auroc_pairs(s, y))  # the definition, pair by pair
+    assert a + M.auroc(-s, y) == pytest.approx(1.0)  # reversing the score mirrors the curve
+    assert a + M.auroc(s, ~y) == pytest.approx(1.0)  # so does swapping the classes
+
+
+# ---------------------------------------------------------------------------------------------
+# calibration
+# ---------------------------------------------------------------------------------------------
+
+
+def test_calibration_curve_and_ece_hand():
+    prob, label = [0.1, 0.2, 0.7, 0.9], [0, 1, 1, 1]
+    # 2 bins: [0, .5) holds .1, .2 (mean .15, freq 1/2); [.5, 1] holds .7, .9 (mean .8, freq 1)
+    c = M.calibration_curve(prob, label, n_bins=2)
+    np.testing.assert_allclose(c.centres, [0.25, 0.75])
+    np.testing.assert_allclose(c.predicted, [0.15, 0.8])
+    np.testing.assert_allclose(c.observed, [0.5, 1.0])
+    np.testing.assert_array_equal(c.counts, [2, 2])
+    # ECE = 2/4 * |.15 - .5| + 2/4 * |.8 - 1| = .175 + .1
+    assert M.ece(prob, label, n_bins=2) == pytest.approx(0.275)
+
+
+def test_calibration_empty_bin_and_edges():
+    # 4 bins of width .25: .1 .2 -> bin 0, bin 1 empty, .7 -> bin 2, .9 -> bin 3
+    c = M.calibration_curve([0.1, 0.2, 0.7, 0.9], [0, 1, 1, 0], n_bins=4)
+    np.testing.assert_array_equal(c.counts, [2, 0, 1, 1])
+    assert math.isnan(c.predicted[1]) and math.isnan(c.observed[1])
+    # ECE = .5*|.15-.5| + .25*|.7-1| + .25*|.9-0| = .175 + .075 + .225
+    assert M.ece([0.1, 0.2, 0.7, 0.9], [0, 1, 1, 0], n_bins=4) == pytest.approx(0.475)
+    # 1.0 falls in the last bin, 0.5 in the upper of two bins (bins are [lo, hi))
+    c = M.calibration_curve([0.0, 0.5, 1.0], [0, 1, 1], n_bins=2)
+    np.testing.assert_array_equal(c.counts, [1, 2])
+
+
+def test_ece_perfect_and_worst():
+    # prob .5 on two samples, one positive: |.5 - .5| = 0
+    assert M.ece([0.5, 0.5], [0, 1]) == 0.0
+    # confidently wrong: |1 - 0| and |0 - 1| -> 1
+    assert M.ece([1.0, 0.0], [0, 1]) == pytest.approx(1.0)
+
+
+@FAST
+@given(st.lists(st.tuples(st.floats(0, 1), st.booleans()), min_size=1, max_size=50),
+       st.integers(1, 15))
+def test_ece_bounded_and_consistent_with_curve(pairs, n_bins):
+    p = np.array([x[0] for x in pairs])
+    y = np.array([x[1] for x in pairs])
+    e = M.ece(p, y, n_bins)
+    c = M.calibration_curve(p, y, n_bins)
+    assert 0.0 <= e <= 1.0 + 1e-12
+    assert c.counts.sum() == len(p)
+    assert np.all(c.centres == (np.arange(n_bins) + 0.5) / n_bins)
+
+
+def test_calibration_rejects_bad_input():
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        M.ece([0.2, 1.5], [0, 1])
+    with pytest.raises(ValueError, match="n_bins"):
+        M.ece([0.2, 0.5], [0, 1], n_bins=0)
+    with pytest.raises(ValueError, match="boolean"):
+        M.ece([0.2, 0.5], [0, 2])
+
+
+# ---------------------------------------------------------------------------------------------
+# soft_opc
+# ---------------------------------------------------------------------------------------------
+
+
+def test_soft_opc_hand():
+    # successful: 2, 6 -> mean 4; all: (1+2+3+6)/4 = 3 -> 1
+    assert M.soft_opc([1, 2, 3, 6], [0, 1, 0, 1]) == pytest.approx(1.0)
+    # all successful -> 0; a critic that ranks successes lowest -> negative
+    assert M.soft_opc([1, 2], [1, 1]) == 0.0
+    assert M.soft_opc([5, 1, 1, 1], [0, 1, 1, 1]) == pytest.approx(1 - 2)
+
+
+def test_soft_opc_no_success_is_nan():
+    assert math.isnan(_no_warnings(M.soft_opc, [1.0, 2.0], [0, 0]))
+
+
+# ---------------------------------------------------------------------------------------------
+# wilson
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "k, n, low, high",
+    [
+        # tabulated Wilson 95% intervals (z = 1.96)
+        (8, 10, 0.4902, 0.9433),  # centre .99208/1.38416 = .71674, half .31362/1.38416 = .22658
+        (0, 10, 0.0, 0.2775),  # high = 2 * (.19208 / 1.38416)
+        (10, 10, 0.7225, 1.0),  # mirror of 0/10
+        (50, 100, 0.4038, 0.5962),  # half = 1.96 * sqrt(.0025 + .000096) / 1.038416
+        (1, 1, 0.2065, 1.0),  # centre (1 + 1.9208)/4.8416 = .60327, half 1.96*.98/4.8416 = .39673
+    ],
+)
+def test_wilson_tabulated(k, n, low, high):
+    lo, hi = M.wilson_interval(k, n)
+    assert lo == pytest.approx(low, abs=1e-4)
+    assert hi == pytest.approx(high, abs=1e-4)
+
+
+def test_wilson_edges_exact_and_n0():
+    assert M.wilson_interval(0, 10)[0] == 0.0
+    assert M.wilson_interval(10, 10)[1] == 1.0
+    assert M.wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_wilson_confidence_widens():
+    lo95, hi95 = M.wilson_interval(8, 10, 0.95)
+    lo99, hi99 = M.wilson_interval(8, 10, 0.99)
+    assert lo99 < lo95 and hi99 > hi95
+
+
+def test_wilson_rejects_bad_input():
+    for args in [(11, 10), (-1, 10), (2.5, 10), (1, 10, 1.0), (1, 10, 0.0), ("3", 10)]:
+        with pytest.raises(ValueError):
+            M.wilson_interval(*args)
+
+
+@FAST
+@given(st.integers(0, 500), st.data())
+def test_wilson_contains_estimate(n, data):
+    k = data.draw(st.integers(0, n))
+    lo, hi = M.wilson_interval(k, n)
+    assert 0.0 <= lo <= hi <= 1.0
+    if n:
+        assert lo <= k / n <= hi
+
+
+# ---------------------------------------------------------------------------------------------
+# mcnemar
+# ---------------------------------------------------------------------------------------------
+
+
+def _paired(n11: int, n10: int, n01: int, n00: int) -> tuple[np.ndarray, np.ndarray]:
+    """Paired outcomes with the given 2x2 table (first digit: a succeeded, second: b)."""
+    a = np.array([1] * n11 + [1] * n10 + [0] * n01 + [0] * n00, dtype=bool)
+    b = np.array([1] * n11 + [0] * n10 + [1] * n01 + [0] * n00, dtype=bool)
+    return a, b
+
+
+def test_mcnemar_exact_hand():
+    # b01 = 1 (a fail, b ok), b10 = 6; d = 7, under H0 b01 ~ Bin(7, 1/2)
+    # p = 2 * P(X <= 1) = 2 * (C(7,0) + C(7,1)) / 2^7 = 2 * 8 / 128 = 0.125
+    a, b = _paired(n11=5, n10=6, n01=1, n00=3)
+    r = M.mcnemar(a, b)
+    assert (r["b01"], r["b10"]) == (1, 6)
+    assert r["method"] == "exact"
+    assert r["statistic"] == 1.0
+    assert r["p_value"] == pytest.approx(0.125)
+    # b01 = 0, b10 = 5: p = 2 * 1/32
+    assert M.mcnemar(*_paired(2, 5, 0, 2))["p_value"] == pytest.approx(0.0625)
+    # balanced discordance: p = 1
+    assert M.mcnemar(*_paired(1, 3, 3, 1))["p_value"] == pytest.approx(1.0)
+
+
+def test_mcnemar_chi2_hand():
+    # b01 = 10, b10 = 20, d = 30 >= 25: chi2 = (|10 - 20| - 1)^2 / 30 = 81/30 = 2.7
+    # p = P(chi2_1 > 2.7) = P(|Z| > sqrt 2.7 = 1.6432) = erfc(sqrt(2.7 / 2)) = 0.100348
+    r = M.mcnemar(*_paired(n11=40, n10=20, n01=10, n00=30))
+    assert (r["b01"], r["b10"]) == (10, 20)
+    assert r["method"] == "chi2"
+    assert r["statistic"] == pytest.approx(2.7)
+    assert r["p_value"] == pytest.approx(0.100348, abs=1e-6)
+    assert r["p_value"] == pytest.approx(math.erfc(math.sqrt(2.7 / 2)))
+    # |b01 - b10| = 1: correction floors the statistic at 0 -> p = 1
+    r = M.mcnemar(*_paired(0, 13, 12, 0))
+    assert r["method"] == "chi2" and r["statistic"] == 0.0 and r["p_value"] == pytest.approx(1.0)
+
+
+def test_mcnemar_branch_boundary():
+    # 24 discordant pairs -> exact, 25 -> chi-square
+    assert M.mcnemar(*_paired(0, 12, 12, 0))["method"] == "exact"
+    assert M.mcnemar(*_paired(0, 13, 12, 0))["method"] == "chi2"
+
+
+def test_mcnemar_no_discordant():
+    r = M.mcnemar([1, 0, 1], [1, 0, 1])
+    assert r["b01"] == r["b10"] == 0
+    assert r["p_value"] == 1.0
+
+
+def test_mcnemar_rejects_bad_input():
+    with pytest.raises(ValueError, match="same shape"):
+        M.mcnemar([1, 0, 1], [1, 0])
+    with pytest.raises(ValueError, match="boolean"):
+        M.mcnemar([1, 0, 0.5], [1, 0, 1])
+
+
+@FAST
+@given(st.lists(st.tuples(st.booleans(), st.booleans()), min_size=1, max_size=80))
+def test_mcnemar_symmetric(pairs):
+    a = np.array([p[0] for p in pairs])
+    b = np.array([p[1] for p in pairs])
+    ab, ba = M.mcnemar(a, b), M.mcnemar(b, a)
+    assert (ab["b01"], ab["b10"]) == (ba["b10"], ba["b01"])
+    assert ab["p_value"] == pytest.approx(ba["p_value"])
+    assert 0.0 <= ab["p_value"] <= 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# headroom
+# ---------------------------------------------------------------------------------------------
+
+
+def test_headroom_hand():
+    # (.6 - .4) / (.8 - .4) = .5
+    assert M.headroom_captured(0.6, 0.4, 0.8) == pytest.approx(0.5)
+    assert M.headroom_captured(0.8, 0.4, 0.8) == pytest.approx(1.0)
+    # worse than base: (.3 - .4) / .4 = -.25 (not clipped)
+    assert M.headroom_captured(0.3, 0.4, 0.8) == pytest.approx(-0.25)
+    assert math.isnan(M.headroom_captured(0.5, 0.4, 0.4))
+    with pytest.raises(ValueError):
+        M.headroom_captured(float("nan"), 0.4, 0.8)
+
+
+# ---------------------------------------------------------------------------------------------
+# branched: within-state spearman, top-1, regret ratio
+# ---------------------------------------------------------------------------------------------
+
+
+def test_within_state_spearman_hand():
+    pred = [[1, 2, 3], [1, 3, 2], [1, 1, 1], [5, 6, 7]]
+    truth = [[1, 2, 3], [1, 2, 3], [1, 2, 3], [4, 4, 4]]
+    # row 0: rho = 1; row 1: d = (0, 1, -1), rho = 1 - 6*2/(3*8) = .5
+    # row 2: constant pred, varying truth -> 0; row 3: constant truth -> skipped
+    # mean(1, .5, 0) = .5
+    assert _no_warnings(M.within_state_spearman, pred, truth) == pytest.approx(0.5)
+    assert math.isnan(_no_warnings(M.within_state_spearman, [[1, 2]], [[3, 3]]))
+
+
+def test_top1_agreement_hand():
+    pred = [[0.1, 0.9, 0.5], [0.8, 0.1, 0.2], [0.3, 0.3, 0.1]]
+    truth = [[1, 5, 2], [1, 3, 3], [2, 2, 0]]
+    # row 0: pick 1 -> 5 = max, ok; row 1: pick 0 -> 1 < 3, miss
+    # row 2: pred tie -> lowest index 0 -> 2 = max (tied with index 1), ok  => 2/3
+    assert M.top1_agreement(pred, truth) == pytest.approx(2 / 3)
+    # tie in truth: picking either tied best counts
+    assert M.top1_agreement([[0, 1, 0]], [[3, 3, 1]]) == 1.0
+    assert M.top1_agreement([[1, 0, 0]], [[3, 3, 1]]) == 1.0
+    assert M.top1_agreement([[0, 0, 1]], [[3, 3, 1]]) == 0.0
+
+
+def test_regret_ratio_hand():
+    truth = np.array([[0.0, 1.0, 2.0], [0.0, 0.0, 3.0]])
+    pred = np.array([[0.0, 9.0, 1.0], [5.0, 1.0, 2.0]])
+    # picks: row 0 -> idx 1 (truth 1), row 1 -> idx 0 (truth 0)
+    # critic regret: (2-1 + 3-0)/2 = 2; random regret: (2-1 + 3-1)/2 = 1.5 -> 4/3
+    assert M.regret_ratio(pred, truth) == pytest.approx(4 / 3)
+    # worst pick in both: (2 + 3)/2 / 1.5 = 5/3
+    assert M.regret_ratio(-truth, truth) == pytest.approx(5 / 3)
+    assert M.regret_ratio(truth, truth) == 0.0
+    # all truths constant -> every pick is equally good, ratio undefined
+    assert math.isnan(M.regret_ratio([[1, 2, 3]], [[0.1, 0.1, 0.1]]))
+
+
+@FAST
+@given(st.integers(1, 6), st.integers(1, 6), st.data())
+def test_branched_properties(m, n, data):
+    ints = st.lists(st.integers(-3, 3), min_size=m * n, max_size=m * n)
+    truth = np.array(data.draw(ints), dtype=float).reshape(m, n) / 3.0  # /3: non-exact floats
+    pred = np.array(data.draw(ints), dtype=float).reshape(m, n)
+    assert M.top1_agreement(truth, truth) == 1.0
+    rr_self = M.regret_ratio(truth, truth)
+    rr = M.regret_ratio(pred, truth)
+    constant = np.all(truth == truth[:, :1], axis=1).all()
+    if constant:
+        assert math.isnan(rr_self) and math.isnan(rr)
+    else:
+        assert rr_self == 0.0
+        assert rr >= 0.0
+    rho = M.within_state_spearman(pred, truth)
+    assert math.isnan(rho) or -1.0 - 1e-12 <= rho <= 1.0 + 1e-12
+
+
+def test_branched_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="2-D"):
+        M.regret_ratio([1, 2, 3], [1, 2, 3])
+    with pytest.raises(ValueError, match="same shape"):
+        M.top1_agreement([[1, 2, 3]], [[1, 2]])
+
+
+# ---------------------------------------------------------------------------------------------
+# input handling shared by all
+# ---------------------------------------------------------------------------------------------
+
+
+def test_validation_messages():
+    with pytest.raises(ValueError, match="same shape"):
+        M.mse([1, 2], [1, 2, 3])
+    with pytest.raises(ValueError, match="1-D"):
+        M.spearman([[1, 2]], [[1, 2]])
+    with pytest.raises(ValueError, match="empty"):
+        M.mse([], [])
+    with pytest.raises(ValueError, match="nan or inf"):
+        M.r2([1.0, float("nan")], [1.0, 2.0])
+    with pytest.raises(ValueError, match="boolean"):
+        M.auroc([0.1, 0.2], ["yes", "no"])
+    with pytest.raises(ValueError, match="boolean"):
+        M.soft_opc([0.1, 0.2], [0.3, 1.0])
+
+
+def test_accepts_torch_tensors():
+    torch = pytest.importorskip("torch")
+    pred = torch.tensor([1.0, 2.0, 4.0], requires_grad=True)
+    target = torch.tensor([1.0, 2.0, 3.0])
+    assert M.r2(pred, target) == pytest.approx(0.5)
+    assert M.spearman(pred.to(torch.bfloat16), target) == pytest.approx(1.0)
+    assert M.auroc(torch.tensor([0.1, 0.4, 0.35, 0.8]), torch.tensor([0, 0, 1, 1]).bool()) == 0.75
+    assert M.regret_ratio(torch.eye(3), torch.eye(3)) == 0.0
+    assert isinstance(M.mse(pred, target), float)

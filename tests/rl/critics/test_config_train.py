@@ -1,0 +1,57 @@
+"""Config dataclass, its YAML mirrors, logging, devices."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from rl.critics import CriticConfig, train_critic
+from rl.critics.train import resolve_device
+
+from .conftest import make_gym_decisions
+
+CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs" / "critic"
+
+
+@pytest.mark.parametrize("name", ["mc", "cql_latent"])
+def test_yaml_mirrors_the_dataclass_defaults(name: str) -> None:
+    loaded = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / f"{name}.yaml"))
+    assert loaded == CriticConfig(name=name).to_dict()
+    merged = OmegaConf.merge(OmegaConf.structured(CriticConfig), loaded)
+    assert CriticConfig.coerce(merged) == CriticConfig(name=name)
+
+
+def test_config_validation_messages() -> None:
+    with pytest.raises(ValueError, match="name must be one of"):
+        CriticConfig(name="iql")
+    with pytest.raises(ValueError, match="chunk_frame"):
+        CriticConfig(chunk_frame="delta")
+    with pytest.raises(ValueError, match=r"unknown CriticConfig field\(s\) \['ensemble'\]"):
+        CriticConfig.from_dict({"ensemble": 3})
+    with pytest.raises(ValueError, match="gamma"):
+        CriticConfig(gamma=1.5)
+
+
+def test_csv_logger_gets_per_epoch_scalars(tmp_path) -> None:
+    from torchrl.record.loggers import CSVLogger
+
+    logger = CSVLogger(exp_name="critic", log_dir=str(tmp_path))
+    td = make_gym_decisions(200)
+    cfg = CriticConfig(name="mc", hidden_sizes=[16], epochs=3, device="cpu", ensemble_size=2)
+    train_critic(cfg, td[:150], td[150:], progress=True, logger=logger)
+    files = {p.stem: p for p in tmp_path.rglob("*.csv")}
+    assert {"train_loss", "val_loss", "val_spearman", "val_r2", "val_auroc"} <= set(files)
+    rows = list(csv.reader(files["val_spearman"].open()))
+    assert len(rows) == 3
+
+
+def test_device_resolution() -> None:
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="cuda"):
+            resolve_device("cuda")
