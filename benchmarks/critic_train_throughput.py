@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import torch
@@ -112,6 +113,8 @@ def main() -> None:
         "cql_latent_score_latency_ms": latent_latency,
         "torch": str(torch.__version__),
         "device": "cpu",
+        "cpu_count": os.cpu_count(),
+        "loadavg_1min_at_end": round(os.getloadavg()[0], 2),  # shared machine: read the numbers with this
     }))
 
 

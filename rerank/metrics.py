@@ -474,3 +474,49 @@ def regret_ratio(pred: ArrayLike, truth: ArrayLike) -> float:
         return math.nan
     return float(np.mean(best - _picked(p, t))) / random_regret
 
+
+
+def pass_at_n(successes: int, samples: int, n: int) -> float:
+    """Unbiased pass@n from ``samples`` independent tries of which ``successes`` succeeded.
+
+    The probability that at least one of ``n`` tries drawn without replacement from the
+    ``samples`` succeeds: ``1 − C(samples − successes, n) / C(samples, n)`` (Chen et al. 2021).
+    Needs ``n <= samples``.
+    """
+    c, m = _as_count(successes, "successes"), _as_count(samples, "samples")
+    n = _as_count(n, "n")
+    if c > m or n < 1 or n > m:
+        raise ValueError(f"pass@n needs 0 <= successes <= samples and 1 <= n <= samples; got c={c}, m={m}, n={n}")
+    if m - c < n:
+        return 1.0
+    # product form of C(m-c, n) / C(m, n), stable for large m
+    ratio = 1.0
+    for i in range(n):
+        ratio *= (m - c - i) / (m - i)
+    return 1.0 - ratio
+
+
+def return_calibration(pred: ArrayLike, observed: ArrayLike, n_bins: int = 10) -> dict[str, Any]:
+    """Calibration of predicted returns: equal-width bins over the prediction range; per bin the
+    mean prediction and mean observed return; the error is ``sum_b (n_b / N) |mean_pred_b − mean_obs_b|``.
+
+    Returns ``{"error", "centres", "predicted", "observed", "counts"}`` (empty bins have nan means).
+    """
+    p = _as_float(pred, "pred")
+    o = _as_float(observed, "observed")
+    _same_length(p, o, "pred", "observed")
+    if n_bins < 1:
+        raise ValueError(f"n_bins must be >= 1, got {n_bins}")
+    lo, hi = float(p.min()), float(p.max())
+    if hi - lo < 1e-12:
+        hi = lo + 1e-12
+    edges = np.linspace(lo, hi, n_bins + 1)
+    idx = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, n_bins - 1)
+    counts = np.bincount(idx, minlength=n_bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mp = np.bincount(idx, weights=p, minlength=n_bins) / counts
+        mo = np.bincount(idx, weights=o, minlength=n_bins) / counts
+    filled = counts > 0
+    err = float(np.sum(counts[filled] / counts.sum() * np.abs(mp[filled] - mo[filled])))
+    return {"error": err, "centres": ((edges[:-1] + edges[1:]) / 2).tolist(), "predicted": mp.tolist(),
+            "observed": mo.tolist(), "counts": counts.tolist()}

@@ -118,13 +118,12 @@ class RerankedPolicy(TensorDictModuleBase):
 
 def build_reranked(base: dict, critic: str, n: int = 16, selector: dict | str = "argmax", proposal: str = "base",
                    seed: int = 0, chunk_len: int | None = None, **_ignored) -> RerankedPolicy:
-    """Hydra entry: a base policy config (``_target_`` …) and a critic checkpoint path."""
-    from hydra.utils import instantiate
-
+    """Hydra entry: a base policy config and a critic checkpoint path (``"random"``: random-of-N)."""
+    from rl.collect import build_policy
     from rl.critics import load as load_critic
+    from rerank.random_critic import RandomCritic
 
-    base_cfg = {k: v for k, v in dict(base).items() if k != "name"}
-    base_policy = instantiate(base_cfg, _convert_="all")
-    critic_model = load_critic(critic)
+    base_policy = build_policy(dict(base), seed=seed + 7)
+    critic_model = RandomCritic(seed) if critic == "random" else load_critic(critic)
     sel = make_selector(selector) if isinstance(selector, str) else make_selector(**dict(selector))
     return RerankedPolicy(base_policy, critic_model, n=n, selector=sel, proposal=proposal, seed=seed)

@@ -37,13 +37,23 @@ def episode_spec(task: str, variant_set: str, seed: int, episode: int) -> Episod
 
 
 def build_policy(policy_cfg: dict, seed: int):
-    """Instantiate a policy config (``_target_`` + arguments), seeding it where it takes a seed."""
-    from hydra.utils import instantiate
+    """A policy from its config, seeded where it takes a seed.
 
-    cfg = {k: v for k, v in policy_cfg.items() if k != "name"}
-    if "_target_" not in cfg:
-        raise ValueError(f"policy config needs a _target_; got keys {sorted(policy_cfg)}")
-    policy = instantiate(cfg, _convert_="all")
+    The base policies (``name`` scripted, flow, sb3) load through :func:`rl.policies.load`;
+    anything else is a Hydra ``_target_`` (how ``policy=reranked`` reaches ``rerank`` without
+    ``rl`` importing it).
+    """
+    from rl.policies.loading import POLICY_NAMES, load
+
+    if policy_cfg.get("name") in POLICY_NAMES:
+        policy = load(policy_cfg)
+    else:
+        from hydra.utils import instantiate
+
+        cfg = {k: v for k, v in policy_cfg.items() if k != "name"}
+        if "_target_" not in cfg:
+            raise ValueError(f"policy {policy_cfg.get('name')!r} is not one of {POLICY_NAMES} and has no _target_ to build it")
+        policy = instantiate(cfg, _convert_="all")
     if hasattr(policy, "seed"):
         policy.seed(seed)
     return policy
@@ -107,7 +117,7 @@ def _manifest(cfg: dict, out: Path) -> dict:
         "state_layout": [list(x) for x in task_class(cfg["task"]["name"]).state_layout],
         "policy": policy,
         "gamma": float(cfg["gamma"]),
-        "chunk_len": int(cfg["policy"].get("chunk_len", 16)),
+        "chunk_len": int(cfg.get("chunk_len") or cfg["policy"].get("chunk_len") or 16),
         "replan_every": int(cfg["replan_every"]),
         "seed": int(cfg["seed"]),
         "episodes_requested": int(cfg["episodes"]),

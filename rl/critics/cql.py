@@ -1,6 +1,6 @@
 """CQL(H) for a critic of latent plans ``Q(s, z)``, written out top to bottom.
 
-Not torchrl's ``CQLLoss``: it trains a SAC-style stochastic actor (log-probs of policy actions, an entropy temperature) and bootstraps with one scalar gamma, while this critic has no actor (it evaluates the data's plans, z' = the next decision's encoded plan) and discounts each row by its own gamma**k.
+Not torchrl's ``CQLLoss``: it needs a SAC-style stochastic actor (the backup's next action and half of its logsumexp samples are drawn from that actor and weighted by their log-probs, and it trains the actor and an entropy alpha), whereas this critic has no actor: it evaluates the data's plans (z' = the next decision's encoded plan) and discounts each row by its own gamma**k.
 
 For two Q nets ``Q_1, Q_2`` (target copies ``Q'_1, Q'_2``) and a minibatch of decisions
 ``(s, z, r_k, k, done_k, s', z')``:

@@ -29,6 +29,8 @@ not a rotation; the gripper command is already a relative quantity (open..closed
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import torch
 from tensordict import TensorDictBase
 from torch import nn
@@ -36,6 +38,9 @@ from torch import nn
 from rl import keys
 from rl.critics.layout import ObsLayout
 from rl.critics.normalize import RunningNormalizer
+
+#: an observation group: ``td["observation"]`` or a dict with "state" (and "pose", "joints")
+ObsGroup = TensorDictBase | Mapping[str, torch.Tensor]
 
 #: indices of the tool positions inside the 16D pose ``[x, y, z, qw, qx, qy, qz, g] x (left, right)``
 POSITION_INDEX = (0, 1, 2, keys.ARM_POSE_DIM + 0, keys.ARM_POSE_DIM + 1, keys.ARM_POSE_DIM + 2)
@@ -87,14 +92,14 @@ class FeatureBuilder(nn.Module):
         self.chunk_norm = RunningNormalizer(self.chunk_dim)
 
     # ----------------------------------------------------------------------------- raw features
-    def raw_obs(self, group: TensorDictBase) -> torch.Tensor:
-        """``[state, pose?, joints?]`` of an observation group (``td["observation"]``), ``[B, O]``."""
+    def raw_obs(self, group: ObsGroup) -> torch.Tensor:
+        """``[state, pose?, joints?]`` of an observation group (``td["observation"]`` or a dict), ``[B, O]``."""
         parts = [group.get("state")]
         if self.use_pose:
             parts.append(group.get("pose"))
         if self.use_joints:
             parts.append(group.get("joints"))
-        return torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0]
+        return (torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0]).float()
 
     def raw_chunk(self, chunks: torch.Tensor, pose: torch.Tensor | None) -> torch.Tensor:
         """Chunks ``[B, ..., T, D]`` in the configured frame, flattened to ``[B, ..., T * D]``."""
@@ -102,10 +107,10 @@ class FeatureBuilder(nn.Module):
             assert pose is not None  # checked by the caller
             offset = pose * self.position_mask  # [B, D]: current positions, zeros elsewhere
             chunks = chunks - offset.view(offset.shape[0], *([1] * (chunks.dim() - 2)), offset.shape[-1])
-        return chunks.flatten(-2)
+        return chunks.flatten(-2).float()
 
     # ------------------------------------------------------------------------ normalised features
-    def obs(self, group: TensorDictBase) -> torch.Tensor:
+    def obs(self, group: ObsGroup) -> torch.Tensor:
         """Standardised observation vector ``[B, O]``."""
         return self.obs_norm(self.raw_obs(group))
 
@@ -123,7 +128,7 @@ class FeatureBuilder(nn.Module):
             chunks = chunks + offset.view(offset.shape[0], *([1] * (chunks.dim() - 2)), offset.shape[-1])
         return chunks
 
-    def pose_of(self, group: TensorDictBase) -> torch.Tensor | None:
+    def pose_of(self, group: ObsGroup) -> torch.Tensor | None:
         """The group's pose when the features need it, else ``None``."""
         return group.get("pose") if self.chunk_frame == "relative" else None
 

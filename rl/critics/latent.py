@@ -32,6 +32,7 @@ import torch
 from tensordict import TensorDictBase
 
 from rl.critics.config import CriticConfig
+from rl.critics.features import ObsGroup
 from rl.critics.layout import ObsLayout
 from rl.critics.networks import EnsembleMLP
 from rl.critics.offline import OfflineCritic
@@ -73,7 +74,7 @@ class LatentPlanCritic(OfflineCritic):
         with torch.no_grad():
             return self._encode(group, chunks)
 
-    def _encode(self, group: TensorDictBase, chunks: torch.Tensor) -> torch.Tensor:
+    def _encode(self, group: ObsGroup, chunks: torch.Tensor) -> torch.Tensor:
         b, n = chunks.shape[:2]
         x_obs = self.features.obs(group)
         x_chunk = self.features.chunk(chunks, self.features.pose_of(group))
@@ -82,14 +83,14 @@ class LatentPlanCritic(OfflineCritic):
 
     def q_values(self, obs: TensorDictBase, z: torch.Tensor) -> torch.Tensor:
         """``Q_j(s, z)`` for plans ``z [B, n, L]``: ``[2, B, n]``."""
-        group = self.obs_group(obs).to(self.device)
-        b = group.get("state").shape[0]
+        group = self.obs_group(obs)
+        b = group["state"].shape[0]
         if z.dim() != 3 or z.shape[0] != b or z.shape[-1] != self.latent_dim:
             raise ValueError(f"plans must be [B, n, L] = [{b}, n, {self.latent_dim}], got {list(z.shape)}")
         with torch.no_grad():
             return self._q_values(group, z.to(self.device, torch.float32))
 
-    def _q_values(self, group: TensorDictBase, z: torch.Tensor) -> torch.Tensor:
+    def _q_values(self, group: ObsGroup, z: torch.Tensor) -> torch.Tensor:
         b, n = z.shape[:2]
         x_obs = self.features.obs(group)
         x_obs_rep = x_obs.unsqueeze(1).expand(b, n, x_obs.shape[-1]).reshape(b * n, -1)
@@ -109,7 +110,7 @@ class LatentPlanCritic(OfflineCritic):
         """``n`` chunks per state decoded from plans sampled from the prior: ``[B, n, T, D]``."""
         if n < 1:
             raise ValueError(f"propose needs n >= 1, got {n}")
-        group = self.obs_group(obs).to(self.device)
+        group = self.obs_group(obs)
         with torch.no_grad():
             x_obs = self.features.obs(group)
             b = x_obs.shape[0]

@@ -71,13 +71,15 @@ class OfflineCritic(nn.Module):
         return self.features.obs_norm.mean.device
 
     # ---------------------------------------------------------------------------------- checks
-    def check_inputs(self, obs: TensorDictBase, chunks: torch.Tensor) -> tuple[TensorDictBase, torch.Tensor]:
-        """Validate ``score`` inputs against the layout; return ``(obs group, chunks)`` on the critic's device.
+    def check_inputs(self, obs: TensorDictBase, chunks: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Validate ``score`` inputs against the layout.
 
-        Raises ``ValueError`` saying what was given and what the checkpoint expects.
+        Returns ``(observation tensors by name, chunks)`` on the critic's device, float32. Raises
+        ``ValueError`` saying what was given and what the checkpoint expects.
         """
-        group = self.obs_group(obs)
-        batch = group.get("state").shape[0]
+        device = self.device
+        group = self.obs_group(obs, device)
+        batch = group["state"].shape[0]
         lay = self.layout
         if not isinstance(chunks, torch.Tensor) or chunks.dim() != 4:
             shape = list(chunks.shape) if isinstance(chunks, torch.Tensor) else type(chunks).__name__
@@ -90,35 +92,40 @@ class OfflineCritic(nn.Module):
                 f"[{batch}, n, {lay.chunk_len}, {lay.action_dim}] (B from the observation; T={lay.chunk_len}, "
                 f"D={lay.action_dim} from the checkpoint)"
             )
-        device = self.device
-        if chunks.device != device or chunks.dtype != torch.float32:
-            chunks = chunks.to(device=device, dtype=torch.float32)
-        if group.device != device:
-            group = group.to(device)
-        return group, chunks
+        return group, _to(chunks, device)
 
-    def obs_group(self, obs: TensorDictBase) -> TensorDictBase:
-        """``obs["observation"]``, checked: state ``[B, S]`` and pose / joints where the features use them."""
-        if not isinstance(obs, TensorDictBase) or keys.STATE not in obs.keys(include_nested=True):
-            raise ValueError(f"obs must be a TensorDict holding {keys.STATE} [B, S]")
-        group = obs.get(keys.OBS)
+    def obs_group(self, obs: TensorDictBase, device: torch.device | None = None) -> dict[str, torch.Tensor]:
+        """The tensors of ``obs["observation"]`` the features use, checked and on the critic's device.
+
+        State ``[B, S]`` always; pose ``[B, 16]`` / joints ``[B, 12]`` where the features use them.
+        """
+        if not isinstance(obs, TensorDictBase):
+            raise ValueError(f"obs must be a TensorDict holding {keys.STATE} [B, S], got {type(obs).__name__}")
+        try:
+            group = obs.get(keys.OBS)
+            state = group.get("state")
+        except KeyError:
+            raise ValueError(f"obs must be a TensorDict holding {keys.STATE} [B, S]; it has keys "
+                             f"{sorted(map(str, obs.keys(include_nested=True)))}") from None
         lay = self.layout
-        state = group.get("state")
         if state.dim() != 2 or state.shape[-1] != lay.state_dim:
             raise ValueError(
                 f"observation state has shape {list(state.shape)}, but the critic was trained on "
                 f"state_dim={lay.state_dim} (task {lay.task!r}): expected [B, {lay.state_dim}]"
             )
+        device = self.device if device is None else device
+        out = {"state": _to(state, device)}
         f = self.features
         for name, needed, dim in (("pose", f.needs_pose, keys.POSE_DIM), ("joints", f.use_joints, keys.JOINT_DIM)):
             if not needed:
                 continue
-            if name not in group.keys():
+            value = group.get(name, None)
+            if value is None:
                 raise ValueError(f"the critic uses ('observation', {name!r}) [B, {dim}], which obs lacks")
-            shape = tuple(group.get(name).shape)
-            if shape != (state.shape[0], dim):
-                raise ValueError(f"('observation', {name!r}) must be [{state.shape[0]}, {dim}], got {list(shape)}")
-        return group
+            if tuple(value.shape) != (state.shape[0], dim):
+                raise ValueError(f"('observation', {name!r}) must be [{state.shape[0]}, {dim}], got {list(value.shape)}")
+            out[name] = _to(value, device)
+        return out
 
     # ---------------------------------------------------------------------------- row prediction
     @torch.no_grad()
@@ -186,3 +193,10 @@ class OfflineCritic(nn.Module):
         critic.dataset_hash = str(ckpt.get("dataset_hash", ""))
         critic.eval()
         return critic
+
+
+def _to(x: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """``x`` as float32 on ``device``, without a copy when it already is."""
+    if x.device != device or x.dtype != torch.float32:
+        return x.to(device=device, dtype=torch.float32)
+    return x

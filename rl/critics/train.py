@@ -82,20 +82,26 @@ def train_critic(
     else:
         val_td = None
     device = resolve_device(cfg.device)
-    torch.manual_seed(cfg.seed)
-    critic = build_critic(cfg, layout)
-    critic.fit_statistics(train_td)
-    critic.dataset_hash = str(dataset_hash)
-    loop = _Loop(cfg, progress, logger)
-    if cfg.name == "mc":
-        assert isinstance(critic, MCCritic)
-        _train_mc(critic, cfg, train_td, val_td, device, loop)
-    else:
-        assert isinstance(critic, LatentPlanCritic)
-        _train_latent(critic, cfg, train_td, val_td, device, loop)
-    loop.close()
+    train_td = _on_cpu(train_td)
+    val_td = None if val_td is None else _on_cpu(val_td)
+    cuda = [device.index or 0] if device.type == "cuda" else []
+    with torch.random.fork_rng(devices=cuda):  # seeded, without disturbing the caller's RNG
+        torch.manual_seed(cfg.seed)
+        critic = build_critic(cfg, layout)
+        critic.fit_statistics(train_td)
+        critic.dataset_hash = str(dataset_hash)
+        loop = _Loop(cfg, progress, logger)
+        if cfg.name == "mc":
+            assert isinstance(critic, MCCritic)
+            _train_mc(critic, cfg, train_td, val_td, device, loop)
+        else:
+            assert isinstance(critic, LatentPlanCritic)
+            _train_latent(critic, cfg, train_td, val_td, device, loop)
+        loop.close()
     critic.eval()
-    metrics: dict[str, Any] = dict(loop.history[-1]) if loop.history else {}
+    metrics: dict[str, Any] = {k: math.nan for k in ("train_loss", "val_loss", "val_mse", "val_r2", "val_spearman", "val_auroc")}
+    if loop.history:
+        metrics.update(loop.history[-1])
     metrics.pop("epoch", None)
     metrics.pop("phase", None)
     metrics.update(
@@ -153,6 +159,11 @@ def _check_decisions(td: TensorDictBase, cfg: CriticConfig, what: str) -> None:
         raise ValueError(f"{what} lacks key(s) {missing} needed to train critic {cfg.name!r}")
     if td.batch_dims != 1 or td.shape[0] == 0:
         raise ValueError(f"{what} must be a non-empty decision TensorDict [N], got batch size {list(td.batch_size)}")
+
+
+def _on_cpu(td: TensorDictBase) -> TensorDictBase:
+    """Statistics and features are built on the CPU, then moved to the training device."""
+    return td if td.device is None or td.device.type == "cpu" else td.cpu()
 
 
 def _optimiser(params: Any, lr: float, weight_decay: float) -> torch.optim.Optimizer:
@@ -340,14 +351,10 @@ def _train_latent(
         loop.samples += n
         row: dict[str, Any] = {"phase": "vae", "epoch": epoch + 1, "train_loss": total / n}
         if val is not None:
-            with torch.no_grad():
-                critic.eval()
-                vloss, info = critic.vae.loss(val.obs, val.chunk, sample=False, **kl)
-            row.update(val_loss=float(vloss), val_recon=float(info["recon"]), val_kl=float(info["kl"]))
+            row.update(_eval_vae(critic, cfg, val))
         loop.record(row)
 
-    # phase 2: freeze the VAE, encode every decision once, CQL(H) on the twin Q nets
-    critic.vae.requires_grad_(False)
+    # phase 2: the VAE is fixed from here on; encode every decision once, CQL(H) on the twin Q nets
     critic.eval()
     train.encode(critic, cfg.eval_batch_size)
     if val is not None:
@@ -368,7 +375,22 @@ def _train_latent(
         if val is not None:
             row.update(_eval_latent(critic, cfg, val, gen))
         loop.record(row)
-    critic.vae.requires_grad_(True)
+
+
+@torch.no_grad()
+def _eval_vae(critic: LatentPlanCritic, cfg: CriticConfig, val: _Transitions) -> dict[str, float]:
+    critic.eval()
+    sums = {"val_loss": 0.0, "val_recon": 0.0, "val_kl": 0.0}
+    for start in range(0, len(val), cfg.eval_batch_size):
+        part = slice(start, start + cfg.eval_batch_size)
+        loss, info = critic.vae.loss(
+            val.obs[part], val.chunk[part], kl_weight=cfg.kl_weight, kl_balance=cfg.kl_balance, sample=False
+        )
+        rows = val.obs[part].shape[0]
+        sums["val_loss"] += float(loss) * rows
+        sums["val_recon"] += float(info["recon"]) * rows
+        sums["val_kl"] += float(info["kl"]) * rows
+    return {k: v / len(val) for k, v in sums.items()}
 
 
 @torch.no_grad()

@@ -11,8 +11,11 @@ Accepted forms:
     used: the checkpoint holds the trained values.
   - ``sb3``: ``path`` (the ``.zip``), optional ``algo``, ``td3_noise_std``, ``device``,
     ``env_action_space``.
-  - ``scripted``: ``task`` and optional ``noise``, ``seed``, passed to
-    ``rl.policies.scripted.make_scripted(task, noise=..., seed=...)``.
+  - ``scripted``: ``task`` (or ``task_name``) and optional ``noise``, ``seed``, ...; passed to
+    ``rl.policies.scripted.make_scripted(task, noise=..., seed=...)``, imported on first use.
+
+Hydra's reserved keys (``_target_`` and the like) are dropped, so the same group configs that
+``hydra.utils.instantiate`` reads also load here.
 
 Keyword arguments are merged over the config (or passed to the loader for a path).
 """
@@ -36,7 +39,7 @@ def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw:
     """Build the policy a path or a config names (see the module docstring)."""
     if isinstance(path_or_config, (str, os.PathLike)):
         return _load_path(os.fspath(path_or_config), kw)
-    cfg = _as_dict(path_or_config)
+    cfg = {k: v for k, v in _as_dict(path_or_config).items() if not _is_hydra_key(k)}
     cfg.update(kw)
     name = cfg.pop("name", None)
     if name is None:
@@ -48,6 +51,11 @@ def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw:
     if name == "scripted":
         return _load_scripted(cfg)
     raise ValueError(f"unknown policy name {name!r}; valid names are {list(POLICY_NAMES)}")
+
+
+def _is_hydra_key(key: str) -> bool:
+    """Hydra's reserved keys (``_target_``, ``_partial_``, ...): instructions to Hydra, not arguments."""
+    return len(key) > 2 and key.startswith("_") and key.endswith("_")
 
 
 def _load_path(path: str, kw: dict[str, Any]) -> ChunkPolicy:

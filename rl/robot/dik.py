@@ -87,7 +87,8 @@ class DifferentialIK:
         badf = bad.reshape(-1)
         if badf.any():
             tgt = torch.where(badf[:, None], torch.zeros_like(tgt), tgt)
-            tgt[badf, 3] = 1.0  # identity quaternion placeholder; those rows are replaced below
+            tgt[badf, 3] = 1.0  # identity quaternion placeholders (both arms); those rows are replaced below
+            tgt[badf, 11] = 1.0
             q0 = torch.where(badf[:, None], torch.nan_to_num(q0), q0)
         t_arms = tgt.reshape(-1, 2, 8)
         quat = t_arms[..., 3:7]

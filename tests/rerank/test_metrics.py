@@ -460,3 +460,24 @@ def test_accepts_torch_tensors():
     assert M.auroc(torch.tensor([0.1, 0.4, 0.35, 0.8]), torch.tensor([0, 0, 1, 1]).bool()) == 0.75
     assert M.regret_ratio(torch.eye(3), torch.eye(3)) == 0.0
     assert isinstance(M.mse(pred, target), float)
+
+
+def test_pass_at_n_by_hand():
+    from rerank.metrics import pass_at_n
+
+    # 2 successes in 4 tries, n = 2: 1 - C(2,2)/C(4,2) = 1 - 1/6
+    assert pass_at_n(2, 4, 2) == pytest.approx(5 / 6)
+    assert pass_at_n(0, 4, 4) == 0.0
+    assert pass_at_n(1, 4, 4) == 1.0
+    assert pass_at_n(1, 4, 1) == pytest.approx(0.25)
+    with pytest.raises(ValueError):
+        pass_at_n(1, 4, 5)
+
+
+def test_return_calibration_by_hand():
+    from rerank.metrics import return_calibration
+
+    # two bins over [0, 1]: bin 0 holds preds 0, 0.2 (mean .1) with observed 0, 0 ; bin 1 holds .8, 1 (mean .9) with observed 1, 1
+    out = return_calibration([0.0, 0.2, 0.8, 1.0], [0.0, 0.0, 1.0, 1.0], n_bins=2)
+    assert out["counts"] == [2, 2]
+    assert out["error"] == pytest.approx(0.5 * 0.1 + 0.5 * 0.1)

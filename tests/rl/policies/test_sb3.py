@@ -206,3 +206,6 @@ def test_scripted_is_lazy():
     else:
         with pytest.raises(ValueError, match="needs 'task'"):
             load({"name": "scripted"})
+        # configs/policy/scripted.yaml's shape: Hydra's _target_ is dropped, task_name accepted
+        policy = load({"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach"}, seed=1)
+        assert isinstance(policy, ChunkPolicy)

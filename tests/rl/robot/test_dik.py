@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from rl.robot.dik import DIKConfig, DifferentialIK
 from rl.robot.kinematics import DualArmKinematics
-from rl.robot.pose import camera_frame, matrix_to_quat, quat_angle
+from rl.robot.pose import camera_frame, quat_angle
 
 from ._util import perturbed_model, random_joints
 
@@ -181,23 +181,27 @@ def test_many_random_box_targets_at_once(kin, ik):
 
 
 def shoulder_reach(model, kin, arm):
-    """Shoulder-lift anchor (camera frame) and the arm's reach, read from MuJoCo.
+    """Shoulder-lift anchor (camera frame), the arm's reach, and the straight arm's joints.
 
-    The pan axis passes through the shoulder-lift anchor, so every tool position lies within
-    ``reach`` of it: a target ``reach + gap`` away is ``gap`` from the workspace.
+    The pan axis passes through the shoulder-lift anchor, so (triangle inequality) every tool
+    position lies within ``reach`` = the summed lengths of the links from that anchor to the
+    tool: a target ``reach + gap`` away from it is ``gap`` from the workspace.
     """
-    data = mujoco.MjData(model)
-    straight = np.zeros(model.nq)
-    straight[kin.index.qpos[6 * arm + 2]] = math.pi / 2  # elbow: forearm in line with the upper arm
-    data.qpos[:] = straight
-    mujoco.mj_kinematics(model, data)
+    name = ("left", "right")[arm]
     r_wp, o_wp = camera_frame(model)
-    anchor = r_wp.T @ (data.joint(f"{('left', 'right')[arm]}_shoulder_lift").xanchor - o_wp)
-    tool = r_wp.T @ (data.site_xpos[kin.index.tool_sites[arm]] - o_wp)
-    pan_anchor = r_wp.T @ (data.joint(f"{('left', 'right')[arm]}_shoulder_pan").xanchor - o_wp)
-    pan_axis = r_wp.T @ data.joint(f"{('left', 'right')[arm]}_shoulder_pan").xaxis
-    assert np.linalg.norm(np.cross(pan_axis, anchor - pan_anchor)) < 1e-12  # the premise above
-    return torch.as_tensor(anchor), float(np.linalg.norm(tool - anchor)), torch.as_tensor(straight[kin.index.qpos])
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    chain = [data.joint(f"{name}_{j}").xanchor.copy() for j in ("shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll")]
+    chain.append(data.site(f"{name}_tool").xpos.copy())
+    reach = sum(np.linalg.norm(b - a) for a, b in zip(chain[:-1], chain[1:]))
+    pan = data.joint(f"{name}_shoulder_pan")
+    assert np.linalg.norm(np.cross(pan.xaxis, chain[0] - pan.xanchor)) < 1e-12  # the premise above
+    straight = torch.zeros(12, dtype=torch.float64)
+    straight[6 * arm + 2] = math.pi / 2  # elbow: the forearm in line with the upper arm
+    tool = kin.fk(straight)[8 * arm : 8 * arm + 3]
+    anchor = torch.as_tensor(r_wp.T @ (chain[0] - o_wp))
+    assert float((tool - anchor).norm()) == pytest.approx(reach, abs=1e-9)  # the straight arm reaches it
+    return anchor, reach, straight
 
 
 @pytest.mark.parametrize("gap", [0.3, 1.0])
@@ -264,7 +268,8 @@ def test_nonfinite_current_joints_are_held_with_hold(kin):
     result = hold.solve(target, q)
     assert result.nonfinite.tolist() == [True, False]
     assert torch.isfinite(result.joints).all()
-    torch.testing.assert_close(result.joints[0, :7], q[0, :7], rtol=0, atol=0)
+    finite_cols = [c for c in range(12) if c != 7]
+    torch.testing.assert_close(result.joints[0, finite_cols], q[0, finite_cols], rtol=0, atol=0)
     assert math.isinf(result.position_error[0, 0]) and result.position_error[1].max() < 1e-12
 
 

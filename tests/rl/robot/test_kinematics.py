@@ -16,6 +16,7 @@ from rl.robot.pose import camera_frame
 
 from ._util import mujoco_tool_poses, perturbed_model, random_joints
 
+
 def assert_fk_matches_mujoco(model: mujoco.MjModel, n: int, seed: int):
     kin = DualArmKinematics(model)
     index = robot_model.RobotIndex.from_model(model)

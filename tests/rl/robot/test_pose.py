@@ -15,6 +15,7 @@ from rl.robot.pose import (
     camera_to_world_position,
     make_continuous,
     make_pose_continuous,
+    matrix_log,
     matrix_to_quat,
     quat_angle,
     quat_log,
@@ -125,6 +126,28 @@ def test_quat_log_norm_equals_quat_angle_to_identity():
     identity = torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)
     torch.testing.assert_close(quat_log(q).norm(dim=-1), quat_angle(identity, q), rtol=0, atol=1e-12)
     assert (quat_log(identity) == 0).all()
+
+
+def rotvec_to_matrix(v: torch.Tensor) -> torch.Tensor:
+    """Rotation vector to matrix via the matrix exponential of its skew matrix (independent of pose.py)."""
+    k = torch.zeros(3, 3, dtype=torch.float64)
+    k[0, 1], k[0, 2], k[1, 2] = -v[2], v[1], -v[0]
+    return torch.linalg.matrix_exp(k - k.T)
+
+
+@SETTINGS
+@given(st.one_of(rotations, st.builds(lambda ax, t: axis_angle_quat(ax, t), vec3, st.floats(2.4, 2.8))))
+def test_matrix_log_is_the_rotation_vector(q):
+    r = quat_to_matrix(q)
+    rotvec = matrix_log(r)
+    identity = torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)
+    assert float(rotvec.norm()) == pytest.approx(float(quat_angle(identity, q)), abs=1e-9)
+    torch.testing.assert_close(rotvec_to_matrix(rotvec), r, rtol=0, atol=1e-9)
+
+
+def test_matrix_log_matches_quat_log_in_a_batch():
+    q = random_quats(50, 3, seed=17)
+    torch.testing.assert_close(matrix_log(quat_to_matrix(q)), quat_log(q), rtol=0, atol=1e-9)
 
 
 # ---------------------------------------------------------------- sign continuity

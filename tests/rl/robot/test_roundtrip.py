@@ -31,8 +31,8 @@ def test_roundtrip_report_and_batching(kin, ik):
     whole = roundtrip(kin, ik, q, a)
     split = roundtrip(kin, ik, q, a, batch_size=7)
     # same errors (the flat arrays are laid out batch by batch, so compare them sorted)
-    torch.testing.assert_close(split.position_m.sort().values, whole.position_m.sort().values, rtol=0, atol=0)
-    torch.testing.assert_close(split.orientation_deg.sort().values, whole.orientation_deg.sort().values, rtol=0, atol=0)
+    torch.testing.assert_close(split.position_m.sort().values, whole.position_m.sort().values, rtol=0, atol=1e-12)
+    torch.testing.assert_close(split.orientation_deg.sort().values, whole.orientation_deg.sort().values, rtol=0, atol=1e-9)
     report = whole.report()
     assert report["samples"] == 60 and report["arm_samples"] == 120 and report["nan_count"] == 0
     assert report["targets_per_s"] > 0

@@ -1,0 +1,35 @@
+# rerank-eval: offline (return prediction), branched (ground truth by simulator branching) and
+# online (paired success of base / random-of-N / reranked-of-N / best-of-N oracle).
+#   rerank-eval task=lift_cube policy=scripted critic=PATH/critic.pt variants=unseen episodes=200 'n=[2,4,8,16,32]'
+defaults:
+  - task: lift_cube
+  - policy: scripted     # the base policy
+  - _self_
+
+critic_checkpoint: ???   # critic.pt of rerank-train-critic; pass it as critic=PATH
+extra_critics: []        # more checkpoints scored offline and branched on the same data
+variants: unseen         # seen | unseen
+episodes: 200            # paired start states
+n: [2, 4, 8, 16, 32]
+oracle_samples: 16       # base episodes per start for best-of-N (pass@N needs N <= oracle_samples)
+random_arm: true         # random-of-N for every N
+modes: [online, offline, branched]
+branched:
+  states: 50             # M saved held-out states
+  n: 16                  # candidates per state
+  rollouts: 4            # R rollouts per candidate, base policy continuing
+selector: argmax
+workers: 2
+envs_per_worker: 8
+replan_every: 8
+gamma: 0.99
+seed: 0
+out: null                # the Hydra run folder when null
+progress: true
+torch_threads: 1
+
+hydra:
+  run:
+    dir: outputs/evaluate/${task.name}/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

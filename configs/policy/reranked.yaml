@@ -1,0 +1,15 @@
+# A base policy reranked by a critic checkpoint:
+#   rerank-collect policy=reranked policy.critic=PATH/critic.pt policy.n=16
+name: reranked
+_target_: rerank.policy.build_reranked
+_recursive_: false     # build_reranked builds the base itself
+base:
+  name: scripted
+  task_name: ${task.name}
+  noise: 1.0
+  chunk_len: 16
+critic: ???            # path to a critic.pt written by rerank-train-critic
+n: 16
+selector: argmax       # argmax | softmax | lcb, or {name: softmax, temperature: 0.1}
+proposal: base         # base | prior (latent critic only)
+chunk_len: 16

@@ -1,0 +1,25 @@
+# rerank-train-critic: fit a critic on a collected dataset's decision table.
+#   rerank-train-critic critic=mc dataset=data/lift_scripted
+#   rerank-train-critic -m critic=mc,cql_latent seed=0,1,2 dataset=data/lift_scripted
+defaults:
+  - critic: mc
+  - _self_
+
+dataset: ???
+seed: 0                # overrides critic.seed
+split_by: auto         # auto (variant if the data has >= 4 variants, else episode) | episode | variant
+val_fraction: 0.2
+split_seed: 0
+logger: csv            # csv | tensorboard | wandb | none  (torchrl loggers)
+progress: true
+torch_threads: 2
+out: null              # write critic.pt and metrics.json here instead of the Hydra run folder
+
+hydra:
+  run:
+    dir: outputs/train_critic/${critic.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/train_critic/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false

@@ -1,0 +1,84 @@
+"""Collect a small real dataset, then check its tables, returns and splits."""
+
+import json
+
+import pytest
+import torch
+
+from rl import keys
+from rl.collect import collect
+from rl.data.dataset import EpisodeDataset
+
+GAMMA = 0.9
+
+
+@pytest.fixture(scope="module")
+def reach_dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "reach"
+    cfg = {
+        "task": {"name": "reach", "shaped_reward": True},  # dense rewards make the return check bite
+        "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
+                   "noise": 1.0, "chunk_len": 16},
+        "episodes": 6, "workers": 1, "envs_per_worker": 3, "variant_set": "seen", "out": str(out), "seed": 0,
+        "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False,
+    }
+    collect(cfg)
+    return EpisodeDataset.open(out)
+
+
+def test_manifest_has_the_documented_fields(reach_dataset):
+    m = reach_dataset.manifest
+    for field in ("schema_version", "task", "variant_set", "policy", "gamma", "chunk_len", "replan_every",
+                  "episodes", "success_rate", "env_steps", "seed"):
+        assert field in m
+    assert m["episodes"] == 6 and m["task"] == "reach" and m["gamma"] == GAMMA
+    assert m["env_steps"] == reach_dataset.steps().shape[0]
+
+
+def test_return_to_go_is_the_discounted_sum_of_recorded_rewards(reach_dataset):
+    steps, dec = reach_dataset.steps(), reach_dataset.decisions()
+    for ep in torch.unique(steps[keys.EPISODE]).tolist():
+        rows = steps[steps[keys.EPISODE] == ep]
+        rows = rows[torch.argsort(rows[keys.STEP])]
+        r = rows["next", "reward"].reshape(-1).double()
+        expected = torch.tensor([sum(GAMMA**j * float(r[t + j]) for j in range(len(r) - t)) for t in range(len(r))], dtype=torch.float64)
+        torch.testing.assert_close(rows[keys.RETURN_TO_GO].double(), expected, atol=1e-5, rtol=1e-5)
+        d = dec[dec[keys.EPISODE] == ep]
+        torch.testing.assert_close(d[keys.RETURN_TO_GO].double(), expected[d[keys.DECISION_T]], atol=1e-5, rtol=1e-5)
+        # executed lengths tile the episode
+        assert int(d[keys.EXEC_LEN].sum()) == len(r)
+
+
+def test_decisions_hold_the_full_chunk(reach_dataset):
+    dec = reach_dataset.decisions()
+    assert dec[keys.CHUNK].shape[1:] == (16, 16)
+    assert (dec[keys.EXEC_LEN] <= 8).all()
+    assert "sim_state" in dec.keys()
+
+
+def test_episode_split_holds_out_whole_episodes(reach_dataset):
+    split = reach_dataset.split(by="episode", val_fraction=0.34, seed=0)
+    train_eps = set(split.train[keys.EPISODE].tolist())
+    val_eps = set(split.val[keys.EPISODE].tolist())
+    assert val_eps and train_eps and not train_eps & val_eps
+    assert len(split.train) + len(split.val) == len(reach_dataset.decisions())
+
+
+def test_variant_split_holds_out_whole_variants(reach_dataset):
+    split = reach_dataset.split(by="variant", val_fraction=0.34, seed=0)
+    assert not set(split.train[keys.VARIANT].tolist()) & set(split.val[keys.VARIANT].tolist())
+
+
+def test_opening_a_folder_that_is_not_a_dataset(tmp_path):
+    with pytest.raises(FileNotFoundError, match="rerank-collect"):
+        EpisodeDataset.open(tmp_path)
+
+
+def test_resume_with_a_different_config_is_refused(reach_dataset):
+    cfg = {"task": {"name": "reach"}, "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted",
+           "task_name": "reach", "noise": 0.5, "chunk_len": 16}, "episodes": 6, "workers": 1, "envs_per_worker": 2,
+           "variant_set": "seen", "out": str(reach_dataset.root), "seed": 0, "gamma": GAMMA, "replan_every": 8,
+           "shard_episodes": 2, "progress": False}
+    with pytest.raises(ValueError, match="different config"):
+        collect(cfg)
+    assert json.loads((reach_dataset.root / "manifest.json").read_text())["episodes"] == 6

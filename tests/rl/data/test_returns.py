@@ -1,0 +1,24 @@
+import pytest
+import torch
+
+from rl.data.returns import discounted_return_to_go, discounted_window_sum
+
+
+def test_return_to_go_by_hand():
+    r = torch.tensor([0.0, 1.0, 0.0, 2.0])
+    g = 0.5
+    # G3 = 2, G2 = 0 + .5*2 = 1, G1 = 1 + .5*1 = 1.5, G0 = 0 + .5*1.5 = .75
+    torch.testing.assert_close(discounted_return_to_go(r, g), torch.tensor([0.75, 1.5, 1.0, 2.0]))
+
+
+def test_window_sum_by_hand():
+    r = torch.tensor([0.0, 1.0, 0.0, 2.0])
+    assert discounted_window_sum(r, 1, 3, 0.5) == pytest.approx(1.0 + 0.0 + 0.25 * 2.0)
+    assert discounted_window_sum(r, 3, 8, 0.5) == pytest.approx(2.0)  # clipped at the end
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError):
+        discounted_return_to_go(torch.zeros(2, 2), 0.9)
+    with pytest.raises(ValueError):
+        discounted_return_to_go(torch.zeros(3), 1.5)

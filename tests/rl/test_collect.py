@@ -1,0 +1,51 @@
+"""rerank-collect as a real subprocess: kill it mid-run, then resume."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import torch
+
+from rl import keys
+from rl.data.dataset import EpisodeDataset
+from rl.data.store import committed_shards
+
+
+def _cmd(out, episodes):
+    return [sys.executable, "-m", "rl.collect", "task=reach", f"episodes={episodes}", "workers=1", "envs_per_worker=2",
+            "shard_episodes=2", f"out={out}", "progress=false", "hydra.run.dir=" + str(out) + "_hydra"]
+
+
+def test_killed_collection_leaves_whole_episodes_and_resumes(tmp_path):
+    out = tmp_path / "reach"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(_cmd(out, 30), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(committed_shards(out)) < 2:
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    shards = committed_shards(out)
+    assert len(shards) >= 2, "collection produced no shard before the deadline"
+    partial = EpisodeDataset.open(out)
+    n_partial = partial.num_episodes
+    assert 0 < n_partial < 30
+    steps = partial.steps()
+    # every committed episode is whole: it ends with done
+    for ep in torch.unique(steps[keys.EPISODE]).tolist():
+        rows = steps[steps[keys.EPISODE] == ep]
+        assert bool(rows["next", "done"][torch.argmax(rows[keys.STEP])])
+    done = subprocess.run(_cmd(out, 30), env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    full = EpisodeDataset.open(out)
+    assert sorted(full.episode_ids()) == list(range(30)), "resume must add exactly the missing episodes"
+    assert full.manifest["episodes"] == 30
+
+
+def test_unknown_task_lists_valid_options(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "rl.collect", "task=juggle", f"out={tmp_path}/x", "episodes=1"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0
+    assert "lift_cube" in r.stderr + r.stdout and "reach" in r.stderr + r.stdout
