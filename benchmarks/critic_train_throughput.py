@@ -20,11 +20,15 @@ import json
 import os
 import time
 
-import torch
-from tensordict import TensorDict
+# On a shared 2-core machine OpenMP's default spin-waiting makes a second intra-op thread
+# collapse throughput (measured: 544 vs 7,680 samples/s at load 4); overridable from the shell.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from rl import keys
-from rl.critics import CriticConfig, OfflineCritic, build_critic, train_critic
+import torch  # noqa: E402  (after the OpenMP setting)
+from tensordict import TensorDict  # noqa: E402
+
+from rl import keys  # noqa: E402
+from rl.critics import CriticConfig, OfflineCritic, build_critic, train_critic  # noqa: E402
 
 
 def synthetic_decisions(rows: int, state_dim: int, chunk_len: int, action_dim: int, seed: int = 0) -> TensorDict:
@@ -114,6 +118,7 @@ def main() -> None:
         "torch": str(torch.__version__),
         "device": "cpu",
         "cpu_count": os.cpu_count(),
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
         "loadavg_1min_at_end": round(os.getloadavg()[0], 2),  # shared machine: read the numbers with this
     }))
 

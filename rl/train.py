@@ -112,3 +112,7 @@ def train_critic_main() -> None:
 
 def train_policy_main() -> None:
     _policy_main()
+
+
+if __name__ == "__main__":  # python -m rl.train trains a critic (the policy command is rl.train_policy's job)
+    train_critic_main()

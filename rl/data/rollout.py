@@ -82,19 +82,31 @@ class RolloutRunner:
         b = tenv.num_envs
         queue: Iterator[EpisodeSpec] = iter(specs)
         slot_spec: list[EpisodeSpec | None] = [None] * b
-        slot_rows: list[list[dict]] = [[] for _ in range(b)]
         slot_decisions: list[list[dict]] = [[] for _ in range(b)]
         slot_t = np.zeros(b, dtype=np.int64)
+        slot_g0 = np.zeros(b, dtype=np.int64)  # global step index at which the slot's episode began
         chunk: torch.Tensor | None = None
         chunk_pos = np.zeros(b, dtype=np.int64)
+        # Steps are recorded batch-wide into circular buffers (one copy per key per step); an
+        # episode's rows are cut out with one gather per key when it ends. Per-slot TensorDict
+        # indexing on every step cost more than the physics.
+        ring = tenv.task_cls.max_steps + 2
+        buf: dict[str, torch.Tensor] = {}
+        g = 0
+
+        def record(name: str, value: torch.Tensor) -> None:
+            if name not in buf:
+                buf[name] = torch.zeros(ring, *value.shape, dtype=value.dtype)
+            buf[name][g % ring] = value
 
         def start(slots: list[int]) -> list[int]:
             started = []
             for i in slots:
                 spec = next(queue, None)
                 slot_spec[i] = spec
-                slot_rows[i], slot_decisions[i] = [], []
+                slot_decisions[i] = []
                 slot_t[i] = 0
+                slot_g0[i] = g
                 chunk_pos[i] = self.replan_every  # forces a decision
                 if spec is not None:
                     started.append(i)
@@ -112,11 +124,12 @@ class RolloutRunner:
         start(list(range(b)))
         self.policy.reset(b)
         obs = tenv.observation()
+        pose_space = hasattr(env, "transform")
         while any(s is not None for s in slot_spec):
             active = [i for i in range(b) if slot_spec[i] is not None]
             deciding = [i for i in active if chunk_pos[i] >= self.replan_every]
             if deciding:
-                sub = obs[deciding]
+                sub = obs[deciding] if len(deciding) < b else obs
                 new = self.policy.sample(sub, 1)[:, 0]
                 info = getattr(self.policy, "last_decision_info", None)
                 if chunk is None:
@@ -135,9 +148,9 @@ class RolloutRunner:
                     slot_decisions[i].append(row)
             idx = torch.as_tensor(chunk_pos.clip(0, chunk.shape[1] - 1))
             target = chunk[torch.arange(b), idx]
-            td = obs.clone()
             inactive = [i for i in range(b) if slot_spec[i] is None]
-            if chunk.shape[-1] == keys.POSE_DIM and hasattr(env, "transform"):
+            td = obs.copy()
+            if chunk.shape[-1] == keys.POSE_DIM and pose_space:
                 if inactive:
                     target[inactive] = obs[keys.POSE][inactive]
                 td.set(POSE_ACTION, target)
@@ -147,35 +160,48 @@ class RolloutRunner:
                 td.set(keys.ACTION, target)
             out = env.step(td)
             nxt = out.get("next")
+            for name in ("state", "pose", "joints"):
+                record("obs." + name, obs[keys.OBS, name])
+                record("next.obs." + name, nxt[keys.OBS, name])
+            record("target", target)
+            for name in ("reward", "done", "terminated", "truncated", "success"):
+                record("next." + name, nxt[name])
+            for name in (JOINT_COMMAND, DIK_POSITION_ERROR, DIK_ORIENTATION_ERROR):
+                if name in nxt.keys():
+                    record(name, nxt[name])
+            g += 1
             self.env_steps += len(active)
-            for i in active:
-                slot_rows[i].append({
-                    "obs": obs[i], "target": target[i], "next": nxt[i], "step": int(slot_t[i]),
-                })
             chunk_pos[active] += 1
             slot_t[active] += 1
-            obs = nxt.select(keys.OBS).clone()
-            done_slots = [i for i in active if bool(nxt["done"][i])]
+            obs = nxt.select(keys.OBS)
+            done_mask = nxt["done"].reshape(b)
+            done_slots = [i for i in active if bool(done_mask[i])]
             for i in done_slots:
-                on_episode(self._finish(slot_spec[i], slot_rows[i], slot_decisions[i]))
+                rows = torch.arange(slot_g0[i], g) % ring
+                cut = {name: t[rows, i] for name, t in buf.items()}
+                on_episode(self._finish(slot_spec[i], cut, slot_decisions[i]))
             if done_slots:
                 start(done_slots)
                 obs = tenv.observation()
 
     # ------------------------------------------------------------------ episode assembly
-    def _finish(self, spec: EpisodeSpec, rows: list[dict], decisions: list[dict]) -> EpisodeRecord:
-        n = len(rows)
-        nxt = torch.stack([r["next"] for r in rows])
+    def _finish(self, spec: EpisodeSpec, cut: dict[str, torch.Tensor], decisions: list[dict]) -> EpisodeRecord:
+        n = cut["target"].shape[0]
+        obs_of = lambda prefix: TensorDict({k: cut[f"{prefix}.{k}"] for k in ("state", "pose", "joints")}, batch_size=[n])  # noqa: E731
+        nxt = TensorDict(
+            {keys.OBS: obs_of("next.obs"), **{k: cut["next." + k] for k in ("reward", "done", "terminated", "truncated", "success")}},
+            batch_size=[n],
+        )
         rewards = nxt["reward"].reshape(n)
         rtg = discounted_return_to_go(rewards, self.gamma)
         success = bool(nxt["success"].any())
         ep = torch.full((n,), spec.episode, dtype=torch.int64)
         steps = TensorDict(
             {
-                keys.OBS: torch.stack([r["obs"] for r in rows])[keys.OBS],
-                "target": torch.stack([r["target"] for r in rows]),
-                keys.ACTION: nxt.get(JOINT_COMMAND) if JOINT_COMMAND in nxt.keys() else torch.stack([r["target"] for r in rows]),
-                "next": nxt.exclude(JOINT_COMMAND, DIK_POSITION_ERROR, DIK_ORIENTATION_ERROR),
+                keys.OBS: obs_of("obs"),
+                "target": cut["target"],
+                keys.ACTION: cut[JOINT_COMMAND] if JOINT_COMMAND in cut else cut["target"],
+                "next": nxt,
                 keys.EPISODE: ep,
                 keys.STEP: torch.arange(n, dtype=torch.int64),
                 keys.VARIANT: torch.full((n,), spec.variant, dtype=torch.int64),
@@ -183,9 +209,9 @@ class RolloutRunner:
             },
             batch_size=[n],
         )
-        if DIK_POSITION_ERROR in nxt.keys():
-            steps.set(DIK_POSITION_ERROR, nxt[DIK_POSITION_ERROR])
-            steps.set(DIK_ORIENTATION_ERROR, nxt[DIK_ORIENTATION_ERROR])
+        if DIK_POSITION_ERROR in cut:
+            steps.set(DIK_POSITION_ERROR, cut[DIK_POSITION_ERROR])
+            steps.set(DIK_ORIENTATION_ERROR, cut[DIK_ORIENTATION_ERROR])
         terminated = nxt["terminated"].reshape(n)
         d_rows = []
         for j, d in enumerate(decisions):

@@ -84,8 +84,9 @@ CAPTURE_RADIUS_XY = 0.015  # m, horizontal distance tool site -> corner vertex
 CAPTURE_HEIGHT = 0.03  # m, the tool site may be at most this far above the vertex (and not below it - 5 mm)
 
 SUCCESS_TOL_M = 0.03
-REST_HEIGHT_M = 0.02
+REST_HEIGHT_M = 0.015
 LIFTED_OFF_M = 0.03  # every vertex higher than this: the cloth left the table
+BELOW_TABLE_M = -0.01  # a vertex centre this far under the surface went through it (a dropped corner dips ~7 mm into the soft contact)
 
 CORNER_NAMES = ("near_left", "near_right", "far_left", "far_right")
 N_CORNERS = 4
@@ -155,7 +156,7 @@ class FoldTowelSim(TaskSim):
   <body name="cloth_root" childclass="fold_cloth">
     <flexcomp name="cloth" type="grid" count="{nx} {ny} 1" spacing="{sx} {sy} 0.01" pos="{CLOTH_CENTER[0]} {CLOTH_CENTER[1]} {VERTEX_RADIUS}"
               radius="{VERTEX_RADIUS}" dim="2" mass="{p['mass']}" rgba="0.3 0.6 0.8 1">
-      <contact contype="2" conaffinity="2" selfcollide="none" condim="3" solref="0.01 1" friction="{p['friction']} 0.005 0.0001"/>
+      <contact contype="2" conaffinity="2" selfcollide="none" condim="3" solref="0.005 1" friction="{p['friction']} 0.005 0.0001"/>
       <edge equality="true" solref="{p['stretch']} 1" damping="{p['edge_damping']}"/>
     </flexcomp>
   </body>
@@ -246,7 +247,7 @@ class FoldTowelSim(TaskSim):
 
     def _on_table(self, verts: np.ndarray) -> bool:
         inside = (np.abs(verts[:, 0]) < TABLE_HALF[0]) & (np.abs(verts[:, 1]) < TABLE_HALF[1])
-        return bool(inside.all() and verts[:, 2].min() > -0.005 and verts[:, 2].min() < LIFTED_OFF_M)
+        return bool(inside.all() and verts[:, 2].min() > BELOW_TABLE_M and verts[:, 2].min() < LIFTED_OFF_M)
 
     def is_success(self) -> bool:
         if (self.held >= 0).any():

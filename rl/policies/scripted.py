@@ -132,6 +132,15 @@ class ScriptedLiftCube(_ScriptedBase):
     pregrasp_height = 0.05
     lift_height = 0.08
     close_steps = 6
+    commit_radius = 0.05
+
+    def _tool_yaw(self, obs: TensorDictBase) -> torch.Tensor:
+        """Yaw about world z of the left tool's jaw axis (local x)."""
+        from rl.robot.pose import quat_to_matrix
+
+        r_c = quat_to_matrix(obs[keys.POSE][:, 3:7].to(torch.float64))
+        x_w = torch.as_tensor(self.r_wc, dtype=torch.float64) @ r_c[..., :, 0:1]
+        return torch.atan2(x_w[:, 1, 0], x_w[:, 0, 0])
 
     def sample(self, obs: TensorDictBase, n: int) -> torch.Tensor:
         from rl.envs.lift_cube import LiftCubeSim
@@ -148,13 +157,24 @@ class ScriptedLiftCube(_ScriptedBase):
         grip_meas = obs[keys.POSE][:, 7].to(torch.float64)[:, None].expand(b, n)
 
         # per-sample parameters that decide success
-        offset_xy = 0.012 * eps * self._randn(b, n, 2)
-        offset_z = 0.0068 * eps * self._randn(b, n)
-        yaw = yaw0[:, None] + 0.34 * eps * self._randn(b, n)
-        close_steps = (self.close_steps + torch.round(2.7 * eps * self._randn(b, n))).clamp(2, 12)
-        speed = self.speed * (1 + 0.34 * eps * self._randn(b, n)).clamp(0.5, 1.6)
+        offset_xy = 0.04 * eps * self._randn(b, n, 2)
+        offset_z = 0.0136 * eps * self._randn(b, n)
+        yaw = yaw0[:, None] + 0.68 * eps * self._randn(b, n)
+        close_steps = (self.close_steps + torch.round(5.4 * eps * self._randn(b, n))).clamp(2, 12)
+        speed = self.speed * (1 + 0.68 * eps * self._randn(b, n)).clamp(0.5, 1.6)
 
-        grasp = torch.cat([cube[..., :2] + offset_xy, (cube[..., 2] + offset_z).clamp_min(0.008)[..., None]], -1)
+        # Committed descent: once above the cube (within COMMIT_RADIUS), the grasp point is the
+        # tool's own xy and yaw, not a fresh draw. The approach chunk's offsets then decide the
+        # grasp, so what a chunk does is visible in (state, chunk), as with a real policy that
+        # commits to a grasp, and a critic can judge it.
+        tool_yaw = self._tool_yaw(obs)[:, None].expand(b, n)
+        approach_xy = cube[..., :2] + offset_xy
+        xy_to_cube = (tool[..., :2] - cube[..., :2]).norm(dim=-1)
+        # below the pre-grasp height: the descent has begun, which the rollout only starts on arrival
+        above = (xy_to_cube < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height - 0.004)
+        grasp_xy = torch.where(above[..., None], tool[..., :2], approach_xy)
+        yaw = torch.where(above, tool_yaw, yaw)
+        grasp = torch.cat([grasp_xy, (cube[..., 2] + offset_z).clamp_min(0.008)[..., None]], -1)
         pregrasp = grasp.clone()
         pregrasp[..., 2] = cube[..., 2] + self.pregrasp_height
         lift = grasp.clone()
@@ -163,10 +183,9 @@ class ScriptedLiftCube(_ScriptedBase):
         # phase from the observation
         closed = grip_meas < 0.6
         holding = closed & ((cube - tool).norm(dim=-1) < h + 0.015)
-        xy_err = (tool[..., :2] - grasp[..., :2]).norm(dim=-1)
-        at_grasp = (xy_err < 0.008) & ((tool[..., 2] - grasp[..., 2]).abs() < 0.008)
+        at_grasp = above & ((tool[..., 2] - grasp[..., 2]).abs() < 0.008)
         phase = torch.full((b, n), APPROACH, dtype=torch.long)
-        phase = torch.where(~closed & (xy_err < 0.01), torch.full_like(phase, DESCEND), phase)
+        phase = torch.where(~closed & above, torch.full_like(phase, DESCEND), phase)
         phase = torch.where(~closed & at_grasp, torch.full_like(phase, CLOSE), phase)
         phase = torch.where(holding, torch.full_like(phase, LIFT), phase)
 

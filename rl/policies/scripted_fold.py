@@ -41,20 +41,20 @@ class ScriptedFoldTowel(_ScriptedBase):
     pregrasp_height = 0.04  # m above the corner vertex
     grasp_height = 0.010  # tool site above the corner vertex when closing
     fold_height_ratio = 0.55  # fold height = ratio * cloth length
-    release_height = 0.012  # tool site above the far corner when opening
+    release_height = 0.006  # tool site above the far corner (plus the grasp offset) when opening
     retreat_height = 0.07
     close_steps = 5
     release_steps = 3
     folded_tol = 0.025  # a corner this close to its target counts as folded (sim tolerance is 0.03)
 
     # noise scales (multiplied by ``noise``)
-    sigma_grasp_xy = 0.009
-    sigma_grasp_z = 0.003
-    sigma_fold_height = 0.02
-    sigma_overshoot = 0.012
-    sigma_release = 0.02
-    sigma_close_steps = 2.0
-    sigma_speed = 0.25
+    sigma_grasp_xy = 0.010
+    sigma_grasp_z = 0.004
+    sigma_fold_height = 0.022
+    sigma_overshoot = 0.014
+    sigma_release = 0.022
+    sigma_close_steps = 2.6
+    sigma_speed = 0.3
 
     def sample(self, obs: TensorDictBase, n: int) -> torch.Tensor:
         from rl.envs.fold_towel import FoldTowelSim

@@ -92,7 +92,8 @@ class DifferentialIK:
             q0 = torch.where(badf[:, None], torch.nan_to_num(q0), q0)
         t_arms = tgt.reshape(-1, 2, 8)
         quat = t_arms[..., 3:7]
-        norm = quat.norm(dim=-1, keepdim=True)
+        peak = quat.abs().amax(-1, keepdim=True)  # scale first: |q|^2 overflows float64 above ~1e154
+        norm = peak * (quat / peak.clamp_min(1e-300)).norm(dim=-1, keepdim=True)
         if (norm < 1e-6).any():
             raise ValueError("DIK target quaternion has (near) zero norm; quaternions must be unit [w,x,y,z]")
         quat = quat / norm  # non-unit quaternions are normalised, as documented

@@ -1,0 +1,23 @@
+# rerank-demo: the whole idea on a laptop in minutes. Each stage reads the previous stage's
+# files, so any stage can be rerun alone:  rerank-demo stages=[eval]
+defaults:
+  - task: lift_cube
+  - policy: scripted
+  - _self_
+
+out: outputs/demo
+stages: [collect, train, eval]
+force: false              # redo stages whose outputs exist
+workers: 2
+envs_per_worker: 8
+seed: 0
+collect:
+  episodes: 200           # seen variants
+train:
+  critic: mc
+  epochs: 30
+eval:
+  episodes: 60            # unseen variants, paired
+  n: [4, 16]
+  oracle_samples: 4
+  modes: [online, offline]

@@ -1,0 +1,33 @@
+"""The smallest whole pipeline, through the real commands: collect 4 episodes, train 1 epoch,
+rerank 2 paired episodes, then resume the evaluation without redoing a finished episode."""
+
+import json
+import subprocess
+import sys
+
+
+def _run(args, timeout=300):
+    r = subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r
+
+
+def test_collect_train_rerank_resume(tmp_path):
+    data, critic, ev = tmp_path / "data", tmp_path / "critic", tmp_path / "eval"
+    _run(["rl.collect", "task=lift_cube", "episodes=4", "workers=1", "envs_per_worker=4", f"out={data}", "progress=false",
+          f"hydra.run.dir={tmp_path}/h1"])
+    _run(["rl.train", "critic=mc", f"dataset={data}", "critic.epochs=1", "critic.ensemble_size=2", "split_by=episode",
+          "val_fraction=0.25", f"out={critic}", "progress=false", "logger=none", f"hydra.run.dir={tmp_path}/h2"])
+    assert (critic / "critic.pt").exists() and json.loads((critic / "metrics.json").read_text())["epochs"] == 1
+    args = ["rerank.evaluate", "task=lift_cube", f"critic={critic}/critic.pt", "episodes=2", "n=[2]", "oracle_samples=2",
+            "modes=[online,offline]", "workers=1", "envs_per_worker=2", f"out={ev}", "progress=false", f"hydra.run.dir={tmp_path}/h3"]
+    _run(args)
+    report = json.loads((ev / "report.json").read_text())
+    arms = {(a["arm"], a["n"]) for a in report["online"]["arms"]}
+    assert {("base", 1), ("oracle", 2), ("random", 2), ("reranked", 2)} <= arms
+    assert "spearman" in report["offline"]
+    for png in ("success_vs_n.png", "pred_vs_observed.png", "calibration.png"):
+        assert (ev / png).stat().st_size > 1000
+    rows_before = (ev / "episodes.jsonl").read_text().count("\n")
+    _run(args)
+    assert (ev / "episodes.jsonl").read_text().count("\n") == rows_before, "a resumed evaluation redid finished episodes"
