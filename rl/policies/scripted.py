@@ -133,6 +133,12 @@ class ScriptedLiftCube(_ScriptedBase):
     lift_height = 0.08
     close_steps = 6
     commit_radius = 0.05
+    # The approach to the pre-grasp fits inside the executed part of one chunk, so the decision
+    # that approaches is the one that commits to the grasp (and its value is visible in it).
+    approach_speed = 0.014
+    #: standard deviations at noise=1: grasp xy offset (m), grasp height (m), yaw (rad),
+    #: close duration (steps), speed (fraction)
+    noise_scales = {"xy": 0.04, "z": 0.0136, "yaw": 0.68, "close": 5.4, "speed": 0.68}
 
     def _tool_yaw(self, obs: TensorDictBase) -> torch.Tensor:
         """Yaw about world z of the left tool's jaw axis (local x)."""
@@ -157,11 +163,12 @@ class ScriptedLiftCube(_ScriptedBase):
         grip_meas = obs[keys.POSE][:, 7].to(torch.float64)[:, None].expand(b, n)
 
         # per-sample parameters that decide success
-        offset_xy = 0.04 * eps * self._randn(b, n, 2)
-        offset_z = 0.0136 * eps * self._randn(b, n)
-        yaw = yaw0[:, None] + 0.68 * eps * self._randn(b, n)
-        close_steps = (self.close_steps + torch.round(5.4 * eps * self._randn(b, n))).clamp(2, 12)
-        speed = self.speed * (1 + 0.68 * eps * self._randn(b, n)).clamp(0.5, 1.6)
+        ns = self.noise_scales
+        offset_xy = ns["xy"] * eps * self._randn(b, n, 2)
+        offset_z = ns["z"] * eps * self._randn(b, n)
+        yaw = yaw0[:, None] + ns["yaw"] * eps * self._randn(b, n)
+        close_steps = (self.close_steps + torch.round(ns["close"] * eps * self._randn(b, n))).clamp(2, 12)
+        speed = self.speed * (1 + ns["speed"] * eps * self._randn(b, n)).clamp(0.5, 1.6)
 
         # Committed descent: once above the cube (within COMMIT_RADIUS), the grasp point is the
         # tool's own xy and yaw, not a fresh draw. The approach chunk's offsets then decide the
@@ -199,7 +206,8 @@ class ScriptedLiftCube(_ScriptedBase):
             goal = torch.where((phase == LIFT)[..., None], lift, goal)
             delta = goal - pos
             dist = delta.norm(dim=-1, keepdim=True)
-            step = torch.minimum(speed[..., None], dist)
+            v = torch.where(phase == APPROACH, speed * (self.approach_speed / self.speed), speed)
+            step = torch.minimum(v[..., None], dist)
             moving = (phase != CLOSE)[..., None]
             pos = torch.where(moving, pos + delta / dist.clamp_min(1e-9) * step, pos)
             arrived = (goal - pos).norm(dim=-1) < 1e-3

@@ -48,11 +48,11 @@ class ScriptedFoldTowel(_ScriptedBase):
     folded_tol = 0.025  # a corner this close to its target counts as folded (sim tolerance is 0.03)
 
     # noise scales (multiplied by ``noise``)
-    sigma_grasp_xy = 0.010
+    sigma_grasp_xy = 0.011
     sigma_grasp_z = 0.004
-    sigma_fold_height = 0.022
-    sigma_overshoot = 0.014
-    sigma_release = 0.022
+    sigma_fold_height = 0.024
+    sigma_overshoot = 0.015
+    sigma_release = 0.024
     sigma_close_steps = 2.6
     sigma_speed = 0.3
 
