@@ -53,10 +53,10 @@ Success: both grippers released, each near corner within ``SUCCESS_TOL_M`` (3D) 
 corner on the same side and resting low (``z < REST_HEIGHT_M``), and the cloth on the table.
 Failure: any vertex off the table top or below it, or the whole cloth lifted off the table.
 
-Variants vary cloth width and length (recompiled, compiled models cached per compile key at
-class level and copied per instance), stretchiness (edge-equality time constant, recompiled),
-mass (recompiled), edge damping and friction (written into the model); each episode adds a
-random translation and yaw of the cloth from the seed.
+Variants vary cloth width, length and mass (these recompile; compiled models are cached per
+compile key at class level and copied per instance), and stretchiness (the edge equality's
+``solref`` time constant), edge damping and friction (written into the compiled model). Each
+episode adds a random translation and yaw of the cloth from the seed.
 """
 
 from __future__ import annotations
@@ -90,7 +90,7 @@ BELOW_TABLE_M = -0.01  # a vertex centre this far under the surface went through
 
 CORNER_NAMES = ("near_left", "near_right", "far_left", "far_right")
 N_CORNERS = 4
-_COMPILE_KEYS = ("width", "length", "mass", "stretch")
+_COMPILE_KEYS = ("width", "length", "mass")  # the rest is written into the compiled model
 
 
 class FoldTowelSim(TaskSim):
@@ -108,18 +108,18 @@ class FoldTowelSim(TaskSim):
     # (width m, length m, stretch = edge-equality solref time constant s, edge damping, mass kg, friction)
     _SEEN = [
         (0.22, 0.14, 0.010, 0.002, 0.05, 0.8),
-        (0.20, 0.13, 0.020, 0.005, 0.04, 1.0),
-        (0.24, 0.14, 0.010, 0.001, 0.06, 0.7),
-        (0.22, 0.12, 0.030, 0.003, 0.03, 0.9),
+        (0.20, 0.13, 0.016, 0.005, 0.04, 1.0),
+        (0.24, 0.14, 0.008, 0.001, 0.06, 0.7),
+        (0.22, 0.12, 0.012, 0.003, 0.03, 0.9),
         (0.20, 0.14, 0.005, 0.002, 0.07, 0.8),
-        (0.24, 0.12, 0.020, 0.004, 0.05, 1.0),
+        (0.24, 0.12, 0.006, 0.004, 0.05, 1.0),
     ]
     # interleave and extend the seen ranges
     _UNSEEN = [
-        (0.21, 0.135, 0.015, 0.003, 0.045, 0.85),
-        (0.23, 0.125, 0.025, 0.0015, 0.065, 0.75),
-        (0.25, 0.145, 0.008, 0.006, 0.08, 0.9),
-        (0.19, 0.13, 0.040, 0.002, 0.035, 1.1),
+        (0.21, 0.135, 0.014, 0.003, 0.045, 0.85),
+        (0.23, 0.125, 0.009, 0.0015, 0.065, 0.75),
+        (0.25, 0.145, 0.0045, 0.006, 0.08, 0.9),
+        (0.19, 0.13, 0.020, 0.002, 0.035, 1.1),
     ]
 
     #: compiled models by compile key, shared by all instances of a process (copied before use)
@@ -157,7 +157,7 @@ class FoldTowelSim(TaskSim):
     <flexcomp name="cloth" type="grid" count="{nx} {ny} 1" spacing="{sx} {sy} 0.01" pos="{CLOTH_CENTER[0]} {CLOTH_CENTER[1]} {VERTEX_RADIUS}"
               radius="{VERTEX_RADIUS}" dim="2" mass="{p['mass']}" rgba="0.3 0.6 0.8 1">
       <contact contype="2" conaffinity="2" selfcollide="none" condim="3" solref="0.005 1" friction="{p['friction']} 0.005 0.0001"/>
-      <edge equality="true" solref="{p['stretch']} 1" damping="{p['edge_damping']}"/>
+      <edge equality="true" solref="0.01 1" damping="{p['edge_damping']}"/>
     </flexcomp>
   </body>
 </worldbody>
@@ -194,6 +194,10 @@ class FoldTowelSim(TaskSim):
         self._grip_body = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{arm}_gripper_base") for arm in ARMS])
         self._tool = np.array(self.index.tool_sites)
         self._flex = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, "cloth")
+        flex_eq = np.flatnonzero((m.eq_type == mujoco.mjtEq.mjEQ_FLEX) & (m.eq_obj1id == self._flex))
+        if flex_eq.size != 1:
+            raise RuntimeError(f"expected one edge equality for the cloth flex, found {flex_eq.size}")
+        self._flex_eq = int(flex_eq[0])
         self._rest = m.body_pos[self._vert_bodies].copy()  # vertex rest positions (parent at the world origin)
         self._grip_qadr = self.index.qpos[[5, 11]]
         self._grip_lo, self._grip_hi = self.index.lower[[5, 11]], self.index.upper[[5, 11]]
@@ -205,6 +209,7 @@ class FoldTowelSim(TaskSim):
         if getattr(self, "_indexed_model", None) is not self.model:  # a recompile (set_variant) made a new model
             self._index_cloth()
         self.model.flex_edgedamping[self._flex] = variant.params["edge_damping"]
+        self.model.eq_solref[self._flex_eq, 0] = variant.params["stretch"]  # >= 2 timesteps, else MuJoCo clamps it
         self.model.flex_friction[self._flex, 0] = variant.params["friction"]
 
     # ------------------------------------------------------------------ episode

@@ -1,0 +1,65 @@
+"""Every command in the README runs as written: Hydra commands compose their config from the
+exact overrides shown (``--cfg job`` composes without running), the DIK check runs for real, and
+the two set-up commands are the ones CI uses. (The commands' behaviour itself is covered by the
+end-to-end tests.)"""
+
+import re
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+README = (ROOT / "README.md").read_text()
+
+
+def _commands() -> list[str]:
+    blocks = re.findall(r"```bash\n(.*?)```", README, flags=re.S)
+    lines = [ln.split("  #")[0].strip() for b in blocks for ln in b.splitlines()]
+    return [ln for ln in lines if ln.startswith("rerank-")]
+
+
+def test_readme_lists_every_pipeline_command():
+    names = {c.split()[0] for c in _commands()}
+    assert {"rerank-collect", "rerank-train-critic", "rerank-train-policy", "rerank-eval", "rerank-dik-check", "rerank-demo"} <= names
+
+
+CONFIG_NAMES = {"rerank-collect": "collect", "rerank-train-critic": "train_critic", "rerank-eval": "evaluate",
+                "rerank-demo": "demo", "rerank-train-policy": "train_policy"}
+
+
+@pytest.mark.parametrize("line", [c for c in _commands() if not c.startswith("rerank-dik-check")])
+def test_hydra_commands_compose_as_written(line):
+    """Compose each command's config from its exact overrides (a sweep: its first job)."""
+    from hydra import compose, initialize_config_dir
+
+    words = shlex.split(line)
+    overrides = [w for w in words[1:] if w != "-m"]
+    if "-m" in words:
+        overrides = [w.split(",")[0] if "=" in w else w for w in overrides]
+    if words[0] == "rerank-eval":  # the same translation rerank.evaluate.main applies
+        overrides = [("critic_checkpoint=" + w.split("=", 1)[1]) if w.startswith("critic=") else w for w in overrides]
+    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
+        cfg = compose(config_name=CONFIG_NAMES[words[0]], overrides=overrides)
+    assert cfg is not None
+
+
+def test_dik_check_runs_as_written(tmp_path):
+    line = next(c for c in _commands() if c.startswith("rerank-dik-check"))
+    args = shlex.split(line)[1:]
+    args = [("200" if a == "20000" else a) for a in args]  # same command, fewer samples
+    args = [str(tmp_path / a) if a.endswith(".json") else a for a in args]
+    r = subprocess.run([sys.executable, "-m", "rl.dik_check", *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "dik.json").exists()
+
+
+def test_ci_runs_the_readme_test_command():
+    blocks = re.findall(r"```bash\n(.*?)```", README, flags=re.S)
+    first = [ln.split("#")[0].strip() for ln in blocks[0].splitlines() if ln.strip()]
+    assert len(first) == 2, "the README opens with exactly two commands: install, test"
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert first[1] in ci
+    assert "pip install -e '.[dev]'" in first[0] and "pip install -e '.[dev]'" in ci
