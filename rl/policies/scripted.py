@@ -164,11 +164,16 @@ class ScriptedLiftCube(_ScriptedBase):
 
         # per-sample parameters that decide success
         ns = self.noise_scales
-        offset_xy = ns["xy"] * eps * self._randn(b, n, 2)
-        offset_z = ns["z"] * eps * self._randn(b, n)
-        yaw = yaw0[:, None] + ns["yaw"] * eps * self._randn(b, n)
-        close_steps = (self.close_steps + torch.round(ns["close"] * eps * self._randn(b, n))).clamp(2, 12)
-        speed = self.speed * (1 + ns["speed"] * eps * self._randn(b, n)).clamp(0.5, 1.6)
+        # Noise enters where a grasp is planned (the approach); a committed grasp (see below)
+        # is executed as planned, so its outcome is decided by the chunk that approached.
+        xy_to_cube0 = (tool[..., :2] - cube[..., :2]).norm(dim=-1)
+        planning = ~((xy_to_cube0 < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height - 0.004))
+        e = eps * planning.to(torch.float64)
+        offset_xy = ns["xy"] * e[..., None] * self._randn(b, n, 2)
+        offset_z = ns["z"] * e * self._randn(b, n)
+        yaw = yaw0[:, None] + ns["yaw"] * e * self._randn(b, n)
+        close_steps = (self.close_steps + torch.round(ns["close"] * e * self._randn(b, n))).clamp(2, 12)
+        speed = self.speed * (1 + ns["speed"] * e * self._randn(b, n)).clamp(0.5, 1.6)
 
         # Committed descent: once above the cube (within COMMIT_RADIUS), the grasp point is the
         # tool's own xy and yaw, not a fresh draw. The approach chunk's offsets then decide the
