@@ -35,6 +35,7 @@ from rl import keys
 from rl.collect import CONFIG_DIR, build_policy, episode_spec
 from rl.data import store
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
+from rl.envs.gym_env import env_options, prepare_config, task_key
 from rerank import metrics as M
 
 EVAL_SEED_OFFSET = 1_000_003  # evaluation starts never coincide with a collection's episode seeds
@@ -59,8 +60,9 @@ def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]], qu
     for key, policy_cfg, specs in jobs:
         if not specs:
             continue
-        env = make_env(cfg["task"]["name"], num_envs=min(int(cfg["envs_per_worker"]), len(specs)),
-                       variant_set=cfg["variants"], shaped_reward=bool(cfg["task"].get("shaped_reward", False)))
+        env = make_env(task_key(cfg["task"]), num_envs=min(int(cfg["envs_per_worker"]), len(specs)),
+                       variant_set=cfg["variants"], shaped_reward=bool(cfg["task"].get("shaped_reward", False)),
+                       **env_options(cfg["task"]))
         policy = build_policy(policy_cfg, seed=int(cfg["seed"]) * 7919 + worker * 104729 + hash(key) % 10007)
         runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]),
                                record_sim_state=key.startswith("base#0"))
@@ -169,7 +171,7 @@ def _spec_dict(s: EpisodeSpec) -> dict:
 
 # ----------------------------------------------------------------------------- online
 def online(cfg: dict, out: Path, log: ResultLog) -> dict:
-    task, variants = cfg["task"]["name"], cfg["variants"]
+    task, variants = task_key(cfg["task"]), cfg["variants"]
     seed = int(cfg["seed"]) + EVAL_SEED_OFFSET
     e = int(cfg["episodes"])
     starts = [episode_spec(task, variants, seed, i) for i in range(e)]
@@ -344,6 +346,7 @@ def evaluate(cfg: dict) -> Path:
     from rerank.report import write_report
 
     torch.set_num_threads(int(cfg.get("torch_threads", 1)))
+    cfg = prepare_config(cfg)  # gym tasks: replan_every 1, no branched mode
     out = Path(cfg["out"]).expanduser().resolve() if cfg.get("out") else Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.get("critic_checkpoint") in (None, "???"):

@@ -22,6 +22,7 @@ from omegaconf import DictConfig, OmegaConf
 from rl import __version__ as package_version
 from rl.data import store
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
+from rl.envs.gym_env import env_options, prepare_config, task_key
 from rl.envs.registry import task_class
 
 CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "configs")
@@ -65,9 +66,9 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> Non
 
     parent = os.getppid()
     task = cfg["task"]
-    env = make_env(task["name"], num_envs=min(int(cfg["envs_per_worker"]), max(1, len(episodes))),
+    env = make_env(task_key(task), num_envs=min(int(cfg["envs_per_worker"]), max(1, len(episodes))),
                    variant_set=cfg["variant_set"], shaped_reward=bool(task.get("shaped_reward", False)),
-                   seed=int(cfg["seed"]) * 1000 + worker)
+                   seed=int(cfg["seed"]) * 1000 + worker, **env_options(task))
     policy = build_policy(cfg["policy"], seed=int(cfg["seed"]) * 1000 + worker)
     runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]))
     buffer: list[EpisodeRecord] = []
@@ -95,7 +96,7 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> Non
         if len(buffer) >= int(cfg["shard_episodes"]):
             flush()
 
-    specs = [episode_spec(task["name"], cfg["variant_set"], int(cfg["seed"]), e) for e in episodes]
+    specs = [episode_spec(task_key(task), cfg["variant_set"], int(cfg["seed"]), e) for e in episodes]
     runner.run(specs, on_episode)
     flush()
     if queue is not None:
@@ -110,11 +111,11 @@ def _manifest(cfg: dict, out: Path) -> dict:
     return {
         "schema_version": store.SCHEMA_VERSION,
         "package_version": package_version,
-        "task": cfg["task"]["name"],
+        "task": task_key(cfg["task"]),  # gym tasks: "gym:<id>"
         "task_config": cfg["task"],
         "variant_set": cfg["variant_set"],
-        "variant_ids": [v.id for v in task_class(cfg["task"]["name"]).variants(cfg["variant_set"])],
-        "state_layout": [list(x) for x in task_class(cfg["task"]["name"]).state_layout],
+        "variant_ids": [v.id for v in task_class(task_key(cfg["task"])).variants(cfg["variant_set"])],
+        "state_layout": [list(x) for x in task_class(task_key(cfg["task"])).state_layout],
         "policy": policy,
         "gamma": float(cfg["gamma"]),
         "chunk_len": int(cfg.get("chunk_len") or cfg["policy"].get("chunk_len") or 16),
@@ -131,7 +132,8 @@ def _manifest(cfg: dict, out: Path) -> dict:
 def collect(cfg: dict) -> Path:
     """Run (or resume) a collection described by a plain config dict; returns the dataset path."""
     out = Path(cfg["out"]).expanduser().resolve()
-    task_class(cfg["task"]["name"])  # unknown task: clear error before any process starts
+    cfg = prepare_config(cfg)  # gym tasks: chunk length 1, so replan_every = 1
+    task_class(task_key(cfg["task"]))  # unknown task (or gym id): clear error before any process starts
     if cfg["variant_set"] not in ("seen", "unseen"):
         raise ValueError(f"variant_set must be 'seen' or 'unseen', got {cfg['variant_set']!r}")
     out.mkdir(parents=True, exist_ok=True)

@@ -31,3 +31,16 @@ def test_collect_train_rerank_resume(tmp_path):
     rows_before = (ev / "episodes.jsonl").read_text().count("\n")
     _run(args)
     assert (ev / "episodes.jsonl").read_text().count("\n") == rows_before, "a resumed evaluation redid finished episodes"
+
+    # the reranked policy is collected like any other, with its per-decision diagnostics
+    reranked = tmp_path / "reranked"
+    _run(["rl.collect", "task=lift_cube", "policy=reranked", f"policy.critic={critic}/critic.pt", "policy.n=4", "episodes=2",
+          "workers=1", "envs_per_worker=2", f"out={reranked}", "progress=false", f"hydra.run.dir={tmp_path}/h4"])
+    from rl.data import EpisodeDataset
+
+    ds = EpisodeDataset.open(reranked)
+    dec = ds.decisions()
+    info = dec["info"]
+    assert info["candidate_mean"].shape[1:] == (4,) and ((info["chosen_index"] >= 0) & (info["chosen_index"] < 4)).all()
+    assert int(info["fallback"].sum()) == 0
+    assert "dik_position_error" in ds.steps().keys()

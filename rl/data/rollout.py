@@ -23,6 +23,9 @@ from tensordict import TensorDict, TensorDictBase
 from rl import keys
 from rl.data.returns import discounted_return_to_go, discounted_window_sum
 from rl.envs.env import DIK_ORIENTATION_ERROR, DIK_POSITION_ERROR, JOINT_COMMAND, POSE_ACTION, TaskEnv
+from rl.envs.gym_env import GymTaskEnv
+
+OBS_NAMES = ("state", "pose", "joints")  # recorded where the env observes them (gym envs: state only)
 
 
 @dataclass
@@ -48,10 +51,10 @@ class EpisodeRecord:
     extras: dict = field(default_factory=dict)
 
 
-def _task_env(env) -> TaskEnv:
+def _task_env(env) -> TaskEnv | GymTaskEnv:
     base = getattr(env, "base_env", env)
-    if not isinstance(base, TaskEnv):
-        raise TypeError(f"rollouts need a TaskEnv (optionally transformed), got {type(base).__name__}")
+    if not isinstance(base, (TaskEnv, GymTaskEnv)):
+        raise TypeError(f"rollouts need a TaskEnv (optionally transformed) or a GymTaskEnv, got {type(base).__name__}")
     return base
 
 
@@ -70,7 +73,8 @@ class RolloutRunner:
         self.policy = policy
         self.replan_every = int(replan_every)
         self.gamma = float(gamma)
-        self.record_sim_state = record_sim_state
+        # envs without simulator state (GymTaskEnv) record none
+        self.record_sim_state = record_sim_state and getattr(self.task_env, "supports_sim_state", True)
         if self.replan_every < 1:
             raise ValueError(f"replan_every must be >= 1, got {replan_every}")
         if self.replan_every > policy.chunk_len:
@@ -124,6 +128,7 @@ class RolloutRunner:
         start(list(range(b)))
         self.policy.reset(b)
         obs = tenv.observation()
+        obs_names = [k for k in OBS_NAMES if k in obs[keys.OBS].keys()]
         pose_space = hasattr(env, "transform")
         while any(s is not None for s in slot_spec):
             active = [i for i in range(b) if slot_spec[i] is not None]
@@ -155,12 +160,12 @@ class RolloutRunner:
                     target[inactive] = obs[keys.POSE][inactive]
                 td.set(POSE_ACTION, target)
             else:
-                if inactive:
+                if inactive and "joints" in obs_names:  # (a GymTaskEnv ignores finished slots' actions)
                     target[inactive] = obs[keys.JOINTS][inactive]
                 td.set(keys.ACTION, target)
             out = env.step(td)
             nxt = out.get("next")
-            for name in ("state", "pose", "joints"):
+            for name in obs_names:
                 record("obs." + name, obs[keys.OBS, name])
                 record("next.obs." + name, nxt[keys.OBS, name])
             record("target", target)
@@ -187,7 +192,7 @@ class RolloutRunner:
     # ------------------------------------------------------------------ episode assembly
     def _finish(self, spec: EpisodeSpec, cut: dict[str, torch.Tensor], decisions: list[dict]) -> EpisodeRecord:
         n = cut["target"].shape[0]
-        obs_of = lambda prefix: TensorDict({k: cut[f"{prefix}.{k}"] for k in ("state", "pose", "joints")}, batch_size=[n])  # noqa: E731
+        obs_of = lambda prefix: TensorDict({k: cut[f"{prefix}.{k}"] for k in OBS_NAMES if f"{prefix}.{k}" in cut}, batch_size=[n])  # noqa: E731
         nxt = TensorDict(
             {keys.OBS: obs_of("next.obs"), **{k: cut["next." + k] for k in ("reward", "done", "terminated", "truncated", "success")}},
             batch_size=[n],

@@ -204,8 +204,20 @@ class PoseToJoint(Transform):
         return input_spec
 
 
-def make_env(task: str, num_envs: int = 1, variant_set: str = "seen", shaped_reward: bool = False, seed: int = 0):
-    """A task env with the pose-to-joint transform: step it with ``"pose_action"`` [B, 16]."""
+def make_env(task: str, num_envs: int = 1, variant_set: str = "seen", shaped_reward: bool = False, seed: int = 0,
+             **gym_kwargs):
+    """A task env with the pose-to-joint transform: step it with ``"pose_action"`` [B, 16].
+
+    ``task="gym:<id>"`` (or ``"gym"`` with ``gym_id=<id>``; optional ``max_episode_steps``) gives a
+    :class:`~rl.envs.gym_env.GymTaskEnv` instead: no transform, step it with ``"action"`` [B, A].
+    """
     from torchrl.envs import TransformedEnv
+
+    from rl.envs.gym_env import is_gym_task, make_gym_env
+
+    if is_gym_task(task):
+        return make_gym_env(task, num_envs, variant_set, seed, **gym_kwargs)
+    if gym_kwargs:
+        raise TypeError(f"make_env got {sorted(gym_kwargs)}, which only gym tasks ('gym:<id>') take")
 
     return TransformedEnv(TaskEnv(task, num_envs, variant_set, shaped_reward, seed), PoseToJoint())

@@ -14,13 +14,16 @@ MuJoCo numbers the vertex bodies with the second axis fastest, so vertex ``(i, j
 The cloth keeps its shape with flex *edge equality* constraints (inextensible edges; the
 constraint's ``solref`` time constant sets how stretchy it is) plus passive edge damping. MuJoCo
 4 no longer integrates 2D flex ``<elasticity>`` implicitly under the robot's ``implicitfast``
-integrator (it demands ``discrete`` or a small-step ``Euler``), and on this scene the ``discrete``
-integrator with shell elasticity stepped about 3x slower than edge equalities, so the cloth has
-no bending stiffness: a limp towel. The cloth collides only with an invisible plane at the table
-surface (``contype``/``conaffinity`` 2): vertex-vs-plane contacts are one per vertex, whereas
-triangle-vs-box contacts were about three per element and halved the speed; the cloth does not
-collide with itself or with the fingers (the grasp is the attachment below), and whether it has
-left the table is decided geometrically (:meth:`FoldTowelSim.is_failure`).
+integrator (it demands ``discrete`` or a small-step ``Euler``), and in a quick test on this scene
+``discrete`` with shell elasticity stepped about 2.5x slower than edge equalities (1,300 vs 3,400
+``mj_step``/s), so the cloth has no bending stiffness: a limp towel. The cloth collides only with
+an invisible plane at the table surface (``contype``/``conaffinity`` 2): vertex-vs-plane contacts
+are one per vertex, whereas triangle-vs-box contacts were about three per element and cost 1.7x
+the time. The cloth does not collide with itself (the folded layer lies in the plane of the one
+below; the corner-based success check does not mind) nor with the fingers (the grasp is the
+attachment below), and whether it has left the table is decided geometrically
+(:meth:`FoldTowelSim.is_failure`). The whole model (robot + 8x8 cloth) steps at about 3,000-3,500
+``mj_step``/s on one core here, against about 60,000 for ``lift_cube``.
 
 Grasp model
 -----------

@@ -30,8 +30,8 @@ the same dataset layout, critics and rerankers. What differs from :class:`~rl.en
   ``NotImplementedError``: branched evaluation needs a MuJoCo task (``rerank-eval modes=[online,offline]``).
 * **Replanning.** Every policy acting on a gym env emits one-step chunks, so ``replan_every`` is
   1: :func:`prepare_config` sets it (and ``chunk_len``) to 1 in ``rerank-collect`` /
-  ``rerank-eval`` configs, whatever the command line says; :class:`RolloutRunner` used directly
-  raises for ``replan_every > chunk_len``.
+  ``rerank-eval`` configs, whatever the command line says (and drops rerank-eval's ``branched``
+  mode); :class:`~rl.data.rollout.RolloutRunner` used directly raises for ``replan_every > chunk_len``.
 
 Task names: the task config ``{name: gym, id: <gymnasium id>}`` (``configs/task/gym.yaml``) is
 the task ``"gym:<id>"`` everywhere else (manifests, ``rl.envs.registry.task_class``,
@@ -101,7 +101,12 @@ def prepare_config(cfg: dict) -> dict:
     if not is_gym_task(str(cfg["task"]["name"])):
         return cfg
     task_key(cfg["task"])  # a missing id: clear error now
-    return {**cfg, "replan_every": 1, "chunk_len": 1}
+    out = {**cfg, "replan_every": 1, "chunk_len": 1}
+    modes = cfg.get("modes")
+    if modes is not None and "branched" in modes:  # rerank-eval: its default modes include branched
+        print("gym task: skipping rerank-eval's branched mode (it restores simulator states, which gym envs do not expose)")
+        out["modes"] = [m for m in modes if m != "branched"]
+    return out
 
 
 # ----------------------------------------------------------------------------- the task description
@@ -145,14 +150,10 @@ class GymTask:
             raise ValueError(f"gym env {gym_id!r} has action space {act_space}; GymTaskEnv (and SB3ChunkPolicy) need a Box")
         if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
             raise ValueError(f"gym env {gym_id!r} has an unbounded action Box ({act_space}); chunk policies need bounds")
-        if limit is None or int(limit) < 1:
-            raise ValueError(
-                f"gym env {gym_id!r} has no TimeLimit (spec.max_episode_steps is None): pass task.max_episode_steps=N "
-                "(make_env(..., max_episode_steps=N)) so that every episode ends"
-            )
         self.gym_id = gym_id
         self.name = PREFIX + gym_id
-        self.max_steps = int(limit)
+        #: the episode length bound; None when the env has no TimeLimit (GymTaskEnv then refuses it)
+        self.max_steps: int | None = None if limit is None else int(limit)
         self.observation_space, self.action_space = obs_space, act_space
         self.obs_shape = tuple(obs_space.shape)
         self.action_shape = tuple(act_space.shape)
@@ -220,6 +221,11 @@ class GymTaskEnv(EnvBase):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         task = gym_task(str(gym_id), None if max_episode_steps is None else int(max_episode_steps))
+        if task.max_steps is None or task.max_steps < 1:
+            raise ValueError(
+                f"gym env {gym_id!r} has no TimeLimit (spec.max_episode_steps is None): pass task.max_episode_steps=N "
+                "(make_env(..., max_episode_steps=N)) so that every episode ends"
+            )
         self.task = task
         self.task_cls = task  # the runner reads max_steps here, as from a TaskSim class
         self.gym_id = task.gym_id

@@ -18,6 +18,10 @@ except ImportError:  # pragma: no cover
 
 
 def task_class(name: str) -> type[TaskSim]:
+    if name == "gym" or name.startswith("gym:"):  # any gymnasium id, as rl.envs.gym_env.GymTask
+        from rl.envs.gym_env import gym_task, split_task_name
+
+        return gym_task(split_task_name(name))  # type: ignore[return-value]
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; valid tasks: {sorted(TASKS)} (or 'gym:<gymnasium id>')")
     return TASKS[name]

@@ -160,6 +160,7 @@ class TaskSim(ABC):
         self._before_physics()
         bad_before = self._divergence_count()
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
+        mujoco.mj_kinematics(self.model, self.data)  # site poses at the current qpos, as after set_state
         # MuJoCo resets the state when the solver diverges; an episode that did so is void, so it
         # ends here as a failure instead of going on from a teleported state.
         if self._divergence_count() > bad_before:

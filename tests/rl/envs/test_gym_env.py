@@ -1,0 +1,213 @@
+"""GymTaskEnv: any gymnasium id as a batched task env (torchrl GymEnv slots), and its rollouts."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from rl import keys
+from rl.data.returns import discounted_return_to_go
+from rl.data.rollout import EpisodeSpec, RolloutRunner
+from rl.envs.env import make_env
+from rl.envs.gym_env import GymTaskEnv, prepare_config, task_key
+from rl.envs.registry import task_class
+
+GAMMA = 0.99
+
+
+class _Line(gym.Env):
+    """x += a; terminates at x >= 1 (reward 1). ``report``: info["is_success"] is always False."""
+
+    observation_space = spaces.Box(-10.0, 10.0, (2,), np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self, report: bool = False):
+        self.report = report
+
+    def _obs(self):
+        return np.array([self.x, 0.0], np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x = float(self.np_random.uniform(-0.5, 0.5))
+        return self._obs(), ({"is_success": False} if self.report else {})
+
+    def step(self, action):
+        self.x += float(action[0])
+        term = self.x >= 1.0
+        return self._obs(), float(term), term, False, ({"is_success": False} if self.report else {})
+
+
+for _id, _kw in (("RerankTestLine-v0", {}), ("RerankTestLineInfo-v0", {"report": True})):
+    if _id not in gym.registry:
+        gym.register(_id, entry_point=_Line, max_episode_steps=10, kwargs=_kw)
+
+
+class UniformBox:
+    """A chunk policy of length 1 drawing uniform actions in [low, high]."""
+
+    chunk_len = 1
+
+    def __init__(self, low: float, high: float, action_dim: int = 1):
+        self.low, self.high, self.action_dim = low, high, action_dim
+
+    def reset(self, batch_size):
+        pass
+
+    def sample(self, obs, n):
+        b = obs.batch_size[0]
+        return self.low + (self.high - self.low) * torch.rand(b, n, 1, self.action_dim)
+
+
+def _step(env, action):
+    td = env.observation()
+    td["action"] = torch.as_tensor(action, dtype=torch.float32)
+    return env.step(td)["next"]
+
+
+def test_specs_hold():
+    check_env_specs(GymTaskEnv("Pendulum-v1", num_envs=2))
+
+
+def test_seeded_reset_matches_gymnasium_and_partial_reset_keeps_the_other_slots():
+    env = GymTaskEnv("Pendulum-v1", num_envs=2)
+    env.reset(TensorDict({"reset_seed": torch.tensor([3, 4])}, [2]))
+    first = env.observation()[keys.STATE].clone()
+    for i, seed in enumerate((3, 4)):
+        ref, _ = gym.make("Pendulum-v1").reset(seed=seed)
+        torch.testing.assert_close(first[i], torch.as_tensor(ref))
+    assert first.dtype == torch.float32 and first.shape == (2, 3)
+    _step(env, torch.zeros(2, 1))
+    moved = env.observation()[keys.STATE].clone()
+    env.reset(TensorDict({"_reset": torch.tensor([[True], [False]]), "reset_seed": torch.tensor([3, 0])}, [2]))
+    again = env.observation()[keys.STATE]
+    torch.testing.assert_close(again[0], first[0])
+    torch.testing.assert_close(again[1], moved[1])
+    assert env.max_steps == 200 and [v.id for v in env.variants] == [0]
+    assert [v.id for v in GymTaskEnv("Pendulum-v1", variant_set="unseen").variants] == [0]
+
+
+def test_success_is_termination_unless_the_env_reports_is_success_and_finished_slots_hold():
+    env = GymTaskEnv("RerankTestLine-v0", num_envs=2)
+    env.reset(TensorDict({"reset_seed": torch.tensor([0, 1])}, [2]))
+    nxt = _step(env, [[1.0], [0.0]])
+    nxt = _step(env, [[1.0], [0.0]])  # slot 0: x >= 1 after two +1 steps at most
+    assert bool(nxt["terminated"][0]) and bool(nxt["success"][0]) and bool(nxt["done"][0])
+    assert not bool(nxt["done"][1])
+    held = nxt[keys.STATE][0].clone()
+    for _ in range(8):  # slot 1 reaches its TimeLimit (10 steps) without terminating; slot 0 holds
+        nxt = _step(env, [[1.0], [0.0]])
+        assert float(nxt["reward"][0]) == 0.0
+        torch.testing.assert_close(nxt[keys.STATE][0], held)
+    assert bool(nxt["truncated"][1]) and not bool(nxt["terminated"][1]) and not bool(nxt["success"][1])
+
+    info_env = GymTaskEnv("RerankTestLineInfo-v0", num_envs=1)
+    info_env.reset(TensorDict({"reset_seed": torch.tensor([0])}, [1]))
+    nxt = _step(info_env, [[1.0]])
+    nxt = _step(info_env, [[1.0]])
+    assert bool(nxt["terminated"][0]) and not bool(nxt["success"][0]), "info['is_success'] overrides termination"
+
+
+def test_actions_are_clipped_to_the_box_and_nan_is_refused():
+    env = GymTaskEnv("RerankTestLine-v0", num_envs=1)
+    env.reset(TensorDict({"reset_seed": torch.tensor([0])}, [1]))
+    x0 = float(env.observation()[keys.STATE][0, 0])
+    nxt = _step(env, [[5.0]])
+    assert float(nxt[keys.STATE][0, 0]) == pytest.approx(x0 + 1.0, abs=1e-6)
+    with pytest.raises(ValueError, match="NaN"):
+        _step(env, [[float("nan")]])
+    with pytest.raises(ValueError, match=r"\[1, 1\]"):
+        _step(env, [[1.0, 1.0]])
+
+
+def test_rollouts_record_state_only_rows_that_replay_exactly_in_gymnasium():
+    env = make_env("gym:Pendulum-v1", num_envs=2, max_episode_steps=15)
+    assert isinstance(env, GymTaskEnv)
+    records = []
+    specs = [EpisodeSpec(episode=e, variant=0, seed=100 + e) for e in range(3)]
+    RolloutRunner(env, UniformBox(-2.0, 2.0), replan_every=1, gamma=GAMMA).run(specs, records.append)
+    assert sorted(r.episode for r in records) == [0, 1, 2]
+    for rec in records:
+        steps, dec = rec.steps, rec.decisions
+        assert steps.shape == (15,) and dec.shape == (15,)
+        assert set(steps[keys.OBS].keys()) == {"state"} and set(dec[keys.OBS].keys()) == {"state"}
+        assert dec[keys.CHUNK].shape == (15, 1, 1) and (dec[keys.EXEC_LEN] == 1).all()
+        assert "sim_state" not in dec.keys()
+        assert bool(steps["next", "truncated"][-1]) and not steps["next", "done"][:-1].any()
+        rewards = steps["next", "reward"].reshape(-1)
+        torch.testing.assert_close(dec[keys.RETURN_TO_GO], discounted_return_to_go(rewards, GAMMA))
+        torch.testing.assert_close(steps[keys.ACTION], dec[keys.CHUNK][:, 0])
+        # the same seed and actions in a plain gymnasium env give the same observations and rewards
+        ref = gym.make("Pendulum-v1", max_episode_steps=15)
+        obs, _ = ref.reset(seed=100 + rec.episode)
+        for t in range(15):
+            torch.testing.assert_close(steps[keys.STATE][t], torch.as_tensor(obs))
+            obs, r, *_ = ref.step(steps[keys.ACTION][t].numpy())
+            assert float(rewards[t]) == pytest.approx(r, abs=1e-4)
+            torch.testing.assert_close(steps["next", keys.OBS, "state"][t], torch.as_tensor(obs))
+
+
+def test_replanning_is_one_step():
+    env = make_env("gym:Pendulum-v1", num_envs=1)
+    with pytest.raises(ValueError, match="exceeds the policy's chunk length 1"):
+        RolloutRunner(env, UniformBox(-2.0, 2.0), replan_every=8)
+    cfg = prepare_config({"task": {"name": "gym", "id": "Pendulum-v1"}, "replan_every": 8, "modes": ["online", "branched"]})
+    assert cfg["replan_every"] == 1 and cfg["chunk_len"] == 1 and cfg["modes"] == ["online"]
+    same = {"task": {"name": "reach"}, "replan_every": 8}
+    assert prepare_config(same) is same
+
+
+def test_no_simulator_state():
+    env = GymTaskEnv("Pendulum-v1")
+    with pytest.raises(NotImplementedError, match="MuJoCo"):
+        env.get_state(0)
+    with pytest.raises(NotImplementedError, match="branched"):
+        env.set_state(0, np.zeros(3))
+
+
+def test_task_names_and_unknown_ids_give_clear_errors(tmp_path):
+    assert task_key({"name": "gym", "id": "Pendulum-v1"}) == "gym:Pendulum-v1"
+    assert task_key({"name": "reach"}) == "reach"
+    task = task_class("gym:Pendulum-v1")
+    assert task.max_steps == 200 and task.state_layout == (("observation", 3),) and task.variants("seen")[0].id == 0
+    assert isinstance(make_env("gym", gym_id="Pendulum-v1"), GymTaskEnv)
+    with pytest.raises(ValueError, match="unknown gymnasium environment id 'NoSuchEnv-v0'"):
+        make_env("gym:NoSuchEnv-v0")
+    with pytest.raises(ValueError, match="unknown gymnasium environment id"):
+        task_class("gym:NoSuchEnv-v0")
+    with pytest.raises(ValueError, match="needs a gymnasium environment id"):
+        make_env("gym")
+    with pytest.raises(ValueError, match="needs a gymnasium environment id"):
+        task_key({"name": "gym", "id": "???"})
+    with pytest.raises(TypeError, match="only gym tasks"):
+        make_env("reach", gym_id="Pendulum-v1")
+    with pytest.raises(ValueError, match="Box"):
+        GymTaskEnv("CartPole-v1")  # Discrete actions
+
+    from rl.collect import collect
+
+    out = tmp_path / "nope"
+    with pytest.raises(ValueError, match="unknown gymnasium environment id 'NoSuchEnv-v0'"):
+        collect({"task": {"name": "gym", "id": "NoSuchEnv-v0"}, "policy": {"name": "sb3", "path": "x.zip"}, "out": str(out),
+                 "variant_set": "seen", "episodes": 1, "workers": 1, "envs_per_worker": 1, "seed": 0, "gamma": GAMMA,
+                 "replan_every": 8, "shard_episodes": 1, "progress": False})
+    assert not out.exists(), "the error comes before anything is written"
+
+
+def test_hydra_task_group_composes_a_gym_task():
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from rl.collect import CONFIG_DIR
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
+        cfg = compose("collect", overrides=["task=gym", "task.id=Pendulum-v1", "policy=sb3", "policy.path=ppo.zip"])
+    cfg = OmegaConf.to_container(cfg, resolve=True)
+    assert task_key(cfg["task"]) == "gym:Pendulum-v1"
+    assert cfg["policy"] == {"name": "sb3", "path": "ppo.zip", "algo": None, "td3_noise_std": 0.1, "device": "cpu"}
+    assert prepare_config(cfg)["replan_every"] == 1
