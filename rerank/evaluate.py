@@ -19,7 +19,6 @@ run folder, and a rerun skips what is there):
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
 import time
 from collections import defaultdict
@@ -34,6 +33,7 @@ from tensordict import TensorDict
 from rl import keys
 from rl.collect import CONFIG_DIR, build_policy, episode_spec
 from rl.data import store
+from rl.data.pool import run_workers
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
 from rl.envs.gym_env import env_options, prepare_config, task_key
 from rerank import metrics as M
@@ -100,37 +100,13 @@ def run_jobs(cfg: dict, jobs: list[tuple[str, dict, list[dict]]], on_result, pro
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc=progress_desc, unit="ep")
-    if workers == 1:
-        class _Inline:
-            def put(self, msg):
-                if msg[0] == "episode":
-                    on_result(msg[1])
-                    if bar is not None:
-                        bar.update(1)
+    def handle(kind: str, payload: dict) -> None:
+        if kind == "episode":
+            on_result(payload)
+            if bar is not None:
+                bar.update(1)
 
-        _worker(cfg, 0, shares[0], _Inline())
-    else:
-        ctx = mp.get_context("spawn")
-        queue = ctx.Queue()
-        procs = [ctx.Process(target=_worker, args=(cfg, w, shares[w], queue), daemon=True) for w in range(workers)]
-        for p in procs:
-            p.start()
-        alive = workers
-        while alive:
-            try:
-                kind, payload = queue.get(timeout=1.0)
-            except Exception:
-                if any(p.exitcode not in (None, 0) for p in procs):
-                    raise RuntimeError(f"an evaluation worker failed (exit codes {[p.exitcode for p in procs]}); rerun to resume")
-                continue
-            if kind == "done":
-                alive -= 1
-            else:
-                on_result(payload)
-                if bar is not None:
-                    bar.update(1)
-        for p in procs:
-            p.join()
+    run_workers(_worker, [(cfg, w, shares[w]) for w in range(workers)], handle, "evaluation")
     if bar is not None:
         bar.close()
 
@@ -178,16 +154,19 @@ def online(cfg: dict, out: Path, log: ResultLog) -> dict:
     ns = sorted({int(x) for x in cfg["n"]})
     m = int(cfg["oracle_samples"])
     jobs = []
-    # base replicate j runs every start again with fresh policy noise; replicate 0 is the base arm
-    for j in range(max(1, m)):
-        key = f"base#{j}"
-        todo = [s for s in starts if s.episode not in log.done(key)]
-        jobs.append((key, arm_policy(cfg, "base", 1), [_spec_dict(s) for s in todo]))
+
+    def add(key: str, policy: dict) -> None:
+        done = log.done(key)
+        jobs.append((key, policy, [_spec_dict(s) for s in starts if s.episode not in done]))
+
+    # Replicate j of the base runs every start again with fresh policy noise; replicate 0 is the
+    # base arm. The compared arms run first, the oracle's extra replicates last.
+    add("base#0", arm_policy(cfg, "base", 1))
     for n in ns:
-        for arm in (["random"] if cfg.get("random_arm", True) else []) + ["reranked"]:
-            key = f"{arm}@{n}"
-            todo = [s for s in starts if s.episode not in log.done(key)]
-            jobs.append((key, arm_policy(cfg, arm, n), [_spec_dict(s) for s in todo]))
+        for arm in ["reranked"] + (["random"] if cfg.get("random_arm", True) else []):
+            add(f"{arm}@{n}", arm_policy(cfg, arm, n))
+    for j in range(1, max(1, m)):
+        add(f"base#{j}", arm_policy(cfg, "base", 1))
     dec_dir = out / "base_decisions"
 
     def on_result(row: dict) -> None:

@@ -9,7 +9,6 @@ resumed collection runs exactly the missing episodes.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from rl import __version__ as package_version
 from rl.data import store
+from rl.data.pool import run_workers
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
 from rl.envs.gym_env import env_options, prepare_config, task_key
 from rl.envs.registry import task_class
@@ -182,33 +182,7 @@ def collect(cfg: dict) -> Path:
         elif kind == "shard":
             store.write_json_atomic(manifest_path, _manifest(cfg, out))
 
-    if workers == 1:
-        class _Inline:
-            def put(self, msg):
-                handle(*msg)
-
-        _worker(cfg, 0, parts[0], str(out), _Inline())
-    else:
-        ctx = mp.get_context("spawn")
-        queue = ctx.Queue()
-        procs = [ctx.Process(target=_worker, args=(cfg, w, parts[w], str(out), queue), daemon=True) for w in range(workers)]
-        for p in procs:
-            p.start()
-        alive = workers
-        while alive:
-            try:
-                kind, payload = queue.get(timeout=1.0)
-            except Exception:
-                if any(p.exitcode not in (None, 0) for p in procs):
-                    bad = [p.exitcode for p in procs]
-                    raise RuntimeError(f"a collection worker failed (exit codes {bad}); committed episodes are kept, rerun to resume")
-                continue
-            if kind == "done":
-                alive -= 1
-            else:
-                handle(kind, payload)
-        for p in procs:
-            p.join()
+    run_workers(_worker, [(cfg, w, parts[w], str(out)) for w in range(workers)], handle, "collection")
     if bar is not None:
         bar.close()
     manifest = _manifest(cfg, out)

@@ -30,6 +30,20 @@ DIK_ORIENTATION_ERROR = "dik_orientation_error"
 JOINT_COMMAND = "joint_command"  # the 12D command DIK produced, as written into ("next", ...)
 
 
+def parse_reset_request(tensordict: TensorDictBase | None, b: int):
+    """``(mask [B] bool, seeds [B] | None, variant ids [B] | None)`` of a (partial) reset request."""
+    mask = torch.ones(b, dtype=torch.bool)
+    seeds = variants = None
+    if tensordict is not None:
+        if "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(b)
+        if "reset_seed" in tensordict.keys():
+            seeds = tensordict.get("reset_seed").reshape(b)
+        if "reset_variant" in tensordict.keys():
+            variants = tensordict.get("reset_variant").reshape(b)
+    return mask, seeds, variants
+
+
 class TaskEnv(EnvBase):
     """``num_envs`` simulations of one task, stepped with 12D joint commands ``"action"``."""
 
@@ -96,15 +110,7 @@ class TaskEnv(EnvBase):
     # ------------------------------------------------------------------ EnvBase
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         b = self.num_envs
-        mask = torch.ones(b, dtype=torch.bool)
-        seeds = variants = None
-        if tensordict is not None:
-            if "_reset" in tensordict.keys():
-                mask = tensordict.get("_reset").reshape(b)
-            if "reset_seed" in tensordict.keys():
-                seeds = tensordict.get("reset_seed").reshape(b)
-            if "reset_variant" in tensordict.keys():
-                variants = tensordict.get("reset_variant").reshape(b)
+        mask, seeds, variants = parse_reset_request(tensordict, b)
         for i in torch.nonzero(mask).flatten().tolist():
             seed = int(seeds[i]) if seeds is not None else int(self._rng.integers(2**31))
             if variants is not None:

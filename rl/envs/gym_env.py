@@ -53,6 +53,7 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 
 from rl import keys
 from rl.envs.sim import Variant
+from rl.envs.env import parse_reset_request
 
 GYM = "gym"
 PREFIX = GYM + ":"
@@ -282,15 +283,7 @@ class GymTaskEnv(EnvBase):
     # ------------------------------------------------------------------ EnvBase
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         b = self.num_envs
-        mask = torch.ones(b, dtype=torch.bool)
-        seeds = variants = None
-        if tensordict is not None:
-            if "_reset" in tensordict.keys():
-                mask = tensordict.get("_reset").reshape(b)
-            if "reset_seed" in tensordict.keys():
-                seeds = tensordict.get("reset_seed").reshape(b)
-            if "reset_variant" in tensordict.keys():
-                variants = tensordict.get("reset_variant").reshape(b)
+        mask, seeds, variants = parse_reset_request(tensordict, b)
         for i in torch.nonzero(mask).flatten().tolist():
             if variants is not None:
                 self.task.variant_by_id(int(variants[i]))  # only variant 0 exists
