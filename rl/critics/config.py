@@ -13,7 +13,7 @@ from typing import Any
 
 CRITIC_NAMES = ("mc", "cql_latent")
 LOSSES = ("mse", "hl_gauss")
-CHUNK_FRAMES = ("absolute", "relative")
+CHUNK_FRAMES = ("absolute", "relative", "object")
 DEVICES = ("auto", "cpu", "cuda")
 
 
@@ -25,7 +25,8 @@ class CriticConfig:
         name: ``"mc"`` (Monte Carlo return ensemble, :mod:`rl.critics.mc`) or ``"cql_latent"``
             (TACO-RL-style latent plan critic, :mod:`rl.critics.latent`).
         hidden_sizes: hidden widths of the value MLP (MC members, or each of the two Q nets).
-        chunk_frame: ``"absolute"`` or ``"relative"`` chunk positions (see :mod:`rl.critics.features`).
+        chunk_frame: ``"absolute"``, ``"relative"`` or ``"object"`` chunk positions (see :mod:`rl.critics.features`).
+        object_block: with ``chunk_frame="object"``: the state block of the object's position.
         use_pose / use_joints: append ``("observation", "pose")`` / ``"joints"`` to the state when
             the dataset has them.
         lr, batch_size, epochs, weight_decay: Adam(W) optimisation of the value network;
@@ -62,6 +63,7 @@ class CriticConfig:
     value_margin: float = 0.1
     bootstrap: bool = True
     chunk_frame: str = "absolute"
+    object_block: str | None = None
     use_pose: bool = True
     use_joints: bool = False
     lr: float = 3e-4

@@ -12,7 +12,13 @@ training rows (``N_chunk`` per ``(t, d)`` entry, since in the relative frame the
 
 * ``absolute``: the chunk as stored, camera-frame pose targets;
 * ``relative``: per arm, the target positions minus the arm's *current* tool position,
-  ``c[t, 8a:8a+3] - pose[8a:8a+3]`` for ``a`` in {left, right}; quaternions and gripper as is.
+  ``c[t, 8a:8a+3] - pose[8a:8a+3]`` for ``a`` in {left, right}; quaternions and gripper as is;
+* ``object``: per arm, the target positions minus an object's position read from the state
+  block named ``object_block`` (which must be in the chunk's frame, the policy camera frame):
+  ``c[t, 8a:8a+3] - state[object_block]``. Where an interaction's success is decided by where
+  the tool goes relative to the object (a grasp offset of a centimetre), this puts exactly that
+  quantity in the input instead of asking the network to subtract two inputs it sees through
+  separate weights.
 
 Why relative helps (seed 000, lesson 2, "delta actions were the main missed training choice";
 seed 003, appendix D.1 and G, relative actions beat absolute ones): in the absolute frame a chunk's
@@ -51,7 +57,10 @@ class FeatureBuilder(nn.Module):
 
     Args:
         layout: the training data's layout.
-        chunk_frame: ``"absolute"`` or ``"relative"`` (needs a 16D pose chunk and the pose).
+        chunk_frame: ``"absolute"``, ``"relative"`` (needs a 16D pose chunk and the pose) or
+            ``"object"`` (needs a 16D pose chunk and ``object_block``).
+        object_block: for ``"object"``: the state block holding the object position, as named
+            in the layout's ``state_names`` (``"<block>[0]"`` .. ``"<block>[2]"``).
         use_pose, use_joints: append pose / joints to the state when the layout has them.
     """
 
@@ -64,10 +73,23 @@ class FeatureBuilder(nn.Module):
         chunk_frame: str = "absolute",
         use_pose: bool = True,
         use_joints: bool = False,
+        object_block: str | None = None,
     ) -> None:
         super().__init__()
-        if chunk_frame not in ("absolute", "relative"):
-            raise ValueError(f"chunk_frame must be 'absolute' or 'relative', got {chunk_frame!r}")
+        if chunk_frame not in ("absolute", "relative", "object"):
+            raise ValueError(f"chunk_frame must be 'absolute', 'relative' or 'object', got {chunk_frame!r}")
+        self.object_index: list[int] | None = None
+        if chunk_frame == "object":
+            names = list(layout.state_names or [])
+            wanted = [f"{object_block}[{i}]" for i in range(3)]
+            if object_block is None or not all(w in names for w in wanted):
+                raise ValueError(
+                    f"chunk_frame='object' needs object_block naming a 3D state block; got {object_block!r}, "
+                    f"state blocks here: {sorted({n.split('[')[0] for n in names})}"
+                )
+            if layout.action_dim != keys.POSE_DIM:
+                raise ValueError(f"chunk_frame='object' needs 16D pose chunks; this dataset has action_dim={layout.action_dim}")
+            self.object_index = [names.index(w) for w in wanted]
         if chunk_frame == "relative" and not (layout.has_pose and layout.action_dim == keys.POSE_DIM):
             raise ValueError(
                 "chunk_frame='relative' subtracts the current tool positions from the chunk's, so it "
@@ -79,6 +101,7 @@ class FeatureBuilder(nn.Module):
         self.use_pose = bool(use_pose and layout.has_pose)
         self.use_joints = bool(use_joints and layout.has_joints)
         self.needs_pose = self.use_pose or chunk_frame == "relative"
+        self.object_block = object_block
         self.obs_dim = (
             layout.state_dim
             + (keys.POSE_DIM if self.use_pose else 0)
@@ -101,11 +124,13 @@ class FeatureBuilder(nn.Module):
             parts.append(group.get("joints"))
         return (torch.cat(parts, dim=-1) if len(parts) > 1 else parts[0]).float()
 
-    def raw_chunk(self, chunks: torch.Tensor, pose: torch.Tensor | None) -> torch.Tensor:
-        """Chunks ``[B, ..., T, D]`` in the configured frame, flattened to ``[B, ..., T * D]``."""
-        if self.chunk_frame == "relative":
-            assert pose is not None  # checked by the caller
-            offset = pose * self.position_mask  # [B, D]: current positions, zeros elsewhere
+    def raw_chunk(self, chunks: torch.Tensor, offset: torch.Tensor | None) -> torch.Tensor:
+        """Chunks ``[B, ..., T, D]`` in the configured frame, flattened to ``[B, ..., T * D]``.
+
+        ``offset [B, D]`` is :meth:`pose_of`'s reference (positions in the position slots, zeros
+        elsewhere), ``None`` in the absolute frame."""
+        if self.chunk_frame != "absolute":
+            assert offset is not None  # checked by the caller
             chunks = chunks - offset.view(offset.shape[0], *([1] * (chunks.dim() - 2)), offset.shape[-1])
         return chunks.flatten(-2).float()
 
@@ -118,19 +143,29 @@ class FeatureBuilder(nn.Module):
         """Standardised chunk vector ``[B, ..., T * D]``."""
         return self.chunk_norm(self.raw_chunk(chunks, pose))
 
-    def chunk_from_features(self, features: torch.Tensor, pose: torch.Tensor | None) -> torch.Tensor:
+    def chunk_from_features(self, features: torch.Tensor, offset: torch.Tensor | None) -> torch.Tensor:
         """Inverse of :meth:`chunk`: ``[B, ..., T * D]`` standardised -> chunks ``[B, ..., T, D]``."""
         flat = self.chunk_norm.denormalize(features)
         chunks = flat.unflatten(-1, (self.layout.chunk_len, self.layout.action_dim))
-        if self.chunk_frame == "relative":
-            assert pose is not None
-            offset = pose * self.position_mask
+        if self.chunk_frame != "absolute":
+            assert offset is not None
             chunks = chunks + offset.view(offset.shape[0], *([1] * (chunks.dim() - 2)), offset.shape[-1])
         return chunks
 
     def pose_of(self, group: ObsGroup) -> torch.Tensor | None:
-        """The group's pose when the features need it, else ``None``."""
-        return group.get("pose") if self.chunk_frame == "relative" else None
+        """The reference the chunk frame subtracts, ``[B, D]`` (positions, zeros elsewhere), or ``None``.
+
+        ``relative``: the current tool positions; ``object``: the object position in both arms'
+        position slots."""
+        if self.chunk_frame == "relative":
+            return group.get("pose") * self.position_mask
+        if self.chunk_frame == "object":
+            obj = group.get("state")[:, self.object_index]  # [B, 3]
+            offset = torch.zeros(obj.shape[0], self.layout.action_dim, dtype=obj.dtype, device=obj.device)
+            offset[:, 0:3] = obj
+            offset[:, keys.ARM_POSE_DIM : keys.ARM_POSE_DIM + 3] = obj
+            return offset
+        return None
 
     # ------------------------------------------------------------------------------------ fitting
     @torch.no_grad()

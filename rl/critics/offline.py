@@ -55,7 +55,8 @@ class OfflineCritic(nn.Module):
         self.layout = layout
         self.dataset_hash = ""
         self.features = FeatureBuilder(
-            layout, chunk_frame=cfg.chunk_frame, use_pose=cfg.use_pose, use_joints=cfg.use_joints
+            layout, chunk_frame=cfg.chunk_frame, use_pose=cfg.use_pose, use_joints=cfg.use_joints,
+            object_block=cfg.object_block,
         )
 
     # ----------------------------------------------------------------------------- the protocol

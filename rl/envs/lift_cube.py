@@ -24,7 +24,7 @@ class LiftCubeSim(TaskSim):
     max_steps = 120  # 4 s at 30 Hz: time for about two grasp attempts
     state_layout = (
         ("joints", 12), ("joint_velocities", 12), ("cube_pos", 3), ("cube_quat", 4),
-        ("cube_half_size", 1), ("cube_minus_left_tool", 3), ("time", 1),
+        ("cube_half_size", 1), ("cube_minus_left_tool", 3), ("cube_pos_camera", 3), ("time", 1),
     )
 
     # (half size m, mass kg, friction). Unseen variants interleave and extend the seen sizes.
@@ -58,6 +58,10 @@ class LiftCubeSim(TaskSim):
         jnt = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, "cube")
         self._qadr = int(self.model.jnt_qposadr[jnt])
         self._tool = int(self.index.tool_sites[0])
+        from rl.robot.pose import camera_frame
+
+        r_wc, self._cam_origin = camera_frame(self.model)
+        self._r_cw = r_wc.T
 
     def _apply_variant_params(self, variant: Variant) -> None:
         # Size, mass and friction are model fields: writing them needs no recompile. Inertia of
@@ -89,7 +93,9 @@ class LiftCubeSim(TaskSim):
 
     def task_state(self) -> np.ndarray:
         pos = self.cube_pos()
-        return np.concatenate([pos, self.cube_quat(), [self.half_size], pos - self.data.site_xpos[self._tool]])
+        # the cube also in the policy camera frame, the frame of the pose chunks
+        cam = self._r_cw @ (pos - self._cam_origin)
+        return np.concatenate([pos, self.cube_quat(), [self.half_size], pos - self.data.site_xpos[self._tool], cam])
 
     def is_success(self) -> bool:
         return float(self.data.qpos[self._qadr + 2]) > self.half_size + LIFT_HEIGHT_M

@@ -35,14 +35,15 @@ def test_relative_frame_subtracts_current_positions_per_arm_only() -> None:
     layout = ObsLayout.from_decisions(td)
     f = FeatureBuilder(layout, chunk_frame="relative")
     pose, chunk = td.get(keys.POSE), td.get(keys.CHUNK)
-    rel = f.raw_chunk(chunk, pose).unflatten(-1, (layout.chunk_len, 16))
+    ref = f.pose_of(td.get(keys.OBS))
+    rel = f.raw_chunk(chunk, ref).unflatten(-1, (layout.chunk_len, 16))
     assert torch.allclose(rel[..., 0:3], chunk[..., 0:3] - pose[:, None, 0:3])
     assert torch.allclose(rel[..., 8:11], chunk[..., 8:11] - pose[:, None, 8:11])
     untouched = [3, 4, 5, 6, 7, 11, 12, 13, 14, 15]  # quaternions and grippers
     assert torch.equal(rel[..., untouched], chunk[..., untouched])
     # candidates [B, n, T, D] use the same per-state offset
     cand = chunk.unsqueeze(1).expand(-1, 3, -1, -1)
-    assert torch.allclose(f.raw_chunk(cand, pose)[:, 2], rel.flatten(-2))
+    assert torch.allclose(f.raw_chunk(cand, ref)[:, 2], rel.flatten(-2))
 
 
 @pytest.mark.parametrize("frame", ["absolute", "relative"])
@@ -50,9 +51,9 @@ def test_chunk_features_invert(frame: str) -> None:
     td = make_decisions(16)
     f = FeatureBuilder(ObsLayout.from_decisions(td), chunk_frame=frame)
     f.fit(td)
-    pose = td.get(keys.POSE)
-    feats = f.chunk(td.get(keys.CHUNK), pose)
-    assert torch.allclose(f.chunk_from_features(feats, pose), td.get(keys.CHUNK), atol=1e-5)
+    ref = f.pose_of(td.get(keys.OBS))
+    feats = f.chunk(td.get(keys.CHUNK), ref)
+    assert torch.allclose(f.chunk_from_features(feats, ref), td.get(keys.CHUNK), atol=1e-5)
     assert f.obs_dim == 9 + 16 and f.chunk_dim == 4 * 16
 
 
@@ -71,3 +72,18 @@ def test_joints_are_optional_features() -> None:
     f = FeatureBuilder(ObsLayout.from_decisions(td), use_joints=True)
     assert f.obs_dim == 9 + 16 + 12
     assert f.raw_obs(td.get(keys.OBS)).shape == (td.shape[0], 37)
+
+
+def test_object_frame_subtracts_the_named_state_block_from_both_arms() -> None:
+    td = make_decisions(8)
+    s = td.get(keys.STATE).shape[-1]
+    names = [f"x[{i}]" for i in range(s - 3)] + [f"obj[{i}]" for i in range(3)]
+    layout = ObsLayout.from_decisions(td, state_names=names)
+    f = FeatureBuilder(layout, chunk_frame="object", object_block="obj")
+    chunk, obj = td.get(keys.CHUNK), td.get(keys.STATE)[:, -3:]
+    out = f.raw_chunk(chunk, f.pose_of(td.get(keys.OBS))).unflatten(-1, (layout.chunk_len, 16))
+    assert torch.allclose(out[..., 0:3], chunk[..., 0:3] - obj[:, None])
+    assert torch.allclose(out[..., 8:11], chunk[..., 8:11] - obj[:, None])
+    assert torch.equal(out[..., 3:8], chunk[..., 3:8])
+    with pytest.raises(ValueError, match="state blocks here"):
+        FeatureBuilder(layout, chunk_frame="object", object_block="cube")
