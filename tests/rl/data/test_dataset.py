@@ -82,3 +82,16 @@ def test_resume_with_a_different_config_is_refused(reach_dataset):
     with pytest.raises(ValueError, match="different config"):
         collect(cfg)
     assert json.loads((reach_dataset.root / "manifest.json").read_text())["episodes"] == 6
+
+
+def test_dik_check_on_recorded_steps(reach_dataset, tmp_path):
+    """rerank-dik-check --dataset: the round trip on the recorded (joints, command) pairs."""
+    from rl.dik_check import main
+
+    out = tmp_path / "dik.json"
+    assert main(["--dataset", str(reach_dataset.root), "--samples", "300", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["source"] == str(reach_dataset.root)
+    assert report["samples"] == min(300, reach_dataset.steps().shape[0])
+    assert report["nan_count"] == 0
+    assert report["position_m"]["median"] < 1e-4
