@@ -33,6 +33,7 @@ class DIKConfig:
     iterations: int = 12
     alphas: tuple[float, ...] = (1.0, 0.5, 0.25)
     max_step: float = 0.5  # rad, the largest joint change of one iteration (per joint)
+    stall_tolerance: float = 1e-3  # stop a row whose step improved its error by less than this fraction
     tolerance: float = 1e-13  # stop once every weighted squared error is below this
     on_nonfinite: str = "raise"  # "raise": ValueError; "hold": keep the current joints for that row
 
@@ -150,9 +151,11 @@ class DifferentialIK:
         cost = (e * e).sum(-1)
         active = torch.arange(q.shape[0])
         boost = torch.ones_like(cost)  # per-row damping multiplier, raised where a step failed
+        settled = torch.zeros_like(cost, dtype=torch.bool)  # stalled at the best reachable command
         for _ in range(cfg.iterations):
-            # Iterate only rows not yet converged: most targets converge in 2-4 steps.
-            active = active[cost[active] >= cfg.tolerance]
+            # Iterate only rows not yet converged: most targets converge in 2-4 steps, and a target
+            # the 5-DoF arm cannot match exactly stalls at its best reachable command instead.
+            active = active[(cost[active] >= cfg.tolerance) & ~settled[active]]
             if active.numel() == 0:
                 break
             qa, ea, ja, ca = q[active], e[active], j[active], cost[active]
@@ -175,9 +178,13 @@ class DifferentialIK:
             qa = torch.where(improve[:, None], q_new, qa)
             ea, ja = self._error(arm, qa, pa, ra, jac=True, root=rt)
             q[active], e[active], j[active] = qa, ea, ja
-            cost[active] = (ea * ea).sum(-1)
+            new_cost = (ea * ea).sum(-1)
+            cost[active] = new_cost
             # no step helped: damp that row harder next time (towards gradient descent)
-            boost[active] = torch.where(improve, (boost[active] / 4).clamp_min(1.0), boost[active] * 100)
+            new_boost = torch.where(improve, (boost[active] / 4).clamp_min(1.0), boost[active] * 100)
+            boost[active] = new_boost
+            gain = (ca - new_cost) / ca.clamp_min(1e-300)
+            settled[active] = (improve & (gain < cfg.stall_tolerance)) | (new_boost > 1e8)
         pos, rot = self.kin.arm_fk(arm, q, root_pos=root)
         pos_err = (p_t - pos).norm(dim=-1)
         rot_err = matrix_log(r_t @ rot.transpose(-1, -2)).norm(dim=-1)
