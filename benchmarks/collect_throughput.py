@@ -11,7 +11,9 @@ Goal (issue): 1 worker >= 70% of raw on lift_cube; 2 workers >= 1.7x one worker.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import sys
 import os
 import tempfile
 import time
@@ -45,7 +47,8 @@ def collector_steps_per_s(task: str, workers: int, episodes: int, envs_per_worke
                "episodes": episodes, "workers": workers, "envs_per_worker": envs_per_worker, "variant_set": "seen",
                "out": f"{tmp}/d", "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": 8, "progress": False}
         t = time.perf_counter()
-        collect(cfg)
+        with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON
+            collect(cfg)
         wall = time.perf_counter() - t
         manifest = json.load(open(f"{tmp}/d/manifest.json"))
     substeps = task_class(task)().substeps

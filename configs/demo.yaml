@@ -12,12 +12,15 @@ workers: 2
 envs_per_worker: 8
 seed: 0
 collect:
-  episodes: 200           # seen variants
+  episodes: 800           # seen variants
 train:
   critic: mc
-  epochs: 30
+  epochs: 50
+  overrides:              # chosen on the seen-variant validation split (docs/architecture.md)
+    chunk_frame: object
+    object_block: cube_pos_camera
 eval:
-  episodes: 60            # unseen variants, paired
+  episodes: 100           # unseen variants, paired
   n: [4, 16]
   oracle_samples: 4
   modes: [online, offline]

@@ -43,7 +43,8 @@ def run_demo(cfg: dict) -> Path:
             if not (data / "manifest.json").exists():
                 raise FileNotFoundError(f"no dataset at {data}: run the collect stage first")
             print(f"[2/3] train the {cfg['train']['critic']} critic -> {critic_dir}")
-            critic_cfg = {**_critic_defaults(cfg["train"]["critic"]), "epochs": int(cfg["train"]["epochs"])}
+            critic_cfg = {**_critic_defaults(cfg["train"]["critic"]), "epochs": int(cfg["train"]["epochs"]),
+                          **dict(cfg["train"].get("overrides") or {})}
             train_critic_from_config({"critic": critic_cfg, "dataset": str(data), "seed": int(cfg["seed"]), "split_by": "episode",
                                       "val_fraction": 0.2, "split_seed": 0, "logger": "csv", "progress": True,
                                       "torch_threads": 1, "out": str(critic_dir)})
