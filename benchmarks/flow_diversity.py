@@ -28,6 +28,7 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=64)
     ap.add_argument("--n", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--temperature", type=float, default=1.0, help="flow sampling temperature (scales the initial noise)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     ds = EpisodeDataset.open(args.dataset)
@@ -35,6 +36,7 @@ def main() -> None:
     g = torch.Generator().manual_seed(args.seed)
     rows = split.val[torch.randperm(split.val.shape[0], generator=g)[: args.states]]
     flow = FlowChunkPolicy.load(args.policy)
+    flow.temperature = args.temperature
     data_policy = build_policy(dict(ds.manifest["policy"]), seed=args.seed)
     obs = rows.select(keys.OBS)
     with torch.no_grad():
@@ -42,7 +44,7 @@ def main() -> None:
         d = data_policy.sample(obs, args.n)
     flow_div = [mean_pairwise_distance(f[i]) for i in range(f.shape[0])]
     data_div = [mean_pairwise_distance(d[i]) for i in range(d.shape[0])]
-    print(json.dumps({"states": int(f.shape[0]), "n": args.n,
+    print(json.dumps({"states": int(f.shape[0]), "n": args.n, "temperature": args.temperature,
                       "flow_mean_pairwise_distance": float(np.mean(flow_div)),
                       "data_policy_mean_pairwise_distance": float(np.mean(data_div)),
                       "ratio": float(np.mean(flow_div) / np.mean(data_div))}, indent=2))

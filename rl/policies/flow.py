@@ -501,6 +501,7 @@ class FlowChunkPolicy(nn.Module):
     ) -> torch.Tensor:
         """Draw ``n`` chunks per observation: ``obs`` of batch ``[B]`` → ``[B, n, T, D]`` float32.
 
+        The initial noise is scaled by ``self.temperature`` (1.0 unless set at load time).
         The observation is encoded once (``[B]``), its conditioning repeated to ``[B*n]``, and
         each of the ``num_steps`` (default: the trained ``cfg.num_steps``) Euler steps is one
         batched call of the velocity field on all ``B*n`` samples. Noise comes from torch's
@@ -526,6 +527,8 @@ class FlowChunkPolicy(nn.Module):
             t_proj = vf.conditioning(ts, torch.zeros((), device=self.device))
             cond = cond.repeat_interleave(n, dim=0)
             x = torch.randn(b * n, self.chunk_len * self.action_dim, device=self.device, generator=generator)
+            # temperature < 1 starts the flow from narrower noise: samples nearer the modes
+            x = x * float(getattr(self, "temperature", 1.0))
             for k in range(steps):
                 x = torch.add(x, vf(x, pre=cond + t_proj[k]), alpha=dt)
             pose_rep = None if pose is None else pose.repeat_interleave(n, dim=0)

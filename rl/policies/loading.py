@@ -102,13 +102,18 @@ def _load_flow_config(cfg: dict[str, Any]) -> ChunkPolicy:
     from rl.policies.flow import FlowChunkPolicy, FlowConfig
 
     training_fields = {f.name for f in dataclasses.fields(FlowConfig)} - {"device"}
-    args = _take(cfg, {"checkpoint", "expect_layout", "device"}, training_fields, "flow")
+    args = _take(cfg, {"checkpoint", "expect_layout", "device", "temperature"}, training_fields, "flow")
     if "checkpoint" not in args:
         raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by FlowChunkPolicy.save")
     expect = args.get("expect_layout")
     if expect is not None:
         expect = _as_dict(expect)
-    return FlowChunkPolicy.load(args["checkpoint"], expect, device=args.get("device", "cpu"))
+    policy = FlowChunkPolicy.load(args["checkpoint"], expect, device=args.get("device", "cpu"))
+    temperature = float(args.get("temperature", 1.0))
+    if temperature <= 0:
+        raise ValueError(f"flow sampling temperature must be > 0, got {temperature}")
+    policy.temperature = temperature  # scales the initial noise of sampling
+    return policy
 
 
 def _load_sb3_config(cfg: dict[str, Any]) -> ChunkPolicy:
