@@ -342,10 +342,8 @@ def evaluate(cfg: dict) -> Path:
     report: dict = {"config": cfg, "hashes": {n: store.config_hash(open(p, "rb").read().hex()[:4096]) for n, p in critic_paths.items()}}
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
     t0 = time.time()
-    if modes & {"online", "offline", "branched"}:
-        report["online"] = online(cfg, out, log) if "online" in modes else None
-        report["online"] = report["online"] or {}
-        report["online"]["variants"] = cfg["variants"]
+    report["online"] = online(cfg, out, log) if "online" in modes else {}
+    report["online"]["variants"] = cfg["variants"]
     if "offline" in modes:
         off = offline(cfg, out, critics)
         report["offline"] = off.get(main_name, {})

@@ -114,5 +114,5 @@ def train_policy_main() -> None:
     _policy_main()
 
 
-if __name__ == "__main__":  # python -m rl.train trains a critic (the policy command is rl.train_policy's job)
+if __name__ == "__main__":  # python -m rl.train is rerank-train-critic; rerank-train-policy has no module form
     train_critic_main()

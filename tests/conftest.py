@@ -1,4 +1,5 @@
-"""Suite-wide settings: one torch thread (with the second core busy, a second thread mostly waits)."""
+"""Suite-wide settings: one torch thread for every test (on 2 shared cores a second intra-op thread
+mostly spin-waits and small nets ran up to 20x slower), so no test module sets its own."""
 
 import os
 

@@ -30,6 +30,12 @@ DIK_ORIENTATION_ERROR = "dik_orientation_error"
 JOINT_COMMAND = "joint_command"  # the 12D command DIK produced, as written into ("next", ...)
 
 
+def done_spec(b: int) -> Composite:
+    """``done``, ``terminated`` and ``truncated`` flags ``[B, 1]`` of a batched env."""
+    flag = Categorical(2, shape=(b, 1), dtype=torch.bool)
+    return Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=(b,))
+
+
 def parse_reset_request(tensordict: TensorDictBase | None, b: int):
     """``(mask [B] bool, seeds [B] | None, variant ids [B] | None)`` of a (partial) reset request."""
     mask = torch.ones(b, dtype=torch.bool)
@@ -75,12 +81,7 @@ class TaskEnv(EnvBase):
         )
         self.action_spec = Bounded(lo.expand(b, 12), hi.expand(b, 12), shape=(b, 12))
         self.reward_spec = Unbounded(shape=(b, 1))
-        self.full_done_spec = Composite(
-            done=Categorical(2, shape=(b, 1), dtype=torch.bool),
-            terminated=Categorical(2, shape=(b, 1), dtype=torch.bool),
-            truncated=Categorical(2, shape=(b, 1), dtype=torch.bool),
-            shape=(b,),
-        )
+        self.full_done_spec = done_spec(b)
         self._rng = np.random.default_rng(seed)
 
     # ------------------------------------------------------------------ helpers

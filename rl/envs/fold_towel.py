@@ -130,12 +130,8 @@ class FoldTowelSim(TaskSim):
 
     @classmethod
     def variants(cls, split: str) -> list[Variant]:
-        table = {"seen": (0, cls._SEEN), "unseen": (100, cls._UNSEEN)}
-        if split not in table:
-            raise ValueError(f"variant split must be 'seen' or 'unseen', got {split!r}")
-        base, rows = table[split]
         names = ("width", "length", "stretch", "edge_damping", "mass", "friction")
-        return [Variant(base + i, split, dict(zip(names, row))) for i, row in enumerate(rows)]
+        return cls._variants_from_table(split, cls._SEEN, cls._UNSEEN, names)
 
     # ------------------------------------------------------------------ model
     @staticmethod

@@ -53,7 +53,7 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 
 from rl import keys
 from rl.envs.sim import Variant
-from rl.envs.env import parse_reset_request
+from rl.envs.env import done_spec, parse_reset_request
 
 GYM = "gym"
 PREFIX = GYM + ":"
@@ -247,12 +247,7 @@ class GymTaskEnv(EnvBase):
         self._low, self._high = low, high
         self.action_spec = Bounded(low.expand(b, a), high.expand(b, a), shape=(b, a))
         self.reward_spec = Unbounded(shape=(b, 1))
-        self.full_done_spec = Composite(
-            done=Categorical(2, shape=(b, 1), dtype=torch.bool),
-            terminated=Categorical(2, shape=(b, 1), dtype=torch.bool),
-            truncated=Categorical(2, shape=(b, 1), dtype=torch.bool),
-            shape=(b,),
-        )
+        self.full_done_spec = done_spec(b)
         self._obs = torch.zeros(b, s)
         self._flags = torch.zeros(b, 4, dtype=torch.bool)  # terminated, truncated, done, success of the last step
         self._ended = np.ones(b, dtype=bool)  # no episode running in the slot (never reset, or ended)

@@ -34,11 +34,7 @@ class LiftCubeSim(TaskSim):
 
     @classmethod
     def variants(cls, split: str) -> list[Variant]:
-        table = {"seen": (0, cls._SEEN), "unseen": (100, cls._UNSEEN)}
-        if split not in table:
-            raise ValueError(f"variant split must be 'seen' or 'unseen', got {split!r}")
-        base, rows = table[split]
-        return [Variant(base + i, split, {"half_size": h, "mass": m, "friction": f}) for i, (h, m, f) in enumerate(rows)]
+        return cls._variants_from_table(split, cls._SEEN, cls._UNSEEN, ("half_size", "mass", "friction"))
 
     def scene_xml(self, variant: Variant) -> str:
         h = variant.params["half_size"]

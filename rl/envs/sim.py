@@ -65,6 +65,16 @@ class TaskSim(ABC):
         """The task's variants of a split ("seen" or "unseen"); the two never overlap."""
 
     @classmethod
+    def _variants_from_table(cls, split: str, seen: list[tuple], unseen: list[tuple], names: tuple[str, ...],
+                             unseen_base: int = 100) -> list[Variant]:
+        """Variants of ``split`` from parameter rows: seen ids from 0, unseen ids from ``unseen_base``."""
+        table = {"seen": (0, seen), "unseen": (unseen_base, unseen)}
+        if split not in table:
+            raise ValueError(f"variant split must be 'seen' or 'unseen', got {split!r}")
+        base, rows = table[split]
+        return [Variant(base + i, split, dict(zip(names, row))) for i, row in enumerate(rows)]
+
+    @classmethod
     def initial_variant(cls) -> Variant:
         return cls.variants("seen")[0]
 

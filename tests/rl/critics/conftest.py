@@ -136,27 +136,18 @@ def split_by_episode(td: TensorDict, val_fraction: float = 0.25) -> tuple[Tensor
 
 
 # --------------------------------------------------------------------------------- fixtures
-@pytest.fixture(scope="package", autouse=True)
-def _one_thread():
-    """One intra-op thread for this package (2 shared cores: a second thread mostly spins), then restore."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 MC_TEST_CONFIG = dict(
     name="mc", hidden_sizes=[64, 64], lr=3e-3, batch_size=128, epochs=40, ensemble_size=5, seed=0, device="cpu",
 )
 
 
 @pytest.fixture(scope="package")
-def smooth_split(_one_thread) -> tuple[TensorDict, TensorDict]:
+def smooth_split() -> tuple[TensorDict, TensorDict]:
     return split_by_episode(make_decisions(600, returns="smooth", seed=1))
 
 
 @pytest.fixture(scope="package")
-def rollout_split(_one_thread) -> tuple[TensorDict, TensorDict]:
+def rollout_split() -> tuple[TensorDict, TensorDict]:
     return split_by_episode(make_decisions(400, returns="rollout", seed=2))
 
 

@@ -20,14 +20,6 @@ from rl.robot.pose import camera_frame, tool_down_rotation, world_pose_to_camera
 NL, NR, FL, FR = range(4)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
 def ik():
     return DifferentialIK(DualArmKinematics())

@@ -57,17 +57,8 @@ def make_data(n: int, g: torch.Generator, state=None, pose=None) -> tuple[Tensor
     return td, mode
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Small nets on a shared 2-core box: a second intra-op thread spin-waits and can cost 20x."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 @pytest.fixture(scope="module")
-def trained(one_thread):
+def trained():
     g = torch.Generator().manual_seed(0)
     train_td, _ = make_data(4000, g)
     val_td, _ = make_data(1000, g)

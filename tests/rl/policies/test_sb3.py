@@ -19,15 +19,6 @@ from rl.policies.sb3 import SB3ChunkPolicy, detect_algo
 ENV = "Pendulum-v1"  # obs [3], action Box(-2, 2, (1,))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Small nets on a shared 2-core box: a second intra-op thread spin-waits and can cost 20x."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def pendulum_obs(b: int, seed: int = 0) -> torch.Tensor:
     env = gym.make(ENV)
     rows = [env.reset(seed=seed + i)[0] for i in range(b)]
