@@ -16,9 +16,10 @@ collect:
 train:
   critic: mc
   epochs: 50
-  overrides:              # chosen on the seen-variant validation split (docs/architecture.md)
+  overrides:              # chosen on seen-variant validation splits (docs/architecture.md)
     chunk_frame: object
     object_block: cube_pos_camera
+    loss: hl_gauss
 eval:
   episodes: 100           # unseen variants, paired
   n: [4, 16]

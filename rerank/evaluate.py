@@ -252,7 +252,7 @@ def offline(cfg: dict, out: Path, critics: dict) -> dict:
         first = decisions[keys.DECISION_T].numpy() == 0
         row = {
             "mse": M.mse(pred, observed), "r2": M.r2(pred, observed), "spearman": M.spearman(pred, observed),
-            "kendall": M.kendall(pred, observed), "auroc": M.auroc(pred, success),
+            "spearman_ceiling": M.spearman_ceiling(observed), "kendall": M.kendall(pred, observed), "auroc": M.auroc(pred, success),
             "auroc_initial_state": M.auroc(pred[first], success[first]) if first.any() else float("nan"),
             "ece": cal["error"], "ece_kind": "binned return calibration (mean |predicted - observed| over 10 bins)",
             "soft_opc": M.soft_opc(pred, success), "n_decisions": int(len(pred)),

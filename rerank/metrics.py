@@ -43,6 +43,7 @@ __all__ = [
     "regret_ratio",
     "soft_opc",
     "spearman",
+    "spearman_ceiling",
     "top1_agreement",
     "wilson_interval",
     "within_state_spearman",
@@ -150,6 +151,17 @@ def r2(pred: ArrayLike, target: ArrayLike) -> float:
         return math.nan
     ss_res = float(np.sum((t - p) ** 2))
     return 1.0 - ss_res / ss_tot
+
+
+def spearman_ceiling(target: ArrayLike) -> float:
+    """The Spearman a perfect ordering of the rows reaches against ``target``, given its ties.
+
+    Same definition as :func:`rl.critics.evaluation.spearman_ceiling` (delegates to it):
+    ``corr(ordinal ranks, average ranks)``; about ``sqrt(1 - f^3)`` for a tied fraction ``f``.
+    """
+    from rl.critics.evaluation import spearman_ceiling as _ceiling
+
+    return _ceiling(_as_float(target, "target"))
 
 
 def spearman(pred: ArrayLike, target: ArrayLike) -> float:

@@ -54,6 +54,7 @@ _OFFLINE_ROWS = (
     ("mse", "MSE (pred vs observed return)"),
     ("r2", "R²"),
     ("spearman", "Spearman ρ"),
+    ("spearman_ceiling", "Spearman ρ of a perfect ordering (tie ceiling)"),
     ("kendall", "Kendall τ-b"),
     ("auroc", "Success AUROC"),
     ("ece", "ECE (expected calibration error)"),

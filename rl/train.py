@@ -66,8 +66,8 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     metrics.update(dataset=str(ds.root), dataset_hash=ds.hash, split_by=by, val_episodes=split.val_episodes,
                    val_variants=split.val_variants, wall_time_s=time.time() - t0, config=cfg)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
-    print(f"critic {critic_cfg['name']}: val spearman {metrics.get('val_spearman', float('nan')):.3f}, "
-          f"auroc {metrics.get('val_auroc', float('nan')):.3f}, r2 {metrics.get('val_r2', float('nan')):.3f}")
+    print(f"critic {critic_cfg['name']}: val spearman {metrics.get('val_spearman', float('nan')):.3f} "
+          f"(a perfect ordering: {metrics.get('val_spearman_ceiling', float('nan')):.3f}), auroc {metrics.get('val_auroc', float('nan')):.3f}, r2 {metrics.get('val_r2', float('nan')):.3f}")
     print(f"checkpoint: {path}")
     return path, metrics
 

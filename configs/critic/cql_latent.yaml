@@ -9,6 +9,8 @@ num_bins: 51              # (mc) HL-Gauss bins
 hl_gauss_sigma: 0.75      # (mc) Gaussian width in bin widths; 0 = two-hot
 value_margin: 0.1         # (mc) HL-Gauss support = training returns' range +- this fraction
 bootstrap: true           # (mc) Poisson(1) online bootstrap weights per member
+stop_fraction: 0.15       # (mc) training episodes held back for early stopping (0: train all epochs)
+patience: 8               # (mc) epochs without a better stopping-set loss before stopping
 chunk_frame: absolute     # absolute | relative (minus current tool positions) | object (minus object_block)
 object_block: null        # state block of the object's position, for chunk_frame=object (e.g. cube_pos_camera)
 use_pose: true

@@ -46,6 +46,11 @@ class CriticConfig:
         value_margin: the HL-Gauss support is the training returns' range widened by this fraction
             on each side.
         bootstrap: online bootstrap, each member weights each row by its own ``Poisson(1)`` draw.
+        stop_fraction, patience: early stopping. ``stop_fraction`` of the *training* episodes
+            (never the validation split, so the reported validation figures stay untuned) is held
+            back as a stopping set; training ends after ``patience`` epochs without a lower
+            stopping-set loss and keeps the weights of the best epoch. ``stop_fraction=0`` trains
+            all ``epochs`` and keeps the last weights.
 
     cql_latent only:
         latent_dim, vae_hidden_sizes, vae_epochs, vae_lr: the plan VAE and its warm start.
@@ -62,6 +67,8 @@ class CriticConfig:
     hl_gauss_sigma: float = 0.75
     value_margin: float = 0.1
     bootstrap: bool = True
+    stop_fraction: float = 0.15
+    patience: int = 8
     chunk_frame: str = "absolute"
     object_block: str | None = None
     use_pose: bool = True
@@ -117,6 +124,10 @@ class CriticConfig:
                      "kl_weight", "cql_weight"):
             if getattr(self, name) < 0:
                 raise ValueError(f"CriticConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.stop_fraction < 1.0:
+            raise ValueError(f"CriticConfig.stop_fraction must be in [0, 1), got {self.stop_fraction}")
+        if self.patience < 1:
+            raise ValueError(f"CriticConfig.patience must be >= 1, got {self.patience}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"CriticConfig.gamma must be in (0, 1], got {self.gamma}")
         if not 0.0 <= self.kl_balance <= 1.0:

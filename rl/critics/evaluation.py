@@ -1,7 +1,7 @@
 """Offline measures of a value estimate, computed with scipy.
 
 ``rl`` must not import ``rerank``, so the few measures the critic's training loop reports live
-here: R^2 and Spearman between predicted and observed return-to-go, and the AUROC of the predicted
+here: R^2 and Spearman (with its tie ceiling) between predicted and observed return-to-go, and the AUROC of the predicted
 value as a detector of the row's episode success. Each returns ``nan`` where it is undefined
 (constant inputs, a single class) rather than raising.
 """
@@ -42,6 +42,21 @@ def spearman(pred: torch.Tensor | np.ndarray, target: torch.Tensor | np.ndarray)
     return float(stats.spearmanr(p, y).statistic)
 
 
+def spearman_ceiling(target: torch.Tensor | np.ndarray) -> float:
+    """The highest Spearman any prediction can reach against ``target``, given its ties.
+
+    Ties in the target get average ranks, while a prediction that orders the rows perfectly still
+    gives every row its own rank, so the best reachable value is
+    ``rho* = corr(ordinal ranks, average ranks)`` (any tie-breaking gives the same value). With a
+    fraction ``f`` of tied rows at one value (sparse-reward failures, all return 0) it is about
+    ``sqrt(1 - f^3)``: 0.67 at ``f = 0.82``. ``nan`` for a constant target.
+    """
+    y = _np(target)
+    if y.size < 2 or np.ptp(y) == 0:
+        return math.nan
+    return float(stats.spearmanr(stats.rankdata(y, method="ordinal"), y).statistic)
+
+
 def auroc(score: torch.Tensor | np.ndarray, label: torch.Tensor | np.ndarray) -> float:
     """Area under the ROC curve of ``score`` for the boolean ``label``, via the Mann-Whitney U.
 
@@ -62,11 +77,14 @@ def auroc(score: torch.Tensor | np.ndarray, label: torch.Tensor | np.ndarray) ->
 def value_report(
     pred: torch.Tensor, returns: torch.Tensor, success: torch.Tensor | None = None
 ) -> dict[str, float]:
-    """``{"mse", "r2", "spearman", "auroc"}`` of predicted vs observed returns (and success)."""
+    """``{"mse", "r2", "spearman", "spearman_ceiling", "auroc"}`` of predicted vs observed returns
+    (and success); ``spearman_ceiling`` is what a perfect prediction would reach (see
+    :func:`spearman_ceiling`)."""
     p, y = _np(pred), _np(returns)
     return {
         "mse": float(((p - y) ** 2).mean()) if p.size else math.nan,
         "r2": r2_score(p, y),
         "spearman": spearman(p, y),
+        "spearman_ceiling": spearman_ceiling(y),
         "auroc": auroc(p, success) if success is not None else math.nan,
     }

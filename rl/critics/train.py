@@ -71,7 +71,8 @@ def train_critic(
         ``metrics`` with the final epoch's ``train_loss``, ``val_loss``, ``val_mse``, ``val_r2``,
         ``val_spearman``, ``val_auroc``, the per-epoch ``history``, ``train_time_s``,
         ``train_samples_per_s`` (rows through the optimiser per second, evaluation excluded) and
-        ``device``; ``cql_latent`` adds ``val_q_gap`` and ``vae_val_recon``.
+        ``device``. With early stopping (MC, ``stop_fraction > 0``) the figures are those of the
+        restored ``best_epoch``; ``cql_latent`` adds ``val_q_gap`` and ``vae_val_recon``.
     """
     cfg = CriticConfig.coerce(cfg)
     _check_decisions(train_td, cfg, "train_td")
@@ -102,6 +103,9 @@ def train_critic(
     metrics: dict[str, Any] = {k: math.nan for k in ("train_loss", "val_loss", "val_mse", "val_r2", "val_spearman", "val_auroc")}
     if loop.history:
         metrics.update(loop.history[-1])
+    if loop.final is not None:  # early stopping restored an earlier epoch: report that one
+        metrics.update(loop.final)
+    metrics["best_epoch"] = loop.best_epoch
     metrics.pop("epoch", None)
     metrics.pop("phase", None)
     metrics.update(
@@ -130,6 +134,8 @@ class _Loop:
         self.history: list[dict[str, Any]] = []
         self.step_time = 0.0
         self.samples = 0
+        self.best_epoch: int | None = None  # set by early stopping
+        self.final: dict[str, Any] | None = None  # validation figures of the restored epoch
 
     def record(self, row: dict[str, Any]) -> None:
         self.history.append(row)
@@ -187,6 +193,19 @@ def _success(td: TensorDictBase) -> torch.Tensor | None:
 
 
 # ---------------------------------------------------------------------------------------- MC
+def _stopping_split(td: TensorDictBase, fraction: float, seed: int) -> tuple[TensorDictBase, TensorDictBase | None]:
+    """Hold back ``fraction`` of the training *episodes* (whole episodes, seeded) for early stopping."""
+    if fraction <= 0 or keys.EPISODE not in td.keys():
+        return td, None
+    episodes = torch.unique(td.get(keys.EPISODE).reshape(-1))
+    n_stop = int(round(fraction * episodes.numel()))
+    if n_stop < 1 or n_stop >= episodes.numel():
+        return td, None
+    perm = torch.randperm(episodes.numel(), generator=torch.Generator().manual_seed(seed + 7919))
+    held = torch.isin(td.get(keys.EPISODE).reshape(-1), episodes[perm[:n_stop]])
+    return td[~held], td[held]
+
+
 def _train_mc(
     critic: MCCritic,
     cfg: CriticConfig,
@@ -195,9 +214,13 @@ def _train_mc(
     device: torch.device,
     loop: _Loop,
 ) -> None:
+    fit_td, stop_td = _stopping_split(train_td, cfg.stop_fraction, cfg.seed)
     with torch.no_grad():
-        x_train = critic.inputs(train_td).to(device)
-        y_train = train_td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device)
+        x_train = critic.inputs(fit_td).to(device)
+        y_train = fit_td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device)
+        if stop_td is not None:
+            x_stop = critic.inputs(stop_td).to(device)
+            y_stop = stop_td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device)
         if val_td is not None:
             x_val = critic.inputs(val_td).to(device)
             y_val = val_td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device)
@@ -207,6 +230,7 @@ def _train_mc(
     opt = _optimiser(params, cfg.lr, cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
     k, n = critic.ensemble_size, x_train.shape[0]
+    best_loss, best_epoch, best_state = math.inf, 0, None
     for epoch in range(cfg.epochs):
         critic.train()
         start, total = time.perf_counter(), 0.0
@@ -220,9 +244,32 @@ def _train_mc(
         loop.step_time += time.perf_counter() - start
         loop.samples += n
         row: dict[str, Any] = {"phase": "mc", "epoch": epoch + 1, "train_loss": total / n}
+        if stop_td is not None:
+            stop_loss = _mean_loss(critic, cfg, x_stop, y_stop)
+            row["stop_loss"] = stop_loss
+            if stop_loss < best_loss:
+                best_loss, best_epoch = stop_loss, epoch + 1
+                best_state = {name: t.detach().clone() for name, t in critic.ensemble.state_dict().items()}
         if val_td is not None:
             row.update(_eval_mc(critic, cfg, x_val, y_val, s_val))
         loop.record(row)
+        if stop_td is not None and epoch + 1 - best_epoch >= cfg.patience:
+            break
+    if best_state is not None:  # keep the epoch the stopping set liked best, not the last one
+        critic.ensemble.load_state_dict(best_state)
+        loop.best_epoch = best_epoch
+        if val_td is not None:
+            loop.final = {"phase": "mc", "epoch": best_epoch, **_eval_mc(critic, cfg, x_val, y_val, s_val)}
+
+
+@torch.no_grad()
+def _mean_loss(critic: MCCritic, cfg: CriticConfig, x: torch.Tensor, y: torch.Tensor) -> float:
+    critic.eval()
+    total = 0.0
+    for start in range(0, x.shape[0], cfg.eval_batch_size):
+        xb, yb = x[start : start + cfg.eval_batch_size], y[start : start + cfg.eval_batch_size]
+        total += float(critic.loss(xb, yb)) * xb.shape[0]
+    return total / max(x.shape[0], 1)
 
 
 @torch.no_grad()

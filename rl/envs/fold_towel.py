@@ -13,7 +13,7 @@ MuJoCo numbers the vertex bodies with the second axis fastest, so vertex ``(i, j
 
 The cloth keeps its shape with flex *edge equality* constraints (inextensible edges; the
 constraint's ``solref`` time constant sets how stretchy it is) plus passive edge damping. MuJoCo
-4 no longer integrates 2D flex ``<elasticity>`` implicitly under the robot's ``implicitfast``
+4 no longer integrates 2D flex ``<elasticity>`` implicitly under the ``implicit``/``implicitfast``
 integrator (it demands ``discrete`` or a small-step ``Euler``), and in a quick test on this scene
 ``discrete`` with shell elasticity stepped about 2.5x slower than edge equalities (1,300 vs 3,400
 ``mj_step``/s), so the cloth has no bending stiffness: a limp towel. The cloth collides only with

@@ -132,13 +132,19 @@ class ScriptedLiftCube(_ScriptedBase):
     pregrasp_height = 0.05
     lift_height = 0.08
     close_steps = 6
-    commit_radius = 0.05
+    # Every approach commits to the grasp it drew (the radius exceeds any drawn offset), and it
+    # commits as soon as the tool reaches the pre-grasp height, i.e. at the end of the decision
+    # that approached. A smaller radius let far draws "retry" unseen at the next decision, so
+    # the approaching chunk's offsets no longer decided the outcome (held-out AUROC 0.55 at t=0).
+    commit_radius = 0.10
+    #: the grasp commits once the tool is within this height above the pre-grasp (m)
+    commit_height_margin = 0.01
     # The approach to the pre-grasp fits inside the executed part of one chunk, so the decision
     # that approaches is the one that commits to the grasp (and its value is visible in it).
     approach_speed = 0.014
     #: standard deviations at noise=1: grasp xy offset (m), grasp height (m), yaw (rad),
     #: close duration (steps), speed (fraction)
-    noise_scales = {"xy": 0.04, "z": 0.0136, "yaw": 0.68, "close": 5.4, "speed": 0.68}
+    noise_scales = {"xy": 0.022, "z": 0.0136, "yaw": 0.68, "close": 5.4, "speed": 0.68}
 
     def _tool_yaw(self, obs: TensorDictBase) -> torch.Tensor:
         """Yaw about world z of the left tool's jaw axis (local x)."""
@@ -167,7 +173,7 @@ class ScriptedLiftCube(_ScriptedBase):
         # Noise enters where a grasp is planned (the approach); a committed grasp (see below)
         # is executed as planned, so its outcome is decided by the chunk that approached.
         xy_to_cube0 = (tool[..., :2] - cube[..., :2]).norm(dim=-1)
-        planning = ~((xy_to_cube0 < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height - 0.004))
+        planning = ~((xy_to_cube0 < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height + self.commit_height_margin))
         e = eps * planning.to(torch.float64)
         offset_xy = ns["xy"] * e[..., None] * self._randn(b, n, 2)
         offset_z = ns["z"] * e * self._randn(b, n)
@@ -183,7 +189,7 @@ class ScriptedLiftCube(_ScriptedBase):
         approach_xy = cube[..., :2] + offset_xy
         xy_to_cube = (tool[..., :2] - cube[..., :2]).norm(dim=-1)
         # below the pre-grasp height: the descent has begun, which the rollout only starts on arrival
-        above = (xy_to_cube < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height - 0.004)
+        above = (xy_to_cube < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height + self.commit_height_margin)
         grasp_xy = torch.where(above[..., None], tool[..., :2], approach_xy)
         yaw = torch.where(above, tool_yaw, yaw)
         grasp = torch.cat([grasp_xy, (cube[..., 2] + offset_z).clamp_min(0.008)[..., None]], -1)

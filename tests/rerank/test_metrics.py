@@ -72,6 +72,21 @@ def test_spearman_hand_ties_average_ranks():
     assert M.spearman([1, 2, 2, 3], [1, 2, 3, 4]) == pytest.approx(math.sqrt(0.9))
 
 
+def test_spearman_ceiling_hand():
+    # target (0,0,0,1): average ranks (2,2,2,4), a perfect ordering ranks (1,2,3,4); both mean 2.5
+    # deviations (-.5,-.5,-.5,1.5) and (-1.5,-.5,.5,1.5): cov 3, var 3 and 5 -> 3 / sqrt(15)
+    assert M.spearman_ceiling([0, 0, 0, 1]) == pytest.approx(3 / math.sqrt(15))
+    assert M.spearman_ceiling([3, 1, 2]) == pytest.approx(1.0)  # no ties: a perfect ordering reaches 1
+    assert math.isnan(M.spearman_ceiling([2, 2, 2]))
+    # a prediction that orders the rows perfectly reaches exactly the ceiling, whatever its tie-breaking
+    y = np.array([0, 0, 0.5, 0, 0.9, 0, 0.9])
+    for tie_break in (np.arange(7), -np.arange(7)):
+        assert M.spearman(y + 1e-6 * tie_break, y) == pytest.approx(M.spearman_ceiling(y))
+    # and nothing beats it
+    rng = np.random.default_rng(0)
+    assert all(M.spearman(rng.normal(size=7), y) <= M.spearman_ceiling(y) + 1e-12 for _ in range(200))
+
+
 def test_kendall_hand():
     # (3,1,2) vs (1,2,3): pairs (0,1) disc, (0,2) disc, (1,2) conc -> (1 - 2) / 3
     assert M.kendall([3, 1, 2], [1, 2, 3]) == pytest.approx(-1 / 3)

@@ -10,10 +10,16 @@
 
   World frame: table surface at z = 0, x to the right as seen from the top camera, y away from
   the robots. The top camera looks straight down (MuJoCo cameras look along their -z).
+
+  Integrator: Euler (joint damping integrated implicitly). With `implicitfast`, a gripper
+  squeezing a small cube sometimes blew up within two substeps (cube speeds of 1e3-1e6 m/s,
+  launched metres up or through the table, no NaN to flag it): about one lift grasp in eight
+  ended that way, as spurious successes and failures. Euler and `implicit` replay the same
+  grasps calmly; Euler is the cheaper of the two.
 -->
 <mujoco model="dual_so101">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.00208333333" integrator="implicitfast" cone="pyramidal"/>
+  <option timestep="0.00208333333" integrator="Euler" cone="pyramidal"/>
   <default>
     <joint damping="0.6" armature="0.005"/>
     <geom contype="0" conaffinity="0" rgba="0.85 0.85 0.85 1" density="400"/>

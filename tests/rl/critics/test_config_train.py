@@ -55,3 +55,32 @@ def test_device_resolution() -> None:
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="cuda"):
             resolve_device("cuda")
+
+
+def test_early_stopping_restores_the_best_stopping_set_epoch(smooth_split) -> None:
+    from rl import keys
+    from rl.critics.train import _stopping_split
+
+    train, val = smooth_split
+    cfg = CriticConfig(name="mc", hidden_sizes=[64, 64], lr=3e-3, batch_size=128, epochs=60, ensemble_size=2,
+                       seed=0, device="cpu", stop_fraction=0.2, patience=3)
+    critic, metrics = train_critic(cfg, train, val, progress=False, task="synthetic_reach")
+    losses = [row["stop_loss"] for row in metrics["history"]]
+    assert metrics["best_epoch"] == 1 + min(range(len(losses)), key=losses.__getitem__)
+    assert len(losses) - metrics["best_epoch"] <= cfg.patience  # stopped within patience of the best
+    # the stopping set is whole training episodes, disjoint from the rows fitted and from validation
+    fit, stop = _stopping_split(train, cfg.stop_fraction, cfg.seed)
+    fit_eps, stop_eps = set(fit[keys.EPISODE].tolist()), set(stop[keys.EPISODE].tolist())
+    assert stop_eps and not (stop_eps & fit_eps) and not (stop_eps & set(val[keys.EPISODE].tolist()))
+    # the returned critic carries the best epoch's weights: its stopping-set loss is the minimum
+    x, y = critic.inputs(stop), stop[keys.RETURN_TO_GO].float().reshape(-1)
+    with torch.no_grad():
+        assert float(critic.loss(x, y)) == pytest.approx(min(losses), rel=1e-5)
+
+
+def test_stop_fraction_zero_trains_every_epoch(smooth_split) -> None:
+    train, val = smooth_split
+    cfg = CriticConfig(name="mc", hidden_sizes=[32], epochs=3, ensemble_size=2, device="cpu", stop_fraction=0.0)
+    _, metrics = train_critic(cfg, train, val, progress=False)
+    assert metrics["epochs"] == 3 and metrics["best_epoch"] is None
+    assert "stop_loss" not in metrics["history"][0]

@@ -49,3 +49,32 @@ def test_wrong_state_layout_is_refused():
     obs[keys.STATE][0, 0] = float("nan")
     with pytest.raises(ValueError, match="NaN"):
         make_scripted("reach").sample(obs, 2)
+
+
+def test_the_lift_grasp_commits_once_the_tool_reaches_the_pregrasp_height():
+    """After one executed approach (k=8 steps from the start) the tools are at or near the
+    pre-grasp height; exactly those within the commit band draw nothing new, so the approaching
+    chunk alone decided where their grasp goes."""
+    from rl.envs.env import POSE_ACTION, make_env
+    from rl.policies.scripted import ScriptedLiftCube
+
+    env = make_env("lift_cube", num_envs=6, seed=3)
+    obs = env.reset()
+    policy = make_scripted("lift_cube", noise=1.0, seed=1)
+    start = policy.sample(obs, 6)
+    assert ((start[:, 1:] - start[:, :1]).abs().amax(dim=(1, 2, 3)) > 1e-3).all(), "the start plans a grasp"
+    first = start[:, 0]
+    for t in range(8):
+        td = obs.copy()
+        td.set(POSE_ACTION, first[:, t])
+        obs = env.step(td)["next"].select(keys.OBS)
+    later = make_scripted("lift_cube", noise=1.0, seed=2).sample(obs, 6)
+    spread = (later[:, 1:] - later[:, :1]).abs().amax(dim=(1, 2, 3))
+    state, tool = obs[keys.STATE].double(), policy._tool_world(obs)
+    cube = state[:, 24:27]
+    committed = ((tool[:, :2] - cube[:, :2]).norm(dim=-1) < ScriptedLiftCube.commit_radius) & (
+        tool[:, 2] < cube[:, 2] + ScriptedLiftCube.pregrasp_height + ScriptedLiftCube.commit_height_margin
+    )
+    assert committed.sum() >= 3, "most approaches should reach the commit band within one decision"
+    assert (spread[committed] < 1e-6).all(), "a committed grasp must not be redrawn"
+    assert (spread[~committed] > 1e-3).all()
