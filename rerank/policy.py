@@ -49,15 +49,17 @@ class RerankedPolicy(TensorDictModuleBase):
             self.base.seed(seed + 1)
 
     def _validate(self, obs: TensorDictBase) -> None:
-        if keys.STATE not in obs.keys(include_nested=True):
-            raise ValueError(f"observation must hold {keys.STATE}; got keys {list(obs.keys(True, True))}")
-        state = obs[keys.STATE]
+        state = obs.get(keys.STATE, None) if isinstance(obs, TensorDictBase) else None
+        if state is None:
+            found = list(obs.keys(True, True)) if isinstance(obs, TensorDictBase) else type(obs).__name__
+            raise ValueError(f"observation must hold {keys.STATE}; got keys {found}")
         if state.dim() != 2:
             raise ValueError(f"observation state must be [B, S], got {tuple(state.shape)}")
         if self.state_dim is not None and state.shape[-1] != self.state_dim:
             raise ValueError(f"observation state has {state.shape[-1]} values; the critic was trained on {self.state_dim}")
         for key in (keys.STATE, keys.POSE, keys.JOINTS):
-            if key in obs.keys(include_nested=True) and not torch.isfinite(obs[key]).all():
+            value = state if key == keys.STATE else obs.get(key, None)
+            if value is not None and not bool(torch.isfinite(value).all()):
                 raise ValueError(f"observation {key} contains NaN or inf")
 
     @torch.inference_mode()
@@ -68,28 +70,49 @@ class RerankedPolicy(TensorDictModuleBase):
         flat = obs.unsqueeze(1).expand(b, n).reshape(b * n) if n > 1 else obs
         cand = self.sampler(flat, self.n)  # [B*n, N, T, D]
         mean, std = self.critic.score(flat, cand)
-        bad = ~(torch.isfinite(mean).all(-1) & torch.isfinite(std).all(-1))
-        safe_mean = torch.where(torch.isfinite(mean), mean, torch.full_like(mean, -torch.inf))
-        safe_std = torch.nan_to_num(std, nan=0.0, posinf=0.0, neginf=0.0)
-        idx = self.selector(safe_mean, safe_std, self.generator)
-        idx = torch.where(bad, torch.zeros_like(idx), idx)  # fallback: the base policy's first sample
-        self.fallback_count += int(bad.sum())
-        rows = torch.arange(cand.shape[0])
-        chosen = cand[rows, idx]
-        self.last_decision_info = TensorDict(
-            {
-                "chosen_index": idx,
-                "chosen_mean": mean[rows, idx],
-                "chosen_std": std[rows, idx],
-                "candidate_mean": mean,
-                "candidate_std": std,
-                "fallback": bad,
-            },
-            batch_size=[cand.shape[0]],
-        )
-        if n > 1:
-            self.last_decision_info = None  # per-output info only when one chunk is drawn per row
+        if bool(torch.isfinite(mean + std).all()):
+            # the usual case: every score finite (mean + std is non-finite if either is, and a
+            # finite sum that overflows only sends this decision down the exact path below)
+            idx = self.selector(mean, std, self.generator)
+            bad = None
+        else:
+            bad = ~(torch.isfinite(mean).all(-1) & torch.isfinite(std).all(-1))
+            safe_mean = torch.where(torch.isfinite(mean), mean, torch.full_like(mean, -torch.inf))
+            safe_std = torch.nan_to_num(std, nan=0.0, posinf=0.0, neginf=0.0)
+            idx = self.selector(safe_mean, safe_std, self.generator)
+            idx = torch.where(bad, torch.zeros_like(idx), idx)  # fallback: the base policy's first sample
+            self.fallback_count += int(bad.sum())
+        chosen = cand[torch.arange(cand.shape[0]), idx] if cand.shape[0] > 1 else cand[0, idx]
+        # per-output info only when one chunk is drawn per row; the TensorDict is built on first read
+        self._decision = (idx, mean, std, bad) if n == 1 else None
         return chosen.reshape(b, n, *chosen.shape[1:])
+
+    @property
+    def last_decision_info(self) -> TensorDict | None:
+        """The last :meth:`sample`'s per-row decision (``chosen_index``, ``chosen_mean``,
+        ``chosen_std``, ``candidate_mean``, ``candidate_std``, ``fallback``), or ``None`` when it
+        drew more than one chunk per row (or nothing was sampled yet)."""
+        if self._decision is None:
+            return None
+        if not isinstance(self._decision, TensorDict):
+            idx, mean, std, bad = self._decision
+            rows = torch.arange(mean.shape[0])
+            self._decision = TensorDict(
+                {
+                    "chosen_index": idx,
+                    "chosen_mean": mean[rows, idx],
+                    "chosen_std": std[rows, idx],
+                    "candidate_mean": mean,
+                    "candidate_std": std,
+                    "fallback": torch.zeros(mean.shape[0], dtype=torch.bool, device=mean.device) if bad is None else bad,
+                },
+                batch_size=[mean.shape[0]],
+            )
+        return self._decision
+
+    @last_decision_info.setter
+    def last_decision_info(self, value: TensorDict | None) -> None:
+        self._decision = value
 
     # ------------------------------------------------------------------ TensorDict module
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

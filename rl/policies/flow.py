@@ -202,6 +202,13 @@ class VelocityField(nn.Module):
     transposed *view* (what ``nn.Linear`` passes) is about twice as slow. The cache is keyed on
     each weight's storage and version counter, so optimiser steps and ``load_state_dict``
     invalidate it.
+
+    :meth:`integrate` runs all Euler steps of sampling in one call: the time terms
+    ``W_t emb(t_k) + b_1`` of the ``K`` steps are cached like the weights (:meth:`time_bias`),
+    the conditioning ``pre`` is formed per *observation* ``[B, hidden]`` and broadcast over its
+    ``n`` samples (for ``B = 1`` as the ``addmm`` bias itself), and every step reuses the same
+    output buffers, so a step is ``depth + 1`` matrix products, ``depth`` in-place SiLUs and one
+    in-place update of ``x``. It computes exactly what ``K`` calls of :meth:`forward` compute.
     """
 
     def __init__(self, flat_dim: int, cond_dim: int, hidden: int, depth: int, time_dim: int) -> None:
@@ -213,6 +220,7 @@ class VelocityField(nn.Module):
         self.hidden = nn.ModuleList(nn.Linear(hidden, hidden) for _ in range(depth - 1))
         self.out = nn.Linear(hidden, flat_dim)
         self._packed: tuple[tuple, list[tuple[torch.Tensor, torch.Tensor]]] | None = None
+        self._time_bias: tuple[tuple, torch.Tensor] | None = None
 
     def project_cond(self, cond: torch.Tensor) -> torch.Tensor:
         """``W_c c``: ``[B, cond_dim]`` → ``[B, hidden]``."""
@@ -251,6 +259,61 @@ class VelocityField(nn.Module):
         w_t, b = packed[-1]
         return torch.addmm(b, h, w_t)
 
+    def time_bias(self, steps: int) -> torch.Tensor:
+        """``W_t emb(k / K) + b_1`` for the ``K = steps`` Euler steps, ``[K, hidden]`` (cached per
+        ``K``, device and the version of ``W_t`` and ``b_1``; computed without autograd)."""
+        w, b = self.in_t.weight, self.in_x.bias
+        key = (int(steps), w.device, w.data_ptr(), w._version, b.data_ptr(), b._version)
+        if self._time_bias is None or self._time_bias[0] != key:
+            with torch.no_grad():
+                ts = torch.arange(steps, device=w.device, dtype=torch.float32) * (1.0 / steps)
+                tb = self.conditioning(ts, torch.zeros((), device=w.device))
+            self._time_bias = (key, tb)
+        return self._time_bias[1]
+
+    def integrate(self, x: torch.Tensor, cond_proj: torch.Tensor, steps: int) -> torch.Tensor:
+        """``steps`` explicit Euler steps ``x <- x + v(x, k/K, c) / K`` without autograd, in place.
+
+        ``x [B*n, T*D]`` holds ``n`` consecutive rows per observation; ``cond_proj [B, hidden]``
+        is :meth:`project_cond` of the ``B`` observations. Returns ``x``. Equal to calling
+        :meth:`forward` once per step with ``pre = cond_proj.repeat_interleave(n, 0) + t_k``.
+        """
+        if torch.is_grad_enabled():
+            raise RuntimeError("VelocityField.integrate is the sampling path; call it under torch.no_grad()")
+        b, m = cond_proj.shape[0], x.shape[0]
+        if b < 1 or m % b:
+            raise ValueError(f"x has {m} rows, not a multiple of the {b} conditioning rows")
+        n = m // b
+        dt = 1.0 / steps
+        packed = self._packed_weights()
+        pre_steps = cond_proj.unsqueeze(0) + self.time_bias(steps).unsqueeze(1)  # [K, B, hidden]
+        hidden = pre_steps.shape[-1]
+        bufs = (x.new_empty(m, hidden), x.new_empty(m, hidden))
+        v = torch.empty_like(x)
+        for k in range(steps):
+            pre = pre_steps[k] if b == 1 else pre_steps[k].repeat_interleave(n, dim=0)
+            self._euler_step(x, pre, packed, bufs, v, dt)
+        return x
+
+    @staticmethod
+    def _euler_step(
+        x: torch.Tensor,
+        pre: torch.Tensor,
+        packed: list[tuple[torch.Tensor, torch.Tensor]],
+        bufs: tuple[torch.Tensor, torch.Tensor],
+        v: torch.Tensor,
+        dt: float,
+    ) -> None:
+        """One step of :meth:`integrate`: ``x += dt * v(x)``, writing only into ``bufs``, ``v`` and ``x``."""
+        h = torch.addmm(pre, x, packed[0][0], out=bufs[0])
+        torch.nn.functional.silu(h, inplace=True)
+        for i, (w_t, bias) in enumerate(packed[1:-1]):
+            h = torch.addmm(bias, h, w_t, out=bufs[(i + 1) % 2])
+            torch.nn.functional.silu(h, inplace=True)
+        w_t, bias = packed[-1]
+        torch.addmm(bias, h, w_t, out=v)
+        x.add_(v, alpha=dt)
+
     def _packed_weights(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
         layers = [self.in_x, *self.hidden, self.out]
         key = tuple((lin.weight.data_ptr(), lin.weight._version, lin.bias.data_ptr(), lin.bias._version) for lin in layers)
@@ -286,20 +349,21 @@ def canonicalize_pose_chunk(chunk: torch.Tensor, pose: torch.Tensor | None = Non
     """
     if chunk.shape[-1] != POSE_DIM:
         raise ValueError(f"canonicalize_pose_chunk expects [..., T, {POSE_DIM}] pose chunks, got {tuple(chunk.shape)}")
-    out = chunk.clone()
-    for sl in QUAT_SLICES:
-        q = out[..., sl]
-        if pose is None:
-            ref = torch.zeros_like(q[..., :1, :])
-            ref[..., 0] = 1.0
-        else:
-            ref = pose[..., sl].unsqueeze(-2).to(q)
-            ref = ref / ref.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        norm = q.norm(dim=-1, keepdim=True)
-        q = torch.where(norm < 1e-6, ref.expand_as(q), q / norm.clamp_min(1e-6))
-        prev = torch.cat([ref.expand_as(q[..., :1, :]), q[..., :-1, :]], dim=-2)
-        sign = torch.where((prev * q).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q)
-        out[..., sl] = q * sign.cumprod(dim=-2)
+    # both arms at once: [..., T, 16] viewed as [..., T, arm, 8], quaternions at [..., 3:7]
+    # (QUAT_SLICES); the arithmetic is the same, element for element, as arm by arm
+    out = chunk.clone(memory_format=torch.contiguous_format)
+    arms = out.view(*out.shape[:-1], 2, POSE_DIM // 2)
+    q = arms[..., QUAT_SLICES[0]]  # [..., T, 2, 4]
+    if pose is None:
+        ref = q.new_tensor([1.0, 0.0, 0.0, 0.0]).expand_as(q[..., :1, :, :])
+    else:
+        ref = pose.reshape(*pose.shape[:-1], 2, POSE_DIM // 2)[..., QUAT_SLICES[0]].unsqueeze(-3).to(q)
+        ref = ref / ref.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    norm = q.norm(dim=-1, keepdim=True)
+    q = torch.where(norm < 1e-6, ref.expand_as(q), q / norm.clamp_min(1e-6))
+    prev = torch.cat([ref.expand_as(q[..., :1, :, :]), q[..., :-1, :, :]], dim=-3)
+    sign = torch.where((prev * q).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q)
+    arms[..., QUAT_SLICES[0]] = q * sign.cumprod(dim=-3)
     return out
 
 
@@ -416,10 +480,9 @@ class FlowChunkPolicy(nn.Module):
         """
         if not isinstance(obs, TensorDictBase):
             raise TypeError(f"FlowChunkPolicy.sample expects a TensorDict observation, got {type(obs).__name__}")
-        keys = obs.keys(include_nested=True)
-        if STATE not in keys:
+        state = obs.get(STATE, None)
+        if state is None:
             raise ValueError(f"observation lacks {STATE}; the flow policy needs the flat task state [B, {self.state_dim}]")
-        state = obs.get(STATE)
         if state.ndim != 2:
             raise ValueError(
                 f"{STATE} must be [B, S] (batch size [B]); got shape {tuple(state.shape)}. "
@@ -433,8 +496,9 @@ class FlowChunkPolicy(nn.Module):
         _check_finite(state, STATE)
         pose = None
         need_pose = self.has_pose or self.cfg.target_frame == "delta"
-        if POSE in keys and (need_pose or self.pose_chunks):
-            pose = obs.get(POSE)
+        pose_in = obs.get(POSE, None) if (need_pose or self.pose_chunks) else None
+        if pose_in is not None:
+            pose = pose_in
             if pose.shape != (state.shape[0], POSE_DIM):
                 raise ValueError(f"{POSE} must be [B, {POSE_DIM}] with B={state.shape[0]}, got {tuple(pose.shape)}")
             _check_finite(pose, POSE)
@@ -502,9 +566,10 @@ class FlowChunkPolicy(nn.Module):
         """Draw ``n`` chunks per observation: ``obs`` of batch ``[B]`` → ``[B, n, T, D]`` float32.
 
         The initial noise is scaled by ``self.temperature`` (1.0 unless set at load time).
-        The observation is encoded once (``[B]``), its conditioning repeated to ``[B*n]``, and
-        each of the ``num_steps`` (default: the trained ``cfg.num_steps``) Euler steps is one
-        batched call of the velocity field on all ``B*n`` samples. Noise comes from torch's
+        The observation is encoded once (``[B]``), its conditioning shared by its ``n`` samples,
+        and each of the ``num_steps`` (default: the trained ``cfg.num_steps``) Euler steps is one
+        batched evaluation of the velocity field on all ``B*n`` samples
+        (:meth:`VelocityField.integrate`). Noise comes from torch's
         default generator on the policy's device, or from ``generator``. Returned chunks are
         absolute, on the device of the observation's state tensor.
         """
@@ -520,18 +585,16 @@ class FlowChunkPolicy(nn.Module):
         # no_grad rather than inference_mode: the chunks go on to critics and rerankers, and
         # inference tensors could not be saved for backward or updated in place there.
         with torch.no_grad():
+            # W_c c once per observation [B, hidden]; integrate() adds the cached time terms and
+            # broadcasts it over the observation's n samples
             cond = vf.project_cond(self.net.encoder(self._features(state, pose)))
-            dt = 1.0 / steps
-            ts = torch.arange(steps, device=self.device, dtype=torch.float32) * dt
-            # W_t emb(t_k) + b_1 for all K steps at once [K, hidden]; W_c c once per row [B*n, hidden]
-            t_proj = vf.conditioning(ts, torch.zeros((), device=self.device))
-            cond = cond.repeat_interleave(n, dim=0)
             x = torch.randn(b * n, self.chunk_len * self.action_dim, device=self.device, generator=generator)
             # temperature < 1 starts the flow from narrower noise: samples nearer the modes
-            x = x * float(getattr(self, "temperature", 1.0))
-            for k in range(steps):
-                x = torch.add(x, vf(x, pre=cond + t_proj[k]), alpha=dt)
-            pose_rep = None if pose is None else pose.repeat_interleave(n, dim=0)
+            temperature = float(getattr(self, "temperature", 1.0))
+            if temperature != 1.0:
+                x.mul_(temperature)
+            vf.integrate(x, cond, steps)
+            pose_rep = pose if pose is None or n == 1 else pose.repeat_interleave(n, dim=0)
             chunk = self.target_to_chunk(x, pose_rep)
         chunk = chunk.reshape(b, n, self.chunk_len, self.action_dim)
         return chunk.to(out_device)
@@ -633,6 +696,8 @@ def check_layout(saved: Mapping[str, Any], expected: Mapping[str, Any], *, sourc
 
 
 def _check_finite(x: torch.Tensor, key: tuple[str, str]) -> None:
+    if bool(torch.isfinite(x).all()):
+        return
     bad = ~torch.isfinite(x).reshape(x.shape[0], -1).all(dim=-1)
     if bad.any():
         rows = bad.nonzero().flatten()[:8].tolist()

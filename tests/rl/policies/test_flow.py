@@ -147,21 +147,115 @@ def test_canonicalize_matches_pose_contract():
     assert torch.allclose(ours, theirs, atol=1e-6)
 
 
-def test_one_batched_call_per_step(trained):
+def test_one_batched_call_per_step(trained, monkeypatch):
     policy, _, obs, _ = trained
     calls = {"velocity": [], "encoder": []}
-    hooks = [
-        policy.net.velocity.register_forward_hook(lambda m, a, o: calls["velocity"].append(a[0].shape[0])),
-        policy.net.encoder.register_forward_hook(lambda m, a, o: calls["encoder"].append(a[0].shape[0])),
-    ]
+    step = VelocityField._euler_step
+
+    def counted(x, *args):
+        calls["velocity"].append(x.shape[0])
+        return step(x, *args)
+
+    monkeypatch.setattr(VelocityField, "_euler_step", staticmethod(counted))
+    hook = policy.net.encoder.register_forward_hook(lambda m, a, o: calls["encoder"].append(a[0].shape[0]))
     try:
         policy.sample(obs, 16)
         policy.sample(obs, 16, num_steps=4)
     finally:
-        for h in hooks:
-            h.remove()
+        hook.remove()
     assert calls["velocity"] == [16] * policy.cfg.num_steps + [16] * 4
     assert calls["encoder"] == [1, 1]
+
+
+def _reference_sample(policy, obs, n, generator, num_steps=None):
+    """``FlowChunkPolicy.sample`` written out plainly: ``nn.Linear`` layers, the conditioning
+    repeated per sample and recomputed every step, quaternions arm by arm."""
+    steps = num_steps or policy.num_steps
+    state, pose = obs["observation", "state"], obs.get(("observation", "pose"), None)
+    b = state.shape[0]
+    vf = policy.net.velocity
+    with torch.no_grad():
+        feats = torch.cat([state, pose], -1) if policy.has_pose else state
+        cond = vf.in_c(policy.net.encoder(policy.obs_norm(feats))).repeat_interleave(n, 0)
+        x = torch.randn(b * n, policy.chunk_len * policy.action_dim, generator=generator)
+        x = x * float(getattr(policy, "temperature", 1.0))
+        for k in range(steps):
+            t = torch.full((b * n,), k / steps)
+            h = torch.nn.functional.silu(vf.in_x(x) + vf.in_t(vf.time_emb(t)) + cond)
+            for layer in vf.hidden:
+                h = torch.nn.functional.silu(layer(h))
+            x = x + vf.out(h) / steps
+        chunk = policy.chunk_norm.inverse(x).reshape(b * n, policy.chunk_len, policy.action_dim)
+        pose_rep = None if pose is None else pose.repeat_interleave(n, 0)
+        if policy.cfg.target_frame == "delta":
+            chunk[..., [0, 1, 2, 8, 9, 10]] += pose_rep[:, None, [0, 1, 2, 8, 9, 10]]
+        if policy.action_dim == 16:
+            chunk = _reference_canonicalize(chunk, pose_rep)
+    return chunk.reshape(b, n, policy.chunk_len, policy.action_dim)
+
+
+def _reference_canonicalize(chunk, pose=None):
+    out = chunk.clone()
+    for sl in (slice(3, 7), slice(11, 15)):
+        q = out[..., sl]
+        if pose is None:
+            ref = torch.zeros_like(q[..., :1, :])
+            ref[..., 0] = 1.0
+        else:
+            ref = pose[..., sl].unsqueeze(-2).to(q)
+            ref = ref / ref.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        norm = q.norm(dim=-1, keepdim=True)
+        q = torch.where(norm < 1e-6, ref.expand_as(q), q / norm.clamp_min(1e-6))
+        prev = torch.cat([ref.expand_as(q[..., :1, :]), q[..., :-1, :]], dim=-2)
+        sign = torch.where((prev * q).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q)
+        out[..., sl] = q * sign.cumprod(dim=-2)
+    return out
+
+
+@pytest.mark.parametrize("frame", ["absolute", "delta"])
+@pytest.mark.parametrize("b,n", [(1, 1), (1, 16), (3, 5)])
+def test_sampling_matches_the_plain_computation(frame, b, n):
+    """The fused sampling path (cached weights and time terms, per-observation conditioning,
+    in-place steps, both arms' quaternions at once) computes what the plain loop computes."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(1)
+    td, _ = make_data(64, g)
+    cfg = FlowConfig(hidden=64, depth=3, num_steps=6, target_frame=frame, device="cpu")
+    policy = FlowChunkPolicy(cfg, state_dim=S, chunk_len=T, action_dim=16, has_pose=True).eval()
+    obs = td[:b].select("observation")
+    for steps in (None, 3):
+        ours = policy.sample(obs, n, num_steps=steps, generator=torch.Generator().manual_seed(5))
+        ref = _reference_sample(policy, obs, n, torch.Generator().manual_seed(5), num_steps=steps)
+        assert ours.shape == (b, n, T, 16)
+        torch.testing.assert_close(ours, ref, atol=1e-5, rtol=1e-5)
+    with torch.no_grad():  # the cached terms follow weight updates
+        policy.net.velocity.in_t.weight.mul_(0.5)
+        policy.net.velocity.in_x.bias.add_(0.1)
+        policy.net.velocity.hidden[0].weight.mul_(0.9)
+    ours = policy.sample(obs, n, generator=torch.Generator().manual_seed(5))
+    ref = _reference_sample(policy, obs, n, torch.Generator().manual_seed(5))
+    torch.testing.assert_close(ours, ref, atol=1e-5, rtol=1e-5)
+    policy.temperature = 0.5
+    with torch.inference_mode():
+        ours = policy.sample(obs, n, generator=torch.Generator().manual_seed(5))
+    ref = _reference_sample(policy, obs, n, torch.Generator().manual_seed(5))
+    torch.testing.assert_close(ours, ref, atol=1e-5, rtol=1e-5)
+
+
+def test_canonicalize_matches_arm_by_arm_reference():
+    g = torch.Generator().manual_seed(4)
+    chunk = torch.randn(6, 5, 16, generator=g)
+    chunk[0, 2, 3:7] = 0.0  # degenerate quaternions take the reference's
+    chunk[1, 0, 11:15] = 1e-8
+    pose = torch.randn(6, 16, generator=g)
+    assert torch.equal(canonicalize_pose_chunk(chunk, pose), _reference_canonicalize(chunk, pose))
+    assert torch.equal(canonicalize_pose_chunk(chunk), _reference_canonicalize(chunk))
+    # more leading dims and a non-contiguous input
+    big = torch.randn(2, 3, 5, 16, generator=g)
+    view = big.transpose(0, 1)
+    ref_pose = pose[:3, None].expand(3, 2, 16)
+    assert torch.equal(canonicalize_pose_chunk(view, ref_pose), _reference_canonicalize(view, ref_pose))
+    assert torch.equal(view, big.transpose(0, 1))  # the input is not modified
 
 
 def test_save_load_round_trip(trained, tmp_path):
