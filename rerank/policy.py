@@ -11,6 +11,8 @@ never choose what the robot executes.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -19,6 +21,12 @@ from tensordict.nn import TensorDictModuleBase
 from rl import keys
 from rerank.sampler import CandidateSampler
 from rerank.select import ArgmaxSelector, make_selector
+
+
+def all_finite(x: torch.Tensor) -> bool:
+    """Every element finite? One reduction in the usual case (a sum is finite only if no element
+    is NaN or infinite); a finite input whose sum overflows gets the exact element-wise check."""
+    return math.isfinite(float(x.sum())) or bool(torch.isfinite(x).all())
 
 
 class RerankedPolicy(TensorDictModuleBase):
@@ -59,7 +67,7 @@ class RerankedPolicy(TensorDictModuleBase):
             raise ValueError(f"observation state has {state.shape[-1]} values; the critic was trained on {self.state_dim}")
         for key in (keys.STATE, keys.POSE, keys.JOINTS):
             value = state if key == keys.STATE else obs.get(key, None)
-            if value is not None and not bool(torch.isfinite(value).all()):
+            if value is not None and not all_finite(value):
                 raise ValueError(f"observation {key} contains NaN or inf")
 
     @torch.inference_mode()
@@ -70,8 +78,8 @@ class RerankedPolicy(TensorDictModuleBase):
         flat = obs.unsqueeze(1).expand(b, n).reshape(b * n) if n > 1 else obs
         cand = self.sampler(flat, self.n)  # [B*n, N, T, D]
         mean, std = self.critic.score(flat, cand)
-        if bool(torch.isfinite(mean + std).all()):
-            # the usual case: every score finite (mean + std is non-finite if either is, and a
+        if math.isfinite(float((mean + std).sum())):
+            # the usual case: every score finite (the sum is NaN or infinite if any score is; a
             # finite sum that overflows only sends this decision down the exact path below)
             idx = self.selector(mean, std, self.generator)
             bad = None

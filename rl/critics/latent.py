@@ -97,13 +97,21 @@ class LatentPlanCritic(OfflineCritic):
         return self.q_features(x_obs_rep, z.reshape(b * n, -1)).view(NUM_Q, b, n)
 
     def score(self, obs: TensorDictBase, chunks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(min(Q_1, Q_2), |Q_1 - Q_2| / 2)``, both ``[B, n]``, of candidate chunks ``[B, n, T, D]``."""
+        """``(min(Q_1, Q_2), |Q_1 - Q_2| / 2)``, both ``[B, n]``, of candidate chunks ``[B, n, T, D]``.
+
+        Computes ``_q_values(group, _encode(group, chunks))`` (up to float rounding) with the
+        state's share of the posterior's and the Q nets' first layers computed once per state.
+        """
         out_device = chunks.device
         group, chunks = self.check_inputs(obs, chunks)
+        b, n = chunks.shape[:2]
         with torch.no_grad():
-            q = self._q_values(group, self._encode(group, chunks))  # [2, B, n]
-            mean = q.min(dim=0).values
-            std = (q[0] - q[1]).abs() / 2
+            x_obs = self.features.obs(group)  # [B, O]
+            x_chunk = self.features.chunk(chunks, self.features.pose_of(group))  # [B, n, T*D]
+            z = self.vae.encode_mean_grouped(x_obs, x_chunk)  # [B, n, L]
+            q = self.q.forward_grouped(x_obs, z)[..., 0].view(NUM_Q, b, n)
+            mean = torch.minimum(q[0], q[1])
+            std = (q[0] - q[1]).abs_().div_(2)
         return mean.to(out_device), std.to(out_device)
 
     def propose(self, obs: TensorDictBase, n: int, generator: torch.Generator | None = None) -> torch.Tensor:

@@ -68,7 +68,10 @@ class MCCritic(OfflineCritic):
 
     def member_values(self, x: torch.Tensor) -> torch.Tensor:
         """Each member's predicted return, ``[N, in] -> [K, N]``."""
-        out = self.ensemble(x)
+        return self._head_values(self.ensemble(x))
+
+    def _head_values(self, out: torch.Tensor) -> torch.Tensor:
+        """Ensemble outputs ``[K, N, head]`` to returns ``[K, N]``."""
         if self.hl_gauss is None:
             return self.return_norm.denormalize(out[..., 0])
         return self.hl_gauss.value(out)
@@ -98,8 +101,8 @@ class MCCritic(OfflineCritic):
         with torch.no_grad():
             x_obs = self.features.obs(group)  # [B, O]
             x_chunk = self.features.chunk(chunks, self.features.pose_of(group))  # [B, n, T*D]
-            x = torch.cat([x_obs.unsqueeze(1).expand(b, n, x_obs.shape[-1]), x_chunk], dim=-1)
-            values = self.member_values(x.reshape(b * n, self.in_dim))  # [K, B*n]
-            mean = values.mean(0)
-            std = values.std(0, correction=0)
+            # = member_values(cat([x_obs repeated n times, x_chunk])), the observation's share of
+            # the first layer computed once per state
+            values = self._head_values(self.ensemble.forward_grouped(x_obs, x_chunk))  # [K, B*n]
+            std, mean = torch.std_mean(values, 0, correction=0)
         return mean.view(b, n).to(out_device), std.view(b, n).to(out_device)

@@ -86,6 +86,41 @@ class EnsembleMLP(nn.Module):
             raise ValueError(f"EnsembleMLP expects a shared input [N, in], got shape {list(x.shape)}")
         return self.layers(x)
 
+    def forward_grouped(self, shared: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """``forward`` of ``n`` rows per group that start with the same ``shared`` features.
+
+        ``shared [B, S]`` and ``rows [B, n, R]`` stand for the inputs
+        ``x[b * n + i] = [shared[b], rows[b, i]]`` (``S + R = in``); returns ``[K, B * n, out]``,
+        what ``forward(x)`` returns up to float rounding. The first layer splits as
+        ``x W^1 + b^1 = rows W^1_R + (shared W^1_S + b^1)``, so the shared term is computed once
+        per group instead of once per row, and the ReLUs run in place (for sampling-time
+        scoring; autograd works too).
+        """
+        first = self.layers[0]
+        assert isinstance(first, SharedInputEnsembleLinear)
+        b, n, r = rows.shape
+        s = shared.shape[-1]
+        if shared.dim() != 2 or shared.shape[0] != b or s + r != first.in_features:
+            raise ValueError(
+                f"forward_grouped needs shared [B, S] and rows [B, n, R] with S + R = {first.in_features}, got "
+                f"{list(shared.shape)} and {list(rows.shape)}"
+            )
+        k, h = first.k, first.out_features
+        w = first.weight.view(first.in_features, k * h)
+        shared_term = torch.addmm(first.bias.view(1, k * h), shared, w[:s])  # [B, K*h]
+        flat = rows.reshape(b * n, r)
+        if b == 1:
+            x = torch.addmm(shared_term, flat, w[s:])  # [n, K*h], the shared term broadcast as the bias
+        else:
+            x = (flat @ w[s:]).view(b, n, k * h).add_(shared_term.unsqueeze(1)).view(b * n, k * h)
+        x = x.view(b * n, k, h).transpose(0, 1)  # [K, B*n, h]
+        for layer in self.layers[1:]:
+            if isinstance(layer, nn.ReLU):
+                x = x.relu_()
+            else:
+                x = layer(x)
+        return x
+
     @torch.no_grad()
     def broadcast_member(self, index: int) -> None:
         """Overwrite every member with member ``index``: afterwards all members agree exactly."""

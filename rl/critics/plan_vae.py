@@ -55,6 +55,8 @@ class PlanVAE(nn.Module):
         self.posterior = mlp(obs_dim + chunk_dim, hidden_sizes, 2 * latent_dim)
         self.prior = mlp(obs_dim, hidden_sizes, 2 * latent_dim)
         self.decoder = mlp(obs_dim + latent_dim, hidden_sizes, chunk_dim)
+        self.obs_dim = obs_dim
+        self._packed: tuple[tuple, list[tuple[torch.Tensor, torch.Tensor]]] | None = None
 
     @staticmethod
     def _split(out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -76,6 +78,48 @@ class PlanVAE(nn.Module):
     def encode_mean(self, obs: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
         """The deterministic plan of a chunk, ``tanh(mu_q)``."""
         return torch.tanh(self.posterior_params(obs, chunk)[0])
+
+    def encode_mean_grouped(self, obs: torch.Tensor, chunk: torch.Tensor) -> torch.Tensor:
+        """``encode_mean`` of ``n`` chunks per state without autograd: ``obs [B, O]``,
+        ``chunk [B, n, C]`` -> plans ``[B, n, L]``.
+
+        Equal, up to float rounding, to ``encode_mean(obs repeated n times, chunk)``: the state's
+        share of the first layer, ``W_o o + b``, is computed once per state, only the ``mu``
+        half of the last layer is evaluated, and the products run on cached contiguous
+        transposed weights (see :meth:`_packed_posterior`).
+        """
+        if torch.is_grad_enabled():
+            raise RuntimeError("PlanVAE.encode_mean_grouped is for scoring; call it under torch.no_grad()")
+        b, n, c = chunk.shape
+        (w_obs, w_chunk, b_first), layers, (w_mu, b_mu) = self._packed_posterior()
+        shared = torch.addmm(b_first, obs, w_obs)  # [B, h]
+        flat = chunk.reshape(b * n, c)
+        if b == 1:
+            h = torch.addmm(shared, flat, w_chunk)
+        else:
+            h = (flat @ w_chunk).view(b, n, -1).add_(shared.unsqueeze(1)).view(b * n, -1)
+        h = h.relu_()
+        for w_t, bias in layers:
+            h = torch.addmm(bias, h, w_t).relu_()
+        return torch.addmm(b_mu, h, w_mu).tanh_().view(b, n, self.latent_dim)
+
+    def _packed_posterior(self):
+        """The posterior MLP's weights as ``[in, out]`` contiguous copies (``addmm`` on a
+        transposed view is about half as fast at sampling's row counts): the first layer split
+        into its state and chunk columns, the last restricted to the ``mu`` outputs. Cached, keyed
+        on every parameter's storage and version, so optimiser steps and ``load_state_dict``
+        refresh it."""
+        linears = [m for m in self.posterior if isinstance(m, nn.Linear)]
+        key = tuple((p.data_ptr(), p._version) for lin in linears for p in (lin.weight, lin.bias))
+        if self._packed is None or self._packed[0] != key:
+            first, last, o, lat = linears[0], linears[-1], self.obs_dim, self.latent_dim
+            packed = (
+                (first.weight[:, :o].t().contiguous(), first.weight[:, o:].t().contiguous(), first.bias.detach().clone()),
+                [(lin.weight.t().contiguous(), lin.bias.detach().clone()) for lin in linears[1:-1]],
+                (last.weight[:lat].t().contiguous(), last.bias[:lat].clone()),
+            )
+            self._packed = (key, packed)
+        return self._packed[1]
 
     def sample_prior(self, obs: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``n`` squashed plans per state from the prior: ``[B, O] -> [B, n, L]``."""

@@ -358,8 +358,8 @@ def canonicalize_pose_chunk(chunk: torch.Tensor, pose: torch.Tensor | None = Non
         ref = q.new_tensor([1.0, 0.0, 0.0, 0.0]).expand_as(q[..., :1, :, :])
     else:
         ref = pose.reshape(*pose.shape[:-1], 2, POSE_DIM // 2)[..., QUAT_SLICES[0]].unsqueeze(-3).to(q)
-        ref = ref / ref.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    norm = q.norm(dim=-1, keepdim=True)
+        ref = ref / torch.linalg.vector_norm(ref, dim=-1, keepdim=True).clamp_min(1e-12)
+    norm = torch.linalg.vector_norm(q, dim=-1, keepdim=True)
     q = torch.where(norm < 1e-6, ref.expand_as(q), q / norm.clamp_min(1e-6))
     prev = torch.cat([ref.expand_as(q[..., :1, :, :]), q[..., :-1, :, :]], dim=-3)
     sign = torch.where((prev * q).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q)
@@ -695,8 +695,15 @@ def check_layout(saved: Mapping[str, Any], expected: Mapping[str, Any], *, sourc
         raise ValueError(f"{source} does not match the expected layout: " + "; ".join(diffs))
 
 
+def all_finite(x: torch.Tensor) -> bool:
+    """Whether every element of ``x`` is finite, in one reduction in the usual case: a sum is
+    finite only if no element is NaN or infinite; a finite input whose sum overflows goes on to
+    the exact element-wise check."""
+    return math.isfinite(float(x.sum())) or bool(torch.isfinite(x).all())
+
+
 def _check_finite(x: torch.Tensor, key: tuple[str, str]) -> None:
-    if bool(torch.isfinite(x).all()):
+    if all_finite(x):
         return
     bad = ~torch.isfinite(x).reshape(x.shape[0], -1).all(dim=-1)
     if bad.any():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 
@@ -37,20 +39,29 @@ def test_latent_score_is_min_of_two_and_half_gap(latent_run, rollout_split) -> N
     b, n = 4, 3
     chunks = val[: b * n].get(keys.CHUNK).view(b, n, 4, 16)
     obs = val[:b]
-    calls = {"posterior": 0, "q": 0}
-    hooks = [
-        critic.vae.posterior.register_forward_hook(lambda *a: calls.__setitem__("posterior", calls["posterior"] + 1)),
-        critic.q.register_forward_hook(lambda *a: calls.__setitem__("q", calls["q"] + 1)),
-    ]
+    calls = {"posterior": [], "q": []}
+    encode, q_forward = critic.vae.encode_mean_grouped, critic.q.forward_grouped
+    critic.vae.encode_mean_grouped = lambda o, c: calls["posterior"].append(tuple(c.shape)) or encode(o, c)
+    critic.q.forward_grouped = lambda o, z: calls["q"].append(tuple(z.shape)) or q_forward(o, z)
     try:
         mean, std = critic.score(obs, chunks)
     finally:
-        for h in hooks:
-            h.remove()
-    assert calls == {"posterior": 1, "q": 1}
+        del critic.vae.encode_mean_grouped, critic.q.forward_grouped
+    # one batched call each, on all candidates of all states
+    assert calls == {"posterior": [(b, n, critic.features.chunk_dim)], "q": [(b, n, critic.latent_dim)]}
+    # equal to the plain path: encode (posterior on the concatenated inputs), then both Q nets
     q = critic.q_values(obs, critic.encode(obs, chunks))
     assert mean.shape == std.shape == (b, n)
-    assert torch.allclose(mean, q.min(0).values) and torch.allclose(std, (q[0] - q[1]).abs() / 2)
+    torch.testing.assert_close(mean, q.min(0).values, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(std, (q[0] - q[1]).abs() / 2, atol=1e-5, rtol=1e-5)
+    changed = copy.deepcopy(critic)
+    with torch.no_grad():  # the cached posterior weights follow weight updates
+        changed.score(obs, chunks)
+        changed.vae.posterior[0].weight.mul_(1.5)
+        q = changed.q_values(obs, changed.encode(obs, chunks))
+        mean2, std2 = changed.score(obs, chunks)
+    torch.testing.assert_close(mean2, q.min(0).values, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(std2, (q[0] - q[1]).abs() / 2, atol=1e-5, rtol=1e-5)
 
 
 def test_propose_decodes_prior_plans_near_the_tool(latent_run, rollout_split) -> None:

@@ -50,14 +50,30 @@ def test_score_shapes_and_one_batched_forward(mc_mse_run, smooth_split) -> None:
     b, n = 3, 5
     obs = val[:b]
     chunks = val[: b * n].get(keys.CHUNK).view(b, n, *val.get(keys.CHUNK).shape[1:])
-    calls: list[tuple[int, ...]] = []
-    handle = critic.ensemble.register_forward_hook(lambda m, args, out: calls.append(tuple(args[0].shape)))
+    calls: list[tuple[tuple[int, ...], tuple[int, ...]]] = []
+    grouped = critic.ensemble.forward_grouped
+
+    def counted(shared, rows):
+        calls.append((tuple(shared.shape), tuple(rows.shape)))
+        return grouped(shared, rows)
+
+    critic.ensemble.forward_grouped = counted
     try:
         mean, std = critic.score(obs, chunks)
     finally:
-        handle.remove()
-    assert calls == [(b * n, critic.in_dim)]  # every candidate of every state in one forward
+        del critic.ensemble.forward_grouped
+    obs_dim = critic.features.obs_dim
+    # every candidate of every state in one forward, the observation features once per state
+    assert calls == [((b, obs_dim), (b, n, critic.in_dim - obs_dim))]
     assert mean.shape == std.shape == (b, n) and mean.dtype == std.dtype == torch.float32
+    # the grouped forward equals the plain one on [x_obs repeated n times, x_chunk]
+    with torch.no_grad():
+        x_obs = critic.features.obs(obs.get(keys.OBS))
+        x_chunk = critic.features.chunk(chunks, critic.features.pose_of(obs.get(keys.OBS)))
+        x = torch.cat([x_obs.unsqueeze(1).expand(b, n, obs_dim), x_chunk], -1).reshape(b * n, -1)
+        values = critic.member_values(x)
+    torch.testing.assert_close(mean, values.mean(0).view(b, n), atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(std, values.std(0, correction=0).view(b, n), atol=1e-5, rtol=1e-5)
     # each entry equals scoring that (state, chunk) alone
     m01, s01 = critic.score(obs[1:2], chunks[1:2, 3:4])
     assert torch.allclose(mean[1, 3], m01[0, 0], atol=1e-5) and torch.allclose(std[1, 3], s01[0, 0], atol=1e-5)
