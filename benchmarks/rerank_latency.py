@@ -1,11 +1,19 @@
 """Decision latency of the reranked policy against the base policy alone. Prints JSON.
 
-    python benchmarks/rerank_latency.py [--repeats 300]
+    python benchmarks/rerank_latency.py [--repeats 300] [--rounds 5]
 
 One torch thread, batch of one observation, flow policy (default size) as the base. Rows:
 ``critic: none`` (the base drawing one chunk), then N in {4, 16, 64} for the MC critic
 (ensemble of 5) and the latent-plan critic. Goal (issue): reranked N=16 <= 1.25x the base and
 p99 < 5 ms for the MLP critics.
+
+Each configuration is timed in ``--rounds`` blocks of consecutive decisions (a few untimed
+warm-up calls first, so each block runs with the caches that configuration keeps warm), the
+blocks of all configurations taken in turn: a slow phase of a shared machine then falls on
+every row alike instead of on whichever row it happened to hit. ``p50_ms``/``p99_ms`` are
+wall-clock over all blocks, ``cpu_p50_ms`` the thread's CPU time (which leaves out time the OS
+gave to other processes). Reranked rows also carry the parts timed alone: ``sample_p50_ms``
+(the base drawing the N candidates) and ``score_p50_ms`` (the critic scoring them).
 """
 
 from __future__ import annotations
@@ -38,20 +46,31 @@ def synthetic_decisions(n: int = 512) -> TensorDict:
                        keys.DECISION_T: (torch.arange(n) % 10) * 8, keys.VARIANT: torch.zeros(n, dtype=torch.long)}, [n])
 
 
-def timed(fn, repeats: int) -> tuple[float, float]:
-    for _ in range(20):
-        fn()
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t) * 1e3)
-    return float(np.percentile(times, 50)), float(np.percentile(times, 99))
+def timed_blocks(fns: dict, repeats: int, rounds: int, warmup: int = 20) -> dict:
+    """Per name: (wall ms, thread CPU ms) of each timed call, ``rounds`` blocks per function
+    taken in turn (see the module docstring)."""
+    out = {name: ([], []) for name in fns}
+    per_block = max(1, repeats // rounds)
+    for name, fn in fns.items():
+        for _ in range(warmup):
+            fn()
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            for _ in range(3):
+                fn()
+            wall, cpu = out[name]
+            for _ in range(per_block):
+                t, c = time.perf_counter(), time.thread_time()
+                fn()
+                wall.append((time.perf_counter() - t) * 1e3)
+                cpu.append((time.thread_time() - c) * 1e3)
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=300)
+    ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     torch.set_num_threads(1)
     td = synthetic_decisions()
@@ -63,17 +82,33 @@ def main() -> None:
         c.fit_statistics(td)
         critics[name] = c.eval()
     obs = td[:1].select(keys.OBS)
-    rows = []
+    ns = (4, 16, 64)
+    fns = {("none", 1): lambda: flow.sample(obs, 1)}
+    parts = {}
     with torch.inference_mode():
-        p50, p99 = timed(lambda: flow.sample(obs, 1), args.repeats)
-        base = p50
-        rows.append({"critic": "none", "n": 1, "p50_ms": p50, "p99_ms": p99, "ratio_to_base": 1.0})
         for name, critic in critics.items():
-            for n in (4, 16, 64):
+            for n in ns:
                 pol = RerankedPolicy(flow, critic, n=n)
-                p50, p99 = timed(lambda: pol.sample(obs, 1), args.repeats)
-                rows.append({"critic": name, "n": n, "p50_ms": p50, "p99_ms": p99, "ratio_to_base": p50 / base})
-    print(json.dumps({"rows": rows, "threads": 1, "base": "flow (default FlowConfig)", "goal": {"n16_ratio": 1.25, "p99_ms": 5.0}}, indent=2))
+                fns[(name, n)] = lambda pol=pol: pol.sample(obs, 1)
+        for n in ns:
+            parts[("sample", n)] = lambda n=n: flow.sample(obs, n)
+            cands = flow.sample(obs, n)
+            for name, critic in critics.items():
+                parts[("score", name, n)] = lambda critic=critic, cands=cands: critic.score(obs, cands)
+        times = timed_blocks(fns, args.repeats, args.rounds)
+        part_times = timed_blocks(parts, args.repeats // 2, args.rounds)
+    p50 = {k: float(np.percentile(w, 50)) for k, (w, _) in times.items()}
+    base = p50[("none", 1)]
+    rows = []
+    for (name, n), (wall, cpu) in times.items():
+        row = {"critic": name, "n": n, "p50_ms": p50[(name, n)], "p99_ms": float(np.percentile(wall, 99)),
+               "ratio_to_base": p50[(name, n)] / base, "cpu_p50_ms": float(np.percentile(cpu, 50))}
+        if name != "none":
+            row["sample_p50_ms"] = float(np.percentile(part_times[("sample", n)][0], 50))
+            row["score_p50_ms"] = float(np.percentile(part_times[("score", name, n)][0], 50))
+        rows.append(row)
+    print(json.dumps({"rows": rows, "threads": 1, "base": "flow (default FlowConfig)",
+                      "goal": {"n16_ratio": 1.25, "p99_ms": 5.0}}, indent=2))
 
 
 if __name__ == "__main__":

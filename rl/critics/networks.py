@@ -96,7 +96,7 @@ class EnsembleMLP(nn.Module):
         per group instead of once per row, and the ReLUs run in place (for sampling-time
         scoring; autograd works too).
         """
-        first = self.layers[0]
+        first, *rest = self.layers._modules.values()  # (slicing a Sequential builds a new one)
         assert isinstance(first, SharedInputEnsembleLinear)
         b, n, r = rows.shape
         s = shared.shape[-1]
@@ -114,7 +114,7 @@ class EnsembleMLP(nn.Module):
         else:
             x = (flat @ w[s:]).view(b, n, k * h).add_(shared_term.unsqueeze(1)).view(b * n, k * h)
         x = x.view(b * n, k, h).transpose(0, 1)  # [K, B*n, h]
-        for layer in self.layers[1:]:
+        for layer in rest:
             if isinstance(layer, nn.ReLU):
                 x = x.relu_()
             else:

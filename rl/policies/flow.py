@@ -291,7 +291,7 @@ class VelocityField(nn.Module):
         bufs = (x.new_empty(m, hidden), x.new_empty(m, hidden))
         v = torch.empty_like(x)
         for k in range(steps):
-            pre = pre_steps[k] if b == 1 else pre_steps[k].repeat_interleave(n, dim=0)
+            pre = pre_steps[k] if b == 1 or n == 1 else pre_steps[k].repeat_interleave(n, dim=0)
             self._euler_step(x, pre, packed, bufs, v, dt)
         return x
 
@@ -352,18 +352,18 @@ def canonicalize_pose_chunk(chunk: torch.Tensor, pose: torch.Tensor | None = Non
     # both arms at once: [..., T, 16] viewed as [..., T, arm, 8], quaternions at [..., 3:7]
     # (QUAT_SLICES); the arithmetic is the same, element for element, as arm by arm
     out = chunk.clone(memory_format=torch.contiguous_format)
-    arms = out.view(*out.shape[:-1], 2, POSE_DIM // 2)
-    q = arms[..., QUAT_SLICES[0]]  # [..., T, 2, 4]
+    t_len = out.shape[-2]
+    quats = out.view(*out.shape[:-1], 2, POSE_DIM // 2).narrow(-1, 3, 4)  # [..., T, 2, 4], a view
     if pose is None:
-        ref = q.new_tensor([1.0, 0.0, 0.0, 0.0]).expand_as(q[..., :1, :, :])
+        ref = quats.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(*quats.shape[:-3], 1, 2, 4)
     else:
-        ref = pose.reshape(*pose.shape[:-1], 2, POSE_DIM // 2)[..., QUAT_SLICES[0]].unsqueeze(-3).to(q)
+        ref = pose.reshape(*pose.shape[:-1], 2, POSE_DIM // 2).narrow(-1, 3, 4).unsqueeze(-3).to(quats)
         ref = ref / torch.linalg.vector_norm(ref, dim=-1, keepdim=True).clamp_min(1e-12)
-    norm = torch.linalg.vector_norm(q, dim=-1, keepdim=True)
-    q = torch.where(norm < 1e-6, ref.expand_as(q), q / norm.clamp_min(1e-6))
-    prev = torch.cat([ref.expand_as(q[..., :1, :, :]), q[..., :-1, :, :]], dim=-3)
+    norm = torch.linalg.vector_norm(quats, dim=-1, keepdim=True)
+    q = torch.where(norm < 1e-6, ref, quats / norm.clamp_min(1e-6))
+    prev = torch.cat([ref.expand(*q.shape[:-3], 1, 2, 4), q.narrow(-3, 0, t_len - 1)], dim=-3)
     sign = torch.where((prev * q).sum(-1, keepdim=True) < 0, -1.0, 1.0).to(q)
-    arms[..., QUAT_SLICES[0]] = q * sign.cumprod(dim=-3)
+    quats.copy_(q * sign.cumprod(dim=-3))
     return out
 
 

@@ -147,3 +147,28 @@ def test_any_selected_chunk_executes_inside_joint_limits():
         cmd = out["next", JOINT_COMMAND].numpy()
         assert np.all(cmd >= lo - 1e-6) and np.all(cmd <= hi + 1e-6)
         td = out["next"].select(keys.OBS)
+
+
+class HugeScores:
+    """Finite scores whose sum overflows float32: they take the exact path and must not fall back."""
+
+    state_dim = None
+
+    def score(self, obs, chunks):
+        mean = torch.full(chunks.shape[:2], 3e38)
+        mean[:, 1] = 3.3e38
+        return mean, torch.full_like(mean, 3e38)
+
+
+def test_finite_scores_never_fall_back_and_info_is_complete():
+    pol = RerankedPolicy(FixedCandidates(), HugeScores(), n=4)
+    chunk = pol.sample(_obs(), 1)
+    assert torch.all(chunk == 1.0) and pol.fallback_count == 0
+    pol = RerankedPolicy(FixedCandidates(), PrefersValue(target=2.0), n=4)
+    pol.sample(_obs(), 1)
+    info = pol.last_decision_info
+    assert set(info.keys()) == {"chosen_index", "chosen_mean", "chosen_std", "candidate_mean", "candidate_std", "fallback"}
+    assert info.batch_size == torch.Size([3]) and not info["fallback"].any()
+    assert torch.equal(info["chosen_mean"], info["candidate_mean"][:, 2])
+    pol.sample(_obs(), 2)
+    assert pol.last_decision_info is None  # several chunks per row: no per-row info
