@@ -349,9 +349,13 @@ def canonicalize_pose_chunk(chunk: torch.Tensor, pose: torch.Tensor | None = Non
     """
     if chunk.shape[-1] != POSE_DIM:
         raise ValueError(f"canonicalize_pose_chunk expects [..., T, {POSE_DIM}] pose chunks, got {tuple(chunk.shape)}")
+    return _canonicalize_pose_chunk_(chunk.clone(memory_format=torch.contiguous_format), pose)
+
+
+def _canonicalize_pose_chunk_(out: torch.Tensor, pose: torch.Tensor | None) -> torch.Tensor:
+    """:func:`canonicalize_pose_chunk` in place on a contiguous ``out [..., T, 16]``."""
     # both arms at once: [..., T, 16] viewed as [..., T, arm, 8], quaternions at [..., 3:7]
     # (QUAT_SLICES); the arithmetic is the same, element for element, as arm by arm
-    out = chunk.clone(memory_format=torch.contiguous_format)
     t_len = out.shape[-2]
     quats = out.view(*out.shape[:-1], 2, POSE_DIM // 2).narrow(-1, 3, 4)  # [..., T, 2, 4], a view
     if pose is None:
@@ -532,7 +536,7 @@ class FlowChunkPolicy(nn.Module):
             assert pose is not None
             chunk = _positions_to_delta(chunk, pose, +1.0)
         if self.pose_chunks:
-            chunk = canonicalize_pose_chunk(chunk, pose)
+            chunk = _canonicalize_pose_chunk_(chunk, pose)  # chunk is a fresh tensor here
         return chunk
 
     # ---- training and sampling -----------------------------------------------------------
