@@ -208,7 +208,8 @@ class VelocityField(nn.Module):
     the conditioning ``pre`` is formed per *observation* ``[B, hidden]`` and broadcast over its
     ``n`` samples (for ``B = 1`` as the ``addmm`` bias itself), and every step reuses the same
     output buffers, so a step is ``depth + 1`` matrix products, ``depth`` in-place SiLUs and one
-    in-place update of ``x``. It computes exactly what ``K`` calls of :meth:`forward` compute.
+    in-place update of ``x``: the same products and sums, in the same order, as ``K`` calls of
+    :meth:`forward` (``tests/rl/policies/test_flow.py`` checks it against the plain loop).
     """
 
     def __init__(self, flat_dim: int, cond_dim: int, hidden: int, depth: int, time_dim: int) -> None:
