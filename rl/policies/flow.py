@@ -207,9 +207,23 @@ class VelocityField(nn.Module):
     ``W_t emb(t_k) + b_1`` of the ``K`` steps are cached like the weights (:meth:`time_bias`),
     the conditioning ``pre`` is formed per *observation* ``[B, hidden]`` and broadcast over its
     ``n`` samples (for ``B = 1`` as the ``addmm`` bias itself), and every step reuses the same
-    output buffers, so a step is ``depth + 1`` matrix products, ``depth`` in-place SiLUs and one
-    in-place update of ``x``: the same products and sums, in the same order, as ``K`` calls of
-    :meth:`forward` (``tests/rl/policies/test_flow.py`` checks it against the plain loop).
+    output buffers.
+
+    When ``hidden < 2 * flat_dim`` (the default sizes) the loop also carries the first layer's
+    input product instead of ``x``. With ``u_k = x_k W_x^T`` and ``v_k = h_k W_o^T + b_o``
+    (``h_k`` the last hidden layer), the Euler step gives, exactly in real arithmetic,
+
+    .. math::
+
+        u_{k+1} = u_k + \\tfrac1K h_k (W_o^T W_x^T) + \\tfrac1K b_o W_x^T, \\qquad
+        x_K = x_0 + \\tfrac1K \\bigl(\\textstyle\\sum_k h_k\\bigr) W_o^T + b_o,
+
+    so each step needs one ``[hidden, hidden]`` product (``W_o^T W_x^T``, cached) where it needed
+    ``W_o^T`` then ``W_x^T``, the constant ``b_o W_x^T / K`` drift goes into the per-step
+    conditioning, and ``W_o^T`` is applied once at the end: ``depth`` products per step instead of
+    ``depth + 1``. Same network, same ``K`` Euler steps, the same chunks up to float rounding
+    (``tests/rl/policies/test_flow.py`` checks both paths against the plain loop; their error
+    against a float64 reference is the same).
     """
 
     def __init__(self, flat_dim: int, cond_dim: int, hidden: int, depth: int, time_dim: int) -> None:
@@ -222,6 +236,7 @@ class VelocityField(nn.Module):
         self.out = nn.Linear(hidden, flat_dim)
         self._packed: tuple[tuple, list[tuple[torch.Tensor, torch.Tensor]]] | None = None
         self._time_bias: tuple[tuple, torch.Tensor] | None = None
+        self._fused: tuple[list, torch.Tensor, torch.Tensor] | None = None
 
     def project_cond(self, cond: torch.Tensor) -> torch.Tensor:
         """``W_c c``: ``[B, cond_dim]`` → ``[B, hidden]``."""
@@ -272,12 +287,16 @@ class VelocityField(nn.Module):
             self._time_bias = (key, tb)
         return self._time_bias[1]
 
-    def integrate(self, x: torch.Tensor, cond_proj: torch.Tensor, steps: int) -> torch.Tensor:
+    def integrate(
+        self, x: torch.Tensor, cond_proj: torch.Tensor, steps: int, *, fused: bool | None = None
+    ) -> torch.Tensor:
         """``steps`` explicit Euler steps ``x <- x + v(x, k/K, c) / K`` without autograd, in place.
 
         ``x [B*n, T*D]`` holds ``n`` consecutive rows per observation; ``cond_proj [B, hidden]``
-        is :meth:`project_cond` of the ``B`` observations. Returns ``x``. Equal to calling
-        :meth:`forward` once per step with ``pre = cond_proj.repeat_interleave(n, 0) + t_k``.
+        is :meth:`project_cond` of the ``B`` observations. Returns ``x``: what calling
+        :meth:`forward` once per step with ``pre = cond_proj.repeat_interleave(n, 0) + t_k``
+        gives, up to float rounding. ``fused`` picks the loop (class docstring); ``None``: the
+        carried first-layer product when ``hidden < 2 * flat_dim``.
         """
         if torch.is_grad_enabled():
             raise RuntimeError("VelocityField.integrate is the sampling path; call it under torch.no_grad()")
@@ -287,14 +306,27 @@ class VelocityField(nn.Module):
         n = m // b
         dt = 1.0 / steps
         packed = self._packed_weights()
+        flat_dim, hidden = packed[0][0].shape
+        if fused is None:
+            fused = hidden < 2 * flat_dim
         pre_steps = cond_proj.unsqueeze(0) + self.time_bias(steps).unsqueeze(1)  # [K, B, hidden]
-        hidden = pre_steps.shape[-1]
         bufs = (x.new_empty(m, hidden), x.new_empty(m, hidden))
-        v = torch.empty_like(x)
+        if not fused:
+            v = torch.empty_like(x)
+            for k in range(steps):
+                pre = pre_steps[k] if b == 1 or n == 1 else pre_steps[k].repeat_interleave(n, dim=0)
+                self._euler_step(x, pre, packed, bufs, v, dt)
+            return x
+        w_oi, b_oi = self._fused_weights(packed)
+        # u_k = x_k W_x^T less the drift k/K b_o W_x^T, which joins the conditioning of step k
+        pre_steps.add_(torch.arange(steps, device=x.device, dtype=x.dtype).view(steps, 1, 1) * (dt * b_oi))
+        u = torch.mm(x, packed[0][0])
+        h_sum = torch.zeros_like(u)
         for k in range(steps):
             pre = pre_steps[k] if b == 1 or n == 1 else pre_steps[k].repeat_interleave(n, dim=0)
-            self._euler_step(x, pre, packed, bufs, v, dt)
-        return x
+            self._fused_step(u, pre, packed, w_oi, h_sum, bufs, dt, last=k == steps - 1)
+        w_o, b_o = packed[-1]
+        return x.addmm_(h_sum, w_o, alpha=dt).add_(b_o, alpha=steps * dt)
 
     @staticmethod
     def _euler_step(
@@ -314,6 +346,34 @@ class VelocityField(nn.Module):
         w_t, bias = packed[-1]
         torch.addmm(bias, h, w_t, out=v)
         x.add_(v, alpha=dt)
+
+    @staticmethod
+    def _fused_step(
+        u: torch.Tensor,
+        pre: torch.Tensor,
+        packed: list[tuple[torch.Tensor, torch.Tensor]],
+        w_oi: torch.Tensor,
+        h_sum: torch.Tensor,
+        bufs: tuple[torch.Tensor, torch.Tensor],
+        dt: float,
+        last: bool,
+    ) -> None:
+        """One step of the carried-product loop: ``h_sum += h_k``, ``u += dt * h_k (W_o^T W_x^T)``."""
+        h = torch.add(u, pre, out=bufs[0])
+        torch.nn.functional.silu(h, inplace=True)
+        for i, (w_t, bias) in enumerate(packed[1:-1]):
+            h = torch.addmm(bias, h, w_t, out=bufs[(i + 1) % 2])
+            torch.nn.functional.silu(h, inplace=True)
+        h_sum.add_(h)
+        if not last:  # the last step's u is never used
+            u.addmm_(h, w_oi, alpha=dt)
+
+    def _fused_weights(self, packed: list[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(W_o^T W_x^T [hidden, hidden], b_o W_x^T [hidden])``, cached with the packed weights."""
+        if self._fused is None or self._fused[0] is not packed:
+            w_x, (w_o, b_o) = packed[0][0], packed[-1]
+            self._fused = (packed, w_o @ w_x, b_o @ w_x)
+        return self._fused[1], self._fused[2]
 
     def _packed_weights(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
         layers = [self.in_x, *self.hidden, self.out]

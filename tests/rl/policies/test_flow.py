@@ -7,6 +7,7 @@ the left gripper), the right tool by ``frac_t * 0.03 s``; quaternions stay at th
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -150,13 +151,14 @@ def test_canonicalize_matches_pose_contract():
 def test_one_batched_call_per_step(trained, monkeypatch):
     policy, _, obs, _ = trained
     calls = {"velocity": [], "encoder": []}
-    step = VelocityField._euler_step
+    for name in ("_euler_step", "_fused_step"):  # (whichever loop integrate() picks)
+        step = getattr(VelocityField, name)
 
-    def counted(x, *args):
-        calls["velocity"].append(x.shape[0])
-        return step(x, *args)
+        def counted(x, *args, step=step, **kwargs):
+            calls["velocity"].append(x.shape[0])
+            return step(x, *args, **kwargs)
 
-    monkeypatch.setattr(VelocityField, "_euler_step", staticmethod(counted))
+        monkeypatch.setattr(VelocityField, name, staticmethod(counted))
     hook = policy.net.encoder.register_forward_hook(lambda m, a, o: calls["encoder"].append(a[0].shape[0]))
     try:
         policy.sample(obs, 16)
@@ -240,6 +242,38 @@ def test_sampling_matches_the_plain_computation(frame, b, n):
         ours = policy.sample(obs, n, generator=torch.Generator().manual_seed(5))
     ref = _reference_sample(policy, obs, n, torch.Generator().manual_seed(5))
     torch.testing.assert_close(ours, ref, atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("hidden,flat", [(64, 64), (96, 40)])
+def test_both_integration_loops_match_the_plain_loop(hidden, flat):
+    """The carried-product loop (default where hidden < 2 * flat) and the step-by-step one give
+    the plain loop's result up to float rounding, for one and for several observations, and
+    follow weight updates. Reference: the plain loop in float64; its float32 run is as far off."""
+    torch.manual_seed(0)
+    vf = VelocityField(flat_dim=flat, cond_dim=hidden, hidden=hidden, depth=3, time_dim=8)
+    for p in vf.parameters():  # larger than the initialisation, like trained weights
+        p.data.mul_(2.0)
+
+    def plain(net, x, cond, n, steps):
+        for k in range(steps):
+            t = torch.full((x.shape[0],), k / steps, dtype=x.dtype)
+            x = x + net(x, t, cond.repeat_interleave(n, 0)) / steps
+        return x
+
+    for b, n, steps in ((1, 16, 10), (3, 5, 4), (2, 1, 7)):
+        x0, cond = torch.randn(b * n, flat), torch.randn(b, hidden)
+        for scale in (1.0, 0.5):
+            with torch.no_grad():
+                vf.out.weight.mul_(scale)  # (0.5: the cached fused product must follow)
+                ref = plain(copy.deepcopy(vf).double(), x0.double(), cond.double(), n, steps)
+                plain32 = plain(vf, x0, cond, n, steps)
+                paths = {f: vf.integrate(x0.clone(), cond, steps, fused=f) for f in (True, False)}
+            assert (plain32.double() - ref).abs().max() < 5e-5
+            for ours in paths.values():
+                torch.testing.assert_close(ours.double(), ref, atol=5e-5, rtol=1e-5)
+            torch.testing.assert_close(paths[True], paths[False], atol=5e-5, rtol=1e-5)
+    with pytest.raises(RuntimeError, match="no_grad"):
+        vf.integrate(x0, cond, 3)
 
 
 def test_canonicalize_matches_arm_by_arm_reference():
