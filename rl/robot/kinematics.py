@@ -8,6 +8,10 @@ axes ``a_i`` in the body frame, the tool pose is
 
 where ``T_cam_base`` maps the arm's fixed base into the policy camera frame. The gripper joint
 moves only the fingers, so it never affects the tool pose; it passes through as ``g``.
+
+``arm_fk`` is the torch version (any leading shape, the reference); ``arm_fk_np`` is the same
+chain in numpy, which DIK iterates on: at the batch sizes of a rollout step (tens of rows) a
+numpy op costs ~1 µs against torch's ~5 µs dispatch, and FK is a few dozen tiny ops.
 """
 
 from __future__ import annotations
@@ -69,6 +73,28 @@ class ArmChain:
         for ax in self.axes:
             hit = [(k, float(torch.sign(ax[k]))) for k in range(3) if abs(abs(float(ax[k])) - 1) < 1e-12]
             self.axis_index.append(hit[0] if hit else (-1, 0.0))
+        # numpy copies for arm_fk_np, and the non-zero entries of each constant vector (adding
+        # a zero term, or multiplying by one, is exact, so skipping them changes no bit)
+        n = lambda t: t.numpy().copy()  # noqa: E731
+        self.np_root_rot, self.np_root_pos = n(self.root_rot), n(self.root_pos)
+        self.np_offsets_rot, self.np_skew, self.np_skew2 = n(self.offsets_rot), n(self.skew), n(self.skew2)
+        self.np_lower, self.np_upper = n(self.lower), n(self.upper)
+        sparse = lambda v: [(m, float(v[m])) for m in range(3) if float(v[m]) != 0.0]  # noqa: E731
+        self.sp_offsets_pos = [sparse(v) for v in self.offsets_pos]
+        self.sp_joint_pos = [sparse(v) for v in self.joint_pos]
+        self.sp_axes = [sparse(v) for v in self.axes]
+        self.sp_site_pos = sparse(self.site_pos)
+        self.np_site_rot = n(self.site_rot)
+        self.site_rot_is_identity = bool(torch.equal(self.site_rot, eye))
+
+
+def _apply_np(cols: list[np.ndarray], v: list[tuple[int, float]]) -> np.ndarray | None:
+    """``rot @ v`` for a constant sparse 3-vector ``v`` (None when ``v`` is zero)."""
+    out = None
+    for m, vm in v:
+        term = cols[m] if vm == 1.0 else cols[m] * vm
+        out = term if out is None else out + term
+    return out
 
 
 class DualArmKinematics:
@@ -183,6 +209,67 @@ class DualArmKinematics:
         o = torch.stack(origins_w, -1)
         jp = torch.linalg.cross(a, tool_pos[..., :, None] - o, dim=-2)
         return tool_pos, tool_rot, torch.cat([jp, a], dim=-2)
+
+    def arm_fk_np(self, arm: int, q: np.ndarray, with_jacobian: bool = False, root_pos: np.ndarray | None = None):
+        """:meth:`arm_fk` in numpy (float64 ``q [..., 5]``), for DIK's inner loop.
+
+        Returns ``(pos [...,3], cols, jac [...,6,5] | None)`` where ``cols`` are the tool
+        rotation's three columns (``rot[..., :, m] == cols[m]``; a column no joint turns may
+        come back as a constant ``[3]``). ``root_pos`` broadcasts against ``q``'s leading shape.
+        """
+        c = self.chains[arm]
+        shape = q.shape[:-1]
+        # constant columns stay [3] until a joint mixes them with a [...,1] sine/cosine
+        cols = [c.np_root_rot[:, 0], c.np_root_rot[:, 1], c.np_root_rot[:, 2]]
+        pos = c.np_root_pos if root_pos is None else root_pos
+        sin, cos = np.sin(q), np.cos(q)
+        if with_jacobian:
+            jac = np.empty((*shape, 6, N_ARM_JOINTS))
+            origins = np.empty((*shape, 3, N_ARM_JOINTS))
+        for i in range(N_ARM_JOINTS):
+            d = _apply_np(cols, c.sp_offsets_pos[i])
+            if d is not None:
+                pos = pos + d
+            if not c.rot_is_identity[i]:
+                o = c.np_offsets_rot[i]
+                cols = [cols[0] * o[0, k] + cols[1] * o[1, k] + cols[2] * o[2, k] for k in range(3)]
+            anchor = pos
+            if not c.anchor_is_origin[i]:
+                anchor = pos + _apply_np(cols, c.sp_joint_pos[i])
+            if with_jacobian:
+                jac[..., 3:, i] = _apply_np(cols, c.sp_axes[i])
+                origins[..., i] = anchor
+            s_i, c_i = sin[..., i, None], cos[..., i, None]
+            k, sign = c.axis_index[i]
+            if k >= 0:
+                a, b = (k + 1) % 3, (k + 2) % 3
+                if sign < 0:
+                    s_i = -s_i
+                ca, cb = cols[a], cols[b]
+                cols = list(cols)
+                cols[a], cols[b] = c_i * ca + s_i * cb, c_i * cb - s_i * ca
+            else:  # general axis: Rodrigues, R = I + sinθ K + (1 − cosθ) K²
+                r_joint = np.eye(3) + s_i[..., None] * c.np_skew[i] + (1 - c_i[..., None]) * c.np_skew2[i]
+                cols = [cols[0] * r_joint[..., 0, k2, None] + cols[1] * r_joint[..., 1, k2, None] + cols[2] * r_joint[..., 2, k2, None]
+                        for k2 in range(3)]
+            if not c.anchor_is_origin[i]:
+                pos = anchor - _apply_np(cols, c.sp_joint_pos[i])
+        d = _apply_np(cols, c.sp_site_pos)
+        tool_pos = pos if d is None else pos + d
+        if tool_pos.shape != (*shape, 3):
+            tool_pos = np.broadcast_to(tool_pos, (*shape, 3))
+        if not c.site_rot_is_identity:
+            sr = c.np_site_rot
+            cols = [cols[0] * sr[0, k] + cols[1] * sr[1, k] + cols[2] * sr[2, k] for k in range(3)]
+        if not with_jacobian:
+            return tool_pos, cols, None
+        r = tool_pos[..., :, None] - origins
+        a0, a1, a2 = jac[..., 3, :], jac[..., 4, :], jac[..., 5, :]
+        r0, r1, r2 = r[..., 0, :], r[..., 1, :], r[..., 2, :]
+        jac[..., 0, :] = a1 * r2 - a2 * r1
+        jac[..., 1, :] = a2 * r0 - a0 * r2
+        jac[..., 2, :] = a0 * r1 - a1 * r0
+        return tool_pos, cols, jac
 
     def both_arms_fk(self, q: torch.Tensor, with_jacobian: bool = False):
         """Both arms at once: ``q [..., 2, 5]`` gives tool poses ``[..., 2, 3]``, ``[..., 2, 3, 3]`` (and Jacobians)."""
