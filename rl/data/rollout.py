@@ -22,7 +22,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from rl import keys
 from rl.data.returns import discounted_return_to_go, discounted_window_sum
-from rl.envs.env import DIK_ORIENTATION_ERROR, DIK_POSITION_ERROR, JOINT_COMMAND, POSE_ACTION, TaskEnv
+from rl.envs.env import DIK_ORIENTATION_ERROR, DIK_POSITION_ERROR, JOINT_COMMAND, POSE_ACTION, STEP_MASK, TaskEnv
 from rl.envs.gym_env import GymTaskEnv
 
 OBS_NAMES = ("state", "pose", "joints")  # recorded where the env observes them (gym envs: state only)
@@ -163,6 +163,10 @@ class RolloutRunner:
                 if inactive and "joints" in obs_names:  # (a GymTaskEnv ignores finished slots' actions)
                     target[inactive] = obs[keys.JOINTS][inactive]
                 td.set(keys.ACTION, target)
+            if inactive:  # no episode left for these slots: hold them (no physics, no DIK)
+                held = torch.ones(b, 1, dtype=torch.bool)
+                held[inactive] = False
+                td.set(STEP_MASK, held)
             out = env.step(td)
             nxt = out.get("next")
             for name in obs_names:

@@ -8,6 +8,12 @@ keep up with the physics.
 Resets may be partial: pass ``"_reset"`` ``[B, 1]`` and, optionally, ``"reset_seed"`` ``[B]``
 and ``"reset_variant"`` ``[B]`` (variant ids) in the reset TensorDict to choose exactly which
 initial state each slot starts from, which is what paired evaluation needs.
+
+Steps may be partial too: ``"step_mask"`` ``[B, 1]`` (bool) in the step TensorDict steps only
+the marked slots; the others are held (no physics, no DIK, zero reward, no done flags, their
+observation unchanged). The rollout runner marks slots whose episode has ended and that have
+no episode left to start, so the tail of a collection costs no physics. Slots are independent
+simulations and DIK solves rows independently, so the stepped slots are bit-identical either way.
 """
 
 from __future__ import annotations
@@ -28,12 +34,21 @@ POSE_ACTION = "pose_action"
 DIK_POSITION_ERROR = "dik_position_error"
 DIK_ORIENTATION_ERROR = "dik_orientation_error"
 JOINT_COMMAND = "joint_command"  # the 12D command DIK produced, as written into ("next", ...)
+STEP_MASK = "step_mask"  # optional [B, 1] bool in a step request: slots to step (the others are held)
 
 
 def done_spec(b: int) -> Composite:
     """``done``, ``terminated`` and ``truncated`` flags ``[B, 1]`` of a batched env."""
     flag = Categorical(2, shape=(b, 1), dtype=torch.bool)
     return Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=(b,))
+
+
+def step_mask(tensordict: TensorDictBase, b: int) -> np.ndarray | None:
+    """The ``"step_mask"`` ``[B, 1]`` of a step request as a numpy bool ``[B]`` (None: step every slot)."""
+    if STEP_MASK not in tensordict.keys():
+        return None
+    mask = tensordict.get(STEP_MASK).reshape(b).numpy()
+    return None if mask.all() else mask
 
 
 def parse_reset_request(tensordict: TensorDictBase | None, b: int):
@@ -83,6 +98,9 @@ class TaskEnv(EnvBase):
         self.reward_spec = Unbounded(shape=(b, 1))
         self.full_done_spec = done_spec(b)
         self._rng = np.random.default_rng(seed)
+        self._state_dim = s
+        self._lower, self._upper = self.sims[0].index.lower, self.sims[0].index.upper
+        self._state_starts_with_joints = cls.state is TaskSim.state and cls.state_layout[0] == ("joints", 12)
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -90,13 +108,24 @@ class TaskEnv(EnvBase):
         return self.batch_size[0]
 
     def _observation(self) -> TensorDict:
-        joints = torch.as_tensor(np.stack([s.joints() for s in self.sims]))
-        state = torch.as_tensor(np.stack([s.state() for s in self.sims]), dtype=torch.float32)
-        return TensorDict(
-            {keys.OBS: TensorDict({"state": state, "pose": self.kin.fk(joints).float(), "joints": joints.float()},
-                                  batch_size=self.batch_size)},
-            batch_size=self.batch_size,
-        )
+        # The pose is read off MuJoCo's tool-site poses (current after every step, reset and
+        # set_state), which equal the torch FK of the joints to ~1e-15 (tested), so no FK here.
+        b = self.num_envs
+        state = np.empty((b, self._state_dim))
+        xpos, xmat = np.empty((b, 2, 3)), np.empty((b, 2, 9))
+        for i, sim in enumerate(self.sims):
+            d, sites = sim.data, sim.index.tool_sites
+            state[i] = sim.state()
+            xpos[i] = d.site_xpos[sites]
+            xmat[i] = d.site_xmat[sites]
+        if self._state_starts_with_joints:  # TaskSim.state(): the joints are its first 12 values
+            joints = state[:, :12]
+        else:
+            joints = np.stack([sim.joints() for sim in self.sims])
+        pose = self.kin.pose_from_sites(xpos, xmat, joints[:, [5, 11]])
+        obs = TensorDict({"state": torch.from_numpy(state.astype(np.float32)), "pose": torch.from_numpy(pose.astype(np.float32)),
+                          "joints": torch.from_numpy(joints.astype(np.float32))}, batch_size=self.batch_size)
+        return TensorDict({keys.OBS: obs}, batch_size=self.batch_size)
 
     def get_state(self, i: int) -> np.ndarray:
         return self.sims[i].get_state()
@@ -131,18 +160,22 @@ class TaskEnv(EnvBase):
         cmd = action.detach().to(torch.float64).cpu().numpy()
         if not np.isfinite(cmd).all():
             raise ValueError("action contains NaN or inf; refusing to send it to the actuators")
+        cmd = np.clip(cmd, self._lower, self._upper)  # what TaskSim.step does per slot, once for all
         b = self.num_envs
+        active = step_mask(tensordict, b)
         reward = np.zeros((b, 1), np.float32)
         flags = np.zeros((b, 3), bool)  # terminated, truncated, success
         for i, sim in enumerate(self.sims):
-            r, term, trunc, succ = sim.step(cmd[i])
+            if active is not None and not active[i]:
+                continue  # held: not stepped, zero reward, no flags
+            r, term, trunc, succ = sim.step_clipped(cmd[i])
             reward[i, 0] = r
             flags[i] = (term, trunc, succ)
         out = self._observation()
-        term = torch.as_tensor(flags[:, 0:1])
-        trunc = torch.as_tensor(flags[:, 1:2])
-        out.update({"reward": torch.as_tensor(reward), "terminated": term, "truncated": trunc,
-                    "done": term | trunc, "success": torch.as_tensor(flags[:, 2:3])})
+        term = torch.from_numpy(flags[:, 0:1].copy())
+        trunc = torch.from_numpy(flags[:, 1:2].copy())
+        out.update({"reward": torch.from_numpy(reward), "terminated": term, "truncated": trunc,
+                    "done": term | trunc, "success": torch.from_numpy(flags[:, 2:3].copy())})
         return out
 
     def _set_seed(self, seed: int | None) -> None:
@@ -172,11 +205,24 @@ class PoseToJoint(Transform):
             return tensordict  # a joint action was given directly
         pose = tensordict.get(self.pose_key)
         joints = tensordict.get(keys.JOINTS)
-        res = self.ik.solve(pose, joints)
-        self.nonfinite_count += int(res.nonfinite.sum())
-        action = res.joints.to(torch.float32)
+        mask = step_mask(tensordict, joints.shape[0]) if joints.dim() == 2 else None
+        if mask is None:
+            res = self.ik.solve(pose, joints)
+            self.nonfinite_count += int(res.nonfinite.sum())
+            action = res.joints.to(torch.float32)
+            pos_err, ori_err = res.position_error.to(torch.float32), res.orientation_error.to(torch.float32)
+        else:  # held slots are not stepped: no DIK for them, they command their current joints
+            rows = torch.from_numpy(mask)
+            res = self.ik.solve(pose[rows], joints[rows])
+            self.nonfinite_count += int(res.nonfinite.sum())
+            action = joints.to(torch.float32).clone()
+            action[rows] = res.joints.to(torch.float32)
+            pos_err = torch.zeros(joints.shape[0], 2)
+            ori_err = torch.zeros(joints.shape[0], 2)
+            pos_err[rows] = res.position_error.to(torch.float32)
+            ori_err[rows] = res.orientation_error.to(torch.float32)
         tensordict.set("action", action)
-        self._last = (action, res.position_error.to(torch.float32), res.orientation_error.to(torch.float32))
+        self._last = (action, pos_err, ori_err)
         return tensordict
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:

@@ -88,16 +88,18 @@ class LiftCubeSim(TaskSim):
         return self.data.qpos[self._qadr + 3 : self._qadr + 7].copy()
 
     def task_state(self) -> np.ndarray:
-        pos = self.cube_pos()
+        a = self._qadr
+        qpos = self.data.qpos
+        pos = qpos[a : a + 3]
         # the cube also in the policy camera frame, the frame of the pose chunks
         cam = self._r_cw @ (pos - self._cam_origin)
-        return np.concatenate([pos, self.cube_quat(), [self.half_size], pos - self.data.site_xpos[self._tool], cam])
+        return np.concatenate([qpos[a : a + 7], (self.variant.params["half_size"],), pos - self.data.site_xpos[self._tool], cam])
 
     def is_success(self) -> bool:
         return float(self.data.qpos[self._qadr + 2]) > self.half_size + LIFT_HEIGHT_M
 
     def is_failure(self) -> bool:
-        x, y, z = self.cube_pos()
+        x, y, z = self.data.qpos[self._qadr : self._qadr + 3].tolist()
         return bool(abs(x) > TABLE_HALF[0] or abs(y) > TABLE_HALF[1] or z < -0.02)
 
     def shaped_term(self) -> float:

@@ -23,6 +23,9 @@ from rl.robot.model import RobotIndex, load_model
 # What mj_getState must capture for a continuation to match bit for bit: positions, velocities,
 # actuator activations, controls, the solver warm start, mocap poses and equality activations.
 _MJ_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+# the warnings MuJoCo raises when it resets a diverged simulation
+_BADQACC, _BADQVEL, _BADQPOS = (int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                                int(mujoco.mjtWarning.mjWARN_BADQPOS))
 
 
 @dataclass(frozen=True)
@@ -158,15 +161,20 @@ class TaskSim(ABC):
 
     def state(self) -> np.ndarray:
         """The flat state: joints, joint velocities, task part, time fraction (layout: ``state_layout``)."""
-        s = np.concatenate([self.joints(), self.joint_velocities(), self.task_state(), [self.t / self.max_steps]])
-        return s
+        d = self.data
+        return np.concatenate([d.qpos[self.index.qpos], d.qvel[self.index.qvel], self.task_state(), (self.t / self.max_steps,)])
 
     def step(self, command: np.ndarray) -> tuple[float, bool, bool, bool]:
         """Apply a 12D joint command for one control step; returns ``(reward, terminated, truncated, success)``."""
         cmd = np.asarray(command, dtype=np.float64)
         if cmd.shape != (12,) or not np.all(np.isfinite(cmd)):
             raise ValueError(f"joint command must be 12 finite values; got shape {cmd.shape}, finite={np.isfinite(cmd).all()}")
-        self.data.ctrl[self.index.ctrl] = np.clip(cmd, self.index.lower, self.index.upper)
+        return self.step_clipped(np.clip(cmd, self.index.lower, self.index.upper))
+
+    def step_clipped(self, cmd: np.ndarray) -> tuple[float, bool, bool, bool]:
+        """:meth:`step` for a command already checked finite and clipped to the joint limits
+        (what the batched env does once for all its slots)."""
+        self.data.ctrl[self.index.ctrl] = cmd
         self._before_physics()
         bad_before = self._divergence_count()
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
@@ -188,9 +196,8 @@ class TaskSim(ABC):
         return reward, terminated, truncated, success
 
     def _divergence_count(self) -> int:
-        w = self.data.warning
-        return int(w[mujoco.mjtWarning.mjWARN_BADQACC].number + w[mujoco.mjtWarning.mjWARN_BADQVEL].number
-                   + w[mujoco.mjtWarning.mjWARN_BADQPOS].number)
+        w = self.data.warning.number
+        return int(w[_BADQACC] + w[_BADQVEL] + w[_BADQPOS])
 
     def _before_physics(self) -> None:
         """Hook for tasks that act between control steps (e.g. attaching a grasped cloth vertex)."""

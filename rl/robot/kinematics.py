@@ -88,6 +88,28 @@ class ArmChain:
         self.site_rot_is_identity = bool(torch.equal(self.site_rot, eye))
 
 
+def matrix_to_quat_np(r: np.ndarray) -> np.ndarray:
+    """:func:`rl.robot.pose.matrix_to_quat` in numpy (Shepperd's method, unit, ``w >= 0``)."""
+    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
+    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    best = cands.argmax(-1)
+    s = np.sqrt(np.maximum(np.take_along_axis(cands, best[..., None], -1)[..., 0], 1e-12)) * 2  # 4 |largest|
+    d21, d02, d10 = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
+    s01, s02, s12 = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]
+    q = np.stack(
+        [
+            np.stack([s / 4, d21 / s, d02 / s, d10 / s], -1),
+            np.stack([d21 / s, s / 4, s01 / s, s02 / s], -1),
+            np.stack([d02 / s, s01 / s, s / 4, s12 / s], -1),
+            np.stack([d10 / s, s02 / s, s12 / s, s / 4], -1),
+        ],
+        -2,
+    )
+    q = np.take_along_axis(q, best[..., None, None], -2)[..., 0, :]
+    q = q / np.sqrt((q * q).sum(-1, keepdims=True))
+    return np.where(q[..., :1] < 0, -q, q)
+
+
 def _apply_np(cols: list[np.ndarray], v: list[tuple[int, float]]) -> np.ndarray | None:
     """``rot @ v`` for a constant sparse 3-vector ``v`` (None when ``v`` is zero)."""
     out = None
@@ -109,6 +131,7 @@ class DualArmKinematics:
         self.index = robot_model.RobotIndex.from_model(model)
         r_wc, o_wc = camera_frame(model, robot_model.CAMERA_NAME)
         r_cw = r_wc.T
+        self.camera_rotation, self.camera_origin = r_wc, o_wc  # world <- policy camera frame
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
         self.chains: list[ArmChain] = []
@@ -154,6 +177,8 @@ class DualArmKinematics:
         gid = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{a}_{robot_model.GRIPPER_JOINT}") for a in robot_model.ARMS]
         self.gripper_lower = torch.as_tensor(model.jnt_range[gid, 0], dtype=torch.float64)
         self.gripper_upper = torch.as_tensor(model.jnt_range[gid, 1], dtype=torch.float64)
+        self.np_gripper_lower = self.gripper_lower.numpy()
+        self.np_gripper_span = (self.gripper_upper - self.gripper_lower).numpy()
         self.lower = torch.as_tensor(self.index.lower, dtype=torch.float64)
         self.upper = torch.as_tensor(self.index.upper, dtype=torch.float64)
 
@@ -290,6 +315,21 @@ class DualArmKinematics:
         quat = matrix_to_quat(rot)
         g = (q[..., 5] - self.gripper_lower) / (self.gripper_upper - self.gripper_lower)
         return torch.cat([pos, quat, g[..., None]], -1).reshape(*joints.shape[:-1], 16).to(dtype)
+
+    def pose_from_sites(self, site_xpos: np.ndarray, site_xmat: np.ndarray, gripper: np.ndarray) -> np.ndarray:
+        """The 16D pose ``[B, 16]`` (float64, as :meth:`fk`) from MuJoCo's own tool-site poses.
+
+        ``site_xpos [B, 2, 3]`` and ``site_xmat [B, 2, 9]`` are the two tool sites' world poses
+        (current after ``mj_kinematics``/``mj_forward``), ``gripper [B, 2]`` the gripper joints.
+        MuJoCo has already run the chain, so this is two rigid transforms and a quaternion: it
+        equals ``fk(joints)`` to ~1e-15 (tested) at a fraction of the cost.
+        """
+        r_cw, o = self.camera_rotation.T, self.camera_origin
+        pos = (site_xpos - o) @ r_cw.T  # [B,2,3]: R_cw (p - o)
+        rot = r_cw @ site_xmat.reshape(*site_xmat.shape[:-1], 3, 3)  # [B,2,3,3]
+        quat = matrix_to_quat_np(rot)
+        g = (gripper - self.np_gripper_lower) / self.np_gripper_span
+        return np.concatenate([pos, quat, g[..., None]], -1).reshape(*site_xpos.shape[:-2], 16)
 
     def gripper_to_joint(self, g: torch.Tensor) -> torch.Tensor:
         """Normalised gripper openings ``[..., 2]`` in [0, 1] to joint values (clipped)."""
