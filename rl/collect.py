@@ -70,7 +70,8 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> Non
                    variant_set=cfg["variant_set"], shaped_reward=bool(task.get("shaped_reward", False)),
                    seed=int(cfg["seed"]) * 1000 + worker, **env_options(task))
     policy = build_policy(cfg["policy"], seed=int(cfg["seed"]) * 1000 + worker)
-    runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]))
+    runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]),
+                           align_decisions=bool(cfg.get("align_decisions", True)))
     buffer: list[EpisodeRecord] = []
     steps_committed = 0
 

@@ -51,6 +51,19 @@ class EpisodeRecord:
     extras: dict = field(default_factory=dict)
 
 
+def _return_to_go(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
+    """:func:`~rl.data.returns.discounted_return_to_go` (float32 rewards) on Python floats: the
+    same float64 recursion, bit for bit, without a torch scalar op per step."""
+    if not rewards.is_floating_point() or rewards.dim() != 1 or not 0.0 <= gamma <= 1.0:
+        return discounted_return_to_go(rewards, gamma)
+    out = [0.0] * rewards.shape[0]
+    acc = 0.0
+    for t, r in zip(range(len(out) - 1, -1, -1), reversed(rewards.tolist())):
+        acc = r + gamma * acc
+        out[t] = acc
+    return torch.tensor(out, dtype=torch.float64).to(rewards.dtype)
+
+
 def _task_env(env) -> TaskEnv | GymTaskEnv:
     base = getattr(env, "base_env", env)
     if not isinstance(base, (TaskEnv, GymTaskEnv)):
@@ -65,10 +78,21 @@ class RolloutRunner:
     policy exposes ``last_decision_info`` (a TensorDict with the deciding slots' batch size)
     after sampling, its entries are recorded in the decision rows (rerankers use this for their
     diagnostics).
+
+    With ``align_decisions``, a slot whose episode ended starts its next episode only at the
+    next global step that is a multiple of ``replan_every`` (it is held, without physics, until
+    then), so every slot decides at the same steps and the policy is called once per
+    ``replan_every`` steps for the whole batch instead of about once per step for scattered
+    subsets. Episodes themselves are unchanged (same specs, same decision rule); a policy call
+    costs milliseconds whatever its batch, so this is what lets collection keep up with the
+    physics, at the price of a slot idling ``replan_every / 2`` steps per episode on average.
+    Slots with no episode left are held too (``"step_mask"``, see :mod:`rl.envs.env`).
     """
 
-    def __init__(self, env, policy, replan_every: int = 8, gamma: float = 0.99, record_sim_state: bool = True):
+    def __init__(self, env, policy, replan_every: int = 8, gamma: float = 0.99, record_sim_state: bool = True,
+                 align_decisions: bool = False):
         self.env = env
+        self.align_decisions = bool(align_decisions)
         self.task_env = _task_env(env)
         self.policy = policy
         self.replan_every = int(replan_every)
@@ -130,7 +154,18 @@ class RolloutRunner:
         obs = tenv.observation()
         obs_names = [k for k in OBS_NAMES if k in obs[keys.OBS].keys()]
         pose_space = hasattr(env, "transform")
-        while any(s is not None for s in slot_spec):
+        k_align = self.replan_every
+        waiting: list[int] = []  # align_decisions: ended slots waiting for the next aligned step
+        while True:
+            if waiting:
+                if all(s is None for s in slot_spec):  # nothing in flight: skip straight to the aligned step
+                    g = -(-g // k_align) * k_align
+                if g % k_align == 0:
+                    start(waiting)
+                    waiting = []
+                    obs = tenv.observation()
+            if all(s is None for s in slot_spec):
+                break
             active = [i for i in range(b) if slot_spec[i] is not None]
             deciding = [i for i in active if chunk_pos[i] >= self.replan_every]
             if deciding:
@@ -145,7 +180,7 @@ class RolloutRunner:
                         new[j] = spec.first_chunk.to(new.dtype)
                     chunk[i] = new[j]
                     chunk_pos[i] = 0
-                    row = {"obs": sub[j], "chunk": new[j].clone(), "t": int(slot_t[i])}
+                    row = {"chunk": new[j].clone(), "t": int(slot_t[i])}
                     if info is not None:
                         row["info"] = info[j]
                     if self.record_sim_state:
@@ -189,7 +224,11 @@ class RolloutRunner:
                 rows = torch.arange(slot_g0[i], g) % ring
                 cut = {name: t[rows, i] for name, t in buf.items()}
                 on_episode(self._finish(slot_spec[i], cut, slot_decisions[i]))
-            if done_slots:
+            if done_slots and self.align_decisions:
+                for i in done_slots:
+                    slot_spec[i] = None  # held until the next aligned step
+                waiting.extend(done_slots)
+            elif done_slots:
                 start(done_slots)
                 obs = tenv.observation()
 
@@ -202,7 +241,7 @@ class RolloutRunner:
             batch_size=[n],
         )
         rewards = nxt["reward"].reshape(n)
-        rtg = discounted_return_to_go(rewards, self.gamma)
+        rtg = _return_to_go(rewards, self.gamma)
         success = bool(nxt["success"].any())
         ep = torch.full((n,), spec.episode, dtype=torch.int64)
         steps = TensorDict(
@@ -222,29 +261,33 @@ class RolloutRunner:
             steps.set(DIK_POSITION_ERROR, cut[DIK_POSITION_ERROR])
             steps.set(DIK_ORIENTATION_ERROR, cut[DIK_ORIENTATION_ERROR])
         terminated = nxt["terminated"].reshape(n)
-        d_rows = []
-        for j, d in enumerate(decisions):
-            t = d["t"]
-            t_next = decisions[j + 1]["t"] if j + 1 < len(decisions) else n
-            k = t_next - t
-            last = t_next - 1
-            row = {
-                keys.OBS: d["obs"][keys.OBS],
-                keys.CHUNK: d["chunk"],
-                keys.EXEC_LEN: torch.tensor(k),
-                keys.RETURN_TO_GO: rtg[t],
-                keys.REWARD_K: torch.tensor(discounted_window_sum(rewards, t, k, self.gamma), dtype=torch.float32),
-                keys.NEXT_OBS: nxt[last][keys.OBS],
-                keys.DONE_K: terminated[t:t_next].any(),
-                keys.SUCCESS: torch.tensor(success),
-                keys.EPISODE: torch.tensor(spec.episode),
-                keys.DECISION_T: torch.tensor(t),
-                keys.VARIANT: torch.tensor(spec.variant),
-            }
-            if "sim_state" in d:
-                row["sim_state"] = d["sim_state"]
-            if "info" in d:
-                row["info"] = d["info"]
-            d_rows.append(TensorDict(row, batch_size=[]))
-        dec = torch.stack(d_rows)
+        # Decision rows, one tensor per key for the whole episode: a decision's observation is
+        # the step row at its t (the step recorded the very observation the policy saw), and its
+        # next_obs the next-observation row of its last executed step.
+        nd = len(decisions)
+        ts = [d["t"] for d in decisions]
+        ends = ts[1:] + [n]
+        t_idx = torch.tensor(ts, dtype=torch.int64)
+        last_idx = torch.tensor(ends, dtype=torch.int64) - 1
+        term_count = torch.cumsum(terminated.to(torch.int64), 0)
+        before = torch.where(t_idx > 0, term_count[(t_idx - 1).clamp_min(0)], torch.zeros_like(t_idx))
+        row = {
+            keys.OBS: TensorDict({k: v[t_idx] for k, v in obs_of("obs").items()}, batch_size=[nd]),
+            keys.CHUNK: torch.stack([d["chunk"] for d in decisions]),
+            keys.EXEC_LEN: torch.tensor([e - t for t, e in zip(ts, ends)], dtype=torch.int64),
+            keys.RETURN_TO_GO: rtg[t_idx],
+            keys.REWARD_K: torch.tensor([discounted_window_sum(rewards, t, e - t, self.gamma) for t, e in zip(ts, ends)],
+                                        dtype=torch.float32),
+            keys.NEXT_OBS: TensorDict({k: v[last_idx] for k, v in nxt[keys.OBS].items()}, batch_size=[nd]),
+            keys.DONE_K: (term_count[last_idx] - before) > 0,
+            keys.SUCCESS: torch.full((nd,), success, dtype=torch.bool),
+            keys.EPISODE: torch.full((nd,), spec.episode, dtype=torch.int64),
+            keys.DECISION_T: t_idx,
+            keys.VARIANT: torch.full((nd,), spec.variant, dtype=torch.int64),
+        }
+        if nd and "sim_state" in decisions[0]:
+            row["sim_state"] = torch.stack([d["sim_state"] for d in decisions])
+        if nd and "info" in decisions[0]:
+            row["info"] = torch.stack([d["info"] for d in decisions])
+        dec = TensorDict(row, batch_size=[nd])
         return EpisodeRecord(spec.episode, spec.variant, success, steps, dec, float(rtg[0]) if n else 0.0)
