@@ -174,13 +174,15 @@ class RolloutRunner:
                 info = getattr(self.policy, "last_decision_info", None)
                 if chunk is None:
                     chunk = torch.zeros(b, *new.shape[1:])
+                new = new.clone()  # the decision rows keep views of it
                 for j, i in enumerate(deciding):
                     spec = slot_spec[i]
                     if slot_t[i] == 0 and spec.first_chunk is not None:
                         new[j] = spec.first_chunk.to(new.dtype)
-                    chunk[i] = new[j]
-                    chunk_pos[i] = 0
-                    row = {"chunk": new[j].clone(), "t": int(slot_t[i])}
+                chunk[deciding] = new
+                chunk_pos[deciding] = 0
+                for j, i in enumerate(deciding):
+                    row = {"chunk": new[j], "t": int(slot_t[i])}
                     if info is not None:
                         row["info"] = info[j]
                     if self.record_sim_state:
@@ -218,8 +220,8 @@ class RolloutRunner:
             chunk_pos[active] += 1
             slot_t[active] += 1
             obs = nxt.select(keys.OBS)
-            done_mask = nxt["done"].reshape(b)
-            done_slots = [i for i in active if bool(done_mask[i])]
+            done_mask = nxt["done"].reshape(b).numpy()
+            done_slots = [i for i in active if done_mask[i]]
             for i in done_slots:
                 rows = torch.arange(slot_g0[i], g) % ring
                 cut = {name: t[rows, i] for name, t in buf.items()}

@@ -101,6 +101,9 @@ class TaskEnv(EnvBase):
         self._state_dim = s
         self._lower, self._upper = self.sims[0].index.lower, self.sims[0].index.upper
         self._state_starts_with_joints = cls.state is TaskSim.state and cls.state_layout[0] == ("joints", 12)
+        # tasks with a batched state (fixed model size) take the vectorised observation path
+        self._batch_state = cls.batch_state.__func__ is not TaskSim.batch_state.__func__
+        self._sites = self.sims[0].index.tool_sites
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -111,13 +114,24 @@ class TaskEnv(EnvBase):
         # The pose is read off MuJoCo's tool-site poses (current after every step, reset and
         # set_state), which equal the torch FK of the joints to ~1e-15 (tested), so no FK here.
         b = self.num_envs
-        state = np.empty((b, self._state_dim))
         xpos, xmat = np.empty((b, 2, 3)), np.empty((b, 2, 9))
-        for i, sim in enumerate(self.sims):
-            d, sites = sim.data, sim.index.tool_sites
-            state[i] = sim.state()
-            xpos[i] = d.site_xpos[sites]
-            xmat[i] = d.site_xmat[sites]
+        state = None
+        if self._batch_state:  # one copy of each MjData array per sim, the maths batched
+            m = self.sims[0].model
+            qpos, qvel, sxpos = np.empty((b, m.nq)), np.empty((b, m.nv)), np.empty((b, m.nsite, 3))
+            for i, sim in enumerate(self.sims):
+                d = sim.data
+                qpos[i], qvel[i], sxpos[i] = d.qpos, d.qvel, d.site_xpos
+                xmat[i] = d.site_xmat[self._sites]
+            xpos[:] = sxpos[:, self._sites]
+            state = self.task_cls.batch_state(self.sims, qpos, qvel, sxpos)
+        if state is None:
+            state = np.empty((b, self._state_dim))
+            for i, sim in enumerate(self.sims):
+                d, sites = sim.data, sim.index.tool_sites
+                state[i] = sim.state()
+                xpos[i] = d.site_xpos[sites]
+                xmat[i] = d.site_xmat[sites]
         if self._state_starts_with_joints:  # TaskSim.state(): the joints are its first 12 values
             joints = state[:, :12]
         else:

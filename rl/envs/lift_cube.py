@@ -95,6 +95,19 @@ class LiftCubeSim(TaskSim):
         cam = self._r_cw @ (pos - self._cam_origin)
         return np.concatenate([qpos[a : a + 7], (self.variant.params["half_size"],), pos - self.data.site_xpos[self._tool], cam])
 
+    @classmethod
+    def batch_state(cls, sims, qpos, qvel, site_xpos):
+        s0 = sims[0]
+        a, tool, r, o = s0._qadr, s0._tool, s0._r_cw, s0._cam_origin
+        pos = qpos[:, a : a + 3]
+        rel = pos - o
+        # r @ rel row by row, as the same three products and two sums per entry as np.matmul's
+        cam = np.stack([rel @ r[0], rel @ r[1], rel @ r[2]], -1)
+        half = np.array([sim.variant.params["half_size"] for sim in sims])
+        t = np.array([sim.t for sim in sims], dtype=np.float64)
+        return np.concatenate([qpos[:, s0.index.qpos], qvel[:, s0.index.qvel], qpos[:, a : a + 7], half[:, None],
+                               pos - site_xpos[:, tool], cam, (t / cls.max_steps)[:, None]], -1)
+
     def is_success(self) -> bool:
         return float(self.data.qpos[self._qadr + 2]) > self.half_size + LIFT_HEIGHT_M
 

@@ -60,6 +60,9 @@ class TaskSim(ABC):
         self.t = 0
         self._succeeded = False
         self.unstable = False
+        cls = type(self)  # the physics hooks are called only where a task overrides them
+        self._has_before_physics = cls._before_physics is not TaskSim._before_physics
+        self._has_after_physics = cls._after_physics is not TaskSim._after_physics
 
     # ----------------------------------------------------------------- to implement
     @classmethod
@@ -159,6 +162,14 @@ class TaskSim(ABC):
     def joint_velocities(self) -> np.ndarray:
         return self.data.qvel[self.index.qvel].copy()
 
+    @classmethod
+    def batch_state(cls, sims: list["TaskSim"], qpos: np.ndarray, qvel: np.ndarray, site_xpos: np.ndarray) -> np.ndarray | None:
+        """``np.stack([s.state() for s in sims])`` from the sims' stacked ``qpos [B, nq]``,
+        ``qvel [B, nv]`` and ``site_xpos [B, nsite, 3]`` (a fast path for batched envs; tasks
+        whose model size never changes may implement it, bit-identical to :meth:`state`).
+        ``None``: not implemented, the env calls :meth:`state` per sim."""
+        return None
+
     def state(self) -> np.ndarray:
         """The flat state: joints, joint velocities, task part, time fraction (layout: ``state_layout``)."""
         d = self.data
@@ -174,16 +185,21 @@ class TaskSim(ABC):
     def step_clipped(self, cmd: np.ndarray) -> tuple[float, bool, bool, bool]:
         """:meth:`step` for a command already checked finite and clipped to the joint limits
         (what the batched env does once for all its slots)."""
-        self.data.ctrl[self.index.ctrl] = cmd
-        self._before_physics()
-        bad_before = self._divergence_count()
-        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
-        mujoco.mj_kinematics(self.model, self.data)  # site poses at the current qpos, as after set_state
+        model, data = self.model, self.data
+        data.ctrl[self.index.ctrl] = cmd
+        if self._has_before_physics:
+            self._before_physics()
+        warn = data.warning.number
+        bad_before = int(warn[_BADQACC] + warn[_BADQVEL] + warn[_BADQPOS])
+        mujoco.mj_step(model, data, nstep=self.substeps)
+        mujoco.mj_kinematics(model, data)  # site poses at the current qpos, as after set_state
         # MuJoCo resets the state when the solver diverges; an episode that did so is void, so it
         # ends here as a failure instead of going on from a teleported state.
-        if self._divergence_count() > bad_before:
+        warn = data.warning.number
+        if int(warn[_BADQACC] + warn[_BADQVEL] + warn[_BADQPOS]) > bad_before:
             self.unstable = True
-        self._after_physics()
+        if self._has_after_physics:
+            self._after_physics()
         self.t += 1
         success = self.is_success() and not self.unstable
         first = success and not self._succeeded
