@@ -104,9 +104,11 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> Non
         queue.put(("done", worker))
 
 
-def _manifest(cfg: dict, out: Path) -> dict:
-    shards = store.committed_shards(out)
-    metas = [store.read_meta(s) for s in shards]
+def _manifest(cfg: dict, out: Path, metas: list[dict] | None = None) -> dict:
+    """The manifest of ``out``; ``metas``: the committed shards' metadata when the caller keeps
+    them (the collector does, so that updating the manifest per shard stays O(1) in reads)."""
+    if metas is None:
+        metas = [store.read_meta(s) for s in store.committed_shards(out)]
     n = sum(len(m["episodes"]) for m in metas)
     policy = {k: v for k, v in cfg["policy"].items()}
     return {
@@ -155,9 +157,10 @@ def collect(cfg: dict) -> Path:
 
             shutil.rmtree(out / store.SHARDS, ignore_errors=True)
     store.clean_partial_shards(out)
-    done = {e for s in store.committed_shards(out) for e in store.read_meta(s)["episodes"]}
+    metas = [store.read_meta(s) for s in store.committed_shards(out)]
+    done = {e for m in metas for e in m["episodes"]}
     todo = [e for e in range(int(cfg["episodes"])) if e not in done]
-    store.write_json_atomic(manifest_path, _manifest(cfg, out))
+    store.write_json_atomic(manifest_path, _manifest(cfg, out, metas))
     if not todo:
         print(f"{out}: all {cfg['episodes']} episodes already collected")
         return out
@@ -181,12 +184,13 @@ def collect(cfg: dict) -> Path:
                 bar.update(1)
                 bar.set_postfix(success=f"{successes / finished:.2f}", steps_s=f"{steps / max(time.time() - t0, 1e-9):.0f}")
         elif kind == "shard":
-            store.write_json_atomic(manifest_path, _manifest(cfg, out))
+            metas.append(payload)  # the shard's meta.json, as committed
+            store.write_json_atomic(manifest_path, _manifest(cfg, out, metas))
 
     run_workers(_worker, [(cfg, w, parts[w], str(out)) for w in range(workers)], handle, "collection")
     if bar is not None:
         bar.close()
-    manifest = _manifest(cfg, out)
+    manifest = _manifest(cfg, out)  # from disk: exactly what was committed
     manifest["collect_seconds"] = time.time() - t0
     store.write_json_atomic(manifest_path, manifest)
     rate = manifest["success_rate"]

@@ -1,25 +1,32 @@
 """A small process pool for rollout workers that report finished episodes through a queue.
 
 Each worker runs ``target(*args, queue)`` and sends ``(kind, payload)`` messages, ending with
-``("done", worker)``; every other message goes to ``handle(kind, payload)`` in the parent. One
-worker runs in-process (no spawn cost, plain tracebacks). Workers are spawned, not forked: a
-forked torch or MuJoCo runtime is not safe to reuse.
+``("done", worker)``; every other message goes to ``handle(kind, payload)`` in the parent.
+Worker 0 always runs in-process (no spawn cost, plain tracebacks) and the others are spawned:
+with ``n`` workers there are ``n`` busy processes, not ``n`` plus a parent that competes with
+them for the cores, and one fewer interpreter to start and import torch into. While worker 0
+runs, the others' messages are handled between its own (whenever it reports an episode).
+Workers are spawned, not forked: a forked torch or MuJoCo runtime is not safe to reuse.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import queue as queue_mod
 from collections.abc import Callable
 from typing import Any
 
 
 class _Inline:
-    def __init__(self, handle: Callable[[str, Any], None]):
+    def __init__(self, handle: Callable[[str, Any], None], after_put: Callable[[], None] | None = None):
         self.handle = handle
+        self.after_put = after_put
 
     def put(self, msg: tuple[str, Any]) -> None:
         if msg[0] != "done":
             self.handle(*msg)
+        if self.after_put is not None:
+            self.after_put()
 
 
 def run_workers(target: Callable, worker_args: list[tuple], handle: Callable[[str, Any], None], what: str = "worker") -> None:
@@ -28,21 +35,36 @@ def run_workers(target: Callable, worker_args: list[tuple], handle: Callable[[st
         return
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    procs = [ctx.Process(target=target, args=(*args, queue), daemon=True) for args in worker_args]
+    procs = [ctx.Process(target=target, args=(*args, queue), daemon=True) for args in worker_args[1:]]
     for p in procs:
         p.start()
     alive = len(procs)
-    while alive:
+
+    def check() -> None:
+        if any(p.exitcode not in (None, 0) for p in procs):
+            raise RuntimeError(f"a {what} process failed (exit codes {[p.exitcode for p in procs]}); "
+                               "finished episodes are kept, rerun to resume")
+
+    def receive(timeout: float | None) -> bool:
+        """Handle one message of the spawned workers; False when none came."""
+        nonlocal alive
         try:
-            kind, payload = queue.get(timeout=1.0)
-        except Exception:  # queue.Empty: check nobody died
-            if any(p.exitcode not in (None, 0) for p in procs):
-                raise RuntimeError(f"a {what} process failed (exit codes {[p.exitcode for p in procs]}); "
-                                   "finished episodes are kept, rerun to resume")
-            continue
+            kind, payload = queue.get(timeout=timeout) if timeout is not None else queue.get_nowait()
+        except queue_mod.Empty:
+            check()
+            return False
         if kind == "done":
             alive -= 1
         else:
             handle(kind, payload)
+        return True
+
+    def drain() -> None:
+        while alive and receive(None):
+            pass
+
+    target(*worker_args[0], _Inline(handle, after_put=drain))
+    while alive:
+        receive(1.0)
     for p in procs:
         p.join()
