@@ -1,11 +1,18 @@
 """Collector throughput against raw MuJoCo physics. Prints JSON.
 
-    python benchmarks/collect_throughput.py [--episodes 48] [--tasks reach lift_cube fold_towel]
+    python benchmarks/collect_throughput.py [--envs-per-worker N] [--episodes E] [--tasks reach lift_cube fold_towel]
 
 - raw: ``mj_step`` alone on each task model (arms holding a pose; the cube resting), steps/s.
 - collector: ``rerank-collect``'s own code path (scripted policy, DIK, torchrl env, recording,
-  shards on disk), physics steps/s = env steps × substeps / wall time, with 1 and 2 workers.
-Goal (issue): 1 worker >= 70% of raw on lift_cube; 2 workers >= 1.7x one worker.
+  shards on disk) with the settings of ``configs/collect.yaml`` (``envs_per_worker``,
+  ``align_decisions``, ``shard_episodes``, ...), physics steps/s = env steps × substeps / wall
+  time, with 1 and 2 workers. ``--episodes`` is per worker (default: 8 × envs_per_worker, so that
+  the tail of the last episodes does not dominate); 2 workers run twice as many in all.
+- ``one_worker.physics_only_steps_per_s``: the collector's own ``mj_step`` calls timed inside the
+  1-worker run (grasps and a moving arm cost more than the resting scene of ``raw``): the
+  ceiling of the collector on this machine.
+Goal (issue #3): 1 worker >= 70% of raw on lift_cube; 2 workers >= 1.7x one worker. Timings are
+wall-clock: on a shared machine, say what else was running.
 """
 
 from __future__ import annotations
@@ -13,20 +20,23 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import sys
 import os
+import sys
 import tempfile
 import time
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
+import yaml  # noqa: E402
 
 from rl.collect import collect  # noqa: E402
 from rl.envs.registry import TASKS, task_class  # noqa: E402
 from rl.robot.model import HOME_JOINTS  # noqa: E402
+
+CONFIG = Path(__file__).resolve().parent.parent / "configs" / "collect.yaml"
 
 
 def raw_steps_per_s(task: str, steps: int = 20000) -> float:
@@ -39,41 +49,74 @@ def raw_steps_per_s(task: str, steps: int = 20000) -> float:
     return steps / (time.perf_counter() - t)
 
 
-def collector_steps_per_s(task: str, workers: int, episodes: int, envs_per_worker: int) -> dict:
+@contextlib.contextmanager
+def timed_mj_step():
+    """Sum the wall time of every ``mujoco.mj_step`` call made in this process."""
+    acc = {"seconds": 0.0, "steps": 0}
+    orig = mujoco.mj_step
+
+    def step(m, d, nstep=1):
+        t = time.perf_counter()
+        orig(m, d, nstep=nstep)
+        acc["seconds"] += time.perf_counter() - t
+        acc["steps"] += nstep
+
+    mujoco.mj_step = step
+    try:
+        yield acc
+    finally:
+        mujoco.mj_step = orig
+
+
+def collector_steps_per_s(task: str, workers: int, episodes: int, defaults: dict, envs_per_worker: int) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = {"task": {"name": task, "shaped_reward": False},
                "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": task,
                           "noise": 1.0, "chunk_len": 16},
                "episodes": episodes, "workers": workers, "envs_per_worker": envs_per_worker, "variant_set": "seen",
-               "out": f"{tmp}/d", "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": 8, "progress": False}
-        t = time.perf_counter()
-        with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON
-            collect(cfg)
-        wall = time.perf_counter() - t
+               "out": f"{tmp}/d", "seed": 0, "gamma": defaults["gamma"], "replan_every": defaults["replan_every"],
+               "shard_episodes": defaults["shard_episodes"], "align_decisions": defaults["align_decisions"],
+               "torch_threads": defaults["torch_threads"], "progress": False}
+        with timed_mj_step() as phys:
+            t = time.perf_counter()
+            with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON
+                collect(cfg)
+            wall = time.perf_counter() - t
         manifest = json.load(open(f"{tmp}/d/manifest.json"))
     substeps = task_class(task)().substeps
-    return {"workers": workers, "episodes": episodes, "env_steps": manifest["env_steps"], "seconds": wall,
-            "control_steps_per_s": manifest["env_steps"] / wall, "physics_steps_per_s": manifest["env_steps"] * substeps / wall}
+    out = {"workers": workers, "episodes": episodes, "envs_per_worker": envs_per_worker, "env_steps": manifest["env_steps"],
+           "seconds": wall, "control_steps_per_s": manifest["env_steps"] / wall,
+           "physics_steps_per_s": manifest["env_steps"] * substeps / wall}
+    if workers == 1:  # the only worker runs in this process, so its mj_step calls were timed
+        out["physics_only_steps_per_s"] = phys["steps"] / phys["seconds"]
+        out["physics_share_of_wall"] = phys["seconds"] / wall
+    return out
 
 
 def main() -> None:
+    defaults = yaml.safe_load(CONFIG.read_text())
     ap = argparse.ArgumentParser()
-    ap.add_argument("--episodes", type=int, default=48)
-    ap.add_argument("--envs-per-worker", type=int, default=16)
+    ap.add_argument("--envs-per-worker", type=int, default=int(defaults["envs_per_worker"]))
+    ap.add_argument("--episodes", type=int, default=None, help="episodes per worker (default 8 x envs_per_worker)")
     ap.add_argument("--tasks", nargs="*", default=sorted(TASKS))
     ap.add_argument("--collector-task", default="lift_cube")
     args = ap.parse_args()
+    episodes = args.episodes if args.episodes is not None else 8 * args.envs_per_worker
     torch.set_num_threads(1)
     raw = {t: raw_steps_per_s(t) for t in args.tasks}
-    one = collector_steps_per_s(args.collector_task, 1, args.episodes, args.envs_per_worker)
-    two = collector_steps_per_s(args.collector_task, 2, 2 * args.episodes, args.envs_per_worker)
+    one = collector_steps_per_s(args.collector_task, 1, episodes, defaults, args.envs_per_worker)
+    two = collector_steps_per_s(args.collector_task, 2, 2 * episodes, defaults, args.envs_per_worker)
+    raw_after = raw_steps_per_s(args.collector_task) if args.collector_task in raw else None
     out = {
         "raw_physics_steps_per_s": raw,
-        "collector": {"task": args.collector_task, "one_worker": one, "two_workers": two},
+        "raw_physics_steps_per_s_after": {args.collector_task: raw_after},  # drift check: the machine's load changes
+        "collector": {"task": args.collector_task, "align_decisions": defaults["align_decisions"],
+                      "shard_episodes": defaults["shard_episodes"], "one_worker": one, "two_workers": two},
         "one_worker_fraction_of_raw": one["physics_steps_per_s"] / raw[args.collector_task] if args.collector_task in raw else None,
         "two_over_one": two["physics_steps_per_s"] / one["physics_steps_per_s"],
         "goals": {"one_worker_fraction_of_raw": 0.7, "two_over_one": 1.7},
         "cpu_count": os.cpu_count(),
+        "load_average_1min_at_end": os.getloadavg()[0],
     }
     print(json.dumps(out, indent=2))
 

@@ -6,8 +6,17 @@ defaults:
   - _self_
 
 episodes: 200
-workers: 2            # parallel processes
-envs_per_worker: 8    # simulations stepped together inside one env step
+workers: 2            # parallel processes (worker 0 runs in the collector's own process)
+# Simulations stepped together inside one env step. Each step has a fixed cost of a few ms
+# (the policy call, DIK's iterations, torchrl) whatever the batch, next to ~0.5 ms of physics
+# per simulation (lift_cube), so a large batch is what lets a worker keep up with its physics:
+# on lift_cube 8 -> 128 envs raised collector throughput about 2x. Slots with no episode left
+# cost no physics. Lower it for very few episodes or memory-heavy tasks.
+envs_per_worker: 128
+# Start a slot's next episode only at the next multiple of replan_every, so that all slots
+# decide together: one policy call per replan_every steps instead of about one per step for
+# scattered subsets (a slot idles replan_every/2 steps per episode on average, without physics).
+align_decisions: true
 variant_set: seen     # seen | unseen
 out: data/${task.name}_${policy.name}
 seed: 0

@@ -49,3 +49,19 @@ def test_unknown_task_lists_valid_options(tmp_path):
                        capture_output=True, text=True, timeout=120)
     assert r.returncode != 0
     assert "lift_cube" in r.stderr + r.stdout and "reach" in r.stderr + r.stdout
+
+
+def test_two_workers_collect_every_episode_once(tmp_path):
+    from rl.collect import collect
+
+    out = tmp_path / "two"
+    cfg = {"task": {"name": "reach", "shaped_reward": False},
+           "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
+                      "noise": 1.0, "chunk_len": 16},
+           "episodes": 12, "workers": 2, "envs_per_worker": 3, "variant_set": "seen", "out": str(out), "seed": 0,
+           "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False}
+    collect(cfg)
+    ds = EpisodeDataset.open(out)
+    assert sorted(ds.episode_ids()) == list(range(12))
+    assert ds.manifest["episodes"] == 12 and ds.manifest["env_steps"] == ds.steps().shape[0]
+    assert {m for m in (s.name[:3] for s in committed_shards(out))} == {"w00", "w01"}  # both workers committed

@@ -56,3 +56,44 @@ def test_joint_action_nan_raises():
         assert "NaN" in str(err)
     else:
         raise AssertionError("NaN joint action was accepted")
+
+
+def test_step_mask_holds_the_unmarked_slots_and_leaves_the_others_bit_identical():
+    import numpy as np
+
+    from rl.envs.env import STEP_MASK
+
+    masked, plain = make_env("lift_cube", num_envs=3), make_env("lift_cube", num_envs=3)
+    reset = TensorDict({"reset_seed": torch.tensor([1, 2, 3]), "reset_variant": torch.tensor([0, 1, 2])}, [3])
+    td_m, td_p = masked.reset(reset.clone()), plain.reset(reset.clone())
+    held_state = masked.base_env.get_state(1)
+    for step in range(4):
+        pose = td_m[keys.POSE].clone()
+        pose[:, 2] -= 0.01 * (step + 1)  # move both tools down a little
+        td_m["pose_action"], td_p["pose_action"] = pose.clone(), pose.clone()
+        td_m[STEP_MASK] = torch.tensor([[True], [False], [True]])
+        out_m, out_p = masked.step(td_m), plain.step(td_p)
+        for i in (0, 2):  # stepped slots: exactly as without the mask
+            assert np.array_equal(masked.base_env.get_state(i), plain.base_env.get_state(i))
+            assert torch.equal(out_m["next", keys.OBS][i].to_tensordict().get("state"), out_p["next", keys.OBS][i].get("state"))
+            assert torch.equal(out_m["next", JOINT_COMMAND][i], out_p["next", JOINT_COMMAND][i])
+        assert np.array_equal(masked.base_env.get_state(1), held_state)  # held slot: untouched
+        assert float(out_m["next", "reward"][1]) == 0 and not bool(out_m["next", "done"][1])
+        td_m = out_m["next"].select(keys.OBS).clone()
+        td_p = out_p["next"].select(keys.OBS).clone()
+
+
+def test_observation_equals_fk_of_the_joints_and_the_per_sim_state():
+    import numpy as np
+
+    env = TaskEnv("lift_cube", num_envs=4)
+    env.reset()
+    for _ in range(3):  # a few steps so that the cube and arms have moved
+        joints = env.observation()[keys.JOINTS]
+        td = env.observation()
+        td["action"] = joints + 0.05
+        env.step(td)
+    obs = env.observation()
+    torch.testing.assert_close(obs[keys.POSE], env.kin.fk(obs[keys.JOINTS].double()).float(), rtol=0, atol=1e-6)
+    per_sim = torch.as_tensor(np.stack([s.state() for s in env.sims]), dtype=torch.float32)
+    assert torch.equal(obs[keys.STATE], per_sim)  # the batched lift_cube state is bit-identical

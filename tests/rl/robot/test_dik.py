@@ -302,3 +302,18 @@ def test_invalid_config_raises():
                 dict(on_nonfinite="ignore")):
         with pytest.raises(ValueError):
             DIKConfig(**bad)
+
+
+def test_rows_are_solved_independently_of_the_batch(kin):
+    """A row's command does not depend on which other rows share the call, bit for bit: the env
+    solves only the slots it steps, and the stepped slots must not notice."""
+    hold = DifferentialIK(kin, DIKConfig(on_nonfinite="hold"))
+    q, a = perturbed_pairs(kin, 60, seed=17, max_delta=0.4)
+    target = kin.fk(a)
+    target[::7, 3:7] = torch.tensor([0.3, -0.5, 0.8, 0.1], dtype=torch.float64)  # some unreachable orientations
+    full = hold.solve(target, q)
+    for rows in ([0], [3, 4, 5], list(range(1, 60, 2))):
+        part = hold.solve(target[rows], q[rows])
+        assert torch.equal(part.joints, full.joints[rows])
+        assert torch.equal(part.position_error, full.position_error[rows])
+        assert torch.equal(part.orientation_error, full.orientation_error[rows])

@@ -244,3 +244,38 @@ def test_jacobian_batches_and_agrees_with_plain_fk(kin):
     torch.testing.assert_close(pos, pos0, rtol=0, atol=0)
     torch.testing.assert_close(rot, rot0, rtol=0, atol=0)
     torch.testing.assert_close(jac[1, 2], kin.arm_fk(0, q[1, 2], with_jacobian=True)[2], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("perturbed", [False, True])
+def test_numpy_fk_and_jacobian_equal_the_torch_ones(mj_model, perturbed):
+    """arm_fk_np (DIK's inner loop) is the same chain as arm_fk, for any leading shape."""
+    kin = DualArmKinematics(perturbed_model() if perturbed else mj_model)
+    q = random_joints(kin, 24, seed=12).reshape(2, 12, 12)
+    for arm in range(2):
+        qa = q[..., 6 * arm : 6 * arm + 5]
+        pos, rot, jac = kin.arm_fk(arm, qa, with_jacobian=True)
+        pos_np, cols, jac_np = kin.arm_fk_np(arm, qa.numpy(), with_jacobian=True)
+        rot_np = np.stack([np.broadcast_to(c, pos_np.shape) for c in cols], -1)
+        np.testing.assert_allclose(pos_np, pos.numpy(), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(rot_np, rot.numpy(), rtol=0, atol=1e-15)
+        np.testing.assert_allclose(jac_np, jac.numpy(), rtol=0, atol=1e-15)
+        pos_only, _, none = kin.arm_fk_np(arm, qa.numpy())
+        assert none is None and np.array_equal(pos_only, pos_np)
+
+
+@pytest.mark.parametrize("task", ["reach", "lift_cube", "fold_towel"])
+def test_pose_from_mujoco_site_poses_equals_fk(task):
+    """The env reads its pose observation off MuJoCo's site poses instead of running FK."""
+    from rl.envs.registry import task_class
+
+    sim = task_class(task)()
+    kin = DualArmKinematics(sim.model)
+    q = random_joints(kin, 30, seed=13).numpy()
+    sites = sim.index.tool_sites
+    xpos, xmat = np.empty((30, 2, 3)), np.empty((30, 2, 9))
+    for i in range(30):
+        sim.data.qpos[sim.index.qpos] = q[i]
+        mujoco.mj_kinematics(sim.model, sim.data)
+        xpos[i], xmat[i] = sim.data.site_xpos[sites], sim.data.site_xmat[sites]
+    pose = kin.pose_from_sites(xpos, xmat, q[:, [5, 11]])
+    np.testing.assert_allclose(pose, kin.fk(torch.as_tensor(q)).numpy(), rtol=0, atol=1e-12)
