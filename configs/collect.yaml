@@ -22,7 +22,10 @@ out: data/${task.name}_${policy.name}
 seed: 0
 gamma: 0.99
 replan_every: 8       # execute the first k steps of each T-step chunk, then decide again
-shard_episodes: 8     # whole episodes committed per shard
+# Whole episodes committed per shard. Writing a shard costs ~1 ms per table column whatever its
+# size, so small shards cost the collector ~10%; a kill loses the episodes in flight (up to
+# envs_per_worker per worker) and the uncommitted ones, so 32 adds little to that.
+shard_episodes: 32
 overwrite: false      # a different config in an existing folder is an error unless true
 progress: true
 torch_threads: 1

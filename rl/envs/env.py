@@ -118,12 +118,12 @@ class TaskEnv(EnvBase):
         state = None
         if self._batch_state:  # one copy of each MjData array per sim, the maths batched
             m = self.sims[0].model
-            qpos, qvel, sxpos = np.empty((b, m.nq)), np.empty((b, m.nv)), np.empty((b, m.nsite, 3))
+            qpos, qvel = np.empty((b, m.nq)), np.empty((b, m.nv))
+            sxpos, sxmat = np.empty((b, m.nsite, 3)), np.empty((b, m.nsite, 9))
             for i, sim in enumerate(self.sims):
                 d = sim.data
-                qpos[i], qvel[i], sxpos[i] = d.qpos, d.qvel, d.site_xpos
-                xmat[i] = d.site_xmat[self._sites]
-            xpos[:] = sxpos[:, self._sites]
+                qpos[i], qvel[i], sxpos[i], sxmat[i] = d.qpos, d.qvel, d.site_xpos, d.site_xmat
+            xpos, xmat = sxpos[:, self._sites], sxmat[:, self._sites]
             state = self.task_cls.batch_state(self.sims, qpos, qvel, sxpos)
         if state is None:
             state = np.empty((b, self._state_dim))

@@ -60,6 +60,8 @@ class TaskSim(ABC):
         self.t = 0
         self._succeeded = False
         self.unstable = False
+        c = self.index.ctrl  # a slice where the robot's actuators are contiguous (they are: it comes first)
+        self._ctrl = slice(int(c[0]), int(c[0]) + len(c)) if np.array_equal(c, np.arange(c[0], c[0] + len(c))) else c
         cls = type(self)  # the physics hooks are called only where a task overrides them
         self._has_before_physics = cls._before_physics is not TaskSim._before_physics
         self._has_after_physics = cls._after_physics is not TaskSim._after_physics
@@ -186,7 +188,7 @@ class TaskSim(ABC):
         """:meth:`step` for a command already checked finite and clipped to the joint limits
         (what the batched env does once for all its slots)."""
         model, data = self.model, self.data
-        data.ctrl[self.index.ctrl] = cmd
+        data.ctrl[self._ctrl] = cmd
         if self._has_before_physics:
             self._before_physics()
         warn = data.warning.number

@@ -183,9 +183,8 @@ class DifferentialIK:
             # fixed tiny λ makes huge steps that the line search must reject, far from one it
             # vanishes as the error does, keeping quadratic convergence.
             lam2 = (cfg.damping**2 + 1e-3 * ca) * ba
-            jtj = (ja[:, :, :, None] * ja[:, :, None, :]).sum(1)
-            jte = (ja * ea[:, :, None]).sum(1)
-            dq = np.linalg.solve(jtj + lam2[:, None, None] * eye, jte[..., None])[..., 0]
+            jt = ja.transpose(0, 2, 1)
+            dq = np.linalg.solve(jt @ ja + lam2[:, None, None] * eye, jt @ ea[:, :, None])[..., 0]
             dq = np.minimum(np.maximum(dq, -cfg.max_step), cfg.max_step)
             cand = np.minimum(np.maximum(qa[None] + alphas * dq[None], lo), hi)  # [A,B,5]
             # error and Jacobian at every candidate in one FK call (targets broadcast over A)
