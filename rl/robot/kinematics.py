@@ -90,24 +90,20 @@ class ArmChain:
 
 def matrix_to_quat_np(r: np.ndarray) -> np.ndarray:
     """:func:`rl.robot.pose.matrix_to_quat` in numpy (Shepperd's method, unit, ``w >= 0``)."""
-    m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
-    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
-    best = cands.argmax(-1)
-    s = np.sqrt(np.maximum(np.take_along_axis(cands, best[..., None], -1)[..., 0], 1e-12)) * 2  # 4 |largest|
-    d21, d02, d10 = r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]
-    s01, s02, s12 = r[..., 0, 1] + r[..., 1, 0], r[..., 0, 2] + r[..., 2, 0], r[..., 1, 2] + r[..., 2, 1]
-    q = np.stack(
-        [
-            np.stack([s / 4, d21 / s, d02 / s, d10 / s], -1),
-            np.stack([d21 / s, s / 4, s01 / s, s02 / s], -1),
-            np.stack([d02 / s, s01 / s, s / 4, s12 / s], -1),
-            np.stack([d10 / s, s02 / s, s12 / s, s / 4], -1),
-        ],
-        -2,
-    )
-    q = np.take_along_axis(q, best[..., None, None], -2)[..., 0, :]
+    lead = r.shape[:-2]
+    m = r.reshape(-1, 9).T.copy()  # [9, M]: each entry contiguous over the rows
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
+    best = cands.argmax(0)
+    rows = np.arange(best.size)
+    s = np.sqrt(np.maximum(cands[best, rows], 1e-12)) * 2  # 4 |largest|
+    d21, d02, d10 = m21 - m12, m02 - m20, m10 - m01
+    s01, s02, s12 = m01 + m10, m02 + m20, m12 + m21
+    a, b0, b1, b2, c0, c1, c2 = s / 4, d21 / s, d02 / s, d10 / s, s01 / s, s02 / s, s12 / s
+    q = np.stack([a, b0, b1, b2, b0, a, c0, c1, b1, c0, a, c2, b2, c1, c2, a]).reshape(4, 4, -1)
+    q = q[best, :, rows]  # [M, 4]: the row of the largest component
     q = q / np.sqrt((q * q).sum(-1, keepdims=True))
-    return np.where(q[..., :1] < 0, -q, q)
+    return np.where(q[:, :1] < 0, -q, q).reshape(*lead, 4)
 
 
 def _apply_np(cols: list[np.ndarray], v: list[tuple[int, float]]) -> np.ndarray | None:
