@@ -11,6 +11,7 @@ plain numpy + MuJoCo so that it stays cheap and picklable.
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import ClassVar
@@ -23,6 +24,7 @@ from rl.robot.model import RobotIndex, load_model
 # What mj_getState must capture for a continuation to match bit for bit: positions, velocities,
 # actuator activations, controls, the solver warm start, mocap poses and equality activations.
 _MJ_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+_COMPILED: dict[tuple, mujoco.MjModel] = {}  # (task class, scene MJCF) -> compiled model, see TaskSim._compile
 # the warnings MuJoCo raises when it resets a diverged simulation
 _BADQACC, _BADQVEL, _BADQPOS = (int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADQVEL),
                                 int(mujoco.mjtWarning.mjWARN_BADQPOS))
@@ -123,7 +125,13 @@ class TaskSim(ABC):
 
     # ----------------------------------------------------------------- machinery
     def _compile(self, variant: Variant) -> mujoco.MjModel:
-        return load_model(self.scene_xml(variant), model_name=self.name)
+        # Compiling the scene costs ~3 ms; a batched env builds hundreds of identical ones, so
+        # each is a copy of one compiled model (a full copy: instances write variant fields).
+        xml = self.scene_xml(variant)
+        key = (type(self), xml)
+        if key not in _COMPILED:
+            _COMPILED[key] = load_model(xml, model_name=self.name)
+        return copy.copy(_COMPILED[key])
 
     @classmethod
     def variant_by_id(cls, vid: int) -> Variant:
