@@ -113,6 +113,8 @@ def main() -> None:
         "collector": {"task": args.collector_task, "align_decisions": defaults["align_decisions"],
                       "shard_episodes": defaults["shard_episodes"], "one_worker": one, "two_workers": two},
         "one_worker_fraction_of_raw": one["physics_steps_per_s"] / raw[args.collector_task] if args.collector_task in raw else None,
+        # the same against the raw figure taken after the collector runs (how much the load moved)
+        "one_worker_fraction_of_raw_after": one["physics_steps_per_s"] / raw_after if raw_after else None,
         "two_over_one": two["physics_steps_per_s"] / one["physics_steps_per_s"],
         "goals": {"one_worker_fraction_of_raw": 0.7, "two_over_one": 1.7},
         "cpu_count": os.cpu_count(),
