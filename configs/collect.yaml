@@ -6,14 +6,26 @@ defaults:
   - _self_
 
 episodes: 200
-workers: 2            # parallel processes
-envs_per_worker: 8    # simulations stepped together inside one env step
+workers: 2            # parallel processes (worker 0 runs in the collector's own process)
+# Simulations stepped together inside one env step. Each step has a fixed cost of a few ms
+# (the policy call, DIK's iterations, torchrl) whatever the batch, next to ~0.5 ms of physics
+# per simulation (lift_cube), so a large batch is what lets a worker keep up with its physics:
+# on lift_cube 8 -> 128 envs raised collector throughput about 2x. Slots with no episode left
+# cost no physics. Lower it for very few episodes or memory-heavy tasks.
+envs_per_worker: 128
+# Start a slot's next episode only at the next multiple of replan_every, so that all slots
+# decide together: one policy call per replan_every steps instead of about one per step for
+# scattered subsets (a slot idles replan_every/2 steps per episode on average, without physics).
+align_decisions: true
 variant_set: seen     # seen | unseen
 out: data/${task.name}_${policy.name}
 seed: 0
 gamma: 0.99
 replan_every: 8       # execute the first k steps of each T-step chunk, then decide again
-shard_episodes: 8     # whole episodes committed per shard
+# Whole episodes committed per shard. Writing a shard costs ~1 ms per table column whatever its
+# size, so small shards cost the collector ~10%; a kill loses the episodes in flight (up to
+# envs_per_worker per worker) and the uncommitted ones, so 32 adds little to that.
+shard_episodes: 32
 overwrite: false      # a different config in an existing folder is an error unless true
 progress: true
 torch_threads: 1

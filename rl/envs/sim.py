@@ -11,6 +11,7 @@ plain numpy + MuJoCo so that it stays cheap and picklable.
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import ClassVar
@@ -23,6 +24,10 @@ from rl.robot.model import RobotIndex, load_model
 # What mj_getState must capture for a continuation to match bit for bit: positions, velocities,
 # actuator activations, controls, the solver warm start, mocap poses and equality activations.
 _MJ_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+_COMPILED: dict[tuple, mujoco.MjModel] = {}  # (task class, scene MJCF) -> compiled model, see TaskSim._compile
+# the warnings MuJoCo raises when it resets a diverged simulation
+_BADQACC, _BADQVEL, _BADQPOS = (int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                                int(mujoco.mjtWarning.mjWARN_BADQPOS))
 
 
 @dataclass(frozen=True)
@@ -57,6 +62,11 @@ class TaskSim(ABC):
         self.t = 0
         self._succeeded = False
         self.unstable = False
+        c = self.index.ctrl  # a slice where the robot's actuators are contiguous (they are: it comes first)
+        self._ctrl = slice(int(c[0]), int(c[0]) + len(c)) if np.array_equal(c, np.arange(c[0], c[0] + len(c))) else c
+        cls = type(self)  # the physics hooks are called only where a task overrides them
+        self._has_before_physics = cls._before_physics is not TaskSim._before_physics
+        self._has_after_physics = cls._after_physics is not TaskSim._after_physics
 
     # ----------------------------------------------------------------- to implement
     @classmethod
@@ -115,7 +125,13 @@ class TaskSim(ABC):
 
     # ----------------------------------------------------------------- machinery
     def _compile(self, variant: Variant) -> mujoco.MjModel:
-        return load_model(self.scene_xml(variant), model_name=self.name)
+        # Compiling the scene costs ~3 ms; a batched env builds hundreds of identical ones, so
+        # each is a copy of one compiled model (a full copy: instances write variant fields).
+        xml = self.scene_xml(variant)
+        key = (type(self), xml)
+        if key not in _COMPILED:
+            _COMPILED[key] = load_model(xml, model_name=self.name)
+        return copy.copy(_COMPILED[key])
 
     @classmethod
     def variant_by_id(cls, vid: int) -> Variant:
@@ -156,26 +172,44 @@ class TaskSim(ABC):
     def joint_velocities(self) -> np.ndarray:
         return self.data.qvel[self.index.qvel].copy()
 
+    @classmethod
+    def batch_state(cls, sims: list["TaskSim"], qpos: np.ndarray, qvel: np.ndarray, site_xpos: np.ndarray) -> np.ndarray | None:
+        """``np.stack([s.state() for s in sims])`` from the sims' stacked ``qpos [B, nq]``,
+        ``qvel [B, nv]`` and ``site_xpos [B, nsite, 3]`` (a fast path for batched envs; tasks
+        whose model size never changes may implement it, bit-identical to :meth:`state`).
+        ``None``: not implemented, the env calls :meth:`state` per sim."""
+        return None
+
     def state(self) -> np.ndarray:
         """The flat state: joints, joint velocities, task part, time fraction (layout: ``state_layout``)."""
-        s = np.concatenate([self.joints(), self.joint_velocities(), self.task_state(), [self.t / self.max_steps]])
-        return s
+        d = self.data
+        return np.concatenate([d.qpos[self.index.qpos], d.qvel[self.index.qvel], self.task_state(), (self.t / self.max_steps,)])
 
     def step(self, command: np.ndarray) -> tuple[float, bool, bool, bool]:
         """Apply a 12D joint command for one control step; returns ``(reward, terminated, truncated, success)``."""
         cmd = np.asarray(command, dtype=np.float64)
         if cmd.shape != (12,) or not np.all(np.isfinite(cmd)):
             raise ValueError(f"joint command must be 12 finite values; got shape {cmd.shape}, finite={np.isfinite(cmd).all()}")
-        self.data.ctrl[self.index.ctrl] = np.clip(cmd, self.index.lower, self.index.upper)
-        self._before_physics()
-        bad_before = self._divergence_count()
-        mujoco.mj_step(self.model, self.data, nstep=self.substeps)
-        mujoco.mj_kinematics(self.model, self.data)  # site poses at the current qpos, as after set_state
+        return self.step_clipped(np.clip(cmd, self.index.lower, self.index.upper))
+
+    def step_clipped(self, cmd: np.ndarray) -> tuple[float, bool, bool, bool]:
+        """:meth:`step` for a command already checked finite and clipped to the joint limits
+        (what the batched env does once for all its slots)."""
+        model, data = self.model, self.data
+        data.ctrl[self._ctrl] = cmd
+        if self._has_before_physics:
+            self._before_physics()
+        warn = data.warning.number
+        bad_before = int(warn[_BADQACC] + warn[_BADQVEL] + warn[_BADQPOS])
+        mujoco.mj_step(model, data, nstep=self.substeps)
+        mujoco.mj_kinematics(model, data)  # site poses at the current qpos, as after set_state
         # MuJoCo resets the state when the solver diverges; an episode that did so is void, so it
         # ends here as a failure instead of going on from a teleported state.
-        if self._divergence_count() > bad_before:
+        warn = data.warning.number
+        if int(warn[_BADQACC] + warn[_BADQVEL] + warn[_BADQPOS]) > bad_before:
             self.unstable = True
-        self._after_physics()
+        if self._has_after_physics:
+            self._after_physics()
         self.t += 1
         success = self.is_success() and not self.unstable
         first = success and not self._succeeded
@@ -188,9 +222,8 @@ class TaskSim(ABC):
         return reward, terminated, truncated, success
 
     def _divergence_count(self) -> int:
-        w = self.data.warning
-        return int(w[mujoco.mjtWarning.mjWARN_BADQACC].number + w[mujoco.mjtWarning.mjWARN_BADQVEL].number
-                   + w[mujoco.mjtWarning.mjWARN_BADQPOS].number)
+        w = self.data.warning.number
+        return int(w[_BADQACC] + w[_BADQVEL] + w[_BADQPOS])
 
     def _before_physics(self) -> None:
         """Hook for tasks that act between control steps (e.g. attaching a grasped cloth vertex)."""

@@ -8,6 +8,10 @@ axes ``a_i`` in the body frame, the tool pose is
 
 where ``T_cam_base`` maps the arm's fixed base into the policy camera frame. The gripper joint
 moves only the fingers, so it never affects the tool pose; it passes through as ``g``.
+
+``arm_fk`` is the torch version (any leading shape, the reference); ``arm_fk_np`` is the same
+chain in numpy, which DIK iterates on: at the batch sizes of a rollout step (tens of rows) a
+numpy op costs ~1 µs against torch's ~5 µs dispatch, and FK is a few dozen tiny ops.
 """
 
 from __future__ import annotations
@@ -69,6 +73,46 @@ class ArmChain:
         for ax in self.axes:
             hit = [(k, float(torch.sign(ax[k]))) for k in range(3) if abs(abs(float(ax[k])) - 1) < 1e-12]
             self.axis_index.append(hit[0] if hit else (-1, 0.0))
+        # numpy copies for arm_fk_np, and the non-zero entries of each constant vector (adding
+        # a zero term, or multiplying by one, is exact, so skipping them changes no bit)
+        n = lambda t: t.numpy().copy()  # noqa: E731
+        self.np_root_rot, self.np_root_pos = n(self.root_rot), n(self.root_pos)
+        self.np_offsets_rot, self.np_skew, self.np_skew2 = n(self.offsets_rot), n(self.skew), n(self.skew2)
+        self.np_lower, self.np_upper = n(self.lower), n(self.upper)
+        sparse = lambda v: [(m, float(v[m])) for m in range(3) if float(v[m]) != 0.0]  # noqa: E731
+        self.sp_offsets_pos = [sparse(v) for v in self.offsets_pos]
+        self.sp_joint_pos = [sparse(v) for v in self.joint_pos]
+        self.sp_axes = [sparse(v) for v in self.axes]
+        self.sp_site_pos = sparse(self.site_pos)
+        self.np_site_rot = n(self.site_rot)
+        self.site_rot_is_identity = bool(torch.equal(self.site_rot, eye))
+
+
+def matrix_to_quat_np(r: np.ndarray) -> np.ndarray:
+    """:func:`rl.robot.pose.matrix_to_quat` in numpy (Shepperd's method, unit, ``w >= 0``)."""
+    lead = r.shape[:-2]
+    m = r.reshape(-1, 9).T.copy()  # [9, M]: each entry contiguous over the rows
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
+    best = cands.argmax(0)
+    rows = np.arange(best.size)
+    s = np.sqrt(np.maximum(cands[best, rows], 1e-12)) * 2  # 4 |largest|
+    d21, d02, d10 = m21 - m12, m02 - m20, m10 - m01
+    s01, s02, s12 = m01 + m10, m02 + m20, m12 + m21
+    a, b0, b1, b2, c0, c1, c2 = s / 4, d21 / s, d02 / s, d10 / s, s01 / s, s02 / s, s12 / s
+    q = np.stack([a, b0, b1, b2, b0, a, c0, c1, b1, c0, a, c2, b2, c1, c2, a]).reshape(4, 4, -1)
+    q = q[best, :, rows]  # [M, 4]: the row of the largest component
+    q = q / np.sqrt((q * q).sum(-1, keepdims=True))
+    return np.where(q[:, :1] < 0, -q, q).reshape(*lead, 4)
+
+
+def _apply_np(cols: list[np.ndarray], v: list[tuple[int, float]]) -> np.ndarray | None:
+    """``rot @ v`` for a constant sparse 3-vector ``v`` (None when ``v`` is zero)."""
+    out = None
+    for m, vm in v:
+        term = cols[m] if vm == 1.0 else cols[m] * vm
+        out = term if out is None else out + term
+    return out
 
 
 class DualArmKinematics:
@@ -83,6 +127,7 @@ class DualArmKinematics:
         self.index = robot_model.RobotIndex.from_model(model)
         r_wc, o_wc = camera_frame(model, robot_model.CAMERA_NAME)
         r_cw = r_wc.T
+        self.camera_rotation, self.camera_origin = r_wc, o_wc  # world <- policy camera frame
         data = mujoco.MjData(model)
         mujoco.mj_kinematics(model, data)
         self.chains: list[ArmChain] = []
@@ -128,6 +173,8 @@ class DualArmKinematics:
         gid = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"{a}_{robot_model.GRIPPER_JOINT}") for a in robot_model.ARMS]
         self.gripper_lower = torch.as_tensor(model.jnt_range[gid, 0], dtype=torch.float64)
         self.gripper_upper = torch.as_tensor(model.jnt_range[gid, 1], dtype=torch.float64)
+        self.np_gripper_lower = self.gripper_lower.numpy()
+        self.np_gripper_span = (self.gripper_upper - self.gripper_lower).numpy()
         self.lower = torch.as_tensor(self.index.lower, dtype=torch.float64)
         self.upper = torch.as_tensor(self.index.upper, dtype=torch.float64)
 
@@ -184,6 +231,67 @@ class DualArmKinematics:
         jp = torch.linalg.cross(a, tool_pos[..., :, None] - o, dim=-2)
         return tool_pos, tool_rot, torch.cat([jp, a], dim=-2)
 
+    def arm_fk_np(self, arm: int, q: np.ndarray, with_jacobian: bool = False, root_pos: np.ndarray | None = None):
+        """:meth:`arm_fk` in numpy (float64 ``q [..., 5]``), for DIK's inner loop.
+
+        Returns ``(pos [...,3], cols, jac [...,6,5] | None)`` where ``cols`` are the tool
+        rotation's three columns (``rot[..., :, m] == cols[m]``; a column no joint turns may
+        come back as a constant ``[3]``). ``root_pos`` broadcasts against ``q``'s leading shape.
+        """
+        c = self.chains[arm]
+        shape = q.shape[:-1]
+        # constant columns stay [3] until a joint mixes them with a [...,1] sine/cosine
+        cols = [c.np_root_rot[:, 0], c.np_root_rot[:, 1], c.np_root_rot[:, 2]]
+        pos = c.np_root_pos if root_pos is None else root_pos
+        sin, cos = np.sin(q), np.cos(q)
+        if with_jacobian:
+            jac = np.empty((*shape, 6, N_ARM_JOINTS))
+            origins = np.empty((*shape, 3, N_ARM_JOINTS))
+        for i in range(N_ARM_JOINTS):
+            d = _apply_np(cols, c.sp_offsets_pos[i])
+            if d is not None:
+                pos = pos + d
+            if not c.rot_is_identity[i]:
+                o = c.np_offsets_rot[i]
+                cols = [cols[0] * o[0, k] + cols[1] * o[1, k] + cols[2] * o[2, k] for k in range(3)]
+            anchor = pos
+            if not c.anchor_is_origin[i]:
+                anchor = pos + _apply_np(cols, c.sp_joint_pos[i])
+            if with_jacobian:
+                jac[..., 3:, i] = _apply_np(cols, c.sp_axes[i])
+                origins[..., i] = anchor
+            s_i, c_i = sin[..., i, None], cos[..., i, None]
+            k, sign = c.axis_index[i]
+            if k >= 0:
+                a, b = (k + 1) % 3, (k + 2) % 3
+                if sign < 0:
+                    s_i = -s_i
+                ca, cb = cols[a], cols[b]
+                cols = list(cols)
+                cols[a], cols[b] = c_i * ca + s_i * cb, c_i * cb - s_i * ca
+            else:  # general axis: Rodrigues, R = I + sinθ K + (1 − cosθ) K²
+                r_joint = np.eye(3) + s_i[..., None] * c.np_skew[i] + (1 - c_i[..., None]) * c.np_skew2[i]
+                cols = [cols[0] * r_joint[..., 0, k2, None] + cols[1] * r_joint[..., 1, k2, None] + cols[2] * r_joint[..., 2, k2, None]
+                        for k2 in range(3)]
+            if not c.anchor_is_origin[i]:
+                pos = anchor - _apply_np(cols, c.sp_joint_pos[i])
+        d = _apply_np(cols, c.sp_site_pos)
+        tool_pos = pos if d is None else pos + d
+        if tool_pos.shape != (*shape, 3):
+            tool_pos = np.broadcast_to(tool_pos, (*shape, 3))
+        if not c.site_rot_is_identity:
+            sr = c.np_site_rot
+            cols = [cols[0] * sr[0, k] + cols[1] * sr[1, k] + cols[2] * sr[2, k] for k in range(3)]
+        if not with_jacobian:
+            return tool_pos, cols, None
+        r = tool_pos[..., :, None] - origins
+        a0, a1, a2 = jac[..., 3, :], jac[..., 4, :], jac[..., 5, :]
+        r0, r1, r2 = r[..., 0, :], r[..., 1, :], r[..., 2, :]
+        jac[..., 0, :] = a1 * r2 - a2 * r1
+        jac[..., 1, :] = a2 * r0 - a0 * r2
+        jac[..., 2, :] = a0 * r1 - a1 * r0
+        return tool_pos, cols, jac
+
     def both_arms_fk(self, q: torch.Tensor, with_jacobian: bool = False):
         """Both arms at once: ``q [..., 2, 5]`` gives tool poses ``[..., 2, 3]``, ``[..., 2, 3, 3]`` (and Jacobians)."""
         if self.arms_share_chain:
@@ -203,6 +311,21 @@ class DualArmKinematics:
         quat = matrix_to_quat(rot)
         g = (q[..., 5] - self.gripper_lower) / (self.gripper_upper - self.gripper_lower)
         return torch.cat([pos, quat, g[..., None]], -1).reshape(*joints.shape[:-1], 16).to(dtype)
+
+    def pose_from_sites(self, site_xpos: np.ndarray, site_xmat: np.ndarray, gripper: np.ndarray) -> np.ndarray:
+        """The 16D pose ``[B, 16]`` (float64, as :meth:`fk`) from MuJoCo's own tool-site poses.
+
+        ``site_xpos [B, 2, 3]`` and ``site_xmat [B, 2, 9]`` are the two tool sites' world poses
+        (current after ``mj_kinematics``/``mj_forward``), ``gripper [B, 2]`` the gripper joints.
+        MuJoCo has already run the chain, so this is two rigid transforms and a quaternion: it
+        equals ``fk(joints)`` to ~1e-15 (tested) at a fraction of the cost.
+        """
+        r_cw, o = self.camera_rotation.T, self.camera_origin
+        pos = (site_xpos - o) @ r_cw.T  # [B,2,3]: R_cw (p - o)
+        rot = r_cw @ site_xmat.reshape(*site_xmat.shape[:-1], 3, 3)  # [B,2,3,3]
+        quat = matrix_to_quat_np(rot)
+        g = (gripper - self.np_gripper_lower) / self.np_gripper_span
+        return np.concatenate([pos, quat, g[..., None]], -1).reshape(*site_xpos.shape[:-2], 16)
 
     def gripper_to_joint(self, g: torch.Tensor) -> torch.Tensor:
         """Normalised gripper openings ``[..., 2]`` in [0, 1] to joint values (clipped)."""
