@@ -7,6 +7,7 @@ defaults:
 dataset: ???
 seed: 0
 val_fraction: 0.1
+success_only: false     # filtered BC: train on the successful episodes only
 progress: true
 torch_threads: 2
 out: null

@@ -14,6 +14,7 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
+from rl import keys
 from rl.collect import CONFIG_DIR
 from rl.data.dataset import EpisodeDataset
 
@@ -85,8 +86,13 @@ def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
     flow_cfg = FlowConfig.from_mapping(policy_cfg)
     ds = EpisodeDataset.open(cfg["dataset"])
     split = ds.split(by="episode", val_fraction=float(cfg.get("val_fraction", 0.1)), seed=int(cfg.get("seed", 0)))
+    train, val = split.train, split.val
+    if bool(cfg.get("success_only", False)):  # filtered BC: imitate only the episodes that succeeded
+        train, val = train[train.get(keys.SUCCESS).reshape(-1)], val[val.get(keys.SUCCESS).reshape(-1)]
+        if train.shape[0] == 0:
+            raise ValueError(f"success_only=true but {cfg['dataset']} has no successful training episode")
     out = _run_dir(cfg)
-    policy, metrics = train_flow(flow_cfg, split.train, split.val, progress=bool(cfg.get("progress", True)), task=ds.task)
+    policy, metrics = train_flow(flow_cfg, train, val, progress=bool(cfg.get("progress", True)), task=ds.task)
     path = out / "policy.pt"
     policy.save(path, task=ds.task)
     metrics.update(dataset=str(ds.root), dataset_hash=ds.hash, config=cfg)
