@@ -103,8 +103,8 @@ def train_critic(
     metrics: dict[str, Any] = {k: math.nan for k in ("train_loss", "val_loss", "val_mse", "val_r2", "val_spearman", "val_auroc")}
     if loop.history:
         metrics.update(loop.history[-1])
-    if loop.final is not None:  # early stopping restored an earlier epoch: report that one
-        metrics.update(loop.final)
+    if loop.best_epoch is not None:  # early stopping restored an earlier epoch: report its row
+        metrics.update(loop.history[loop.best_epoch - 1])
     metrics["best_epoch"] = loop.best_epoch
     metrics.pop("epoch", None)
     metrics.pop("phase", None)
@@ -134,8 +134,7 @@ class _Loop:
         self.history: list[dict[str, Any]] = []
         self.step_time = 0.0
         self.samples = 0
-        self.best_epoch: int | None = None  # set by early stopping
-        self.final: dict[str, Any] | None = None  # validation figures of the restored epoch
+        self.best_epoch: int | None = None  # set by early stopping: the epoch whose weights are kept
 
     def record(self, row: dict[str, Any]) -> None:
         self.history.append(row)
@@ -258,16 +257,20 @@ def _train_mc(
     if best_state is not None:  # keep the epoch the stopping set liked best, not the last one
         critic.ensemble.load_state_dict(best_state)
         loop.best_epoch = best_epoch
-        if val_td is not None:
-            loop.final = {"phase": "mc", "epoch": best_epoch, **_eval_mc(critic, cfg, x_val, y_val, s_val)}
 
 
 @torch.no_grad()
-def _mean_loss(critic: MCCritic, cfg: CriticConfig, x: torch.Tensor, y: torch.Tensor) -> float:
+def _mean_loss(
+    critic: MCCritic, cfg: CriticConfig, x: torch.Tensor, y: torch.Tensor, preds: list[torch.Tensor] | None = None
+) -> float:
+    """The mean loss over rows ``x``, in batches; appends each batch's ensemble-mean prediction to
+    ``preds`` when given."""
     critic.eval()
     total = 0.0
     for start in range(0, x.shape[0], cfg.eval_batch_size):
         xb, yb = x[start : start + cfg.eval_batch_size], y[start : start + cfg.eval_batch_size]
+        if preds is not None:
+            preds.append(critic.member_values(xb).mean(0))
         total += float(critic.loss(xb, yb)) * xb.shape[0]
     return total / max(x.shape[0], 1)
 
@@ -276,14 +279,10 @@ def _mean_loss(critic: MCCritic, cfg: CriticConfig, x: torch.Tensor, y: torch.Te
 def _eval_mc(
     critic: MCCritic, cfg: CriticConfig, x: torch.Tensor, y: torch.Tensor, success: torch.Tensor | None
 ) -> dict[str, float]:
-    critic.eval()
-    preds, loss_sum = [], 0.0
-    for start in range(0, x.shape[0], cfg.eval_batch_size):
-        xb, yb = x[start : start + cfg.eval_batch_size], y[start : start + cfg.eval_batch_size]
-        preds.append(critic.member_values(xb).mean(0))
-        loss_sum += float(critic.loss(xb, yb)) * xb.shape[0]
+    preds: list[torch.Tensor] = []
+    loss = _mean_loss(critic, cfg, x, y, preds)
     report = value_report(torch.cat(preds), y, success)
-    return {"val_loss": loss_sum / x.shape[0], **{f"val_{k}": v for k, v in report.items()}}
+    return {"val_loss": loss, **{f"val_{k}": v for k, v in report.items()}}
 
 
 # ---------------------------------------------------------------------------------- latent CQL

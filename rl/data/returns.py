@@ -12,13 +12,13 @@ def discounted_return_to_go(rewards: torch.Tensor, gamma: float) -> torch.Tensor
         raise ValueError(f"rewards must be 1-D [T], got shape {tuple(rewards.shape)}")
     if not 0.0 <= gamma <= 1.0:
         raise ValueError(f"gamma must be in [0, 1], got {gamma}")
-    r = rewards.to(torch.float64)
-    out = torch.empty_like(r)
+    # on Python floats (float64): a torch scalar op per step cost more than the recursion itself
+    out = [0.0] * rewards.shape[0]
     acc = 0.0
-    for t in range(r.shape[0] - 1, -1, -1):
-        acc = float(r[t]) + gamma * acc
+    for t, r in zip(range(len(out) - 1, -1, -1), reversed(rewards.to(torch.float64).tolist())):
+        acc = r + gamma * acc
         out[t] = acc
-    return out.to(rewards.dtype if rewards.is_floating_point() else torch.float32)
+    return torch.tensor(out, dtype=torch.float64).to(rewards.dtype if rewards.is_floating_point() else torch.float32)
 
 
 def discounted_window_sum(rewards: torch.Tensor, start: int, length: int, gamma: float) -> float:

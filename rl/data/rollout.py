@@ -51,19 +51,6 @@ class EpisodeRecord:
     extras: dict = field(default_factory=dict)
 
 
-def _return_to_go(rewards: torch.Tensor, gamma: float) -> torch.Tensor:
-    """:func:`~rl.data.returns.discounted_return_to_go` (float32 rewards) on Python floats: the
-    same float64 recursion, bit for bit, without a torch scalar op per step."""
-    if not rewards.is_floating_point() or rewards.dim() != 1 or not 0.0 <= gamma <= 1.0:
-        return discounted_return_to_go(rewards, gamma)
-    out = [0.0] * rewards.shape[0]
-    acc = 0.0
-    for t, r in zip(range(len(out) - 1, -1, -1), reversed(rewards.tolist())):
-        acc = r + gamma * acc
-        out[t] = acc
-    return torch.tensor(out, dtype=torch.float64).to(rewards.dtype)
-
-
 def _task_env(env) -> TaskEnv | GymTaskEnv:
     base = getattr(env, "base_env", env)
     if not isinstance(base, (TaskEnv, GymTaskEnv)):
@@ -243,7 +230,7 @@ class RolloutRunner:
             batch_size=[n],
         )
         rewards = nxt["reward"].reshape(n)
-        rtg = _return_to_go(rewards, self.gamma)
+        rtg = discounted_return_to_go(rewards, self.gamma)
         success = bool(nxt["success"].any())
         ep = torch.full((n,), spec.episode, dtype=torch.int64)
         steps = TensorDict(

@@ -135,7 +135,7 @@ class ScriptedLiftCube(_ScriptedBase):
     # Every approach commits to the grasp it drew (the radius exceeds any drawn offset), and it
     # commits as soon as the tool reaches the pre-grasp height, i.e. at the end of the decision
     # that approached. A smaller radius let far draws "retry" unseen at the next decision, so
-    # the approaching chunk's offsets no longer decided the outcome (held-out AUROC 0.55 at t=0).
+    # the approaching chunk's offsets no longer decided the outcome (held-out AUROC 0.53 at t=0).
     commit_radius = 0.10
     #: the grasp commits once the tool is within this height above the pre-grasp (m)
     commit_height_margin = 0.01
@@ -168,28 +168,25 @@ class ScriptedLiftCube(_ScriptedBase):
         tool = self._tool_world(obs)[:, None].expand(b, n, 3)
         grip_meas = obs[keys.POSE][:, 7].to(torch.float64)[:, None].expand(b, n)
 
-        # per-sample parameters that decide success
+        # Committed descent: once the tool is within commit_radius of the cube and has reached
+        # the pre-grasp height, the grasp point is the tool's own xy and yaw, not a fresh draw.
+        # The approach chunk's offsets then decide the grasp, so what a chunk does is visible in
+        # (state, chunk), as with a real policy that commits to a grasp, and a critic can judge it.
+        xy_to_cube = (tool[..., :2] - cube[..., :2]).norm(dim=-1)
+        above = (xy_to_cube < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height + self.commit_height_margin)
+
+        # per-sample parameters that decide success. Noise enters only where a grasp is planned
+        # (the approach); a committed grasp is executed as planned.
         ns = self.noise_scales
-        # Noise enters where a grasp is planned (the approach); a committed grasp (see below)
-        # is executed as planned, so its outcome is decided by the chunk that approached.
-        xy_to_cube0 = (tool[..., :2] - cube[..., :2]).norm(dim=-1)
-        planning = ~((xy_to_cube0 < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height + self.commit_height_margin))
-        e = eps * planning.to(torch.float64)
+        e = eps * (~above).to(torch.float64)
         offset_xy = ns["xy"] * e[..., None] * self._randn(b, n, 2)
         offset_z = ns["z"] * e * self._randn(b, n)
         yaw = yaw0[:, None] + ns["yaw"] * e * self._randn(b, n)
         close_steps = (self.close_steps + torch.round(ns["close"] * e * self._randn(b, n))).clamp(2, 12)
         speed = self.speed * (1 + ns["speed"] * e * self._randn(b, n)).clamp(0.5, 1.6)
 
-        # Committed descent: once above the cube (within COMMIT_RADIUS), the grasp point is the
-        # tool's own xy and yaw, not a fresh draw. The approach chunk's offsets then decide the
-        # grasp, so what a chunk does is visible in (state, chunk), as with a real policy that
-        # commits to a grasp, and a critic can judge it.
         tool_yaw = self._tool_yaw(obs)[:, None].expand(b, n)
         approach_xy = cube[..., :2] + offset_xy
-        xy_to_cube = (tool[..., :2] - cube[..., :2]).norm(dim=-1)
-        # below the pre-grasp height: the descent has begun, which the rollout only starts on arrival
-        above = (xy_to_cube < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height + self.commit_height_margin)
         grasp_xy = torch.where(above[..., None], tool[..., :2], approach_xy)
         yaw = torch.where(above, tool_yaw, yaw)
         grasp = torch.cat([grasp_xy, (cube[..., 2] + offset_z).clamp_min(0.008)[..., None]], -1)
