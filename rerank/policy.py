@@ -11,22 +11,15 @@ never choose what the robot executes.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from rl import keys
+from rl.policies.flow import all_finite
 from rerank.sampler import CandidateSampler
 from rerank.select import ArgmaxSelector, make_selector
-
-
-def all_finite(x: torch.Tensor) -> bool:
-    """Every element finite? One reduction in the usual case (a sum is finite only if no element
-    is NaN or infinite); a finite input whose sum overflows gets the exact element-wise check."""
-    return math.isfinite(float(x.sum())) or bool(torch.isfinite(x).all())
 
 
 class RerankedPolicy(TensorDictModuleBase):
@@ -78,9 +71,7 @@ class RerankedPolicy(TensorDictModuleBase):
         flat = obs.unsqueeze(1).expand(b, n).reshape(b * n) if n > 1 else obs
         cand = self.sampler(flat, self.n)  # [B*n, N, T, D]
         mean, std = self.critic.score(flat, cand)
-        if math.isfinite(float((mean + std).sum())):
-            # the usual case: every score finite (the sum is NaN or infinite if any score is; a
-            # finite sum that overflows only sends this decision down the exact path below)
+        if all_finite(mean + std):  # the usual case: every score finite (inf + -inf is NaN too)
             idx = self.selector(mean, std, self.generator)
             bad = None
         else:

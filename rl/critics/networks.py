@@ -60,6 +60,20 @@ class EnsembleLinear(nn.Module):
         return f"k={self.k}, in_features={self.in_features}, out_features={self.out_features}"
 
 
+def grouped_first_layer(shared_term: torch.Tensor, rows: torch.Tensor, w_rows: torch.Tensor) -> torch.Tensor:
+    """``rows W_R + shared_term`` for ``n`` rows per group: ``shared_term [B, H]`` (the group's
+    share of a first layer, bias included), ``rows [B, n, R]``, ``w_rows [R, H]`` -> ``[B * n, H]``.
+
+    For ``B = 1`` the shared term is the ``addmm`` bias itself; otherwise it is broadcast over
+    each group's ``n`` rows in place.
+    """
+    b, n, r = rows.shape
+    flat = rows.reshape(b * n, r)
+    if b == 1:
+        return torch.addmm(shared_term, flat, w_rows)
+    return (flat @ w_rows).view(b, n, -1).add_(shared_term.unsqueeze(1)).view(b * n, -1)
+
+
 class EnsembleMLP(nn.Module):
     """K independent ReLU MLPs on a shared input: ``[N, in] -> [K, N, out]``.
 
@@ -108,11 +122,7 @@ class EnsembleMLP(nn.Module):
         k, h = first.k, first.out_features
         w = first.weight.view(first.in_features, k * h)
         shared_term = torch.addmm(first.bias.view(1, k * h), shared, w[:s])  # [B, K*h]
-        flat = rows.reshape(b * n, r)
-        if b == 1:
-            x = torch.addmm(shared_term, flat, w[s:])  # [n, K*h], the shared term broadcast as the bias
-        else:
-            x = (flat @ w[s:]).view(b, n, k * h).add_(shared_term.unsqueeze(1)).view(b * n, k * h)
+        x = grouped_first_layer(shared_term, rows, w[s:])
         x = x.view(b * n, k, h).transpose(0, 1)  # [K, B*n, h]
         for layer in rest:
             if isinstance(layer, nn.ReLU):

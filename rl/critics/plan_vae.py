@@ -29,7 +29,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from rl.critics.networks import mlp
+from rl.critics.networks import grouped_first_layer, mlp
 
 LOG_STD_MIN = -5.0
 LOG_STD_MAX = 2.0
@@ -90,15 +90,10 @@ class PlanVAE(nn.Module):
         """
         if torch.is_grad_enabled():
             raise RuntimeError("PlanVAE.encode_mean_grouped is for scoring; call it under torch.no_grad()")
-        b, n, c = chunk.shape
+        b, n, _ = chunk.shape
         (w_obs, w_chunk, b_first), layers, (w_mu, b_mu) = self._packed_posterior()
         shared = torch.addmm(b_first, obs, w_obs)  # [B, h]
-        flat = chunk.reshape(b * n, c)
-        if b == 1:
-            h = torch.addmm(shared, flat, w_chunk)
-        else:
-            h = (flat @ w_chunk).view(b, n, -1).add_(shared.unsqueeze(1)).view(b * n, -1)
-        h = h.relu_()
+        h = grouped_first_layer(shared, chunk, w_chunk).relu_()
         for w_t, bias in layers:
             h = torch.addmm(bias, h, w_t).relu_()
         return torch.addmm(b_mu, h, w_mu).tanh_().view(b, n, self.latent_dim)

@@ -199,14 +199,12 @@ class TaskSim(ABC):
         data.ctrl[self._ctrl] = cmd
         if self._has_before_physics:
             self._before_physics()
-        warn = data.warning.number
-        bad_before = int(warn[_BADQACC] + warn[_BADQVEL] + warn[_BADQPOS])
+        bad_before = self._divergence_count()
         mujoco.mj_step(model, data, nstep=self.substeps)
         mujoco.mj_kinematics(model, data)  # site poses at the current qpos, as after set_state
         # MuJoCo resets the state when the solver diverges; an episode that did so is void, so it
         # ends here as a failure instead of going on from a teleported state.
-        warn = data.warning.number
-        if int(warn[_BADQACC] + warn[_BADQVEL] + warn[_BADQPOS]) > bad_before:
+        if self._divergence_count() > bad_before:
             self.unstable = True
         if self._has_after_physics:
             self._after_physics()

@@ -65,8 +65,6 @@ class DifferentialIK:
         self.kin = kinematics if kinematics is not None else DualArmKinematics()
         self.config = config if config is not None else DIKConfig()
         self._alphas = np.asarray(self.config.alphas, dtype=np.float64)
-        self._grip_lo = self.kin.gripper_lower.numpy()
-        self._grip_span = (self.kin.gripper_upper - self.kin.gripper_lower).numpy()
         self._lower, self._upper = self.kin.lower.numpy(), self.kin.upper.numpy()
         self._roots = self.kin.root_positions.numpy()
 
@@ -125,8 +123,9 @@ class DifferentialIK:
             re = np.stack([x[2] for x in sols], 1)
         cmd = q0.copy()
         cmd[:, 0:5], cmd[:, 6:11] = q_sol[:, 0], q_sol[:, 1]
-        cmd[:, 5] = self._grip_lo[0] + np.clip(tgt[:, 7], 0.0, 1.0) * self._grip_span[0]
-        cmd[:, 11] = self._grip_lo[1] + np.clip(tgt[:, 15], 0.0, 1.0) * self._grip_span[1]
+        lo, span = self.kin.np_gripper_lower, self.kin.np_gripper_span
+        cmd[:, 5] = lo[0] + np.clip(tgt[:, 7], 0.0, 1.0) * span[0]
+        cmd[:, 11] = lo[1] + np.clip(tgt[:, 15], 0.0, 1.0) * span[1]
         if any_bad:  # "hold": keep the (clipped) current joints, report infinite residual
             held = np.clip(q0, self._lower, self._upper)
             cmd = np.where(badf[:, None], held, cmd)
