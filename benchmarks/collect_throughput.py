@@ -3,6 +3,11 @@
     python benchmarks/collect_throughput.py [--envs-per-worker N] [--episodes E] [--tasks reach lift_cube fold_towel]
 
 - raw: ``mj_step`` alone on each task model (arms holding a pose; the cube resting), steps/s.
+- raw_replay: ``mj_step`` alone on the very scenes the 1-worker collection simulated: each
+  recorded decision's simulator state restored, then its executed steps' recorded joint commands
+  applied (the grasps, contacts and moving arms of real episodes), timing only ``mj_step`` on one
+  hot simulator. ``replay_max_joint_error`` checks it is the same physics (it reproduces the
+  recorded joints). This is the like-for-like denominator: resting scenes are cheaper to simulate.
 - collector: ``rerank-collect``'s own code path (scripted policy, DIK, torchrl env, recording,
   shards on disk) with the settings of ``configs/collect.yaml`` (``envs_per_worker``,
   ``align_decisions``, ``shard_episodes``, ...), physics steps/s = env steps × substeps / wall
@@ -12,7 +17,9 @@
   1-worker run (grasps and a moving arm cost more than the resting scene of ``raw``): the
   ceiling of the collector on this machine.
 Goal (issue #3): 1 worker >= 70% of raw on lift_cube; 2 workers >= 1.7x one worker. Timings are
-wall-clock: on a shared machine, say what else was running.
+wall-clock and this machine's speed drifts by 20% within minutes, so each raw figure is taken
+right before and right after the collector run it is compared with, and the fraction uses their
+mean. On a shared machine, say what else was running.
 """
 
 from __future__ import annotations
@@ -29,10 +36,12 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import yaml  # noqa: E402
 
 from rl.collect import collect  # noqa: E402
+from rl.data import EpisodeDataset  # noqa: E402
 from rl.envs.registry import TASKS, task_class  # noqa: E402
 from rl.robot.model import HOME_JOINTS  # noqa: E402
 
@@ -47,6 +56,37 @@ def raw_steps_per_s(task: str, steps: int = 20000) -> float:
     t = time.perf_counter()
     mujoco.mj_step(sim.model, sim.data, nstep=steps)
     return steps / (time.perf_counter() - t)
+
+
+def raw_replay_steps_per_s(task: str, dataset: str, max_decisions: int = 1500) -> dict:
+    """Bare ``mj_step`` throughput on a dataset's own scenes (see the module docstring)."""
+    ds = EpisodeDataset.open(dataset)
+    dec, steps = ds.decisions(), ds.steps()
+    k = int(ds.manifest["replan_every"])
+    ep, step = steps["episode"].numpy(), steps["step"].numpy()
+    order = np.lexsort((step, ep))
+    ep_sorted = ep[order]
+    first = {int(e): int(i) for e, i in zip(*np.unique(ep_sorted, return_index=True))}
+    length = dict(zip(*np.unique(ep_sorted, return_counts=True)))
+    action = steps["action"].numpy().astype(np.float64)[order]
+    joints_next = steps["next", "observation", "joints"].numpy()[order]
+    sim = task_class(task)()
+    lo, hi = sim.index.lower, sim.index.upper
+    pick = np.random.default_rng(0).permutation(dec.shape[0])[:max_decisions]
+    seconds, n, worst = 0.0, 0, 0.0
+    for i in pick.tolist():
+        e, t = int(dec["episode"][i]), int(dec["t"][i])
+        sim.set_state(dec["sim_state"][i].numpy())
+        rows = range(first[e] + t, first[e] + min(t + k, int(length[e])))
+        for r in rows:
+            sim.data.ctrl[sim.index.ctrl] = np.clip(action[r], lo, hi)
+            tic = time.perf_counter()
+            mujoco.mj_step(sim.model, sim.data, nstep=sim.substeps)
+            seconds += time.perf_counter() - tic
+            n += sim.substeps
+        mujoco.mj_kinematics(sim.model, sim.data)
+        worst = max(worst, float(np.abs(sim.joints() - joints_next[rows[-1]]).max()))
+    return {"steps_per_s": n / seconds, "physics_steps": n, "decisions": len(pick), "replay_max_joint_error": worst}
 
 
 @contextlib.contextmanager
@@ -68,7 +108,8 @@ def timed_mj_step():
         mujoco.mj_step = orig
 
 
-def collector_steps_per_s(task: str, workers: int, episodes: int, defaults: dict, envs_per_worker: int) -> dict:
+def collector_steps_per_s(task: str, workers: int, episodes: int, defaults: dict, envs_per_worker: int,
+                          replay: bool = False) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         cfg = {"task": {"name": task, "shaped_reward": False},
                "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": task,
@@ -76,13 +117,14 @@ def collector_steps_per_s(task: str, workers: int, episodes: int, defaults: dict
                "episodes": episodes, "workers": workers, "envs_per_worker": envs_per_worker, "variant_set": "seen",
                "out": f"{tmp}/d", "seed": 0, "gamma": defaults["gamma"], "replan_every": defaults["replan_every"],
                "shard_episodes": defaults["shard_episodes"], "align_decisions": defaults["align_decisions"],
-               "torch_threads": defaults["torch_threads"], "progress": False}
+               "torch_threads": defaults["torch_threads"], "worker_start": defaults.get("worker_start", "auto"), "progress": False}
         with timed_mj_step() as phys:
             t = time.perf_counter()
             with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON
                 collect(cfg)
             wall = time.perf_counter() - t
         manifest = json.load(open(f"{tmp}/d/manifest.json"))
+        replayed = raw_replay_steps_per_s(task, f"{tmp}/d") if replay else None
     substeps = task_class(task)().substeps
     out = {"workers": workers, "episodes": episodes, "envs_per_worker": envs_per_worker, "env_steps": manifest["env_steps"],
            "seconds": wall, "control_steps_per_s": manifest["env_steps"] / wall,
@@ -90,6 +132,8 @@ def collector_steps_per_s(task: str, workers: int, episodes: int, defaults: dict
     if workers == 1:  # the only worker runs in this process, so its mj_step calls were timed
         out["physics_only_steps_per_s"] = phys["steps"] / phys["seconds"]
         out["physics_share_of_wall"] = phys["seconds"] / wall
+    if replayed is not None:
+        out["raw_replay"] = replayed
     return out
 
 
@@ -103,19 +147,26 @@ def main() -> None:
     args = ap.parse_args()
     episodes = args.episodes if args.episodes is not None else 8 * args.envs_per_worker
     torch.set_num_threads(1)
+    task = args.collector_task
     raw = {t: raw_steps_per_s(t) for t in args.tasks}
-    one = collector_steps_per_s(args.collector_task, 1, episodes, defaults, args.envs_per_worker)
-    two = collector_steps_per_s(args.collector_task, 2, 2 * episodes, defaults, args.envs_per_worker)
-    raw_after = raw_steps_per_s(args.collector_task) if args.collector_task in raw else None
+    raw_before = raw_steps_per_s(task)
+    one = collector_steps_per_s(task, 1, episodes, defaults, args.envs_per_worker, replay=True)
+    raw_after = raw_steps_per_s(task)
+    two = collector_steps_per_s(task, 2, 2 * episodes, defaults, args.envs_per_worker)
+    one_again = collector_steps_per_s(task, 1, episodes, defaults, args.envs_per_worker)  # the 2-worker run sits between two 1-worker runs
+    raw_resting = 0.5 * (raw_before + raw_after)
+    replay = one.pop("raw_replay")
+    one_mean = 0.5 * (one["physics_steps_per_s"] + one_again["physics_steps_per_s"])
     out = {
         "raw_physics_steps_per_s": raw,
-        "raw_physics_steps_per_s_after": {args.collector_task: raw_after},  # drift check: the machine's load changes
-        "collector": {"task": args.collector_task, "align_decisions": defaults["align_decisions"],
-                      "shard_episodes": defaults["shard_episodes"], "one_worker": one, "two_workers": two},
-        "one_worker_fraction_of_raw": one["physics_steps_per_s"] / raw[args.collector_task] if args.collector_task in raw else None,
-        # the same against the raw figure taken after the collector runs (how much the load moved)
-        "one_worker_fraction_of_raw_after": one["physics_steps_per_s"] / raw_after if raw_after else None,
-        "two_over_one": two["physics_steps_per_s"] / one["physics_steps_per_s"],
+        "raw_resting_around_one_worker": {"before": raw_before, "after": raw_after},  # the machine's speed drifts
+        "raw_replay": replay,
+        "collector": {"task": task, "align_decisions": defaults["align_decisions"], "worker_start": defaults.get("worker_start", "auto"),
+                      "shard_episodes": defaults["shard_episodes"], "one_worker": one, "two_workers": two, "one_worker_again": one_again},
+        # against bare physics of the same scenes (the like-for-like figure) and of the resting scene
+        "one_worker_fraction_of_raw_replay": one["physics_steps_per_s"] / replay["steps_per_s"],
+        "one_worker_fraction_of_raw_resting": one["physics_steps_per_s"] / raw_resting,
+        "two_over_one": two["physics_steps_per_s"] / one_mean,
         "goals": {"one_worker_fraction_of_raw": 0.7, "two_over_one": 1.7},
         "cpu_count": os.cpu_count(),
         "load_average_1min_at_end": os.getloadavg()[0],

@@ -29,6 +29,9 @@ shard_episodes: 32
 overwrite: false      # a different config in an existing folder is an error unless true
 progress: true
 torch_threads: 1
+# auto | fork | spawn. auto forks on Linux when torch_threads is 1: a spawned worker spends 3-4 s
+# importing torch and torchrl before its first step, a forked one starts at once.
+worker_start: auto
 
 hydra:
   run:

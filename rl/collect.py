@@ -104,6 +104,20 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> Non
         queue.put(("done", worker))
 
 
+def worker_start_method(cfg: dict) -> str:
+    """How the collector starts its extra workers: ``worker_start`` of the config, where ``auto``
+    forks on Linux (the parent has run no torch yet and workers use one torch thread, see
+    :mod:`rl.data.pool`) and spawns elsewhere or when workers use several torch threads."""
+    import multiprocessing as mp
+    import sys
+
+    choice = str(cfg.get("worker_start", "auto"))
+    if choice != "auto":
+        return choice
+    forkable = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+    return "fork" if forkable and int(cfg.get("torch_threads", 1)) == 1 else "spawn"
+
+
 def _manifest(cfg: dict, out: Path, metas: list[dict] | None = None) -> dict:
     """The manifest of ``out``; ``metas``: the committed shards' metadata when the caller keeps
     them (the collector does, so that updating the manifest per shard stays O(1) in reads)."""
@@ -187,7 +201,8 @@ def collect(cfg: dict) -> Path:
             metas.append(payload)  # the shard's meta.json, as committed
             store.write_json_atomic(manifest_path, _manifest(cfg, out, metas))
 
-    run_workers(_worker, [(cfg, w, parts[w], str(out)) for w in range(workers)], handle, "collection")
+    run_workers(_worker, [(cfg, w, parts[w], str(out)) for w in range(workers)], handle, "collection",
+                start_method=worker_start_method(cfg))
     if bar is not None:
         bar.close()
     manifest = _manifest(cfg, out)  # from disk: exactly what was committed

@@ -6,7 +6,11 @@ Worker 0 always runs in-process (no spawn cost, plain tracebacks) and the others
 with ``n`` workers there are ``n`` busy processes, not ``n`` plus a parent that competes with
 them for the cores, and one fewer interpreter to start and import torch into. While worker 0
 runs, the others' messages are handled between its own (whenever it reports an episode).
-Workers are spawned, not forked: a forked torch or MuJoCo runtime is not safe to reuse.
+Workers are spawned by default. ``start_method="fork"`` starts them in milliseconds instead of
+the 3-4 s a spawned interpreter takes to import torch, torchrl and MuJoCo (which on a 2-core
+machine is a core idle for that long); it is safe only when the parent has not yet run torch
+with more than one thread nor started MuJoCo threads, and the workers use one torch thread, as
+the collector's do (the same conditions as torch's own DataLoader workers, which fork on Linux).
 """
 
 from __future__ import annotations
@@ -29,11 +33,14 @@ class _Inline:
             self.after_put()
 
 
-def run_workers(target: Callable, worker_args: list[tuple], handle: Callable[[str, Any], None], what: str = "worker") -> None:
+def run_workers(target: Callable, worker_args: list[tuple], handle: Callable[[str, Any], None], what: str = "worker",
+                start_method: str = "spawn") -> None:
+    if start_method not in mp.get_all_start_methods():
+        raise ValueError(f"start_method {start_method!r} is not available here; choose one of {mp.get_all_start_methods()}")
     if len(worker_args) == 1:
         target(*worker_args[0], _Inline(handle))
         return
-    ctx = mp.get_context("spawn")
+    ctx = mp.get_context(start_method)
     queue = ctx.Queue()
     procs = [ctx.Process(target=target, args=(*args, queue), daemon=True) for args in worker_args[1:]]
     for p in procs:

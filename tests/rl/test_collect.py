@@ -65,3 +65,35 @@ def test_two_workers_collect_every_episode_once(tmp_path):
     assert sorted(ds.episode_ids()) == list(range(12))
     assert ds.manifest["episodes"] == 12 and ds.manifest["env_steps"] == ds.steps().shape[0]
     assert {m for m in (s.name[:3] for s in committed_shards(out))} == {"w00", "w01"}  # both workers committed
+
+
+def _two_worker_cfg(out, worker_start):
+    return {"task": {"name": "reach", "shaped_reward": False},
+            "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
+                       "noise": 1.0, "chunk_len": 16},
+            "episodes": 8, "workers": 2, "envs_per_worker": 2, "variant_set": "seen", "out": str(out), "seed": 3,
+            "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False, "worker_start": worker_start}
+
+
+def test_forked_and_spawned_workers_record_the_same_episodes(tmp_path):
+    from rl.collect import collect
+
+    tables = {}
+    for method in ("fork", "spawn"):
+        ds = EpisodeDataset.open(collect(_two_worker_cfg(tmp_path / method, method)))
+        steps = ds.steps()
+        order = torch.argsort(steps[keys.EPISODE] * 10_000 + steps[keys.STEP])
+        tables[method] = steps[order]
+    a, b = tables["fork"], tables["spawn"]
+    assert a.shape == b.shape and a.shape[0] > 0
+    for key in (keys.EPISODE, keys.STEP, "action", ("next", "reward"), ("observation", "state")):
+        assert torch.equal(a[key], b[key]), f"{key} differs between forked and spawned workers"
+
+
+def test_an_unknown_worker_start_method_is_named(tmp_path):
+    import pytest
+
+    from rl.collect import collect
+
+    with pytest.raises(ValueError, match="start_method 'thread'.*choose one of"):
+        collect(_two_worker_cfg(tmp_path / "x", "thread"))
