@@ -49,6 +49,12 @@ class TaskSim(ABC):
     name: ClassVar[str]
     control_hz: ClassVar[float] = 30.0
     max_steps: ClassVar[int] = 150
+    #: a translational (m/s) or rotational (rad/s) joint speed above these means the solver blew
+    #: up without a NaN. MuJoCo itself only flags |qvel| > 1e10; the blow-ups seen here (a
+    #: squeezed cube under ``implicitfast``) launched the cube at 1e3-1e6 m/s, while real motions
+    #: of these scenes stay far below (measured peaks: see docs/architecture.md, "Integrator").
+    max_linear_speed: ClassVar[float] = 20.0
+    max_angular_speed: ClassVar[float] = 1000.0
     #: named blocks of the flat ``("observation", "state")`` vector, in order
     state_layout: ClassVar[tuple[tuple[str, int], ...]]
 
@@ -64,6 +70,7 @@ class TaskSim(ABC):
         self.unstable = False
         c = self.index.ctrl  # a slice where the robot's actuators are contiguous (they are: it comes first)
         self._ctrl = slice(int(c[0]), int(c[0]) + len(c)) if np.array_equal(c, np.arange(c[0], c[0] + len(c))) else c
+        self._inv_speed_limit = self._speed_limits(self.model)
         cls = type(self)  # the physics hooks are called only where a task overrides them
         self._has_before_physics = cls._before_physics is not TaskSim._before_physics
         self._has_after_physics = cls._after_physics is not TaskSim._after_physics
@@ -151,6 +158,7 @@ class TaskSim(ABC):
             if self._needs_recompile(self.variant, variant):
                 self.model = self._compile(variant)
                 self.data = mujoco.MjData(self.model)
+                self._inv_speed_limit = self._speed_limits(self.model)
             self._apply_variant_params(variant)
             self.variant = variant
 
@@ -203,8 +211,9 @@ class TaskSim(ABC):
         mujoco.mj_step(model, data, nstep=self.substeps)
         mujoco.mj_kinematics(model, data)  # site poses at the current qpos, as after set_state
         # MuJoCo resets the state when the solver diverges; an episode that did so is void, so it
-        # ends here as a failure instead of going on from a teleported state.
-        if self._divergence_count() > bad_before:
+        # ends here as a failure instead of going on from a teleported state. So does one whose
+        # solver blew up short of MuJoCo's own bound (max_speed).
+        if self._divergence_count() > bad_before or not np.abs(data.qvel * self._inv_speed_limit).max() <= 1.0:
             self.unstable = True
         if self._has_after_physics:
             self._after_physics()
@@ -218,6 +227,19 @@ class TaskSim(ABC):
         terminated = success or self.unstable or self.is_failure()
         truncated = (not terminated) and self.t >= self.max_steps
         return reward, terminated, truncated, success
+
+    @classmethod
+    def _speed_limits(cls, model: mujoco.MjModel) -> np.ndarray:
+        """``1 / limit`` per degree of freedom: free joints' first three and slide joints are
+        translations, the rest rotations."""
+        inv = np.full(model.nv, 1.0 / cls.max_angular_speed)
+        for j in range(model.njnt):
+            adr, kind = int(model.jnt_dofadr[j]), int(model.jnt_type[j])
+            if kind == mujoco.mjtJoint.mjJNT_FREE:
+                inv[adr : adr + 3] = 1.0 / cls.max_linear_speed
+            elif kind == mujoco.mjtJoint.mjJNT_SLIDE:
+                inv[adr] = 1.0 / cls.max_linear_speed
+        return inv
 
     def _divergence_count(self) -> int:
         w = self.data.warning.number

@@ -79,6 +79,25 @@ def test_lift_success_geometry_and_sparse_reward():
     assert sim.is_success()
 
 
+def test_a_solver_blow_up_without_nan_ends_the_episode_as_a_failure_not_a_success():
+    # the failure mode that implicitfast produced: a squeezed cube launched at ~1e3 m/s, metres
+    # up (which the height test alone would call a success), with no NaN for MuJoCo to flag
+    sim = LiftCubeSim()
+    sim.reset(LiftCubeSim.variants("seen")[0], seed=0)
+    sim.data.qvel[sim.model.jnt_dofadr[sim.model.joint("cube").id] + 2] = 1e3
+    reward, terminated, truncated, success = sim.step(HOME_JOINTS)
+    assert sim.cube_pos()[2] > 1.0 and np.isfinite(sim.data.qpos).all()
+    assert sim.unstable and terminated and not success and reward == 0.0
+
+
+def test_a_knocked_cube_spinning_fast_is_not_a_blow_up():
+    sim = LiftCubeSim()
+    sim.reset(LiftCubeSim.variants("seen")[0], seed=0)
+    sim.data.qvel[sim.model.jnt_dofadr[sim.model.joint("cube").id] + 3 : sim.model.jnt_dofadr[sim.model.joint("cube").id] + 6] = (0.0, 0.0, 60.0)  # rad/s, above the 39 seen in scripted lifts
+    sim.step(HOME_JOINTS)
+    assert not sim.unstable
+
+
 def test_cube_off_the_table_is_a_failure():
     sim = LiftCubeSim()
     sim.reset(LiftCubeSim.variants("seen")[0], seed=0)
