@@ -70,7 +70,7 @@ class TaskSim(ABC):
         self.unstable = False
         c = self.index.ctrl  # a slice where the robot's actuators are contiguous (they are: it comes first)
         self._ctrl = slice(int(c[0]), int(c[0]) + len(c)) if np.array_equal(c, np.arange(c[0], c[0] + len(c))) else c
-        self._inv_speed_limit = self._speed_limits(self.model)
+        self._bind_data()
         cls = type(self)  # the physics hooks are called only where a task overrides them
         self._has_before_physics = cls._before_physics is not TaskSim._before_physics
         self._has_after_physics = cls._after_physics is not TaskSim._after_physics
@@ -158,7 +158,7 @@ class TaskSim(ABC):
             if self._needs_recompile(self.variant, variant):
                 self.model = self._compile(variant)
                 self.data = mujoco.MjData(self.model)
-                self._inv_speed_limit = self._speed_limits(self.model)
+                self._bind_data()
             self._apply_variant_params(variant)
             self.variant = variant
 
@@ -213,7 +213,11 @@ class TaskSim(ABC):
         # MuJoCo resets the state when the solver diverges; an episode that did so is void, so it
         # ends here as a failure instead of going on from a teleported state. So does one whose
         # solver blew up short of MuJoCo's own bound (max_speed).
-        if self._divergence_count() > bad_before or not np.abs(data.qvel * self._inv_speed_limit).max() <= 1.0:
+        # Σ (v_i / limit_i)² bounds max |v_i| / limit_i from above (one dot product, half the
+        # cost of abs-max): it never misses a joint over its limit, and the combinations it
+        # could flag besides lie far above every speed seen in normal episodes
+        qvel = data.qvel
+        if self._divergence_count() > bad_before or not qvel.dot(self._inv_speed_limit_sq * qvel) <= 1.0:
             self.unstable = True
         if self._has_after_physics:
             self._after_physics()
@@ -228,21 +232,23 @@ class TaskSim(ABC):
         truncated = (not terminated) and self.t >= self.max_steps
         return reward, terminated, truncated, success
 
-    @classmethod
-    def _speed_limits(cls, model: mujoco.MjModel) -> np.ndarray:
-        """``1 / limit`` per degree of freedom: free joints' first three and slide joints are
-        translations, the rest rotations."""
-        inv = np.full(model.nv, 1.0 / cls.max_angular_speed)
+    def _bind_data(self) -> None:
+        """Per-``MjData`` caches read on every step: the warning counters (a view) and the
+        squared inverse speed limit per degree of freedom (free joints' first three and slide
+        joints translate, the rest rotate)."""
+        model = self.model
+        limit = np.full(model.nv, self.max_angular_speed)
         for j in range(model.njnt):
             adr, kind = int(model.jnt_dofadr[j]), int(model.jnt_type[j])
             if kind == mujoco.mjtJoint.mjJNT_FREE:
-                inv[adr : adr + 3] = 1.0 / cls.max_linear_speed
+                limit[adr : adr + 3] = self.max_linear_speed
             elif kind == mujoco.mjtJoint.mjJNT_SLIDE:
-                inv[adr] = 1.0 / cls.max_linear_speed
-        return inv
+                limit[adr] = self.max_linear_speed
+        self._inv_speed_limit_sq = 1.0 / limit**2
+        self._warnings = self.data.warning.number
 
     def _divergence_count(self) -> int:
-        w = self.data.warning.number
+        w = self._warnings
         return int(w[_BADQACC] + w[_BADQVEL] + w[_BADQPOS])
 
     def _before_physics(self) -> None:
