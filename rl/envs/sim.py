@@ -212,7 +212,7 @@ class TaskSim(ABC):
         mujoco.mj_kinematics(model, data)  # site poses at the current qpos, as after set_state
         # MuJoCo resets the state when the solver diverges; an episode that did so is void, so it
         # ends here as a failure instead of going on from a teleported state. So does one whose
-        # solver blew up short of MuJoCo's own bound (max_speed).
+        # solver blew up short of MuJoCo's own bound (max_linear_speed, max_angular_speed).
         # Σ (v_i / limit_i)² bounds max |v_i| / limit_i from above (one dot product, half the
         # cost of abs-max): it never misses a joint over its limit, and the combinations it
         # could flag besides lie far above every speed seen in normal episodes
