@@ -1,28 +1,31 @@
 """Collector throughput against raw MuJoCo physics. Prints JSON.
 
     python benchmarks/collect_throughput.py [--envs-per-worker N] [--episodes E] [--tasks reach lift_cube fold_towel]
+                                            [--every 4.0] [--burst 0.4]
 
 - raw: ``mj_step`` alone on each task model (arms holding a pose; the cube resting), steps/s.
-- replay: ``mj_step`` alone on the scenes the collector simulates: the first 128 episodes of the
-  same collection recorded once, then each recorded decision's simulator state restored and its
-  executed steps' recorded joint commands applied (the grasps, contacts and moving arms of real
-  episodes), timing only ``mj_step`` on one hot simulator. ``replay_max_joint_error`` checks it is
-  the same physics (it reproduces the recorded joints). This is the like-for-like denominator:
-  the resting scene is cheaper to simulate than a grasp.
+- references, for the 1-worker runs: bare ``mj_step`` on one hot simulator, in bursts of
+  ``--burst`` s every ``--every`` s of the collector's run (the collector paused meanwhile; its
+  wall time leaves the bursts out), so that the collector and its raw references are measured
+  over the same minutes. This machine's speed drifts by 20-30% within a minute or two (CPU time
+  drifts with it: it is the processor's speed, not the hypervisor's steal), which made
+  references taken before and after a run disagree with each other by up to 30%.
+  - ``replay``: the scenes the collector simulates. The first 128 episodes of the same
+    collection are recorded once; a burst restores recorded decisions' simulator states and
+    applies their executed steps' recorded joint commands (the grasps, contacts and moving arms
+    of real episodes). ``replay_max_joint_error`` checks it is the same physics (it reproduces
+    the recorded joints). The like-for-like denominator: a grasp costs more than a resting scene.
+  - ``resting``: the resting scene of ``raw``.
 - collector: ``rerank-collect``'s own code path (scripted policy, DIK, torchrl env, recording,
   shards on disk) with the settings of ``configs/collect.yaml`` (``envs_per_worker``,
-  ``align_decisions``, ``shard_episodes``, ...), physics steps/s = env steps × substeps / wall
-  time, with 1 and 2 workers. ``--episodes`` is per worker (default: 8 × envs_per_worker, so that
-  the tail of the last episodes does not dominate); 2 workers run twice as many in all.
+  ``align_decisions``, ``shard_episodes``, ``worker_start``, ...), physics steps/s = env steps ×
+  substeps / wall time, with 1 worker (twice, before and after the 2-worker run) and 2 workers.
+  ``--episodes`` is per worker (default: 8 × envs_per_worker, so that the tail of the last
+  episodes does not dominate); 2 workers run twice as many in all.
 - ``one_worker.physics_only_steps_per_s``: the collector's own ``mj_step`` calls timed inside the
-  1-worker run (grasps and a moving arm cost more than the resting scene of ``raw``): the
-  ceiling of the collector on this machine.
+  1-worker run: the ceiling of the collector on this machine.
 Goal (issue #3): 1 worker >= 70% of raw on lift_cube; 2 workers >= 1.7x one worker. Timings are
-wall-clock, and this machine's speed drifts by 20-30% within a minute or two (CPU time drifts
-with it, so it is the processor's speed, not time taken by the hypervisor). So the resting and
-replayed references are measured just before and just after each of the two 1-worker runs, and
-each run is divided by the mean of the two references around it. On a shared machine, say what
-else was running.
+wall-clock; on a shared machine, say what else was running.
 """
 
 from __future__ import annotations
@@ -64,48 +67,90 @@ def raw_steps_per_s(task: str, seconds: float = 3.0) -> float:
     return n / (time.perf_counter() - t)
 
 
-def raw_replay_steps_per_s(task: str, dataset: str, max_decisions: int = 1500) -> dict:
-    """Bare ``mj_step`` throughput on a dataset's own scenes (see the module docstring)."""
-    ds = EpisodeDataset.open(dataset)
-    dec, steps = ds.decisions(), ds.steps()
-    k = int(ds.manifest["replan_every"])
-    ep, step = steps["episode"].numpy(), steps["step"].numpy()
-    order = np.lexsort((step, ep))
-    ep_sorted = ep[order]
-    first = {int(e): int(i) for e, i in zip(*np.unique(ep_sorted, return_index=True))}
-    length = dict(zip(*np.unique(ep_sorted, return_counts=True)))
-    action = steps["action"].numpy().astype(np.float64)[order]
-    joints_next = steps["next", "observation", "joints"].numpy()[order]
-    sim = task_class(task)()
-    lo, hi = sim.index.lower, sim.index.upper
-    pick = np.random.default_rng(0).permutation(dec.shape[0])[:max_decisions]
-    seconds, n, worst = 0.0, 0, 0.0
-    for i in pick.tolist():
-        e, t = int(dec["episode"][i]), int(dec["t"][i])
-        sim.set_state(dec["sim_state"][i].numpy())
-        rows = range(first[e] + t, first[e] + min(t + k, int(length[e])))
-        for r in rows:
-            sim.data.ctrl[sim.index.ctrl] = np.clip(action[r], lo, hi)
-            tic = time.perf_counter()
-            mujoco.mj_step(sim.model, sim.data, nstep=sim.substeps)
-            seconds += time.perf_counter() - tic
-            n += sim.substeps
-        mujoco.mj_kinematics(sim.model, sim.data)
-        worst = max(worst, float(np.abs(sim.joints() - joints_next[rows[-1]]).max()))
-    return {"steps_per_s": n / seconds, "physics_steps": n, "decisions": len(pick), "replay_max_joint_error": worst}
+class References:
+    """Bare ``mj_step`` on replayed recorded scenes and on the resting scene, in short bursts
+    (see the module docstring). ``mj_step`` is the unwrapped function, so bursts are not counted
+    as the collector's physics."""
+
+    def __init__(self, task: str, dataset: str, mj_step, max_decisions: int = 1500):
+        ds = EpisodeDataset.open(dataset)
+        dec, steps = ds.decisions(), ds.steps()
+        k = int(ds.manifest["replan_every"])
+        ep, step = steps["episode"].numpy(), steps["step"].numpy()
+        order = np.lexsort((step, ep))
+        ep_sorted = ep[order]
+        first = {int(e): int(i) for e, i in zip(*np.unique(ep_sorted, return_index=True))}
+        length = dict(zip(*np.unique(ep_sorted, return_counts=True)))
+        action = steps["action"].numpy().astype(np.float64)[order]
+        joints_next = steps["next", "observation", "joints"].numpy()[order]
+        self.sim = task_class(task)()
+        lo, hi = self.sim.index.lower, self.sim.index.upper
+        self.scenes = []  # (simulator state, joint commands of the executed steps, recorded joints after them)
+        for i in np.random.default_rng(0).permutation(dec.shape[0])[:max_decisions].tolist():
+            e, t = int(dec["episode"][i]), int(dec["t"][i])
+            rows = np.arange(first[e] + t, first[e] + min(t + k, int(length[e])))
+            self.scenes.append((dec["sim_state"][i].numpy(), np.clip(action[rows], lo, hi), joints_next[rows[-1]]))
+        self.resting = task_class(task)()
+        self.resting.reset(self.resting.variants("seen")[0], seed=0)
+        self.resting.data.ctrl[self.resting.index.ctrl] = HOME_JOINTS
+        self.mj_step = mj_step
+        self.mj_step(self.resting.model, self.resting.data, nstep=100)
+        self.cursor = 0
+        self.worst_joint_error = 0.0
+        self.reset_totals()
+
+    def reset_totals(self) -> None:
+        self.totals = {"replay": [0, 0.0], "resting": [0, 0.0]}
+        self.bursts = 0
+
+    def burst(self, seconds: float) -> None:
+        sim, step, tot = self.sim, self.mj_step, self.totals
+        end = time.perf_counter() + seconds
+        while time.perf_counter() < end:
+            state, commands, joints_after = self.scenes[self.cursor]
+            self.cursor = (self.cursor + 1) % len(self.scenes)
+            sim.set_state(state)
+            for cmd in commands:
+                sim.data.ctrl[sim.index.ctrl] = cmd
+                tic = time.perf_counter()
+                step(sim.model, sim.data, nstep=sim.substeps)
+                tot["replay"][1] += time.perf_counter() - tic
+                tot["replay"][0] += sim.substeps
+            mujoco.mj_kinematics(sim.model, sim.data)
+            self.worst_joint_error = max(self.worst_joint_error, float(np.abs(sim.joints() - joints_after).max()))
+        rest = self.resting
+        tic = time.perf_counter()
+        while time.perf_counter() - tic < seconds:
+            step(rest.model, rest.data, nstep=200)
+            tot["resting"][0] += 200
+        tot["resting"][1] += time.perf_counter() - tic
+        self.bursts += 1
+
+    def rates(self) -> dict:
+        return {"replay_steps_per_s": self.totals["replay"][0] / self.totals["replay"][1],
+                "resting_steps_per_s": self.totals["resting"][0] / self.totals["resting"][1],
+                "bursts": self.bursts, "replay_max_joint_error": self.worst_joint_error}
 
 
 @contextlib.contextmanager
-def timed_mj_step():
-    """Sum the wall time of every ``mujoco.mj_step`` call made in this process."""
-    acc = {"seconds": 0.0, "steps": 0}
+def timed_mj_step(refs: References | None = None, every: float = 4.0, burst: float = 0.4):
+    """Sum the wall time of every ``mujoco.mj_step`` call made in this process; with ``refs``,
+    run a reference burst every ``every`` s (its wall time summed in ``excluded``)."""
+    acc = {"seconds": 0.0, "steps": 0, "excluded": 0.0}
     orig = mujoco.mj_step
+    due = [time.perf_counter() + every]
 
     def step(m, d, nstep=1):
         t = time.perf_counter()
         orig(m, d, nstep=nstep)
-        acc["seconds"] += time.perf_counter() - t
+        now = time.perf_counter()
+        acc["seconds"] += now - t
         acc["steps"] += nstep
+        if refs is not None and now > due[0]:
+            refs.burst(burst)
+            done = time.perf_counter()
+            acc["excluded"] += done - now
+            due[0] = done + every
 
     mujoco.mj_step = step
     try:
@@ -124,14 +169,17 @@ def collection_config(task: str, workers: int, episodes: int, defaults: dict, en
                "torch_threads": defaults["torch_threads"], "worker_start": defaults.get("worker_start", "auto"), "progress": False}
 
 
-def collector_steps_per_s(task: str, workers: int, episodes: int, defaults: dict, envs_per_worker: int) -> dict:
+def collector_steps_per_s(task: str, workers: int, episodes: int, defaults: dict, envs_per_worker: int,
+                          refs: References | None = None, every: float = 4.0, burst: float = 0.4) -> dict:
+    if refs is not None:
+        refs.reset_totals()
     with tempfile.TemporaryDirectory() as tmp:
         cfg = collection_config(task, workers, episodes, defaults, envs_per_worker, f"{tmp}/d")
-        with timed_mj_step() as phys:
+        with timed_mj_step(refs, every, burst) as phys:
             t = time.perf_counter()
             with contextlib.redirect_stdout(sys.stderr):  # stdout carries only the JSON
                 collect(cfg)
-            wall = time.perf_counter() - t
+            wall = time.perf_counter() - t - phys["excluded"]
         manifest = json.load(open(f"{tmp}/d/manifest.json"))
     substeps = task_class(task)().substeps
     out = {"workers": workers, "episodes": episodes, "envs_per_worker": envs_per_worker, "env_steps": manifest["env_steps"],
@@ -140,6 +188,10 @@ def collector_steps_per_s(task: str, workers: int, episodes: int, defaults: dict
     if workers == 1:  # the only worker runs in this process, so its mj_step calls were timed
         out["physics_only_steps_per_s"] = phys["steps"] / phys["seconds"]
         out["physics_share_of_wall"] = phys["seconds"] / wall
+    if refs is not None:
+        out["references"] = refs.rates()
+        out["fraction_of_raw_replay"] = out["physics_steps_per_s"] / out["references"]["replay_steps_per_s"]
+        out["fraction_of_raw_resting"] = out["physics_steps_per_s"] / out["references"]["resting_steps_per_s"]
     return out
 
 
@@ -150,6 +202,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=None, help="episodes per worker (default 8 x envs_per_worker)")
     ap.add_argument("--tasks", nargs="*", default=sorted(TASKS))
     ap.add_argument("--collector-task", default="lift_cube")
+    ap.add_argument("--every", type=float, default=4.0, help="seconds of collection between reference bursts")
+    ap.add_argument("--burst", type=float, default=0.4, help="seconds of each reference (replayed, then resting) per burst")
     args = ap.parse_args()
     episodes = args.episodes if args.episodes is not None else 8 * args.envs_per_worker
     torch.set_num_threads(1)
@@ -159,39 +213,19 @@ def main() -> None:
         # scenes to replay: the first episodes of the same collection (seed 0)
         with contextlib.redirect_stdout(sys.stderr):
             collect(collection_config(task, 1, min(episodes, 128), defaults, args.envs_per_worker, f"{tmp}/scenes"))
-
-        def references() -> dict:
-            return {"resting": raw_steps_per_s(task), "replay": raw_replay_steps_per_s(task, f"{tmp}/scenes")}
-
-        # each 1-worker run between two reference measurements, the 2-worker run between the
-        # two 1-worker runs: every comparison is between figures taken a few seconds apart
-        ref = [references()]
-        one = collector_steps_per_s(task, 1, episodes, defaults, args.envs_per_worker)
-        ref.append(references())
-        two = collector_steps_per_s(task, 2, 2 * episodes, defaults, args.envs_per_worker)
-        ref.append(references())
-        one_again = collector_steps_per_s(task, 1, episodes, defaults, args.envs_per_worker)
-        ref.append(references())
-    around = [(ref[0], ref[1]), (ref[2], ref[3])]
-
-    def fraction(run: dict, pair: tuple, kind: str) -> float:
-        level = [r["replay"]["steps_per_s"] if kind == "replay" else r["resting"] for r in pair]
-        return run["physics_steps_per_s"] / (0.5 * (level[0] + level[1]))
-
+        refs = References(task, f"{tmp}/scenes", mujoco.mj_step)
+    one = collector_steps_per_s(task, 1, episodes, defaults, args.envs_per_worker, refs, args.every, args.burst)
+    two = collector_steps_per_s(task, 2, 2 * episodes, defaults, args.envs_per_worker)
+    one_again = collector_steps_per_s(task, 1, episodes, defaults, args.envs_per_worker, refs, args.every, args.burst)
     runs = [one, one_again]
-    frac_replay = [fraction(r, p, "replay") for r, p in zip(runs, around)]
-    frac_resting = [fraction(r, p, "resting") for r, p in zip(runs, around)]
     one_mean = 0.5 * (one["physics_steps_per_s"] + one_again["physics_steps_per_s"])
     out = {
         "raw_physics_steps_per_s": raw,
-        "references": ref,  # resting-scene and replayed-scene raw physics just before and just after each 1-worker run
         "collector": {"task": task, "align_decisions": defaults["align_decisions"], "worker_start": defaults.get("worker_start", "auto"),
                       "shard_episodes": defaults["shard_episodes"], "one_worker": one, "two_workers": two, "one_worker_again": one_again},
-        # each 1-worker run against the mean of the references taken just before and just after it
-        "one_worker_fraction_of_raw_replay": float(np.mean(frac_replay)),
-        "one_worker_fraction_of_raw_resting": float(np.mean(frac_resting)),
-        "per_run_fraction_of_raw_replay": frac_replay,
-        "per_run_fraction_of_raw_resting": frac_resting,
+        # each 1-worker run against the references interleaved with it
+        "one_worker_fraction_of_raw_replay": float(np.mean([r["fraction_of_raw_replay"] for r in runs])),
+        "one_worker_fraction_of_raw_resting": float(np.mean([r["fraction_of_raw_resting"] for r in runs])),
         "two_over_one": two["physics_steps_per_s"] / one_mean,
         "goals": {"one_worker_fraction_of_raw": 0.7, "two_over_one": 1.7},
         "cpu_count": os.cpu_count(),
