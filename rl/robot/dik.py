@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from rl.robot.kinematics import DualArmKinematics
-from rl.robot.pose import matrix_log
+from rl.robot.pose import matrix_log_np, quat_to_matrix_np
 
 
 @dataclass
@@ -149,7 +149,7 @@ class DifferentialIK:
         m = r_t[..., :, 0, None] * cols[0][..., None, :]
         m = m + r_t[..., :, 1, None] * cols[1][..., None, :]
         m = m + r_t[..., :, 2, None] * cols[2][..., None, :]
-        rotvec = _matrix_log_np(m)
+        rotvec = matrix_log_np(m)
         e = np.empty((*pos.shape[:-1], 6))
         np.subtract(p_t, pos, out=e[..., :3])
         np.multiply(rotvec, w, out=e[..., 3:])
@@ -161,7 +161,7 @@ class DifferentialIK:
         cfg = self.config
         c = self.kin.chains[arm]
         lo, hi = c.np_lower, c.np_upper
-        r_t = _quat_to_matrix_np(quat_t)
+        r_t = quat_to_matrix_np(quat_t)
         q = np.minimum(np.maximum(q0, lo), hi)
         alphas = self._alphas[:, None, None]
         eye = np.eye(q.shape[-1])
@@ -207,34 +207,3 @@ class DifferentialIK:
         pos_err = np.sqrt((e[:, :3] ** 2).sum(-1))  # e is always the error at the current q
         rot_err = np.sqrt((rv**2).sum(-1))
         return q, pos_err, rot_err
-
-
-def _quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
-    """Unit quaternions ``[N, 4]`` (w, x, y, z) to rotation matrices ``[N, 3, 3]`` (as ``rl.robot.pose``)."""
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        -1,
-    ).reshape(*q.shape[:-1], 3, 3)
-
-
-def _matrix_log_np(r: np.ndarray) -> np.ndarray:
-    """:func:`rl.robot.pose.matrix_log` in numpy; rows near θ = π go through the torch version."""
-    v = np.empty(r.shape[:-1])
-    np.subtract(r[..., 2, 1], r[..., 1, 2], out=v[..., 0])
-    np.subtract(r[..., 0, 2], r[..., 2, 0], out=v[..., 1])
-    np.subtract(r[..., 1, 0], r[..., 0, 1], out=v[..., 2])
-    v /= 2
-    cos = np.minimum(np.maximum((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1) / 2, -1.0), 1.0)
-    vn = np.sqrt((v * v).sum(-1))
-    theta = np.arctan2(vn, cos)
-    scale = np.where(vn > 1e-12, theta / np.maximum(vn, 1e-12), 1.0)
-    out = v * scale[..., None]
-    near_pi = cos < -0.9
-    if near_pi.any():
-        out[near_pi] = matrix_log(torch.from_numpy(np.ascontiguousarray(r[near_pi]))).numpy()
-    return out

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from rl.robot import model as robot_model
-from rl.robot.pose import camera_frame, matrix_to_quat
+from rl.robot.pose import camera_frame, matrix_to_quat, matrix_to_quat_np
 
 N_ARM_JOINTS = len(robot_model.ARM_JOINTS)
 
@@ -86,24 +86,6 @@ class ArmChain:
         self.sp_site_pos = sparse(self.site_pos)
         self.np_site_rot = n(self.site_rot)
         self.site_rot_is_identity = bool(torch.equal(self.site_rot, eye))
-
-
-def matrix_to_quat_np(r: np.ndarray) -> np.ndarray:
-    """:func:`rl.robot.pose.matrix_to_quat` in numpy (Shepperd's method, unit, ``w >= 0``)."""
-    lead = r.shape[:-2]
-    m = r.reshape(-1, 9).T.copy()  # [9, M]: each entry contiguous over the rows
-    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
-    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
-    best = cands.argmax(0)
-    rows = np.arange(best.size)
-    s = np.sqrt(np.maximum(cands[best, rows], 1e-12)) * 2  # 4 |largest|
-    d21, d02, d10 = m21 - m12, m02 - m20, m10 - m01
-    s01, s02, s12 = m01 + m10, m02 + m20, m12 + m21
-    a, b0, b1, b2, c0, c1, c2 = s / 4, d21 / s, d02 / s, d10 / s, s01 / s, s02 / s, s12 / s
-    q = np.stack([a, b0, b1, b2, b0, a, c0, c1, b1, c0, a, c2, b2, c1, c2, a]).reshape(4, 4, -1)
-    q = q[best, :, rows]  # [M, 4]: the row of the largest component
-    q = q / np.sqrt((q * q).sum(-1, keepdims=True))
-    return np.where(q[:, :1] < 0, -q, q).reshape(*lead, 4)
 
 
 def _apply_np(cols: list[np.ndarray], v: list[tuple[int, float]]) -> np.ndarray | None:

@@ -9,6 +9,10 @@ MuJoCo camera frame turned half a turn about its x axis:
 
 ``g`` is the gripper opening normalised to [0, 1] (0 closed, 1 fully open).
 Quaternions are ``[w, x, y, z]`` (MuJoCo's order), unit norm.
+
+``quat_to_matrix_np``, ``matrix_to_quat_np`` and ``matrix_log_np`` are the numpy twins of their
+torch namesakes (same formulas), for DIK's inner loop and the observation path, where a numpy
+op on tens of rows costs ~1 µs against torch's ~5 µs dispatch.
 """
 
 from __future__ import annotations
@@ -49,6 +53,19 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
     ).reshape(*q.shape[:-1], 3, 3)
 
 
+def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions ``[N, 4]`` (w, x, y, z) to rotation matrices ``[N, 3, 3]`` (as :func:`quat_to_matrix`)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        -1,
+    ).reshape(*q.shape[:-1], 3, 3)
+
+
 def matrix_to_quat(r: torch.Tensor) -> torch.Tensor:
     """Rotation matrix ``[..., 3, 3]`` to unit quaternion ``[..., 4]`` with ``w >= 0``.
 
@@ -77,6 +94,24 @@ def matrix_to_quat(r: torch.Tensor) -> torch.Tensor:
     q = q.gather(-2, b[..., None, None].expand(*b.shape, 1, 4)).squeeze(-2)
     q = q / q.norm(dim=-1, keepdim=True)
     return torch.where(q[..., :1] < 0, -q, q)
+
+
+def matrix_to_quat_np(r: np.ndarray) -> np.ndarray:
+    """:func:`matrix_to_quat` in numpy (Shepperd's method, unit, ``w >= 0``)."""
+    lead = r.shape[:-2]
+    m = r.reshape(-1, 9).T.copy()  # [9, M]: each entry contiguous over the rows
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    cands = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22])
+    best = cands.argmax(0)
+    rows = np.arange(best.size)
+    s = np.sqrt(np.maximum(cands[best, rows], 1e-12)) * 2  # 4 |largest|
+    d21, d02, d10 = m21 - m12, m02 - m20, m10 - m01
+    s01, s02, s12 = m01 + m10, m02 + m20, m12 + m21
+    a, b0, b1, b2, c0, c1, c2 = s / 4, d21 / s, d02 / s, d10 / s, s01 / s, s02 / s, s12 / s
+    q = np.stack([a, b0, b1, b2, b0, a, c0, c1, b1, c0, a, c2, b2, c1, c2, a]).reshape(4, 4, -1)
+    q = q[best, :, rows]  # [M, 4]: the row of the largest component
+    q = q / np.sqrt((q * q).sum(-1, keepdims=True))
+    return np.where(q[:, :1] < 0, -q, q).reshape(*lead, 4)
 
 
 def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -135,6 +170,24 @@ def matrix_log(r: torch.Tensor) -> torch.Tensor:
     near_pi = cos < -0.9
     if bool(near_pi.any()):
         out = torch.where(near_pi[..., None], quat_log(matrix_to_quat(r)), out)
+    return out
+
+
+def matrix_log_np(r: np.ndarray) -> np.ndarray:
+    """:func:`matrix_log` in numpy; rows near θ = π go through the torch version."""
+    v = np.empty(r.shape[:-1])
+    np.subtract(r[..., 2, 1], r[..., 1, 2], out=v[..., 0])
+    np.subtract(r[..., 0, 2], r[..., 2, 0], out=v[..., 1])
+    np.subtract(r[..., 1, 0], r[..., 0, 1], out=v[..., 2])
+    v /= 2
+    cos = np.minimum(np.maximum((r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2] - 1) / 2, -1.0), 1.0)
+    vn = np.sqrt((v * v).sum(-1))
+    theta = np.arctan2(vn, cos)
+    scale = np.where(vn > 1e-12, theta / np.maximum(vn, 1e-12), 1.0)
+    out = v * scale[..., None]
+    near_pi = cos < -0.9
+    if near_pi.any():
+        out[near_pi] = matrix_log(torch.from_numpy(np.ascontiguousarray(r[near_pi]))).numpy()
     return out
 
 
