@@ -17,7 +17,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from rl import keys
-from rl.policies.flow import all_finite
+from rl.policies.base import all_finite
 from rerank.sampler import CandidateSampler
 from rerank.select import ArgmaxSelector, make_selector
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import torch
@@ -28,3 +29,10 @@ class ChunkPolicy(Protocol):
     def reset(self, batch_size: int) -> None:
         """Forget any per-episode state (called at episode start). Stateless policies ignore it."""
         ...
+
+
+def all_finite(x: torch.Tensor) -> bool:
+    """Whether every element of ``x`` is finite, in one reduction in the usual case: a sum is
+    finite only if no element is NaN or infinite; a finite input whose sum overflows goes on to
+    the exact element-wise check."""
+    return math.isfinite(float(x.sum())) or bool(torch.isfinite(x).all())

@@ -51,6 +51,7 @@ from torch import nn
 from tqdm import tqdm
 
 from rl.keys import CHUNK, POSE, POSE_DIM, STATE
+from rl.policies.base import all_finite
 from rl.policies.normalize import Standardizer
 
 CHECKPOINT_FORMAT = "chunk-rerank.flow"
@@ -758,13 +759,6 @@ def check_layout(saved: Mapping[str, Any], expected: Mapping[str, Any], *, sourc
     ]
     if diffs:
         raise ValueError(f"{source} does not match the expected layout: " + "; ".join(diffs))
-
-
-def all_finite(x: torch.Tensor) -> bool:
-    """Whether every element of ``x`` is finite, in one reduction in the usual case: a sum is
-    finite only if no element is NaN or infinite; a finite input whose sum overflows goes on to
-    the exact element-wise check."""
-    return math.isfinite(float(x.sum())) or bool(torch.isfinite(x).all())
 
 
 def _check_finite(x: torch.Tensor, key: tuple[str, str]) -> None:
