@@ -54,12 +54,19 @@ from rl.robot.model import HOME_JOINTS  # noqa: E402
 CONFIG = Path(__file__).resolve().parent.parent / "configs" / "collect.yaml"
 
 
-def raw_steps_per_s(task: str, seconds: float = 3.0) -> float:
-    """Bare ``mj_step`` on the resting scene, timed over ``seconds``."""
+def resting_sim(task: str):
+    """A task simulator in its resting scene: first seen variant, arms holding the home pose,
+    100 steps settled."""
     sim = task_class(task)()
     sim.reset(sim.variants("seen")[0], seed=0)
     sim.data.ctrl[sim.index.ctrl] = HOME_JOINTS
     mujoco.mj_step(sim.model, sim.data, nstep=100)
+    return sim
+
+
+def raw_steps_per_s(task: str, seconds: float = 3.0) -> float:
+    """Bare ``mj_step`` on the resting scene, timed over ``seconds``."""
+    sim = resting_sim(task)
     n, t = 0, time.perf_counter()
     while time.perf_counter() - t < seconds:
         mujoco.mj_step(sim.model, sim.data, nstep=200)
@@ -90,11 +97,8 @@ class References:
             e, t = int(dec["episode"][i]), int(dec["t"][i])
             rows = np.arange(first[e] + t, first[e] + min(t + k, int(length[e])))
             self.scenes.append((dec["sim_state"][i].numpy(), np.clip(action[rows], lo, hi), joints_next[rows[-1]]))
-        self.resting = task_class(task)()
-        self.resting.reset(self.resting.variants("seen")[0], seed=0)
-        self.resting.data.ctrl[self.resting.index.ctrl] = HOME_JOINTS
+        self.resting = resting_sim(task)  # built before the collector wraps mj_step
         self.mj_step = mj_step
-        self.mj_step(self.resting.model, self.resting.data, nstep=100)
         self.cursor = 0
         self.worst_joint_error = 0.0
         self.reset_totals()
