@@ -11,15 +11,14 @@ import json
 import shutil
 from pathlib import Path
 
-import hydra
-from omegaconf import DictConfig, OmegaConf
-
-from rl.collect import CONFIG_DIR, collect
+from rl.cli import compose, hydra_command
+from rl.collect import collect
 from rl.train import train_critic_from_config
 
 
 def _critic_defaults(name: str) -> dict:
-    return OmegaConf.to_container(OmegaConf.load(Path(CONFIG_DIR) / "critic" / f"{name}.yaml"), resolve=True)
+    """The critic group's config ``name`` as rerank-train-critic composes it."""
+    return compose("train_critic", [f"critic={name}", "dataset=unused"])["critic"]
 
 
 def run_demo(cfg: dict) -> Path:
@@ -73,13 +72,7 @@ def run_demo(cfg: dict) -> Path:
     return out
 
 
-@hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="demo")
-def _hydra_main(cfg: DictConfig) -> None:
-    run_demo(OmegaConf.to_container(cfg, resolve=True))
-
-
-def main() -> None:
-    _hydra_main()
+main = hydra_command("demo", run_demo, "rerank-demo")
 
 
 if __name__ == "__main__":

@@ -3,39 +3,56 @@
 Three parts, each resumable (results are appended per finished episode to JSONL files in the
 run folder, and a rerun skips what is there):
 
-- **online**: ``episodes`` paired start states (same seeds for every arm) on the chosen variant
-  set. Arms: base (N=1), random-of-N, reranked-of-N, and the best-of-N oracle, whose success is
-  the unbiased pass@N over ``oracle_samples`` independent base episodes per start. Success with
-  Wilson 95% intervals, mean return, McNemar (reranked vs base, paired) and
-  ``headroom_captured = (reranked − base) / (oracle − base)``.
+- **online**: ``episodes`` paired start states on the chosen variant set. Arms: base (N=1),
+  random-of-N, reranked-of-N, and (for tasks with a success signal) the best-of-N oracle, whose
+  success is the unbiased pass@N over ``oracle_samples`` base replicates per start. Every arm and
+  every replicate starts episode ``e`` from the identical simulator state: each episode records
+  a digest of its start state and the report checks that they agree (``pairing``). Success with
+  Wilson 95% intervals, returns undiscounted (the environment's scale) and discounted, and for
+  every arm against base the paired return difference with a 95% t-interval and McNemar's test
+  on success, and ``headroom_captured = (reranked − base) / (oracle − base)``.
+
+  Randomness: an arm's policy draws per episode from ``noise_seed = mix(seed, digest(arm key))``
+  (see :class:`~rl.data.rollout.RolloutRunner`), never from ``hash()``, so the same config gives
+  the same figures in any process, with any number of workers.
 - **offline**: the critic's prediction for every executed chunk of the base arm's held-out
   episodes against the observed return-to-go (MSE, R², Spearman, Kendall, success AUROC,
   return calibration error, SoftOPC).
-- **branched**: from M saved states of those episodes, N base candidates each rolled out R
-  times by restoring the simulator (base policy continuing); the mean return is ground truth
-  for the within-state ranking metrics.
+- **branched**: M saved states of those episodes *where the base policy's N candidates differ*
+  (after a committed grasp all candidates can be identical, and ranking them says nothing),
+  each candidate rolled out R times by restoring the simulator (base policy continuing); the
+  mean return is ground truth. States whose truth is constant are counted, not scored; top-1
+  agreement, regret ratio and within-state Spearman are reported on the informative states with
+  bootstrap 95% intervals over states.
+
+Before any episode runs, every critic's saved layout (task, state size, chunk shape) is checked
+against the evaluated task and base policy. ``report.json`` is strict JSON (``null`` for a
+missing number).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import time
 from collections import defaultdict
 from pathlib import Path
 
-import hydra
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 
 from rl import keys
-from rl.collect import CONFIG_DIR, build_policy, episode_spec
+from rl.cli import hydra_command, run_dir
+from rl.collect import build_policy, episode_spec
 from rl.data import store
 from rl.data.pool import run_workers
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
 from rl.envs.gym_env import env_options, prepare_config, task_key
+from rl.envs.registry import task_from_config
+from rl.policies.noise import with_row_seeds
+from rl.seeding import digest, mix
 from rerank import metrics as M
 
 EVAL_SEED_OFFSET = 1_000_003  # evaluation starts never coincide with a collection's episode seeds
@@ -51,6 +68,12 @@ def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None) -> dict:
             "selector": cfg.get("selector", "argmax"), "chunk_len": base.get("chunk_len", 16)}
 
 
+def arm_noise_seed(cfg: dict, key: str) -> int:
+    """The noise seed of a job (an arm, an oracle replicate, the branched rollouts): a stable
+    function of the config's seed and the job's key, the same in every process and worker."""
+    return mix(int(cfg["seed"]), digest(key))
+
+
 def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]], queue) -> None:
     """Run ``jobs`` = [(job key, policy config, [spec dicts])]; report each finished episode."""
     torch.set_num_threads(int(cfg.get("torch_threads", 1)))
@@ -63,15 +86,18 @@ def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]], qu
         env = make_env(task_key(cfg["task"]), num_envs=min(int(cfg["envs_per_worker"]), len(specs)),
                        variant_set=cfg["variants"], shaped_reward=bool(cfg["task"].get("shaped_reward", False)),
                        **env_options(cfg["task"]))
-        policy = build_policy(policy_cfg, seed=int(cfg["seed"]) * 7919 + worker * 104729 + hash(key) % 10007)
+        # the policy's own generator (used only where an observation carries no noise seed) is
+        # seeded per worker too, so no two workers ever draw the same stream
+        policy = build_policy(policy_cfg, seed=mix(int(cfg["seed"]), digest(key), worker))
+        full = key == "base#0"
         runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]),
-                               record_sim_state=key.startswith("base#0"))
-        full = key.startswith("base#0")
+                               record_sim_state=full, noise_seed=arm_noise_seed(cfg, key))
 
         def on_episode(rec: EpisodeRecord, key=key, full=full) -> None:
             if os.getppid() != parent:
                 raise SystemExit(1)
             out = {"key": key, "episode": rec.episode, "success": bool(rec.success), "return": rec.episode_return,
+                   "discounted_return": rec.discounted_return, "start_digest": rec.start_digest,
                    "steps": int(rec.steps.shape[0])}
             if full:
                 out["decisions"] = rec.decisions.exclude("info") if "info" in rec.decisions.keys() else rec.decisions
@@ -148,11 +174,15 @@ def _spec_dict(s: EpisodeSpec) -> dict:
 # ----------------------------------------------------------------------------- online
 def online(cfg: dict, out: Path, log: ResultLog) -> dict:
     task, variants = task_key(cfg["task"]), cfg["variants"]
+    has_success = bool(getattr(task_from_config(cfg["task"]), "has_success", True))
     seed = int(cfg["seed"]) + EVAL_SEED_OFFSET
     e = int(cfg["episodes"])
     starts = [episode_spec(task, variants, seed, i) for i in range(e)]
     ns = sorted({int(x) for x in cfg["n"]})
-    m = int(cfg["oracle_samples"])
+    # pass@N is an oracle of success: a task without a success signal runs no replicates for it
+    m = int(cfg["oracle_samples"]) if has_success else 1
+    if not has_success and int(cfg["oracle_samples"]) > 1:
+        print(f"{task} has no success signal: arms are compared by return, no best-of-N oracle (oracle_samples ignored)")
     jobs = []
 
     def add(key: str, policy: dict) -> None:
@@ -177,54 +207,83 @@ def online(cfg: dict, out: Path, log: ResultLog) -> dict:
         log.append(row)
 
     run_jobs(cfg, jobs, on_result, "online episodes")
-    return summarise_online(log.rows, e, ns, m)
+    return summarise_online(log.rows, e, ns, m, has_success=has_success)
 
 
-def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int) -> dict:
+def _arm_row(arm: str, n: int, recs: list[dict], has_success: bool) -> dict:
+    """Success (with its Wilson interval) and returns (with a t-interval) of one arm's episodes."""
+    ret = np.array([r["return"] for r in recs], float)
+    disc = np.array([r.get("discounted_return", np.nan) for r in recs], float)
+    lo_r, hi_r = M.mean_interval(ret)
+    row = {"arm": arm, "n": n, "episodes": len(recs), "mean_return": float(ret.mean()), "return_ci_low": lo_r,
+           "return_ci_high": hi_r, "mean_discounted_return": float(disc.mean()), "success_rate": None,
+           "ci_low": None, "ci_high": None}
+    if has_success:
+        k = sum(bool(r["success"]) for r in recs)
+        lo, hi = M.wilson_interval(k, len(recs))
+        row.update(success_rate=k / len(recs), ci_low=lo, ci_high=hi)
+    return row
+
+
+def _pairing(rows: list[dict]) -> dict:
+    """Whether every job started each episode from the same state, by the recorded digests."""
+    digests: dict[int, set[str]] = defaultdict(set)
+    keys_seen = set()
+    for r in rows:
+        if r.get("key", "").startswith("branch") or "start_digest" not in r:
+            continue
+        digests[r["episode"]].add(r["start_digest"])
+        keys_seen.add(r["key"])
+    mismatched = sorted(e for e, d in digests.items() if len(d) > 1)
+    return {"paired": not mismatched, "checked_episodes": len(digests), "jobs": len(keys_seen),
+            "mismatched_episodes": mismatched}
+
+
+def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has_success: bool = True) -> dict:
+    """The online section of the report from the finished episodes' rows (see the module doc)."""
     by_key: dict[str, dict[int, dict]] = defaultdict(dict)
     for r in rows:
-        by_key[r["key"]][r["episode"]] = r
+        if r["key"] != "branch":
+            by_key[r["key"]][r["episode"]] = r
     ids = list(range(episodes))
-
-    def arm_row(arm: str, n: int, succ: np.ndarray, ret: np.ndarray) -> dict:
-        k = int(succ.sum()) if succ.dtype == bool else float(succ.sum())
-        rate = float(np.mean(succ))
-        lo, hi = M.wilson_interval(int(round(rate * len(succ))), len(succ))
-        return {"arm": arm, "n": n, "success_rate": rate, "ci_low": lo, "ci_high": hi,
-                "mean_return": float(np.mean(ret)) if len(ret) else float("nan"), "episodes": len(succ)}
-
     base = by_key.get("base#0", {})
     have = [i for i in ids if i in base]
-    base_s = np.array([base[i]["success"] for i in have], bool)
-    base_r = np.array([base[i]["return"] for i in have], float)
-    arms = [arm_row("base", 1, base_s, base_r)]
+    arms = [_arm_row("base", 1, [base[i] for i in have], has_success)] if have else []
     reps = [by_key.get(f"base#{j}", {}) for j in range(m)]
-    headroom, mcnemar, oracle_rates = {}, {}, {}
+    headroom, mcnemar, oracle_rates, vs_base = {}, {}, {}, []
     for n in ns:
-        if n <= m:
+        if has_success and n <= m:
             starts = [i for i in ids if all(i in r for r in reps)]
             if starts:
-                p = np.array([M.pass_at_n(sum(r[i]["success"] for r in reps), m, n) for i in starts])
+                p = np.array([M.pass_at_n(sum(bool(r[i]["success"]) for r in reps), m, n) for i in starts])
                 rate = float(p.mean())
                 lo, hi = M.wilson_interval(int(round(rate * len(p))), len(p))
-                arms.append({"arm": "oracle", "n": n, "success_rate": rate, "ci_low": lo, "ci_high": hi,
-                             "mean_return": float("nan"), "episodes": len(p)})
+                arms.append({"arm": "oracle", "n": n, "episodes": len(p), "success_rate": rate, "ci_low": lo, "ci_high": hi,
+                             "mean_return": None, "return_ci_low": None, "return_ci_high": None,
+                             "mean_discounted_return": None})
                 oracle_rates[n] = rate
         for arm in ("random", "reranked"):
             res = by_key.get(f"{arm}@{n}", {})
             common = [i for i in have if i in res]
             if not common:
                 continue
-            s = np.array([res[i]["success"] for i in common], bool)
-            arms.append(arm_row(arm, n, s, np.array([res[i]["return"] for i in common], float)))
-            if arm == "reranked":
+            arms.append(_arm_row(arm, n, [res[i] for i in common], has_success))
+            diff = M.paired_difference([res[i]["return"] for i in common], [base[i]["return"] for i in common])
+            cmp = {"arm": arm, "n": n, "episodes": len(common), "return_difference": diff["mean"],
+                   "return_diff_ci_low": diff["ci_low"], "return_diff_ci_high": diff["ci_high"],
+                   "return_diff_p": diff["p_value"], "success_difference": None, "mcnemar_p": None}
+            if has_success:
+                s = np.array([res[i]["success"] for i in common], bool)
                 b = np.array([base[i]["success"] for i in common], bool)
-                mcnemar[str(n)] = M.mcnemar(b, s)["p_value"]
-                if n in oracle_rates:
-                    o = oracle_rates[n]
-                    headroom[str(n)] = M.headroom_captured(float(s.mean()), float(b.mean()), o) if o != b.mean() else float("nan")
-    return {"episodes": episodes, "arms": arms, "headroom_captured": headroom, "mcnemar_p": mcnemar,
-            "oracle_samples": m}
+                cmp.update(success_difference=float(s.mean() - b.mean()), mcnemar_p=M.mcnemar(b, s)["p_value"])
+                if arm == "reranked":
+                    mcnemar[str(n)] = cmp["mcnemar_p"]
+                    if n in oracle_rates and oracle_rates[n] != b.mean():
+                        headroom[str(n)] = M.headroom_captured(float(s.mean()), float(b.mean()), oracle_rates[n])
+            vs_base.append(cmp)
+    return {"episodes": episodes, "has_success": has_success, "arms": arms, "vs_base": vs_base,
+            "headroom_captured": headroom, "mcnemar_p": mcnemar, "oracle_samples": m, "pairing": _pairing(rows),
+            "start_digests": [base[i].get("start_digest") for i in have]}
 
 
 # ----------------------------------------------------------------------------- offline
@@ -243,6 +302,7 @@ def offline(cfg: dict, out: Path, critics: dict) -> dict:
     if not shards:
         return {}
     decisions = store.cat_tables([store.load_table(s, "decisions") for s in shards])
+    decisions = decisions[torch.argsort(decisions[keys.EPISODE] * 10_000 + decisions[keys.DECISION_T])]  # arrival order -> canonical
     observed = decisions[keys.RETURN_TO_GO].numpy().astype(float)
     success = decisions[keys.SUCCESS].numpy().astype(bool)
     result = {}
@@ -267,6 +327,39 @@ def offline(cfg: dict, out: Path, critics: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- branched
+def _informative_states(cfg: dict, decisions: TensorDict, m_states: int, n_cand: int) -> tuple[TensorDict, torch.Tensor, dict]:
+    """Up to ``m_states`` open decision states (the episode goes on after them) at which the base
+    policy's ``n_cand`` candidates differ, their candidates, and how many states were examined.
+
+    States are visited in a seeded random order; at each, the candidates are drawn with a
+    per-state noise seed, so the selection is the same in every process.
+    """
+    open_rows = torch.nonzero(~decisions[keys.DONE_K]).flatten()
+    order = open_rows[torch.randperm(len(open_rows), generator=torch.Generator().manual_seed(int(cfg["seed"])))]
+    base = build_policy(dict(cfg["policy"]), seed=int(cfg["seed"]) + 17)
+    keep_rows, keep_cands, examined, identical = [], [], 0, 0
+    for start in range(0, len(order), 256):
+        rows = order[start : start + 256]
+        states = decisions[rows]
+        seeds = [mix(int(cfg["seed"]), digest("branched candidates"), int(r)) for r in rows]
+        cands = base.sample(with_row_seeds(states.select(keys.OBS), seeds), n_cand)
+        differs = (cands - cands[:, :1]).abs().flatten(1).amax(1) > 1e-6
+        for j in range(len(rows)):
+            if len(keep_rows) == m_states:
+                break
+            examined += 1
+            if differs[j]:
+                keep_rows.append(int(rows[j]))
+                keep_cands.append(cands[j])
+            else:
+                identical += 1
+        if len(keep_rows) == m_states:
+            break
+    pick = torch.tensor(keep_rows, dtype=torch.long)
+    cands = torch.stack(keep_cands) if keep_cands else torch.zeros(0, n_cand, 1, 1)
+    return decisions[pick], cands, {"examined_states": examined, "identical_candidate_states": identical}
+
+
 def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
     bcfg = cfg["branched"]
     m_states, n_cand, reps = int(bcfg["states"]), int(bcfg["n"]), int(bcfg["rollouts"])
@@ -276,25 +369,23 @@ def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
     cand_path = out / "branched_candidates.pt"
     if cand_path.exists():
         saved = torch.load(cand_path, weights_only=False)
-        states, cands = saved["states"], saved["candidates"]
+        states, cands, selection = saved["states"], saved["candidates"], saved["selection"]
     else:
         decisions = store.cat_tables([store.load_table(s, "decisions") for s in shards])
-        # states where the outcome is still open: not the last decision of an episode
-        open_rows = torch.nonzero(~decisions[keys.DONE_K]).flatten()
-        g = torch.Generator().manual_seed(int(cfg["seed"]))
-        pick = open_rows[torch.randperm(len(open_rows), generator=g)[:m_states]]
-        states = decisions[pick]
-        base = build_policy(dict(cfg["policy"]), seed=int(cfg["seed"]) + 17)
-        cands = base.sample(states, n_cand)
-        torch.save({"states": states, "candidates": cands}, cand_path)
+        order = torch.argsort(decisions[keys.EPISODE] * 10_000 + decisions[keys.DECISION_T])  # shard order is arrival order
+        states, cands, selection = _informative_states(cfg, decisions[order], m_states, n_cand)
+        torch.save({"states": states, "candidates": cands, "selection": selection}, cand_path)
     m_states = states.shape[0]
+    if m_states == 0:
+        return {"states": 0, "n": n_cand, "rollouts": reps, **selection}
+    done = log.done("branch")
     specs_by_job = []
     for i in range(m_states):
         st = states[i]
         for c in range(n_cand):
             for r in range(reps):
                 ep = (i * n_cand + c) * reps + r
-                if ep in log.done("branch"):
+                if ep in done:
                     continue
                 specs_by_job.append({"episode": ep, "variant": int(st[keys.VARIANT]), "seed": ep,
                                      "state": st["sim_state"].numpy(), "first_chunk": cands[i, c]})
@@ -306,40 +397,86 @@ def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
             sums[row["episode"] // reps].append(row["return"])
     for idx, vals in sums.items():
         truth[idx // n_cand, idx % n_cand] = float(np.mean(vals))
-    result = {"states": m_states, "n": n_cand, "rollouts": reps}
+    informative = truth.max(1) > truth.min(1)  # some candidate's truth differs from another's
+    result = {"states": m_states, "n": n_cand, "rollouts": reps, **selection,
+              "informative_states": int(informative.sum()), "constant_truth_states": int((~informative).sum())}
     per = {}
+    t_inf = truth[informative]
     for name, critic in critics.items():
         pred = critic.score(states, cands)[0].numpy()
-        rr = {"within_state_spearman": M.within_state_spearman(pred, truth), "top1_agreement": M.top1_agreement(pred, truth),
-              "regret_ratio": M.regret_ratio(pred, truth)}
-        best = int(np.argmax(truth.max(1) - truth.min(1)))  # the state with the widest spread: the clearest example
-        rr["example"] = {"pred": pred[best].tolist(), "truth": truth[best].tolist()}
+        p_inf = pred[informative]
+        rr = {}
+        for key, fn in (("within_state_spearman", M.within_state_spearman), ("top1_agreement", M.top1_agreement),
+                        ("regret_ratio", M.regret_ratio)):
+            rr[key] = fn(p_inf, t_inf) if len(t_inf) else float("nan")
+            lo, hi = M.bootstrap_interval((p_inf, t_inf), fn, seed=int(cfg["seed"])) if len(t_inf) else (float("nan"),) * 2
+            rr[key + "_ci"] = [lo, hi]
+        if len(t_inf):
+            best = int(np.argmax(t_inf.max(1) - t_inf.min(1)))  # the widest spread: the clearest example
+            rr["example"] = {"pred": p_inf[best].tolist(), "truth": t_inf[best].tolist()}
         per[name] = rr
     result["by_critic"] = per
     return result
 
 
 # ----------------------------------------------------------------------------- main
+def check_compatible(cfg: dict, critics: dict, critic_paths: dict) -> None:
+    """Raise one line naming what differs when a critic or the base policy was trained on another
+    task or layout than the evaluation runs (checked before any episode, not after a traceback)."""
+    task, name = task_from_config(cfg["task"]), task_key(cfg["task"])
+    policy = build_policy(dict(cfg["policy"]), seed=0)
+    want = {"task": name, "state_dim": int(task.state_dim()), "chunk_len": int(policy.chunk_len)}
+    if hasattr(policy, "action_dim"):
+        want["action_dim"] = int(policy.action_dim)
+    for what, obj in [("base policy", policy)] + [(f"critic {critic_paths[k]}", c) for k, c in critics.items()]:
+        layout = getattr(obj, "layout", None)
+        have = layout if isinstance(layout, dict) else (layout.to_dict() if layout is not None else None)
+        if have is None:
+            continue
+        diffs = [f"{k} {have[k]!r} (evaluation: {v!r})" for k, v in want.items()
+                 if k in have and have[k] not in (None, "", "unknown") and have[k] != v]
+        if diffs:
+            raise ValueError(f"{what} does not fit this evaluation of {name}: it was trained with " + ", ".join(diffs)
+                             + "; pass one trained on this task's data")
+
+
+def json_safe(obj):
+    """``obj`` with every non-finite float replaced by ``None`` (strict JSON has no NaN)."""
+    if isinstance(obj, float):
+        return obj if np.isfinite(obj) else None
+    if isinstance(obj, (np.floating, np.integer)):
+        return json_safe(obj.item())
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
 def evaluate(cfg: dict) -> Path:
     from rl.critics import load as load_critic
     from rerank.report import write_report
 
     torch.set_num_threads(int(cfg.get("torch_threads", 1)))
     cfg = prepare_config(cfg)  # gym tasks: replan_every 1, no branched mode
-    out = Path(cfg["out"]).expanduser().resolve() if cfg.get("out") else Path(hydra.core.hydra_config.HydraConfig.get().runtime.output_dir)
+    out = run_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.get("critic_checkpoint") in (None, "???"):
         raise ValueError("rerank-eval needs critic=PATH/TO/critic.pt (written by rerank-train-critic)")
     cfg["critic"] = str(Path(cfg.pop("critic_checkpoint")).expanduser().resolve())
     critic_paths = {"critic": cfg["critic"], **{f"extra_{i}": str(Path(p).resolve()) for i, p in enumerate(cfg.get("extra_critics", []) or [])}}
-    critics = {}
+    critics, paths_by_name = {}, {}
     for name, path in critic_paths.items():
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"no critic checkpoint at {path} (write one with rerank-train-critic)")
         c = load_critic(path)
-        critics[f"{c.name}:{Path(path).parent.name}" if name != "critic" else c.name] = c
+        key = f"{c.name}:{Path(path).parent.name}" if name != "critic" else c.name
+        critics[key], paths_by_name[key] = c, path
+    check_compatible(cfg, critics, paths_by_name)
     main_name = next(iter(critics))
     modes = set(cfg.get("modes", ["online", "offline", "branched"]))
     log = ResultLog(out / "episodes.jsonl")
-    report: dict = {"config": cfg, "hashes": {n: store.config_hash(open(p, "rb").read().hex()[:4096]) for n, p in critic_paths.items()}}
+    report: dict = {"config": cfg, "hashes": {n: hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16] for n, p in critic_paths.items()}}
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
     t0 = time.time()
     report["online"] = online(cfg, out, log) if "online" in modes else {}
@@ -351,37 +488,61 @@ def evaluate(cfg: dict) -> Path:
     if "branched" in modes:
         br = branched(cfg, out, critics, log)
         if br:
-            main = br["by_critic"][main_name]
-            report["branched"] = {"states": br["states"], "n": br["n"], "rollouts": br["rollouts"], **main}
-            report["branched_by_critic"] = {k: {kk: vv for kk, vv in v.items() if kk != "example"} for k, v in br["by_critic"].items()}
+            by_critic = br.pop("by_critic", {})
+            report["branched"] = {**br, **by_critic.get(main_name, {})}
+            report["branched_by_critic"] = {k: {kk: vv for kk, vv in v.items() if kk != "example"} for k, v in by_critic.items()}
     log.close()
     report["seconds"] = time.time() - t0
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    report = json_safe(report)
+    (out / "report.json").write_text(json.dumps(report, indent=2, allow_nan=False))
     write_report(report, out)
     print_summary(report, out)
     return out
 
 
+def _f(x, fmt: str = ".3f") -> str:
+    return "n/a" if x is None else format(x, fmt)
+
+
 def print_summary(report: dict, out: Path) -> None:
     on = report.get("online") or {}
     if on.get("arms"):
-        print(f"{'arm':<10}{'N':>4}{'success':>10}{'95% CI':>18}{'episodes':>10}")
+        succ = on.get("has_success", True)
+        print(f"{'arm':<10}{'N':>4}" + (f"{'success':>10}{'95% CI':>18}" if succ else "")
+              + f"{'return':>10}{'95% CI':>20}{'episodes':>10}")
         for a in on["arms"]:
-            print(f"{a['arm']:<10}{a['n']:>4}{a['success_rate']:>10.3f}   [{a['ci_low']:.3f}, {a['ci_high']:.3f}]{a['episodes']:>10}")
+            line = f"{a['arm']:<10}{a['n']:>4}"
+            if succ:
+                line += f"{_f(a['success_rate']):>10}   [{_f(a['ci_low'])}, {_f(a['ci_high'])}]"
+            line += f"{_f(a.get('mean_return'), '.2f'):>10}   [{_f(a.get('return_ci_low'), '.2f')}, {_f(a.get('return_ci_high'), '.2f')}]"
+            print(line + f"{a['episodes']:>10}")
+        print("returns are undiscounted episode returns; paired against base (same starts):")
+        for c in on.get("vs_base", []):
+            line = (f"  {c['arm']}@{c['n']}: return {c['return_difference']:+.3f} [{_f(c['return_diff_ci_low'])}, "
+                    f"{_f(c['return_diff_ci_high'])}]")
+            if succ:
+                line += f", success {c['success_difference']:+.3f}, McNemar p {_f(c['mcnemar_p'], '.2g')}"
+            print(line)
         for n, h in on.get("headroom_captured", {}).items():
-            print(f"N={n}: headroom captured {h:.2f}, McNemar p {on['mcnemar_p'].get(n, float('nan')):.2g}")
+            print(f"N={n}: headroom captured {_f(h, '.2f')}")
+        pairing = on.get("pairing", {})
+        if pairing:
+            verdict = "identical start states in every arm" if pairing["paired"] else \
+                f"START STATES DIFFER in episodes {pairing['mismatched_episodes'][:10]}: the comparison is not paired"
+            print(f"pairing: {verdict} ({pairing['checked_episodes']} episodes, {pairing['jobs']} arms and replicates)")
     off = report.get("offline") or {}
     if off:
-        print("offline: " + ", ".join(f"{k} {off[k]:.3f}" for k in ("mse", "r2", "spearman", "kendall", "auroc", "ece", "soft_opc") if k in off))
+        print("offline: " + ", ".join(f"{k} {_f(off[k])}" for k in ("mse", "r2", "spearman", "kendall", "auroc", "ece", "soft_opc") if k in off))
     br = report.get("branched") or {}
-    if br:
-        print("branched: " + ", ".join(f"{k} {br[k]:.3f}" for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
+    if br and "top1_agreement" in br:
+        print(f"branched ({br['informative_states']} informative of {br['states']} states; "
+              f"{br['identical_candidate_states']} examined states had identical candidates): "
+              + ", ".join(f"{k} {_f(br[k])} [{_f(br[k + '_ci'][0])}, {_f(br[k + '_ci'][1])}]"
+                          for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
     print(f"report: {out / 'report.md'}")
 
 
-@hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="evaluate")
-def _hydra_main(cfg: DictConfig) -> None:
-    evaluate(OmegaConf.to_container(cfg, resolve=True))
+_hydra_main = hydra_command("evaluate", evaluate, "rerank-eval")
 
 
 def main() -> None:

@@ -33,12 +33,16 @@ else:
 __all__ = [
     "CalibrationCurve",
     "auroc",
+    "bootstrap_interval",
     "calibration_curve",
     "ece",
     "headroom_captured",
     "kendall",
     "mcnemar",
+    "mean_interval",
     "mse",
+    "paired_difference",
+    "pass_at_n",
     "r2",
     "regret_ratio",
     "soft_opc",
@@ -486,6 +490,64 @@ def regret_ratio(pred: ArrayLike, truth: ArrayLike) -> float:
         return math.nan
     return float(np.mean(best - _picked(p, t))) / random_regret
 
+
+
+def paired_difference(a: ArrayLike, b: ArrayLike, confidence: float = 0.95) -> dict[str, float]:
+    r"""Mean of the paired differences ``d_e = a_e - b_e`` with a Student-t interval and p-value.
+
+    .. math:: \bar d \pm t_{1-\alpha/2,\,n-1} \frac{s_d}{\sqrt n}, \qquad
+              t = \frac{\bar d}{s_d / \sqrt n}
+
+    The paired t-test of :math:`H_0: E[d] = 0`. With one episode, or all differences equal,
+    the interval collapses to the mean (``p`` is 1 when the mean is 0, else 0).
+    Returns ``{"mean", "ci_low", "ci_high", "p_value", "n"}``.
+    """
+    x, y = _as_float(a, "a"), _as_float(b, "b")
+    _same_length(x, y, "a", "b")
+    d = x - y
+    n = len(d)
+    mean = float(d.mean())
+    sd = float(d.std(ddof=1)) if n > 1 else 0.0
+    if sd == 0.0:
+        return {"mean": mean, "ci_low": mean, "ci_high": mean, "p_value": 1.0 if mean == 0.0 else 0.0, "n": n}
+    se = sd / math.sqrt(n)
+    half = float(stats.t.ppf(0.5 + confidence / 2, n - 1)) * se
+    p = float(2 * stats.t.sf(abs(mean / se), n - 1))
+    return {"mean": mean, "ci_low": mean - half, "ci_high": mean + half, "p_value": p, "n": n}
+
+
+def mean_interval(x: ArrayLike, confidence: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of a mean (a point interval for one value or constant values)."""
+    v = _as_float(x, "x")
+    out = paired_difference(v, np.zeros_like(v), confidence)
+    return out["ci_low"], out["ci_high"]
+
+
+def bootstrap_interval(values: ArrayLike, statistic, samples: int = 2000, confidence: float = 0.95,
+                       seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``statistic(rows)`` over rows of ``values`` resampled with
+    replacement (rows are states, so the interval is over which states were drawn).
+
+    ``values`` is an array whose first axis is resampled (or a tuple of such arrays, resampled
+    together); replicates where the statistic is ``nan`` are dropped. ``(nan, nan)`` when there
+    are no rows.
+    """
+    arrays = values if isinstance(values, tuple) else (values,)
+    arrays = tuple(np.asarray(a) for a in arrays)
+    m = len(arrays[0])
+    if m == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    reps = []
+    for _ in range(samples):
+        idx = rng.integers(0, m, m)
+        v = statistic(*(a[idx] for a in arrays))
+        if not math.isnan(v):
+            reps.append(v)
+    if not reps:
+        return math.nan, math.nan
+    lo, hi = np.quantile(reps, [0.5 - confidence / 2, 0.5 + confidence / 2])
+    return float(lo), float(hi)
 
 
 def pass_at_n(successes: int, samples: int, n: int) -> float:

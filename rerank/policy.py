@@ -18,6 +18,8 @@ from tensordict.nn import TensorDictModuleBase
 
 from rl import keys
 from rl.policies.base import all_finite
+from rl.policies.noise import RowNoise, derive, row_seeds, with_row_seeds
+from rl.seeding import mix
 from rerank.sampler import CandidateSampler
 from rerank.select import ArgmaxSelector, make_selector
 
@@ -69,16 +71,22 @@ class RerankedPolicy(TensorDictModuleBase):
         self._validate(obs)
         b = obs.batch_size[0]
         flat = obs.unsqueeze(1).expand(b, n).reshape(b * n) if n > 1 else obs
-        cand = self.sampler(flat, self.n)  # [B*n, N, T, D]
-        mean, std = self.critic.score(flat, cand)
+        # Per-row noise (rl.policies.noise): the candidates, the critic (the random arm's scores)
+        # and the selector each draw from their own sub-stream of the row's seed.
+        seeds = row_seeds(obs)
+        if seeds is not None and n > 1:
+            seeds = [mix(s, j) for s in seeds for j in range(n)]
+        cand = self.sampler(with_row_seeds(flat, derive(seeds, 1)), self.n)  # [B*n, N, T, D]
+        mean, std = self.critic.score(with_row_seeds(flat, derive(seeds, 3)), cand)
+        pick_noise = RowNoise(b * n, derive(seeds, 2), self.generator)
         if all_finite(mean + std):  # the usual case: every score finite (inf + -inf is NaN too)
-            idx = self.selector(mean, std, self.generator)
+            idx = self.selector(mean, std, pick_noise)
             bad = None
         else:
             bad = ~(torch.isfinite(mean).all(-1) & torch.isfinite(std).all(-1))
             safe_mean = torch.where(torch.isfinite(mean), mean, torch.full_like(mean, -torch.inf))
             safe_std = torch.nan_to_num(std, nan=0.0, posinf=0.0, neginf=0.0)
-            idx = self.selector(safe_mean, safe_std, self.generator)
+            idx = self.selector(safe_mean, safe_std, pick_noise)
             idx = torch.where(bad, torch.zeros_like(idx), idx)  # fallback: the base policy's first sample
             self.fallback_count += int(bad.sum())
         chosen = cand[torch.arange(cand.shape[0]), idx] if cand.shape[0] > 1 else cand[0, idx]

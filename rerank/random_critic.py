@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
+from rl.policies.noise import RowNoise, row_seeds
+
 
 class RandomCritic:
     """``mean ~ U(0, 1)`` i.i.d. per candidate, ``std = 0``; picking its argmax is a uniform pick."""
@@ -14,5 +16,6 @@ class RandomCritic:
         self.state_dim = None
 
     def score(self, obs: TensorDictBase, chunks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        mean = torch.rand(chunks.shape[:2], generator=self.generator)
+        # per row from the observation's noise seeds when it has them (rl.policies.noise)
+        mean = RowNoise(chunks.shape[0], row_seeds(obs), self.generator).rand(chunks.shape[1])
         return mean, torch.zeros_like(mean)

@@ -65,7 +65,11 @@ _BRANCHED_ROWS = (
     ("within_state_spearman", "Within-state Spearman ρ"),
     ("top1_agreement", "Top-1 agreement"),
     ("regret_ratio", "Regret ratio (critic / random pick)"),
-    ("states", "States (M)"),
+    ("states", "States rolled out (M)"),
+    ("informative_states", "Informative states (truth differs among candidates)"),
+    ("constant_truth_states", "States with constant truth (counted, not scored)"),
+    ("examined_states", "States examined to find M"),
+    ("identical_candidate_states", "Examined states whose candidates were all identical"),
     ("n", "Candidates per state (N)"),
     ("rollouts", "Rollouts per candidate (R)"),
 )
@@ -386,28 +390,53 @@ def _online_md(online: Mapping[str, Any], plot: Path | None) -> list[str]:
         meta.append(f"Variants: **{online['variants']}**")
     if online.get("episodes") is not None:
         meta.append(f"episodes per arm: **{online['episodes']}**")
+    has_success = online.get("has_success", True)
+    pairing = online.get("pairing")
+    if pairing:
+        meta.append("every arm and oracle replicate started episode e from the same simulator state (checked by digest)"
+                    if pairing.get("paired") else
+                    f"**start states differ** in episodes {pairing.get('mismatched_episodes')}: NOT a paired comparison")
     if meta:
-        lines += [", ".join(meta) + ". Paired starts; intervals are 95% Wilson.", ""]
+        lines += [", ".join(meta) + ". Success intervals are 95% Wilson, return intervals 95% Student t; "
+                  "returns are undiscounted episode returns (the discounted return at t = 0 beside them)."
+                  + ("" if has_success else " This task has no success signal: arms are compared by return."), ""]
     arms = _arms(online)
     if arms:
         rows = []
         for a in arms:
             lo, hi = a.get("ci_low"), a.get("ci_high")
             ci = "n/a" if _is_missing(lo) or _is_missing(hi) else f"[{_pct(lo)}, {_pct(hi)}]"
-            rows.append([str(a["arm"]), str(int(a["n"])), _pct(a.get("success_rate")), ci,
-                         _fmt(a.get("mean_return"), 2), _fmt(a.get("episodes"))])
-        header = ["Arm", "N", "Success %", "95% CI (%)", "Mean return", "Episodes"]
-        lines += _md_table(header, rows, "lrrrrr") + [""]
+            rlo, rhi = a.get("return_ci_low"), a.get("return_ci_high")
+            rci = "n/a" if _is_missing(rlo) or _is_missing(rhi) else f"[{_fmt(rlo, 2)}, {_fmt(rhi, 2)}]"
+            row = [str(a["arm"]), str(int(a["n"]))]
+            if has_success:
+                row += [_pct(a.get("success_rate")), ci]
+            rows.append(row + [_fmt(a.get("mean_return"), 2), rci, _fmt(a.get("mean_discounted_return"), 3),
+                               _fmt(a.get("episodes"))])
+        header = ["Arm", "N"] + (["Success %", "95% CI (%)"] if has_success else [])
+        header += ["Return", "95% CI", "Discounted return", "Episodes"]
+        lines += _md_table(header, rows, "l" + "r" * (len(header) - 1)) + [""]
 
-    headroom, mcn = _per_n(online, "headroom_captured"), _per_n(online, "mcnemar_p")
-    ns = sorted(set(headroom) | set(mcn))
-    if ns:
-        lines += ["### Reranked vs base, per N", "",
-                  "Headroom captured = (reranked − base) / (oracle − base); McNemar p is the "
-                  "paired test of reranked against base.", ""]
-        rows = [[str(n), _pct(headroom.get(n)) + ("" if _is_missing(headroom.get(n)) else " %"),
-                 _fmt_p(mcn.get(n))] for n in ns]
-        lines += _md_table(["N", "Headroom captured", "McNemar p"], rows, "rrr") + [""]
+    vs = online.get("vs_base") or []
+    if vs:
+        lines += ["### Against base, paired by start", "",
+                  "Return difference: mean over starts of (arm − base), 95% t-interval; McNemar p: exact or "
+                  "chi-square test of success on the same starts.", ""]
+        rows = []
+        for c in vs:
+            row = [str(c["arm"]), str(int(c["n"])), _fmt(c.get("return_difference"), 3),
+                   f"[{_fmt(c.get('return_diff_ci_low'), 3)}, {_fmt(c.get('return_diff_ci_high'), 3)}]"]
+            if has_success:
+                diff = c.get("success_difference")
+                row += ["n/a" if _is_missing(diff) else f"{100 * diff:+.1f}", _fmt_p(c.get("mcnemar_p"))]
+            rows.append(row)
+        header = ["Arm", "N", "Return − base", "95% CI"] + (["Success − base (points)", "McNemar p"] if has_success else [])
+        lines += _md_table(header, rows, "l" + "r" * (len(header) - 1)) + [""]
+
+    headroom = _per_n(online, "headroom_captured")
+    if headroom:
+        lines += ["Headroom captured = (reranked − base) / (oracle − base), at the same N: "
+                  + ", ".join(f"N={n}: {_pct(h)}" + ("" if _is_missing(h) else "%") for n, h in sorted(headroom.items())) + ".", ""]
     if plot is not None:
         lines += [f"![Success rate vs N]({plot.name})", ""]
     return lines
@@ -430,9 +459,19 @@ def _offline_md(offline: Mapping[str, Any], plots: Sequence[Path | None]) -> lis
 
 def _branched_md(branched: Mapping[str, Any], plot: Path | None) -> list[str]:
     lines = ["## Offline evaluation (branched rollouts)", "",
-             "Regret ratio: the critic pick's regret divided by a uniform random pick's "
+             "States are drawn where the base policy's candidates differ; metrics are over the informative "
+             "states (some candidate's true return differs from another's), with bootstrap 95% intervals over "
+             "states. Regret ratio: the critic pick's regret divided by a uniform random pick's "
              "(0 = always best, 1 = no better than random).", ""]
-    rows = _metric_rows(branched, _BRANCHED_ROWS)
+    rows = []
+    for key, label in _BRANCHED_ROWS:
+        if key not in branched:
+            continue
+        ci = branched.get(key + "_ci")
+        cell = _fmt(branched[key])
+        if isinstance(ci, Sequence) and len(ci) == 2:
+            cell += f" [{_fmt(ci[0])}, {_fmt(ci[1])}]"
+        rows.append([label, cell])
     if rows:
         lines += _md_table(["Metric", "Value"], rows, "lr") + [""]
     if plot is not None:

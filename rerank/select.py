@@ -1,7 +1,9 @@
 """Selectors: pick one candidate per batch element from the critic's ``(mean, std)`` scores.
 
 - ``argmax``:  i* = argmax_i mean_i  (ties go to the lowest index, as ``torch.argmax``)
-- ``softmax``: i* ~ Categorical(softmax(mean / temperature)); temperature 0 is argmax
+- ``softmax``: i* ~ Categorical(softmax(mean / temperature)); temperature 0 is argmax. Drawn by
+  inverting the CDF at one uniform ``u`` per row, ``i* = min{i : sum_{j<=i} p_j > u}``, with ``u``
+  from a :class:`~rl.policies.noise.RowNoise` (per-row streams) or a ``torch.Generator``
 - ``lcb``:     i* = argmax_i (mean_i − kappa · std_i), pessimism under ensemble disagreement
 """
 
@@ -10,6 +12,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+
+from rl.policies.noise import RowNoise
 
 
 def _check(mean: torch.Tensor, std: torch.Tensor) -> None:
@@ -21,7 +25,7 @@ def _check(mean: torch.Tensor, std: torch.Tensor) -> None:
 class ArgmaxSelector:
     name: str = "argmax"
 
-    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
         _check(mean, std)
         return mean.argmax(-1)
 
@@ -35,12 +39,15 @@ class SoftmaxSelector:
         if self.temperature < 0:
             raise ValueError(f"softmax temperature must be >= 0, got {self.temperature}")
 
-    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
         _check(mean, std)
         if self.temperature == 0:
             return mean.argmax(-1)
-        probs = torch.softmax(mean / self.temperature, dim=-1)
-        return torch.multinomial(probs, 1, generator=generator).squeeze(-1)
+        probs = torch.softmax(mean.double() / self.temperature, dim=-1)
+        noise = generator if isinstance(generator, RowNoise) else RowNoise(mean.shape[0], None, generator)
+        u = noise.rand(1, dtype=torch.float64).to(probs.device)  # [B, 1]
+        cdf = probs.cumsum(-1)
+        return torch.searchsorted(cdf, u * cdf[:, -1:], right=True).squeeze(-1).clamp_max(mean.shape[-1] - 1)
 
 
 @dataclass
@@ -48,7 +55,7 @@ class LCBSelector:
     kappa: float = 1.0
     name: str = "lcb"
 
-    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
         _check(mean, std)
         return (mean - self.kappa * std).argmax(-1)
 

@@ -13,19 +13,18 @@ import os
 import time
 from pathlib import Path
 
-import hydra
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
 
 from rl import __version__ as package_version
+from rl.cli import hydra_command
 from rl.data import store
 from rl.data.pool import run_workers
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
 from rl.envs.gym_env import env_options, prepare_config, task_key
 from rl.envs.registry import task_class
+from rl.seeding import digest, mix
 
-CONFIG_DIR = str(Path(__file__).resolve().parent.parent / "configs")
 # manifest fields that must agree for a resume to continue an existing dataset
 IDENTITY_FIELDS = ("task", "variant_set", "policy", "gamma", "replan_every", "seed", "chunk_len")
 
@@ -70,8 +69,11 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> Non
                    variant_set=cfg["variant_set"], shaped_reward=bool(task.get("shaped_reward", False)),
                    seed=int(cfg["seed"]) * 1000 + worker, **env_options(task))
     policy = build_policy(cfg["policy"], seed=int(cfg["seed"]) * 1000 + worker)
+    # per-episode noise (rl.policies.noise): an episode records the same whichever worker, batch
+    # or resumed run it lands in
     runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]),
-                           align_decisions=bool(cfg.get("align_decisions", True)))
+                           align_decisions=bool(cfg.get("align_decisions", True)),
+                           noise_seed=mix(int(cfg["seed"]), digest("collect")))
     buffer: list[EpisodeRecord] = []
     steps_committed = 0
 
@@ -82,7 +84,7 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> Non
         steps = torch.cat([r.steps for r in buffer])
         decisions = torch.cat([r.decisions for r in buffer])
         meta = {"episodes": [r.episode for r in buffer], "success": [bool(r.success) for r in buffer],
-                "steps": int(steps.shape[0]), "worker": worker}
+                "start_digests": [r.start_digest for r in buffer], "steps": int(steps.shape[0]), "worker": worker}
         store.commit_shard(Path(out), f"w{worker:02d}-e{buffer[0].episode:07d}-{time.time_ns() % 10**9:09d}", steps, decisions, meta)
         if queue is not None:
             queue.put(("shard", meta))
@@ -213,13 +215,7 @@ def collect(cfg: dict) -> Path:
     return out
 
 
-@hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="collect")
-def _hydra_main(cfg: DictConfig) -> None:
-    collect(OmegaConf.to_container(cfg, resolve=True))
-
-
-def main() -> None:
-    _hydra_main()
+main = hydra_command("collect", collect, "rerank-collect")
 
 
 if __name__ == "__main__":

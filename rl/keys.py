@@ -24,6 +24,23 @@ Decision level (one row per chunk decision, the critic's unit)::
     "done_k"                   bool             the episode ended within the executed steps
     "success"                  bool             the episode's outcome
     "episode", "t", "variant"  int64
+
+Requests and their echoes (one value per batch row)::
+
+    "_reset"                   bool [1]         which slots to reset (torchrl's partial-reset key)
+    "reset_seed"               int64            the seed of the slot's initial state; a reset
+                                                writes back the seed each slot started from
+    "reset_variant"            int64            the variant id of the slot's initial state, likewise
+    "step_mask"                bool [1]         in a step request: the slots to step (others are held)
+    "pose_action"              float32 [16]     a pose target, turned into "action" by DIK
+    "noise_seed"               int64            in an observation given to a policy: the seed of
+                                                that row's random draws (see rl.policies.noise)
+
+Written by the pose-to-joint transform into a step's ``"next"``::
+
+    "joint_command"            float32 [12]     the command DIK produced
+    "dik_position_error"       float32 [2]      per arm, metres
+    "dik_orientation_error"    float32 [2]      per arm, radians
 """
 
 from __future__ import annotations
@@ -54,6 +71,20 @@ DONE_K = "done_k"
 SUCCESS = "success"
 DECISION_T = "t"
 VARIANT = "variant"
+
+# requests (and their echoes)
+RESET = "_reset"
+RESET_SEED = "reset_seed"
+RESET_VARIANT = "reset_variant"
+START_REQUEST = (RESET_SEED, RESET_VARIANT)
+STEP_MASK = "step_mask"
+POSE_ACTION = "pose_action"
+NOISE_SEED = "noise_seed"
+
+# written by the pose-to-joint transform
+JOINT_COMMAND = "joint_command"
+DIK_POSITION_ERROR = "dik_position_error"
+DIK_ORIENTATION_ERROR = "dik_orientation_error"
 
 POSE_DIM = 16
 JOINT_DIM = 12

@@ -10,24 +10,11 @@ import json
 import time
 from pathlib import Path
 
-import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
 
 from rl import keys
-from rl.collect import CONFIG_DIR
+from rl.cli import hydra_command, run_dir
 from rl.data.dataset import EpisodeDataset
-
-
-def _run_dir(cfg: dict) -> Path:
-    if cfg.get("out"):
-        out = Path(cfg["out"]).expanduser().resolve()
-    else:
-        from hydra.core.hydra_config import HydraConfig
-
-        out = Path(HydraConfig.get().runtime.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    return out
 
 
 def _logger(kind: str, out: Path):
@@ -57,7 +44,7 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     if abs(float(critic_cfg.get("gamma", ds.manifest["gamma"])) - float(ds.manifest["gamma"])) > 1e-12:
         print(f"critic.gamma {critic_cfg.get('gamma')} differs from the dataset's {ds.manifest['gamma']}: using the dataset's")
     critic_cfg["gamma"] = float(ds.manifest["gamma"])
-    out = _run_dir(cfg)
+    out = run_dir(cfg)
     state_names = [f"{name}[{i}]" for name, size in ds.manifest.get("state_layout", []) for i in range(size)] or None
     t0 = time.time()
     critic, metrics = train_critic(critic_cfg, split.train, split.val, progress=bool(cfg.get("progress", True)),
@@ -91,7 +78,7 @@ def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
         train, val = train[train.get(keys.SUCCESS).reshape(-1)], val[val.get(keys.SUCCESS).reshape(-1)]
         if train.shape[0] == 0:
             raise ValueError(f"success_only=true but {cfg['dataset']} has no successful training episode")
-    out = _run_dir(cfg)
+    out = run_dir(cfg)
     policy, metrics = train_flow(flow_cfg, train, val, progress=bool(cfg.get("progress", True)), task=ds.task)
     path = out / "policy.pt"
     policy.save(path, task=ds.task)
@@ -102,22 +89,8 @@ def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
     return path, metrics
 
 
-@hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="train_critic")
-def _critic_main(cfg: DictConfig) -> None:
-    train_critic_from_config(OmegaConf.to_container(cfg, resolve=True))
-
-
-@hydra.main(version_base=None, config_path=CONFIG_DIR, config_name="train_policy")
-def _policy_main(cfg: DictConfig) -> None:
-    train_policy_from_config(OmegaConf.to_container(cfg, resolve=True))
-
-
-def train_critic_main() -> None:
-    _critic_main()
-
-
-def train_policy_main() -> None:
-    _policy_main()
+train_critic_main = hydra_command("train_critic", train_critic_from_config, "rerank-train-critic")
+train_policy_main = hydra_command("train_policy", train_policy_from_config, "rerank-train-policy")
 
 
 if __name__ == "__main__":  # python -m rl.train is rerank-train-critic; rerank-train-policy has no module form

@@ -6,3 +6,7 @@
 name: gym
 id: ???                   # a gymnasium id, e.g. Pendulum-v1, or module:Id for another package's envs
 max_episode_steps: null   # null: the env's own TimeLimit (required when it has none)
+# auto: info["is_success"] when the env reports it, else no success signal (arms are judged by
+# return); terminated: reaching a terminal state before the time limit (goal-reaching envs only);
+# info; none. See rl/envs/gym_env.py.
+success: auto

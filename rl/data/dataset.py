@@ -21,6 +21,16 @@ class Split:
     val_variants: list[int]
 
 
+def _by_episode(td: TensorDict) -> TensorDict:
+    """Rows reordered by episode id; an episode's rows keep their order (a stable sort)."""
+    if td.batch_size[0] == 0 or keys.EPISODE not in td.keys():
+        return td
+    ep = td.get(keys.EPISODE)
+    if bool((ep[1:] >= ep[:-1]).all()):
+        return td
+    return td[torch.argsort(ep, stable=True)]
+
+
 class EpisodeDataset:
     """A collected dataset: ``steps()`` and ``decisions()`` tables plus its manifest."""
 
@@ -44,13 +54,16 @@ class EpisodeDataset:
 
     # ------------------------------------------------------------------ tables
     def steps(self) -> TensorDict:
+        """Every step row, ordered by episode id (then step): the same table however the
+        episodes were spread over workers, shards and resumed runs."""
         if self._steps is None:
-            self._steps = store.cat_tables([store.load_table(s, "steps") for s in self.shards])
+            self._steps = _by_episode(store.cat_tables([store.load_table(s, "steps") for s in self.shards]))
         return self._steps
 
     def decisions(self) -> TensorDict:
+        """Every decision row, ordered by episode id (then decision step), like :meth:`steps`."""
         if self._decisions is None:
-            self._decisions = store.cat_tables([store.load_table(s, "decisions") for s in self.shards])
+            self._decisions = _by_episode(store.cat_tables([store.load_table(s, "decisions") for s in self.shards]))
         return self._decisions
 
     # ------------------------------------------------------------------ summary

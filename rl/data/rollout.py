@@ -13,6 +13,7 @@ chunk, its executed length, per-decision diagnostics, the simulator state for br
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
@@ -22,8 +23,10 @@ from tensordict import TensorDict, TensorDictBase
 
 from rl import keys
 from rl.data.returns import discounted_return_to_go, discounted_window_sum
-from rl.envs.env import DIK_ORIENTATION_ERROR, DIK_POSITION_ERROR, JOINT_COMMAND, POSE_ACTION, STEP_MASK, TaskEnv
+from rl.envs.env import TaskEnv
 from rl.envs.gym_env import GymTaskEnv
+from rl.envs.specs import check_start_echo
+from rl.seeding import mix
 
 OBS_NAMES = ("state", "pose", "joints")  # recorded where the env observes them (gym envs: state only)
 
@@ -42,13 +45,36 @@ class EpisodeSpec:
 
 @dataclass
 class EpisodeRecord:
+    """A finished episode: its rows, its outcome, and the digest of the state it started from.
+
+    ``episode_return`` is the undiscounted sum of rewards (the environment's own scale, as
+    gymnasium and SB3 report returns); ``discounted_return`` is ``sum_t gamma^t r_t``, the
+    return-to-go at ``t = 0``.
+    """
+
     episode: int
     variant: int
     success: bool
     steps: TensorDict
     decisions: TensorDict
     episode_return: float
+    discounted_return: float = 0.0
+    start_digest: str = ""
     extras: dict = field(default_factory=dict)
+
+
+def start_digest(env, slot: int) -> str:
+    """A digest of slot ``slot``'s current simulator state (a gym env: of its observation).
+
+    Two episodes started from the same state have the same digest; evaluation compares them
+    across arms instead of assuming that equal seeds gave equal starts.
+    """
+    base = _task_env(env)
+    if getattr(base, "supports_sim_state", True):
+        data = np.ascontiguousarray(base.get_state(slot), dtype=np.float64)
+    else:
+        data = np.ascontiguousarray(base.observation()[keys.STATE][slot].numpy())
+    return hashlib.sha256(data.tobytes()).hexdigest()[:16]
 
 
 def _task_env(env) -> TaskEnv | GymTaskEnv:
@@ -74,11 +100,20 @@ class RolloutRunner:
     costs milliseconds whatever its batch, so this is what lets collection keep up with the
     physics, at the price of a slot idling ``replan_every / 2`` steps per episode on average.
     Slots with no episode left are held too (``"step_mask"``, see :mod:`rl.envs.env`).
+
+    Every reset asks for the spec's seed and variant and checks the env's echo of them
+    (:func:`rl.envs.specs.check_start_echo`): an env that ignored the request raises before a
+    step is taken. At each decision the observation handed to the policy carries
+    ``"noise_seed"`` = ``mix(noise_seed, episode, seed, t)`` per row (:mod:`rl.policies.noise`),
+    so an episode's draws depend on its spec and ``noise_seed`` alone, not on the batch it ran in:
+    resumed collections, other worker counts and other backends record the same episodes.
+    ``noise_seed=None`` leaves the policy to its own generator.
     """
 
     def __init__(self, env, policy, replan_every: int = 8, gamma: float = 0.99, record_sim_state: bool = True,
-                 align_decisions: bool = False):
+                 align_decisions: bool = False, noise_seed: int | None = 0):
         self.env = env
+        self.noise_seed = None if noise_seed is None else int(noise_seed)
         self.align_decisions = bool(align_decisions)
         self.task_env = _task_env(env)
         self.policy = policy
@@ -100,6 +135,7 @@ class RolloutRunner:
         slot_decisions: list[list[dict]] = [[] for _ in range(b)]
         slot_t = np.zeros(b, dtype=np.int64)
         slot_g0 = np.zeros(b, dtype=np.int64)  # global step index at which the slot's episode began
+        slot_digest: list[str] = [""] * b
         chunk: torch.Tensor | None = None
         chunk_pos = np.zeros(b, dtype=np.int64)
         # Steps are recorded batch-wide into circular buffers (one copy per key per step); an
@@ -128,12 +164,14 @@ class RolloutRunner:
             if started:
                 mask = torch.zeros(b, 1, dtype=torch.bool)
                 mask[started] = True
-                seeds = torch.tensor([s.seed if s else 0 for s in slot_spec])
-                variants = torch.tensor([s.variant if s else tenv.variants[0].id for s in slot_spec])
-                env.reset(TensorDict({"_reset": mask, "reset_seed": seeds, "reset_variant": variants}, batch_size=[b]))
+                seeds = torch.tensor([s.seed if s else 0 for s in slot_spec], dtype=torch.int64)
+                variants = torch.tensor([s.variant if s else tenv.variants[0].id for s in slot_spec], dtype=torch.int64)
+                request = TensorDict({keys.RESET: mask, keys.RESET_SEED: seeds, keys.RESET_VARIANT: variants}, batch_size=[b])
+                check_start_echo(env.reset(request), started, seeds, variants)
                 for i in started:
                     if slot_spec[i].state is not None:
                         tenv.set_state(i, slot_spec[i].state)
+                    slot_digest[i] = start_digest(env, i)
             return started
 
         start(list(range(b)))
@@ -157,6 +195,11 @@ class RolloutRunner:
             deciding = [i for i in active if chunk_pos[i] >= self.replan_every]
             if deciding:
                 sub = obs[deciding] if len(deciding) < b else obs
+                if self.noise_seed is not None:
+                    sub = sub.copy()
+                    sub.set(keys.NOISE_SEED, torch.tensor(
+                        [mix(self.noise_seed, slot_spec[i].episode, slot_spec[i].seed, int(slot_t[i])) for i in deciding],
+                        dtype=torch.int64))
                 new = self.policy.sample(sub, 1)[:, 0]
                 info = getattr(self.policy, "last_decision_info", None)
                 if chunk is None:
@@ -182,7 +225,7 @@ class RolloutRunner:
             if chunk.shape[-1] == keys.POSE_DIM and pose_space:
                 if inactive:
                     target[inactive] = obs[keys.POSE][inactive]
-                td.set(POSE_ACTION, target)
+                td.set(keys.POSE_ACTION, target)
             else:
                 if inactive and "joints" in obs_names:  # (a GymTaskEnv ignores finished slots' actions)
                     target[inactive] = obs[keys.JOINTS][inactive]
@@ -190,7 +233,7 @@ class RolloutRunner:
             if inactive:  # no episode left for these slots: hold them (no physics, no DIK)
                 held = torch.ones(b, 1, dtype=torch.bool)
                 held[inactive] = False
-                td.set(STEP_MASK, held)
+                td.set(keys.STEP_MASK, held)
             out = env.step(td)
             nxt = out.get("next")
             for name in obs_names:
@@ -199,7 +242,7 @@ class RolloutRunner:
             record("target", target)
             for name in ("reward", "done", "terminated", "truncated", "success"):
                 record("next." + name, nxt[name])
-            for name in (JOINT_COMMAND, DIK_POSITION_ERROR, DIK_ORIENTATION_ERROR):
+            for name in (keys.JOINT_COMMAND, keys.DIK_POSITION_ERROR, keys.DIK_ORIENTATION_ERROR):
                 if name in nxt.keys():
                     record(name, nxt[name])
             g += 1
@@ -212,7 +255,7 @@ class RolloutRunner:
             for i in done_slots:
                 rows = torch.arange(slot_g0[i], g) % ring
                 cut = {name: t[rows, i] for name, t in buf.items()}
-                on_episode(self._finish(slot_spec[i], cut, slot_decisions[i]))
+                on_episode(self._finish(slot_spec[i], cut, slot_decisions[i], slot_digest[i]))
             if done_slots and self.align_decisions:
                 for i in done_slots:
                     slot_spec[i] = None  # held until the next aligned step
@@ -222,7 +265,7 @@ class RolloutRunner:
                 obs = tenv.observation()
 
     # ------------------------------------------------------------------ episode assembly
-    def _finish(self, spec: EpisodeSpec, cut: dict[str, torch.Tensor], decisions: list[dict]) -> EpisodeRecord:
+    def _finish(self, spec: EpisodeSpec, cut: dict[str, torch.Tensor], decisions: list[dict], digest: str) -> EpisodeRecord:
         n = cut["target"].shape[0]
         obs_of = lambda prefix: TensorDict({k: cut[f"{prefix}.{k}"] for k in OBS_NAMES if f"{prefix}.{k}" in cut}, batch_size=[n])  # noqa: E731
         nxt = TensorDict(
@@ -237,7 +280,7 @@ class RolloutRunner:
             {
                 keys.OBS: obs_of("obs"),
                 "target": cut["target"],
-                keys.ACTION: cut[JOINT_COMMAND] if JOINT_COMMAND in cut else cut["target"],
+                keys.ACTION: cut[keys.JOINT_COMMAND] if keys.JOINT_COMMAND in cut else cut["target"],
                 "next": nxt,
                 keys.EPISODE: ep,
                 keys.STEP: torch.arange(n, dtype=torch.int64),
@@ -246,9 +289,9 @@ class RolloutRunner:
             },
             batch_size=[n],
         )
-        if DIK_POSITION_ERROR in cut:
-            steps.set(DIK_POSITION_ERROR, cut[DIK_POSITION_ERROR])
-            steps.set(DIK_ORIENTATION_ERROR, cut[DIK_ORIENTATION_ERROR])
+        if keys.DIK_POSITION_ERROR in cut:
+            steps.set(keys.DIK_POSITION_ERROR, cut[keys.DIK_POSITION_ERROR])
+            steps.set(keys.DIK_ORIENTATION_ERROR, cut[keys.DIK_ORIENTATION_ERROR])
         terminated = nxt["terminated"].reshape(n)
         # Decision rows, one tensor per key for the whole episode: a decision's observation is
         # the step row at its t (the step recorded the very observation the policy saw), and its
@@ -279,4 +322,5 @@ class RolloutRunner:
         if nd and "info" in decisions[0]:
             row["info"] = torch.stack([d["info"] for d in decisions])
         dec = TensorDict(row, batch_size=[nd])
-        return EpisodeRecord(spec.episode, spec.variant, success, steps, dec, float(rtg[0]) if n else 0.0)
+        return EpisodeRecord(spec.episode, spec.variant, success, steps, dec, episode_return=float(rewards.double().sum()),
+                             discounted_return=float(rtg[0]) if n else 0.0, start_digest=digest)

@@ -7,7 +7,9 @@ keep up with the physics.
 
 Resets may be partial: pass ``"_reset"`` ``[B, 1]`` and, optionally, ``"reset_seed"`` ``[B]``
 and ``"reset_variant"`` ``[B]`` (variant ids) in the reset TensorDict to choose exactly which
-initial state each slot starts from, which is what paired evaluation needs.
+initial state each slot starts from, which is what paired evaluation needs. The request reaches
+the simulator through any torchrl transform (it is declared in the ``state_spec``), and the reset
+output reports the seed and variant every slot started from (:mod:`rl.envs.specs`).
 
 Steps may be partial too: ``"step_mask"`` ``[B, 1]`` (bool) in the step TensorDict steps only
 the marked slots; the others are held (no physics, no DIK, zero reward, no done flags, their
@@ -21,49 +23,16 @@ from __future__ import annotations
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Composite, Unbounded, Categorical
-from torchrl.envs import EnvBase, Transform
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase, Transform, TransformedEnv
 
 from rl import keys
+from rl.envs.gym_env import is_gym_task, make_gym_env
 from rl.envs.registry import task_class
 from rl.envs.sim import TaskSim
+from rl.envs.specs import done_spec, parse_reset_request, start_request_spec, step_mask
 from rl.robot.dik import DIKConfig, DifferentialIK
 from rl.robot.kinematics import DualArmKinematics
-
-POSE_ACTION = "pose_action"
-DIK_POSITION_ERROR = "dik_position_error"
-DIK_ORIENTATION_ERROR = "dik_orientation_error"
-JOINT_COMMAND = "joint_command"  # the 12D command DIK produced, as written into ("next", ...)
-STEP_MASK = "step_mask"  # optional [B, 1] bool in a step request: slots to step (the others are held)
-
-
-def done_spec(b: int) -> Composite:
-    """``done``, ``terminated`` and ``truncated`` flags ``[B, 1]`` of a batched env."""
-    flag = Categorical(2, shape=(b, 1), dtype=torch.bool)
-    return Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=(b,))
-
-
-def step_mask(tensordict: TensorDictBase, b: int) -> np.ndarray | None:
-    """The ``"step_mask"`` ``[B, 1]`` of a step request as a numpy bool ``[B]`` (None: step every slot)."""
-    if STEP_MASK not in tensordict.keys():
-        return None
-    mask = tensordict.get(STEP_MASK).reshape(b).numpy()
-    return None if mask.all() else mask
-
-
-def parse_reset_request(tensordict: TensorDictBase | None, b: int):
-    """``(mask [B] bool, seeds [B] | None, variant ids [B] | None)`` of a (partial) reset request."""
-    mask = torch.ones(b, dtype=torch.bool)
-    seeds = variants = None
-    if tensordict is not None:
-        if "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(b)
-        if "reset_seed" in tensordict.keys():
-            seeds = tensordict.get("reset_seed").reshape(b)
-        if "reset_variant" in tensordict.keys():
-            variants = tensordict.get("reset_variant").reshape(b)
-    return mask, seeds, variants
-
 
 class TaskEnv(EnvBase):
     """``num_envs`` simulations of one task, stepped with 12D joint commands ``"action"``."""
@@ -97,7 +66,11 @@ class TaskEnv(EnvBase):
         self.action_spec = Bounded(lo.expand(b, 12), hi.expand(b, 12), shape=(b, 12))
         self.reward_spec = Unbounded(shape=(b, 1))
         self.full_done_spec = done_spec(b)
+        self.state_spec = start_request_spec(b)
         self._rng = np.random.default_rng(seed)
+        # the start of every slot's current episode, written back by every reset
+        self._start_seed = torch.zeros(b, dtype=torch.int64)
+        self._start_variant = torch.full((b,), self.variants[0].id, dtype=torch.int64)
         self._state_dim = s
         self._lower, self._upper = self.sims[0].index.lower, self.sims[0].index.upper
         self._state_starts_with_joints = cls.state is TaskSim.state and cls.state_layout[0] == ("joints", 12)
@@ -162,7 +135,10 @@ class TaskEnv(EnvBase):
             else:
                 variant = self.variants[int(self._rng.integers(len(self.variants)))]
             self.sims[i].reset(variant, seed)
+            self._start_seed[i], self._start_variant[i] = seed, variant.id
         out = self._observation()
+        out.set(keys.RESET_SEED, self._start_seed.clone())
+        out.set(keys.RESET_VARIANT, self._start_variant.clone())
         false = torch.zeros(b, 1, dtype=torch.bool)
         out.update({"done": false.clone(), "terminated": false.clone(), "truncated": false.clone(), "success": false.clone()})
         return out
@@ -207,7 +183,7 @@ class PoseToJoint(Transform):
     event is counted in ``nonfinite_count``.
     """
 
-    def __init__(self, ik: DifferentialIK | None = None, pose_key: str = POSE_ACTION):
+    def __init__(self, ik: DifferentialIK | None = None, pose_key: str = keys.POSE_ACTION):
         super().__init__(in_keys=[], out_keys=[], in_keys_inv=[pose_key], out_keys_inv=["action"])
         self.ik = ik if ik is not None else DifferentialIK(config=DIKConfig(on_nonfinite="hold"))
         self.pose_key = pose_key
@@ -245,24 +221,24 @@ class PoseToJoint(Transform):
         else:  # stepped with joint actions directly: zero residual
             action = tensordict.get("action")
             pos_err = ori_err = torch.zeros(*action.shape[:-1], 2)
-        next_tensordict.set(JOINT_COMMAND, action)
-        next_tensordict.set(DIK_POSITION_ERROR, pos_err)
-        next_tensordict.set(DIK_ORIENTATION_ERROR, ori_err)
+        next_tensordict.set(keys.JOINT_COMMAND, action)
+        next_tensordict.set(keys.DIK_POSITION_ERROR, pos_err)
+        next_tensordict.set(keys.DIK_ORIENTATION_ERROR, ori_err)
         self._last = None
         return next_tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         b = tensordict_reset.batch_size
-        tensordict_reset.set(JOINT_COMMAND, tensordict_reset.get(keys.JOINTS).clone())
-        tensordict_reset.set(DIK_POSITION_ERROR, torch.zeros(*b, 2))
-        tensordict_reset.set(DIK_ORIENTATION_ERROR, torch.zeros(*b, 2))
+        tensordict_reset.set(keys.JOINT_COMMAND, tensordict_reset.get(keys.JOINTS).clone())
+        tensordict_reset.set(keys.DIK_POSITION_ERROR, torch.zeros(*b, 2))
+        tensordict_reset.set(keys.DIK_ORIENTATION_ERROR, torch.zeros(*b, 2))
         return tensordict_reset
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         b = observation_spec.shape
-        observation_spec[JOINT_COMMAND] = Unbounded(shape=(*b, 12))
-        observation_spec[DIK_POSITION_ERROR] = Unbounded(shape=(*b, 2))
-        observation_spec[DIK_ORIENTATION_ERROR] = Unbounded(shape=(*b, 2))
+        observation_spec[keys.JOINT_COMMAND] = Unbounded(shape=(*b, 12))
+        observation_spec[keys.DIK_POSITION_ERROR] = Unbounded(shape=(*b, 2))
+        observation_spec[keys.DIK_ORIENTATION_ERROR] = Unbounded(shape=(*b, 2))
         return observation_spec
 
     def transform_input_spec(self, input_spec: Composite) -> Composite:
@@ -278,10 +254,6 @@ def make_env(task: str, num_envs: int = 1, variant_set: str = "seen", shaped_rew
     ``task="gym:<id>"`` (or ``"gym"`` with ``gym_id=<id>``; optional ``max_episode_steps``) gives a
     :class:`~rl.envs.gym_env.GymTaskEnv` instead: no transform, step it with ``"action"`` [B, A].
     """
-    from torchrl.envs import TransformedEnv
-
-    from rl.envs.gym_env import is_gym_task, make_gym_env
-
     if is_gym_task(task):
         return make_gym_env(task, num_envs, variant_set, seed, **gym_kwargs)
     if gym_kwargs:

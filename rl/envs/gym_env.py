@@ -16,11 +16,13 @@ the same dataset layout, critics and rerankers. What differs from :class:`~rl.en
   (clipped to the action Box, as SB3's ``predict`` clips). Chunk length is 1: the
   :class:`~rl.data.rollout.RolloutRunner` passes ``chunk[:, 0]``, and decision rows hold
   ``chunk [1, A]`` with ``k = 1``.
-* **Success** of a step is ``info["is_success"]`` when the env reports it (goal-conditioned
-  envs, e.g. gymnasium-robotics), else ``terminated and not truncated`` (the episode reached a
-  terminal state before its time limit: right for goal-reaching envs, meaningless for envs that
-  only end by failing, e.g. CartPole, or never terminate, e.g. Pendulum, whose success is then
-  always false). An episode succeeds when any of its steps does.
+* **Success** (task config ``task.success``): ``auto`` (default) reads ``info["is_success"]``
+  when the env reports it (goal-conditioned envs, e.g. gymnasium-robotics) and otherwise says the
+  task *has no success signal* (``has_success`` false: evaluation then judges arms by their
+  returns alone); ``info`` requires ``is_success``; ``terminated`` counts reaching a terminal
+  state before the time limit (right for goal-reaching envs such as MountainCarContinuous, wrong
+  for envs that terminate by failing, such as Hopper, which is why it is never the default);
+  ``none``: no success signal. An episode succeeds when any of its steps does.
 * **Variants.** Gym envs have none: one variant, id 0, serves both ``"seen"`` and ``"unseen"``
   (so split critics by episode, which ``rerank-train-critic split_by=auto`` does with 1 variant).
 * **Episode length** comes from the env's ``TimeLimit`` (``spec.max_episode_steps``) or the
@@ -53,12 +55,13 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 
 from rl import keys
 from rl.envs.sim import Variant
-from rl.envs.env import done_spec, parse_reset_request
+from rl.envs.specs import done_spec, parse_reset_request, start_request_spec
 
 GYM = "gym"
 PREFIX = GYM + ":"
 IS_SUCCESS = "is_success"
 IS_SUCCESS_REPORTED = "is_success_reported"
+SUCCESS_RULES = ("auto", "info", "terminated", "none")
 
 
 # ----------------------------------------------------------------------------- task names
@@ -90,11 +93,15 @@ def task_key(task_cfg: Mapping[str, Any]) -> str:
 
 
 def env_options(task_cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """Extra ``make_env`` keyword arguments of a task config (gym tasks: ``max_episode_steps``)."""
+    """Extra ``make_env`` keyword arguments of a task config (gym tasks: ``max_episode_steps``, ``success``)."""
     if not is_gym_task(str(task_cfg["name"])):
         return {}
-    m = task_cfg.get("max_episode_steps")
-    return {} if m is None else {"max_episode_steps": int(m)}
+    out: dict[str, Any] = {}
+    if task_cfg.get("max_episode_steps") is not None:
+        out["max_episode_steps"] = int(task_cfg["max_episode_steps"])
+    if task_cfg.get("success") not in (None, "auto"):
+        out["success"] = str(task_cfg["success"])
+    return out
 
 
 def prepare_config(cfg: dict) -> dict:
@@ -135,16 +142,25 @@ class GymTask:
     ``state_dim()``, ``variants(split)``, ``variant_by_id(id)``), with a single variant 0.
     """
 
-    def __init__(self, gym_id: str, max_episode_steps: int | None = None) -> None:
+    def __init__(self, gym_id: str, max_episode_steps: int | None = None, success: str = "auto") -> None:
         from gymnasium import spaces
 
+        if success not in SUCCESS_RULES:
+            raise ValueError(f"task.success must be one of {SUCCESS_RULES}, got {success!r}")
         probe = _make_slot(gym_id, max_episode_steps)
         try:
             inner = probe._env
             obs_space, act_space = inner.observation_space, inner.action_space
             limit = max_episode_steps if max_episode_steps is not None else getattr(inner.spec, "max_episode_steps", None)
+            reports_success = False
+            if success in ("auto", "info"):  # one step tells whether the env reports info["is_success"]
+                inner.reset(seed=0)
+                reports_success = IS_SUCCESS in inner.step(act_space.sample())[-1]
         finally:
             probe.close()
+        if success == "info" and not reports_success:
+            raise ValueError(f"task.success=info but gym env {gym_id!r} reports no info['is_success']; "
+                             "use success=terminated (goal-reaching envs) or none")
         if not isinstance(obs_space, spaces.Box):
             raise ValueError(f"gym env {gym_id!r} has observation space {obs_space}; GymTaskEnv needs a Box (flattened into the state)")
         if not isinstance(act_space, spaces.Box):
@@ -160,6 +176,10 @@ class GymTask:
         self.action_shape = tuple(act_space.shape)
         self.action_dim = int(np.prod(act_space.shape))
         self.state_layout: tuple[tuple[str, int], ...] = (("observation", int(np.prod(obs_space.shape))),)
+        #: how a step's success is read: "info" (info["is_success"]), "terminated", or "none"
+        self.success_rule = "info" if reports_success else ("none" if success == "auto" else success)
+        #: whether episodes of this task can succeed at all (evaluation reports success only then)
+        self.has_success = self.success_rule != "none"
 
     def state_dim(self) -> int:
         return self.state_layout[0][1]
@@ -182,9 +202,9 @@ class GymTask:
 
 
 @functools.lru_cache(maxsize=64)
-def gym_task(gym_id: str, max_episode_steps: int | None = None) -> GymTask:
+def gym_task(gym_id: str, max_episode_steps: int | None = None, success: str = "auto") -> GymTask:
     """The (cached) :class:`GymTask` of a gymnasium id; a ``ValueError`` for an unknown id."""
-    return GymTask(gym_id, max_episode_steps)
+    return GymTask(gym_id, max_episode_steps, success)
 
 
 class _SuccessReader(BaseInfoDictReader):
@@ -218,10 +238,10 @@ class GymTaskEnv(EnvBase):
     supports_sim_state = False
 
     def __init__(self, gym_id: str, num_envs: int = 1, variant_set: str = "seen", seed: int = 0,
-                 max_episode_steps: int | None = None, device: str = "cpu"):
+                 max_episode_steps: int | None = None, device: str = "cpu", success: str = "auto"):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        task = gym_task(str(gym_id), None if max_episode_steps is None else int(max_episode_steps))
+        task = gym_task(str(gym_id), None if max_episode_steps is None else int(max_episode_steps), str(success))
         if task.max_steps is None or task.max_steps < 1:
             raise ValueError(
                 f"gym env {gym_id!r} has no TimeLimit (spec.max_episode_steps is None): pass task.max_episode_steps=N "
@@ -248,6 +268,8 @@ class GymTaskEnv(EnvBase):
         self.action_spec = Bounded(low.expand(b, a), high.expand(b, a), shape=(b, a))
         self.reward_spec = Unbounded(shape=(b, 1))
         self.full_done_spec = done_spec(b)
+        self.state_spec = start_request_spec(b)
+        self._start_seed = torch.zeros(b, dtype=torch.int64)
         self._obs = torch.zeros(b, s)
         self._flags = torch.zeros(b, 4, dtype=torch.bool)  # terminated, truncated, done, success of the last step
         self._ended = np.ones(b, dtype=bool)  # no episode running in the slot (never reset, or ended)
@@ -284,12 +306,14 @@ class GymTaskEnv(EnvBase):
                 self.task.variant_by_id(int(variants[i]))  # only variant 0 exists
             seed = int(seeds[i]) if seeds is not None else int(self._rng.integers(2**31))
             td = self.slots[i].reset(seed=seed)
+            self._start_seed[i] = seed
             self._obs[i] = self._state_of(td)
             self._flags[i] = False
             self._ended[i] = False
         out = self.observation()
         false = torch.zeros(b, 1, dtype=torch.bool)
-        out.update({"done": false.clone(), "terminated": false.clone(), "truncated": false.clone(), "success": false.clone()})
+        out.update({"done": false.clone(), "terminated": false.clone(), "truncated": false.clone(), "success": false.clone(),
+                    keys.RESET_SEED: self._start_seed.clone(), keys.RESET_VARIANT: torch.zeros(b, dtype=torch.int64)})
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -307,10 +331,11 @@ class GymTaskEnv(EnvBase):
                 continue  # hold: the slot's episode is over (see the module doc)
             nxt = slot.step(TensorDict({"action": action[i].reshape(self.task.action_shape)}, batch_size=[])).get("next")
             term, trunc = bool(nxt.get("terminated").any()), bool(nxt.get("truncated").any())
-            if bool(nxt.get(IS_SUCCESS_REPORTED).any()):
-                succ = bool(nxt.get(IS_SUCCESS).any())
+            rule = self.task.success_rule
+            if rule == "info":
+                succ = bool(nxt.get(IS_SUCCESS_REPORTED).any()) and bool(nxt.get(IS_SUCCESS).any())
             else:
-                succ = term and not trunc
+                succ = rule == "terminated" and term and not trunc
             reward[i, 0] = float(nxt.get("reward").reshape(-1)[0])
             self._obs[i] = self._state_of(nxt)
             self._flags[i] = torch.tensor([term, trunc, term or trunc, succ])
@@ -330,6 +355,6 @@ class GymTaskEnv(EnvBase):
 
 
 def make_gym_env(task: str = GYM, num_envs: int = 1, variant_set: str = "seen", seed: int = 0, *,
-                 gym_id: str | None = None, max_episode_steps: int | None = None) -> GymTaskEnv:
+                 gym_id: str | None = None, max_episode_steps: int | None = None, success: str = "auto") -> GymTaskEnv:
     """``GymTaskEnv`` for ``"gym:<id>"`` (or ``"gym"`` with ``gym_id``); no transform: act with ``"action"``."""
-    return GymTaskEnv(split_task_name(task, gym_id), num_envs, variant_set, seed, max_episode_steps)
+    return GymTaskEnv(split_task_name(task, gym_id), num_envs, variant_set, seed, max_episode_steps, success=success)

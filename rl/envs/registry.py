@@ -17,6 +17,19 @@ except ImportError:  # pragma: no cover
     pass
 
 
+def task_from_config(task_cfg) -> type[TaskSim]:
+    """The task a task config names, with its options (a gym task's ``max_episode_steps`` and
+    ``success`` rule); what :func:`task_class` gives for the bare name otherwise."""
+    name = str(task_cfg["name"])
+    if name == "gym" or name.startswith("gym:"):
+        from rl.envs.gym_env import env_options, gym_task, split_task_name
+
+        opts = env_options(task_cfg)
+        return gym_task(split_task_name(name, task_cfg.get("id")), opts.get("max_episode_steps"),  # type: ignore[return-value]
+                        opts.get("success", "auto"))
+    return task_class(name)
+
+
 def task_class(name: str) -> type[TaskSim]:
     if name == "gym" or name.startswith("gym:"):  # any gymnasium id, as rl.envs.gym_env.GymTask
         from rl.envs.gym_env import gym_task, split_task_name

@@ -55,6 +55,8 @@ class TaskSim(ABC):
     #: of these scenes stay far below (measured peaks: see docs/architecture.md, "Integrator").
     max_linear_speed: ClassVar[float] = 20.0
     max_angular_speed: ClassVar[float] = 1000.0
+    #: every robot task has a binary success (evaluation reports success rates and oracles for it)
+    has_success: ClassVar[bool] = True
     #: named blocks of the flat ``("observation", "state")`` vector, in order
     state_layout: ClassVar[tuple[tuple[str, int], ...]]
 

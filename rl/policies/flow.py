@@ -52,6 +52,7 @@ from tqdm import tqdm
 
 from rl.keys import CHUNK, POSE, POSE_DIM, STATE
 from rl.policies.base import all_finite
+from rl.policies.noise import RowNoise, row_seeds
 from rl.policies.normalize import Standardizer
 
 CHECKPOINT_FORMAT = "chunk-rerank.flow"
@@ -635,8 +636,9 @@ class FlowChunkPolicy(nn.Module):
         The observation is encoded once (``[B]``), its conditioning shared by its ``n`` samples,
         and each of the ``num_steps`` (default: the trained ``cfg.num_steps``) Euler steps is one
         batched evaluation of the velocity field on all ``B*n`` samples
-        (:meth:`VelocityField.integrate`). Noise comes from torch's
-        default generator on the policy's device, or from ``generator``. Returned chunks are
+        (:meth:`VelocityField.integrate`). Noise comes per row from the observation's
+        ``"noise_seed"`` (:mod:`rl.policies.noise`), else from torch's default generator on the
+        policy's device, or from ``generator``. Returned chunks are
         absolute, on the device of the observation's state tensor.
         """
         if not isinstance(n, int) or n < 1:
@@ -654,7 +656,11 @@ class FlowChunkPolicy(nn.Module):
             # W_c c once per observation [B, hidden]; integrate() adds the cached time terms and
             # broadcasts it over the observation's n samples
             cond = vf.project_cond(self.net.encoder(self._features(state, pose)))
-            x = torch.randn(b * n, self.chunk_len * self.action_dim, device=self.device, generator=generator)
+            seeds = row_seeds(obs)
+            if seeds is None:
+                x = torch.randn(b * n, self.chunk_len * self.action_dim, device=self.device, generator=generator)
+            else:  # one stream per observation row (rl.policies.noise)
+                x = RowNoise(b, seeds, device=self.device).randn(n, self.chunk_len * self.action_dim).reshape(b * n, -1)
             # temperature < 1 starts the flow from narrower noise: samples nearer the modes
             temperature = float(getattr(self, "temperature", 1.0))
             if temperature != 1.0:

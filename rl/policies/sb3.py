@@ -23,11 +23,20 @@ How each algorithm draws, with ``a`` the action in the env's Box ``[low, high]``
 Observation: the tensor at ``"observation"`` when that key holds a tensor (a plain gymnasium
 environment wrapped by torchrl), else ``("observation", "state")`` (the robot tasks). It must be
 ``[B, *observation_space.shape]`` and already in the units the agent was trained on (apply any
-``VecNormalize`` statistics before calling). Noise comes from torch's global generator.
+``VecNormalize`` statistics before calling).
+
+Noise: per observation row from its ``"noise_seed"`` when the observation has one (what the
+rollout runner passes, :mod:`rl.policies.noise`), else from the adapter's own generator
+(:meth:`SB3ChunkPolicy.seed`), never torch's global one, so two workers seeded differently
+draw different noise. The Gaussian draws are written out as ``mean + std * eps`` (``eps`` from
+those generators) rather than through SB3's ``distribution.sample()``, which reads the global
+generator; with gSDE the distribution's own sampler runs under a seed taken from the adapter's
+generator.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import zipfile
@@ -39,6 +48,7 @@ from gymnasium import spaces
 from tensordict import TensorDictBase
 
 from rl.keys import OBS, STATE
+from rl.policies.noise import RowNoise, row_seeds
 
 ALGOS = ("ppo", "a2c", "sac", "td3")
 
@@ -106,8 +116,10 @@ class SB3ChunkPolicy:
 
     chunk_len: int = 1
 
-    def __init__(self, model: Any, env_action_space: spaces.Box | None = None, *, td3_noise_std: float = 0.1) -> None:
+    def __init__(self, model: Any, env_action_space: spaces.Box | None = None, *, td3_noise_std: float = 0.1,
+                 seed: int = 0) -> None:
         self.model = model
+        self.generator = torch.Generator().manual_seed(int(seed))
         self.policy = model.policy
         self.kind = _policy_kind(self.policy)
         space = model.action_space if env_action_space is None else env_action_space
@@ -155,6 +167,10 @@ class SB3ChunkPolicy:
     def reset(self, batch_size: int) -> None:
         """Stateless (feed-forward SB3 policies): nothing to forget."""
 
+    def seed(self, seed: int) -> None:
+        """Seed the generator used when an observation carries no ``"noise_seed"``."""
+        self.generator.manual_seed(int(seed))
+
     def _read_obs(self, obs: TensorDictBase) -> tuple[torch.Tensor, torch.device]:
         """Validated observation ``[B, *obs_shape]`` on the model's device, and its own device."""
         if not isinstance(obs, TensorDictBase):
@@ -187,27 +203,44 @@ class SB3ChunkPolicy:
         x = x.repeat_interleave(n, dim=0)
         policy = self.policy
         policy.set_training_mode(False)
+        noise = RowNoise(b, row_seeds(obs), self.generator)
+        eps = lambda: noise.randn(n, self.action_dim).reshape(b * n, -1).to(x.device)  # noqa: E731
         with torch.no_grad():
             if self.kind == "actor_critic":
                 if policy.use_sde:
-                    policy.reset_noise(b * n)
-                a = policy.get_distribution(x).sample().reshape(b * n, -1)
+                    with self._seeded_global_rng():
+                        policy.reset_noise(b * n)
+                        a = policy.get_distribution(x).sample().reshape(b * n, -1)
+                else:  # a diagonal Gaussian: mean + std * eps
+                    normal = policy.get_distribution(x).distribution
+                    a = (normal.mean + normal.stddev * eps()).reshape(b * n, -1)
                 if policy.squash_output:
                     a = self._unscale(a)
                 else:
                     a = torch.maximum(torch.minimum(a, self._high), self._low)
             elif self.kind == "sac":
                 actor = policy.actor
-                if actor.use_sde:
-                    actor.reset_noise(b * n)
                 mean, log_std, kwargs = actor.get_action_dist_params(x)
-                a = actor.action_dist.proba_distribution(mean, log_std, **kwargs).sample()
+                if actor.use_sde:
+                    with self._seeded_global_rng():
+                        actor.reset_noise(b * n)
+                        a = actor.action_dist.proba_distribution(mean, log_std, **kwargs).sample()
+                else:  # a squashed diagonal Gaussian: tanh(mean + std * eps)
+                    a = torch.tanh(mean + log_std.exp() * eps())
                 a = self._unscale(a.reshape(b * n, -1))
             else:
                 mu = policy.actor(x).reshape(b * n, -1)
-                a = (mu + self.td3_noise_std * torch.randn_like(mu)).clamp(-1.0, 1.0)
+                a = (mu + self.td3_noise_std * eps()).clamp(-1.0, 1.0)
                 a = self._unscale(a)
         return a.reshape(b, n, 1, self.action_dim).float().to(out_device)
+
+    @contextlib.contextmanager
+    def _seeded_global_rng(self):
+        """A block in which torch's global generator is seeded from the adapter's (gSDE's sampler reads it)."""
+        seed = int(torch.randint(0, 2**62, (1,), generator=self.generator))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            yield
 
     def __repr__(self) -> str:
         return f"SB3ChunkPolicy(algo={self.algo!r}, action_dim={self.action_dim}, obs_shape={self.obs_shape})"

@@ -20,6 +20,7 @@ import torch
 from tensordict import TensorDictBase
 
 from rl import keys
+from rl.policies.noise import RowNoise, row_seeds
 from rl.robot import model as robot_model
 from rl.robot.pose import camera_frame, camera_to_world_position, tool_down_rotation, world_pose_to_camera, make_pose_continuous
 
@@ -62,11 +63,10 @@ class _ScriptedBase:
     def seed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
 
-    def _randn(self, *shape) -> torch.Tensor:
-        return torch.randn(*shape, generator=self.generator, dtype=torch.float64)
-
-    def _rand(self, *shape) -> torch.Tensor:
-        return torch.rand(*shape, generator=self.generator, dtype=torch.float64)
+    def _noise(self, obs: TensorDictBase) -> RowNoise:
+        """This call's draws: per row from the observation's ``"noise_seed"``, else from
+        :attr:`generator` (see :mod:`rl.policies.noise`)."""
+        return RowNoise(obs.batch_size[0], row_seeds(obs), self.generator)
 
     def _assemble(self, obs: TensorDictBase, left_pos_w, left_yaw, left_grip, right_pose16=None) -> torch.Tensor:
         """World-frame left-arm trajectories ``[B,n,T,·]`` to camera-frame 16D chunks ``[B,n,T,16]``.
@@ -109,7 +109,7 @@ class ScriptedReach(_ScriptedBase):
         self._check_obs(obs, ReachSim.state_dim())
         b = obs.batch_size[0]
         target = _state_block(ReachSim, obs[keys.STATE].to(torch.float64), "target")[:, None].expand(b, n, 3)
-        goal = target + 0.015 * self.noise * self._randn(b, n, 3)
+        goal = target + 0.015 * self.noise * self._noise(obs).randn(n, 3, dtype=torch.float64)
         tool = self._tool_world(obs)[:, None].expand(b, n, 3)
         steps = torch.arange(1, self.chunk_len + 1, dtype=torch.float64)
         delta = goal - tool
@@ -179,11 +179,12 @@ class ScriptedLiftCube(_ScriptedBase):
         # (the approach); a committed grasp is executed as planned.
         ns = self.noise_scales
         e = eps * (~above).to(torch.float64)
-        offset_xy = ns["xy"] * e[..., None] * self._randn(b, n, 2)
-        offset_z = ns["z"] * e * self._randn(b, n)
-        yaw = yaw0[:, None] + ns["yaw"] * e * self._randn(b, n)
-        close_steps = (self.close_steps + torch.round(ns["close"] * e * self._randn(b, n))).clamp(2, 12)
-        speed = self.speed * (1 + ns["speed"] * e * self._randn(b, n)).clamp(0.5, 1.6)
+        rng, f64 = self._noise(obs), torch.float64
+        offset_xy = ns["xy"] * e[..., None] * rng.randn(n, 2, dtype=f64)
+        offset_z = ns["z"] * e * rng.randn(n, dtype=f64)
+        yaw = yaw0[:, None] + ns["yaw"] * e * rng.randn(n, dtype=f64)
+        close_steps = (self.close_steps + torch.round(ns["close"] * e * rng.randn(n, dtype=f64))).clamp(2, 12)
+        speed = self.speed * (1 + ns["speed"] * e * rng.randn(n, dtype=f64)).clamp(0.5, 1.6)
 
         tool_yaw = self._tool_yaw(obs)[:, None].expand(b, n)
         approach_xy = cube[..., :2] + offset_xy

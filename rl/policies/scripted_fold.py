@@ -82,13 +82,15 @@ class ScriptedFoldTowel(_ScriptedBase):
         length = length[:, None, None].expand(shape)
 
         # per-sample, per-arm parameters that decide success
-        grasp_off = self.sigma_grasp_xy * eps * self._randn(*shape, 2)
-        grasp_dz = (self.grasp_height + self.sigma_grasp_z * eps * self._randn(*shape)).clamp_min(0.004)
-        fold_h = (self.fold_height_ratio * length + self.sigma_fold_height * eps * self._randn(*shape)).clamp(0.02, 0.10)
-        overshoot = self.sigma_overshoot * eps * self._randn(*shape, 2)
-        release_dz = self.release_height + (self.sigma_release * eps * self._randn(*shape)).abs()
-        close_steps = (self.close_steps + torch.round(self.sigma_close_steps * eps * self._randn(*shape))).clamp(2, 10)
-        speed = self.speed * (1 + self.sigma_speed * eps * self._randn(*shape)).clamp(0.5, 1.6)
+        rng, f64 = self._noise(obs), torch.float64
+        draw = lambda *tail: rng.randn(n, 2, *tail, dtype=f64)  # noqa: E731
+        grasp_off = self.sigma_grasp_xy * eps * draw(2)
+        grasp_dz = (self.grasp_height + self.sigma_grasp_z * eps * draw()).clamp_min(0.004)
+        fold_h = (self.fold_height_ratio * length + self.sigma_fold_height * eps * draw()).clamp(0.02, 0.10)
+        overshoot = self.sigma_overshoot * eps * draw(2)
+        release_dz = self.release_height + (self.sigma_release * eps * draw()).abs()
+        close_steps = (self.close_steps + torch.round(self.sigma_close_steps * eps * draw())).clamp(2, 10)
+        speed = self.speed * (1 + self.sigma_speed * eps * draw()).clamp(0.5, 1.6)
 
         grasp = torch.cat([own[..., :2] + grasp_off, (own[..., 2] + grasp_dz)[..., None]], -1)
         pregrasp = grasp.clone()

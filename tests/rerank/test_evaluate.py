@@ -39,3 +39,85 @@ def test_result_log_survives_a_torn_last_line(tmp_path):
     again = ResultLog(path)
     assert again.done("base#0") == {0, 1}
     again.close()
+
+
+# ----------------------------------------------------------------------------- through the real command
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def lift_critic(tmp_path_factory):
+    """A small MC critic trained on 24 scripted lift episodes (seen variants)."""
+    from rl.collect import collect
+    from rl.train import train_critic_from_config
+
+    root = tmp_path_factory.mktemp("lift")
+    data = collect({"task": {"name": "lift_cube", "shaped_reward": False},
+                    "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
+                               "noise": 1.0, "chunk_len": 16},
+                    "episodes": 24, "workers": 1, "envs_per_worker": 8, "variant_set": "seen", "out": str(root / "data"),
+                    "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": 8, "progress": False})
+    path, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 2, "ensemble_size": 2, "hidden_sizes": [32, 32]},
+                                        "dataset": str(data), "split_by": "episode", "val_fraction": 0.25, "logger": "none",
+                                        "progress": False, "torch_threads": 1, "out": str(root / "critic")})
+    return Path(path)
+
+
+def _eval(critic: Path, out: Path, *extra: str) -> dict:
+    args = [sys.executable, "-m", "rerank.evaluate", "task=lift_cube", f"critic={critic}", "episodes=4", "n=[2]",
+            "oracle_samples=2", "modes=[online,offline,branched]", "branched.states=2", "branched.n=3", "branched.rollouts=1",
+            "workers=2", "envs_per_worker=2", f"out={out}", "progress=false", f"hydra.run.dir={out}_hydra", *extra]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    text = (out / "report.json").read_text()
+    return json.loads(text, parse_constant=lambda c: pytest.fail(f"report.json holds the non-JSON literal {c}"))
+
+
+def test_two_evaluations_with_one_config_give_identical_figures_and_paired_starts(lift_critic, tmp_path):
+    first = _eval(lift_critic, tmp_path / "a")
+    second = _eval(lift_critic, tmp_path / "b")
+    for section in ("online", "offline", "offline_by_critic", "branched", "branched_by_critic", "hashes"):
+        assert first[section] == second[section], f"{section} differs between two identical evaluations"
+    online = first["online"]
+    assert online["pairing"] == {"paired": True, "checked_episodes": 4, "jobs": 4, "mismatched_episodes": []}
+    # every arm and oracle replicate started episode e from the same state, and the starts differ
+    rows = [json.loads(line) for line in (tmp_path / "a" / "episodes.jsonl").read_text().splitlines()]
+    keys_of = {r["key"] for r in rows if r["key"] != "branch"}
+    assert keys_of == {"base#0", "base#1", "random@2", "reranked@2"}
+    by_episode = {}
+    for r in rows:
+        if r["key"] != "branch":
+            by_episode.setdefault(r["episode"], set()).add(r["start_digest"])
+    assert all(len(d) == 1 for d in by_episode.values()) and len({d.pop() for d in by_episode.values()}) == 4
+    assert online["start_digests"] == [next(r["start_digest"] for r in rows if r["key"] == "base#0" and r["episode"] == e)
+                                       for e in range(4)]
+    # returns are labelled, and every arm is compared with base on the same starts
+    base = next(a for a in online["arms"] if a["arm"] == "base")
+    assert {"mean_return", "mean_discounted_return", "return_ci_low", "return_ci_high"} <= set(base)
+    assert {(c["arm"], c["n"]) for c in online["vs_base"]} == {("random", 2), ("reranked", 2)}
+    br = first["branched"]
+    assert br["states"] <= 2 and br["informative_states"] + br["constant_truth_states"] == br["states"]
+    assert br["examined_states"] >= br["states"] and "top1_agreement_ci" in br
+
+
+def test_a_critic_for_another_task_is_refused_before_any_episode(lift_critic, tmp_path):
+    out = tmp_path / "wrong"
+    r = subprocess.run([sys.executable, "-m", "rerank.evaluate", "task=reach", f"critic={lift_critic}", "episodes=2", "n=[2]",
+                        f"out={out}", "progress=false", f"hydra.run.dir={out}_hydra"], capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0
+    last = [line for line in r.stderr.strip().splitlines() if line.strip()][-1]
+    assert "does not fit this evaluation of reach" in last and "lift_cube" in last, last
+    assert not (out / "episodes.jsonl").exists() or (out / "episodes.jsonl").read_text() == ""
+
+
+def test_summary_without_a_success_signal_compares_returns_only():
+    rows = _rows("base#0", [0, 0, 0, 0]) + _rows("reranked@2", [0, 0, 0, 0])
+    for r, ret in zip(rows, [1.0, 2.0, 3.0, 4.0, 2.0, 2.5, 3.5, 5.0]):
+        r["return"] = ret
+    out = summarise_online(rows, episodes=4, ns=[2], m=1, has_success=False)
+    assert all(a["success_rate"] is None for a in out["arms"]) and not any(a["arm"] == "oracle" for a in out["arms"])
+    (cmp,) = out["vs_base"]
+    assert cmp["return_difference"] == pytest.approx(0.75) and cmp["mcnemar_p"] is None
+    assert cmp["return_diff_ci_low"] < 0.75 < cmp["return_diff_ci_high"]

@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict
 
 from rl import keys
-from rl.envs.env import JOINT_COMMAND, make_env
+from rl.envs.env import make_env
 from rl.policies.scripted import make_scripted
 from rerank.policy import RerankedPolicy
 from rerank.select import ArgmaxSelector, LCBSelector, SoftmaxSelector, make_selector
@@ -144,7 +144,7 @@ def test_any_selected_chunk_executes_inside_joint_limits():
         chunk = pol.sample(td, 1)[:, 0]
         td["pose_action"] = chunk[:, 0]
         out = env.step(td)
-        cmd = out["next", JOINT_COMMAND].numpy()
+        cmd = out["next", keys.JOINT_COMMAND].numpy()
         assert np.all(cmd >= lo - 1e-6) and np.all(cmd <= hi + 1e-6)
         td = out["next"].select(keys.OBS)
 
@@ -172,3 +172,20 @@ def test_finite_scores_never_fall_back_and_info_is_complete():
     assert torch.equal(info["chosen_mean"], info["candidate_mean"][:, 2])
     pol.sample(_obs(), 2)
     assert pol.last_decision_info is None  # several chunks per row: no per-row info
+
+
+def test_reranked_rows_draw_from_their_own_noise_seeds():
+    from rerank.random_critic import RandomCritic
+
+    env = make_env("lift_cube", num_envs=4)
+    obs = env.reset().select(keys.OBS).copy()
+    obs[keys.NOISE_SEED] = torch.tensor([3, 1, 4, 1])
+    for selector in (ArgmaxSelector(), SoftmaxSelector(temperature=0.5)):
+        policy = RerankedPolicy(make_scripted("lift_cube", seed=0), RandomCritic(0), n=8, selector=selector)
+        whole = policy.sample(obs, 2)
+        twin = torch.cat([obs[1:2], obs[1:2]])  # the same observation and seed twice: the same draws
+        again = policy.sample(twin, 2)
+        assert torch.equal(again[0], again[1]) and torch.equal(again[0], whole[1])
+        for i in range(4):
+            assert torch.equal(policy.sample(obs[i : i + 1], 2)[0], whole[i])
+        assert not torch.equal(whole[0, 0], whole[0, 1]), "the n reranked draws of a row must differ"

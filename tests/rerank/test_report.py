@@ -20,7 +20,8 @@ PNGS = ("success_vs_n.png", "pred_vs_observed.png", "calibration.png", "ranking_
 def _arm(arm: str, n: int, k: int, episodes: int, mean_return: float) -> dict:
     lo, hi = M.wilson_interval(k, episodes)
     return {"arm": arm, "n": n, "success_rate": k / episodes, "ci_low": lo, "ci_high": hi,
-            "mean_return": mean_return, "episodes": episodes}
+            "mean_return": mean_return, "return_ci_low": mean_return - 0.1, "return_ci_high": mean_return + 0.1,
+            "mean_discounted_return": 0.9 * mean_return, "episodes": episodes}
 
 
 def synthetic_report(seed: int = 0) -> dict:
@@ -29,7 +30,7 @@ def synthetic_report(seed: int = 0) -> dict:
     episodes = 200
     base_k = 84  # 42 %
     arms = [_arm("base", 1, base_k, episodes, 3.21)]
-    headroom, mcnemar_p = {}, {}
+    headroom, mcnemar_p, vs_base = {}, {}, []
     for i, n in enumerate(NS):
         oracle_k = min(episodes, base_k + 20 * (i + 1))
         rerank_k = base_k + 12 * (i + 1)
@@ -44,6 +45,11 @@ def synthetic_report(seed: int = 0) -> dict:
         b = np.zeros(episodes, bool)
         b[10:10 + rerank_k] = True
         mcnemar_p[str(n)] = M.mcnemar(a, b)["p_value"]
+        diff = M.paired_difference(b.astype(float), a.astype(float))
+        vs_base.append({"arm": "reranked", "n": n, "episodes": episodes, "return_difference": diff["mean"],
+                        "return_diff_ci_low": diff["ci_low"], "return_diff_ci_high": diff["ci_high"],
+                        "return_diff_p": diff["p_value"], "success_difference": (rerank_k - base_k) / episodes,
+                        "mcnemar_p": mcnemar_p[str(n)]})
 
     observed = rng.normal(2.0, 1.0, 400)
     pred = observed + rng.normal(0.0, 0.5, 400)
@@ -55,8 +61,9 @@ def synthetic_report(seed: int = 0) -> dict:
     return {
         "config": {"task": "peg_insert", "critic": {"kind": "iql", "expectile": 0.8}, "seed": 0},
         "hashes": {"policy": "a1b2c3d4", "critic": "e5f6a7b8", "data": "0badc0de"},
-        "online": {"variants": "unseen", "episodes": episodes, "arms": arms,
-                   "headroom_captured": headroom, "mcnemar_p": mcnemar_p},
+        "online": {"variants": "unseen", "episodes": episodes, "arms": arms, "vs_base": vs_base,
+                   "headroom_captured": headroom, "mcnemar_p": mcnemar_p,
+                   "pairing": {"paired": True, "checked_episodes": episodes, "jobs": 11, "mismatched_episodes": []}},
         "offline": {
             "mse": M.mse(pred, observed), "r2": M.r2(pred, observed),
             "spearman": M.spearman(pred, observed), "kendall": M.kendall(pred, observed),
@@ -69,7 +76,8 @@ def synthetic_report(seed: int = 0) -> dict:
             "within_state_spearman": M.within_state_spearman(bpred, truth),
             "top1_agreement": M.top1_agreement(bpred, truth),
             "regret_ratio": M.regret_ratio(bpred, truth),
-            "states": 20, "n": 16, "rollouts": 8,
+            "top1_agreement_ci": [0.4, 0.8],
+            "states": 20, "n": 16, "rollouts": 8, "informative_states": 17, "constant_truth_states": 3,
             "example": {"pred": bpred[0].tolist(), "truth": truth[0].tolist()},
         },
     }
@@ -98,22 +106,26 @@ def test_write_report_full(tmp_path):
 
     md = (out / "report.md").read_text()
     rows = _table_rows(md)
-    # every arm has a row: arm, N, success %, CI, mean return, episodes
+    # every arm has a row: arm, N, success %, CI, return, its CI, discounted return, episodes
     for a in report["online"]["arms"]:
         expected = [a["arm"], str(a["n"]), f"{100 * a['success_rate']:.1f}",
                     f"[{100 * a['ci_low']:.1f}, {100 * a['ci_high']:.1f}]"]
-        assert any(r[:4] == expected and r[5] == "200" for r in rows), expected
+        assert any(r[:4] == expected and r[7] == "200" for r in rows), expected
     # base: 84/200 = 42.0 %, Wilson [35.4, 48.9]
-    assert ["base", "1", "42.0", "[35.4, 48.9]", "3.21", "200"] in rows
+    assert ["base", "1", "42.0", "[35.4, 48.9]", "3.21", "[3.11, 3.31]", "2.889", "200"] in rows
     # headroom at N=16: reranked +48, oracle +80 episodes -> 48/80 = 60.0 %
-    assert any(r[0] == "16" and r[1] == "60.0 %" for r in rows)
-    for n, p in report["online"]["mcnemar_p"].items():
+    assert "N=16: 60.0%" in md
+    assert "same simulator state" in md and "NOT a paired" not in md
+    for c in report["online"]["vs_base"]:
+        p = c["mcnemar_p"]
         shown = f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
-        assert any(r[0] == n and r[2] == shown for r in rows)
+        assert any(r[:2] == ["reranked", str(c["n"])] and r[4] == f"{100 * c['success_difference']:+.1f}" and r[5] == shown
+                   for r in rows)
     off = report["offline"]
     assert ["Success AUROC", f"{off['auroc']:.3f}"] in rows
     assert ["Decisions", "400"] in rows
-    assert ["Top-1 agreement", f"{report['branched']['top1_agreement']:.3f}"] in rows
+    assert ["Top-1 agreement", f"{report['branched']['top1_agreement']:.3f} [0.400, 0.800]"] in rows
+    assert ["Informative states (truth differs among candidates)", "17"] in rows
     assert ["Rollouts per candidate (R)", "8"] in rows
     for name in PNGS:
         assert f"]({name})" in md
@@ -142,8 +154,8 @@ def test_write_report_empty_and_nan(tmp_path):
     paths = write_report(report, tmp_path / "nan")
     md = paths[0].read_text()
     rows = _table_rows(md)
-    assert ["base", "1", "0.0", "[0.0, 27.8]", "0.00", "10"] in rows
-    assert ["4", "n/a", "1.000"] in rows
+    assert ["base", "1", "0.0", "[0.0, 27.8]", "0.00", "[-0.10, 0.10]", "0.000", "10"] in rows
+    assert "N=4: n/a." in md
     assert ["R²", "n/a"] in rows and ["MSE (pred vs observed return)", "1.20e-05"] in rows
     _check_png(paths[1])
 

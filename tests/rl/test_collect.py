@@ -13,35 +13,95 @@ from rl.data.dataset import EpisodeDataset
 from rl.data.store import committed_shards
 
 
-def _cmd(out, episodes):
-    return [sys.executable, "-m", "rl.collect", "task=reach", f"episodes={episodes}", "workers=1", "envs_per_worker=2",
-            "shard_episodes=2", f"out={out}", "progress=false", "hydra.run.dir=" + str(out) + "_hydra"]
+def _lift_cfg(out, episodes, workers, envs_per_worker, seed=5):
+    return {"task": {"name": "lift_cube", "shaped_reward": False},
+            "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
+                       "noise": 1.0, "chunk_len": 16},
+            "episodes": episodes, "workers": workers, "envs_per_worker": envs_per_worker, "variant_set": "seen",
+            "out": str(out), "seed": seed, "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False}
 
 
-def test_killed_collection_leaves_whole_episodes_and_resumes(tmp_path):
-    out = tmp_path / "reach"
+def _cmd(out, episodes, workers=1, envs_per_worker=3, seed=5):
+    return [sys.executable, "-m", "rl.collect", "task=lift_cube", f"episodes={episodes}", f"workers={workers}",
+            f"envs_per_worker={envs_per_worker}", "shard_episodes=2", f"seed={seed}", f"out={out}", "progress=false",
+            "hydra.run.dir=" + str(out) + "_hydra"]
+
+
+def _assert_same_tables(a: EpisodeDataset, b: EpisodeDataset) -> None:
+    for table in ("steps", "decisions"):
+        ta, tb = getattr(a, table)(), getattr(b, table)()
+        assert ta.shape == tb.shape, f"{table}: {ta.shape} vs {tb.shape}"
+        names = sorted(map(str, ta.keys(True, True)))
+        assert names == sorted(map(str, tb.keys(True, True)))
+        for key in ta.keys(True, True):
+            assert torch.equal(ta[key], tb[key]), f"{table} {key} differs"
+
+
+def test_a_collection_killed_at_random_moments_resumes_into_the_uninterrupted_dataset(tmp_path):
+    import random
+
+    from rl.collect import collect
+
+    episodes = 40
+    # the reference: uninterrupted, in-process, with another worker count and batch size
+    reference = EpisodeDataset.open(collect(_lift_cfg(tmp_path / "reference", episodes, workers=2, envs_per_worker=4)))
+    out = tmp_path / "killed"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(_cmd(out, 30), env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(committed_shards(out)) < 2:
-        time.sleep(0.2)
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
-    shards = committed_shards(out)
-    assert len(shards) >= 2, "collection produced no shard before the deadline"
-    partial = EpisodeDataset.open(out)
-    n_partial = partial.num_episodes
-    assert 0 < n_partial < 30
-    steps = partial.steps()
-    # every committed episode is whole: it ends with done
-    for ep in torch.unique(steps[keys.EPISODE]).tolist():
-        rows = steps[steps[keys.EPISODE] == ep]
-        assert bool(rows["next", "done"][torch.argmax(rows[keys.STEP])])
-    done = subprocess.run(_cmd(out, 30), env=env, capture_output=True, text=True, timeout=300)
+    rng = random.Random(0)
+    counts = []
+    for _ in range(3):  # three runs SIGKILLed at random moments, each resuming the last
+        proc = subprocess.Popen(_cmd(out, episodes), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        before = len(committed_shards(out))
+        deadline = time.time() + 120
+        while time.time() < deadline and len(committed_shards(out)) == before and proc.poll() is None:
+            time.sleep(0.05)  # wait for this run's first commit, then kill it somewhere later
+        time.sleep(rng.uniform(0.0, 1.5))
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        partial = EpisodeDataset.open(out)
+        counts.append(partial.num_episodes)
+        steps = partial.steps()
+        for ep in torch.unique(steps[keys.EPISODE]).tolist():  # every committed episode is whole
+            rows = steps[steps[keys.EPISODE] == ep]
+            assert bool(rows["next", "done"][-1]) and rows[keys.STEP].tolist() == list(range(rows.shape[0]))
+    assert counts == sorted(counts) and 0 < counts[0] and counts[-1] < episodes, counts
+    done = subprocess.run(_cmd(out, episodes), env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
-    full = EpisodeDataset.open(out)
-    assert sorted(full.episode_ids()) == list(range(30)), "resume must add exactly the missing episodes"
-    assert full.manifest["episodes"] == 30
+    resumed = EpisodeDataset.open(out)
+    assert resumed.episode_ids() == list(range(episodes)), "resume must add exactly the missing episodes"
+    assert resumed.manifest["episodes"] == episodes
+    _assert_same_tables(resumed, reference)
+
+
+def test_every_episode_simulated_the_variant_its_row_names(tmp_path):
+    import numpy as np
+
+    from rl.collect import collect, episode_spec
+    from rl.envs.lift_cube import LiftCubeSim
+
+    ds = EpisodeDataset.open(collect(_lift_cfg(tmp_path / "v", 24, workers=1, envs_per_worker=5)))
+    steps = ds.steps()
+    layout = dict(LiftCubeSim.state_layout)
+    start = sum(n for name, n in LiftCubeSim.state_layout[: [b for b, _ in LiftCubeSim.state_layout].index("cube_half_size")])
+    assert layout["cube_half_size"] == 1
+    variants_seen = set()
+    for ep in range(24):
+        rows = steps[steps[keys.EPISODE] == ep]
+        vid = int(rows[keys.VARIANT][0])
+        spec = episode_spec("lift_cube", "seen", 5, ep)
+        assert vid == spec.variant, "the variant column is the episode's requested variant"
+        variant = LiftCubeSim.variant_by_id(vid)
+        half = rows[keys.STATE][:, start]
+        assert torch.all(half == torch.tensor(variant.params["half_size"], dtype=torch.float32))
+        variants_seen.add(vid)
+        if ep < 6:  # replaying the recorded commands in a sim of that variant retraces the episode exactly,
+            sim = LiftCubeSim()  # which it would not with another cube mass or friction
+            sim.reset(variant, spec.seed)
+            for t in range(rows.shape[0]):
+                assert np.array_equal(sim.state().astype(np.float32), rows[keys.STATE][t].numpy()), (ep, t)
+                sim.step(rows[keys.ACTION][t].double().numpy())
+    assert len(variants_seen) >= 4
 
 
 def test_unknown_task_lists_valid_options(tmp_path):

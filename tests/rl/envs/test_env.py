@@ -5,7 +5,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 
 from rl import keys
-from rl.envs.env import DIK_POSITION_ERROR, JOINT_COMMAND, TaskEnv, make_env
+from rl.envs.env import TaskEnv, make_env
 
 
 def test_specs_hold_for_the_transformed_env():
@@ -28,9 +28,9 @@ def test_pose_action_of_the_current_pose_holds_the_joints():
     td = env.reset()
     td["pose_action"] = td[keys.POSE].clone()
     out = env.step(td)
-    cmd = out["next", JOINT_COMMAND]
+    cmd = out["next", keys.JOINT_COMMAND]
     torch.testing.assert_close(cmd, td[keys.JOINTS], atol=1e-4, rtol=0)
-    assert (out["next", DIK_POSITION_ERROR] < 1e-5).all()
+    assert (out["next", keys.DIK_POSITION_ERROR] < 1e-5).all()
 
 
 def test_non_finite_pose_targets_never_reach_the_actuators():
@@ -40,7 +40,7 @@ def test_non_finite_pose_targets_never_reach_the_actuators():
     pose[1, 0] = float("nan")
     td["pose_action"] = pose
     out = env.step(td)
-    cmd = out["next", JOINT_COMMAND]
+    cmd = out["next", keys.JOINT_COMMAND]
     assert torch.isfinite(cmd).all()
     torch.testing.assert_close(cmd[1], td[keys.JOINTS][1], atol=1e-6, rtol=0)
     assert env.transform.nonfinite_count == 1
@@ -61,7 +61,6 @@ def test_joint_action_nan_raises():
 def test_step_mask_holds_the_unmarked_slots_and_leaves_the_others_bit_identical():
     import numpy as np
 
-    from rl.envs.env import STEP_MASK
 
     masked, plain = make_env("lift_cube", num_envs=3), make_env("lift_cube", num_envs=3)
     reset = TensorDict({"reset_seed": torch.tensor([1, 2, 3]), "reset_variant": torch.tensor([0, 1, 2])}, [3])
@@ -71,12 +70,12 @@ def test_step_mask_holds_the_unmarked_slots_and_leaves_the_others_bit_identical(
         pose = td_m[keys.POSE].clone()
         pose[:, 2] -= 0.01 * (step + 1)  # move both tools down a little
         td_m["pose_action"], td_p["pose_action"] = pose.clone(), pose.clone()
-        td_m[STEP_MASK] = torch.tensor([[True], [False], [True]])
+        td_m[keys.STEP_MASK] = torch.tensor([[True], [False], [True]])
         out_m, out_p = masked.step(td_m), plain.step(td_p)
         for i in (0, 2):  # stepped slots: exactly as without the mask
             assert np.array_equal(masked.base_env.get_state(i), plain.base_env.get_state(i))
             assert torch.equal(out_m["next", keys.OBS][i].to_tensordict().get("state"), out_p["next", keys.OBS][i].get("state"))
-            assert torch.equal(out_m["next", JOINT_COMMAND][i], out_p["next", JOINT_COMMAND][i])
+            assert torch.equal(out_m["next", keys.JOINT_COMMAND][i], out_p["next", keys.JOINT_COMMAND][i])
         assert np.array_equal(masked.base_env.get_state(1), held_state)  # held slot: untouched
         assert float(out_m["next", "reward"][1]) == 0 and not bool(out_m["next", "done"][1])
         td_m = out_m["next"].select(keys.OBS).clone()
@@ -97,3 +96,59 @@ def test_observation_equals_fk_of_the_joints_and_the_per_sim_state():
     torch.testing.assert_close(obs[keys.POSE], env.kin.fk(obs[keys.JOINTS].double()).float(), rtol=0, atol=1e-6)
     per_sim = torch.as_tensor(np.stack([s.state() for s in env.sims]), dtype=torch.float32)
     assert torch.equal(obs[keys.STATE], per_sim)  # the batched lift_cube state is bit-identical
+
+
+def _spy_resets(env):
+    """Record the keys every call of the base env's ``_reset`` receives."""
+    base, seen = env.base_env, []
+    original = base._reset
+
+    def spy(tensordict=None, **kwargs):
+        seen.append(sorted(tensordict.keys()) if tensordict is not None else None)
+        return original(tensordict, **kwargs)
+
+    base._reset = spy
+    return seen
+
+
+def test_start_requests_reach_the_simulator_of_the_env_make_env_returns():
+    import numpy as np
+
+    env = make_env("lift_cube", num_envs=3)
+    seen = _spy_resets(env)
+    vid = env.base_env.variants[2].id
+    request = TensorDict({"reset_seed": torch.tensor([5, 5, 6]), "reset_variant": torch.tensor([vid, vid, vid])}, [3])
+    out = env.reset(request)
+    assert "reset_seed" in seen[-1] and "reset_variant" in seen[-1], seen
+    sims = env.base_env.sims
+    assert np.array_equal(sims[0].get_state(), sims[1].get_state()), "same seed and variant, different start states"
+    assert torch.equal(out[keys.STATE][0], out[keys.STATE][1])
+    assert not np.array_equal(sims[0].get_state(), sims[2].get_state())
+    assert all(s.variant.id == vid for s in sims)
+    # the reset reports the start of every slot
+    assert out["reset_seed"].tolist() == [5, 5, 6] and out["reset_variant"].tolist() == [vid] * 3
+    # a partial reset starts only the marked slot and reports its start (torchrl keeps the other
+    # rows of the request as given)
+    kept = sims[0].get_state()
+    again = env.reset(TensorDict({"_reset": torch.tensor([[False], [False], [True]]), "reset_seed": torch.tensor([0, 0, 5]),
+                                  "reset_variant": torch.tensor([vid, vid, vid])}, [3]))
+    assert np.array_equal(sims[2].get_state(), kept) and np.array_equal(sims[0].get_state(), kept)
+    assert int(again["reset_seed"][2]) == 5
+
+
+def test_start_requests_survive_further_torchrl_transforms():
+    from torchrl.envs import StepCounter
+
+    env = make_env("reach", num_envs=2)
+    env.append_transform(StepCounter())
+    out = env.reset(TensorDict({"reset_seed": torch.tensor([9, 9]), "reset_variant": torch.tensor([1, 1])}, [2]))
+    assert torch.equal(out[keys.STATE][0], out[keys.STATE][1]) and out["reset_variant"].tolist() == [1, 1]
+    assert all(s.variant.id == 1 for s in env.base_env.sims)
+
+
+def test_an_unknown_variant_is_refused_not_ignored():
+    import pytest
+
+    env = make_env("lift_cube", num_envs=1)
+    with pytest.raises(ValueError, match="no variant 77"):
+        env.reset(TensorDict({"reset_seed": torch.tensor([1]), "reset_variant": torch.tensor([77])}, [1]))

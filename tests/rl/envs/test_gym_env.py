@@ -92,8 +92,9 @@ def test_seeded_reset_matches_gymnasium_and_partial_reset_keeps_the_other_slots(
     assert [v.id for v in GymTaskEnv("Pendulum-v1", variant_set="unseen").variants] == [0]
 
 
-def test_success_is_termination_unless_the_env_reports_is_success_and_finished_slots_hold():
-    env = GymTaskEnv("RerankTestLine-v0", num_envs=2)
+def test_success_needs_a_signal_and_finished_slots_hold():
+    env = GymTaskEnv("RerankTestLine-v0", num_envs=2, success="terminated")
+    assert env.task.has_success
     env.reset(TensorDict({"reset_seed": torch.tensor([0, 1])}, [2]))
     nxt = _step(env, [[1.0], [0.0]])
     nxt = _step(env, [[1.0], [0.0]])  # slot 0: x >= 1 after two +1 steps at most
@@ -106,11 +107,25 @@ def test_success_is_termination_unless_the_env_reports_is_success_and_finished_s
         torch.testing.assert_close(nxt[keys.STATE][0], held)
     assert bool(nxt["truncated"][1]) and not bool(nxt["terminated"][1]) and not bool(nxt["success"][1])
 
+    # by default an env that reports no info["is_success"] has no success signal at all: a
+    # termination is not a success (Hopper terminates by falling)
+    silent = GymTaskEnv("RerankTestLine-v0", num_envs=1)
+    assert not silent.task.has_success and silent.task.success_rule == "none"
+    silent.reset(TensorDict({"reset_seed": torch.tensor([0])}, [1]))
+    nxt = _step(silent, [[1.0]])
+    nxt = _step(silent, [[1.0]])
+    assert bool(nxt["terminated"][0]) and not bool(nxt["success"][0])
+
     info_env = GymTaskEnv("RerankTestLineInfo-v0", num_envs=1)
+    assert info_env.task.has_success and info_env.task.success_rule == "info"
     info_env.reset(TensorDict({"reset_seed": torch.tensor([0])}, [1]))
     nxt = _step(info_env, [[1.0]])
     nxt = _step(info_env, [[1.0]])
     assert bool(nxt["terminated"][0]) and not bool(nxt["success"][0]), "info['is_success'] overrides termination"
+    with pytest.raises(ValueError, match="is_success"):
+        GymTaskEnv("RerankTestLine-v0", success="info")
+    with pytest.raises(ValueError, match="auto"):
+        GymTaskEnv("RerankTestLine-v0", success="sometimes")
 
 
 def test_actions_are_clipped_to_the_box_and_nan_is_refused():
@@ -200,14 +215,9 @@ def test_task_names_and_unknown_ids_give_clear_errors(tmp_path):
 
 
 def test_hydra_task_group_composes_a_gym_task():
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
+    from rl.cli import compose
 
-    from rl.collect import CONFIG_DIR
-
-    with initialize_config_dir(config_dir=CONFIG_DIR, version_base=None):
-        cfg = compose("collect", overrides=["task=gym", "task.id=Pendulum-v1", "policy=sb3", "policy.path=ppo.zip"])
-    cfg = OmegaConf.to_container(cfg, resolve=True)
+    cfg = compose("collect", overrides=["task=gym", "task.id=Pendulum-v1", "policy=sb3", "policy.path=ppo.zip"])
     assert task_key(cfg["task"]) == "gym:Pendulum-v1"
     assert cfg["policy"] == {"name": "sb3", "path": "ppo.zip", "algo": None, "td3_noise_std": 0.1, "device": "cpu"}
     assert prepare_config(cfg)["replan_every"] == 1

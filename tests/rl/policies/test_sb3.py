@@ -12,6 +12,7 @@ from gymnasium import spaces
 from stable_baselines3 import A2C, PPO, SAC, TD3
 from tensordict import TensorDict
 
+from rl import keys
 from rl.policies.base import ChunkPolicy
 from rl.policies.loading import POLICY_NAMES, load
 from rl.policies.sb3 import SB3ChunkPolicy, detect_algo
@@ -97,9 +98,9 @@ def test_ppo_samples_match_distribution(ppo):
 def test_ppo_obs_keys_and_errors(ppo):
     policy = SB3ChunkPolicy(ppo)
     x = pendulum_obs(4)
-    torch.manual_seed(3)
+    policy.seed(3)
     flat = policy.sample(as_td(x), 8)
-    torch.manual_seed(3)
+    policy.seed(3)
     nested = policy.sample(as_td(x, nested=True), 8)
     assert torch.equal(flat, nested)
     with pytest.raises(ValueError, match="expected"):
@@ -155,6 +156,24 @@ def zips(tmp_path_factory, ppo, sac, td3):
     return paths
 
 
+def test_noise_comes_from_the_adapters_own_generator_or_the_rows_seeds(ppo):
+    x = pendulum_obs(4)
+    a, b = SB3ChunkPolicy(ppo, seed=0), SB3ChunkPolicy(ppo, seed=1)
+    torch.manual_seed(0)
+    first = a.sample(as_td(x), 8)
+    torch.manual_seed(0)  # the global generator has no say
+    assert not torch.equal(first, b.sample(as_td(x), 8)), "two workers seeded differently drew the same noise"
+    a.seed(0)
+    torch.manual_seed(123)
+    assert torch.equal(first, a.sample(as_td(x), 8))
+    # per-row seeds: row i's draws do not depend on the rows beside it
+    td = as_td(x)
+    td[keys.NOISE_SEED] = torch.tensor([11, 12, 13, 14])
+    whole = a.sample(td, 8)
+    for i in range(4):
+        torch.testing.assert_close(a.sample(td[i : i + 1], 8)[0], whole[i], rtol=0, atol=1e-6)
+
+
 def test_detect_and_load_from_zip(zips, ppo):
     for algo, path in zips.items():
         assert detect_algo(path) == algo
@@ -162,9 +181,10 @@ def test_detect_and_load_from_zip(zips, ppo):
         assert isinstance(policy, SB3ChunkPolicy) and policy.algo == algo
     x = as_td(pendulum_obs(2))
     loaded = load({"name": "sb3", "path": str(zips["ppo"]), "algo": "ppo"})
-    torch.manual_seed(5)
-    a = SB3ChunkPolicy(ppo).sample(x, 16)
-    torch.manual_seed(5)
+    fresh = SB3ChunkPolicy(ppo)
+    fresh.seed(5)
+    a = fresh.sample(x, 16)
+    loaded.seed(5)
     assert torch.allclose(loaded.sample(x, 16), a)
     with pytest.raises(ValueError, match="unknown SB3 algo"):
         SB3ChunkPolicy.load(zips["ppo"], algo="dqn")

@@ -55,7 +55,7 @@ def test_the_lift_grasp_commits_once_the_tool_reaches_the_pregrasp_height():
     """After one executed approach (k=8 steps from the start) the tools are at or near the
     pre-grasp height; exactly those within the commit band draw nothing new, so the approaching
     chunk alone decided where their grasp goes."""
-    from rl.envs.env import POSE_ACTION, make_env
+    from rl.envs.env import make_env
     from rl.policies.scripted import ScriptedLiftCube
 
     env = make_env("lift_cube", num_envs=6, seed=3)
@@ -66,7 +66,7 @@ def test_the_lift_grasp_commits_once_the_tool_reaches_the_pregrasp_height():
     first = start[:, 0]
     for t in range(8):
         td = obs.copy()
-        td.set(POSE_ACTION, first[:, t])
+        td.set(keys.POSE_ACTION, first[:, t])
         obs = env.step(td)["next"].select(keys.OBS)
     later = make_scripted("lift_cube", noise=1.0, seed=2).sample(obs, 6)
     spread = (later[:, 1:] - later[:, :1]).abs().amax(dim=(1, 2, 3))

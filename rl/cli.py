@@ -1,0 +1,67 @@
+"""What every Hydra command shares: where the configs are, and how a run reports a mistake.
+
+The configs are written in the repository's ``configs/`` folder, which installs as the package
+``rl.configs`` (pyproject.toml), so every command finds them through Hydra's ``pkg://`` search
+path from any folder, editable install or not. :func:`hydra_command` turns a function of a plain
+config dict into a console-script entry point; a ``ValueError`` or ``FileNotFoundError`` it
+raises (bad input: a wrong task for a critic, a missing dataset) is printed as one line,
+``<command>: error: <message>``, and the command exits with status 2, instead of a traceback
+(``RERANK_TRACEBACK=1`` shows the traceback).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+CONFIG_PATH = "pkg://rl.configs"
+USER_ERRORS = (ValueError, FileNotFoundError)
+
+
+def hydra_command(config_name: str, run: Callable[[dict], Any], prog: str) -> Callable[[], None]:
+    """A ``main()`` that composes ``config_name`` (command-line overrides applied) and calls
+    ``run`` on it as a plain dict, with interpolations resolved."""
+    import hydra
+    from omegaconf import DictConfig, OmegaConf
+
+    @hydra.main(version_base=None, config_path=CONFIG_PATH, config_name=config_name)
+    def _main(cfg: DictConfig) -> None:
+        try:
+            run(OmegaConf.to_container(cfg, resolve=True))
+        except USER_ERRORS as e:
+            if os.environ.get("RERANK_TRACEBACK"):
+                raise
+            print(f"{prog}: error: {e}", file=sys.stderr)
+            sys.exit(2)
+
+    def main() -> None:
+        _main()
+
+    main.__doc__ = f"``{prog}``: see configs/{config_name}.yaml"
+    return main
+
+
+def run_dir(cfg: dict) -> Path:
+    """The command's output folder (created): ``out`` when the config sets it, else Hydra's run folder."""
+    if cfg.get("out"):
+        out = Path(cfg["out"]).expanduser().resolve()
+    else:
+        from hydra.core.hydra_config import HydraConfig
+
+        out = Path(HydraConfig.get().runtime.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def compose(config_name: str, overrides: list[str] | None = None) -> dict:
+    """The config a command would run with these overrides, as a plain dict (for library use)."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
+    from omegaconf import OmegaConf
+
+    with initialize_config_module(config_module="rl.configs", version_base=None):
+        cfg = hydra_compose(config_name=config_name, overrides=list(overrides or []))
+    return OmegaConf.to_container(cfg, resolve=True)
