@@ -46,7 +46,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import yaml  # noqa: E402
 
-from rl.collect import collect  # noqa: E402
+from rl.data.collection import collect  # noqa: E402
 from rl.data import EpisodeDataset  # noqa: E402
 from rl.envs.registry import TASKS, task_class  # noqa: E402
 from rl.robot.model import HOME_JOINTS  # noqa: E402

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from rl import keys
-from rl.collect import build_policy
+from rl.policies.loading import build_policy
 from rl.data import EpisodeDataset
 from rl.policies.flow import FlowChunkPolicy, mean_pairwise_distance
 

@@ -12,8 +12,8 @@ import shutil
 from pathlib import Path
 
 from rl.cli import compose, hydra_command
-from rl.collect import collect
-from rl.train import train_critic_from_config
+from rl.data.collection import collect
+from rl.critics.fit import train_critic_from_config
 
 
 def _critic_defaults(name: str) -> dict:

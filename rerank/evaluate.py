@@ -44,8 +44,10 @@ import torch
 from tensordict import TensorDict
 
 from rl import keys
-from rl.cli import hydra_command, run_dir
-from rl.collect import build_policy, episode_spec
+from rl.cli import hydra_command
+from rl.outputs import run_dir
+from rl.data.rollout import episode_spec
+from rl.policies.loading import build_policy
 from rl.data import store
 from rl.data.pool import run_workers
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner

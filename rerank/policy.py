@@ -149,7 +149,7 @@ class RerankedPolicy(TensorDictModuleBase):
 def build_reranked(base: dict, critic: str, n: int = 16, selector: dict | str = "argmax", proposal: str = "base",
                    seed: int = 0, chunk_len: int | None = None, **_ignored) -> RerankedPolicy:
     """Hydra entry: a base policy config and a critic checkpoint path (``"random"``: random-of-N)."""
-    from rl.collect import build_policy
+    from rl.policies.loading import build_policy
     from rl.critics import load as load_critic
     from rerank.random_critic import RandomCritic
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 CONFIG_PATH = "pkg://rl.configs"
@@ -42,18 +41,6 @@ def hydra_command(config_name: str, run: Callable[[dict], Any], prog: str) -> Ca
 
     main.__doc__ = f"``{prog}``: see configs/{config_name}.yaml"
     return main
-
-
-def run_dir(cfg: dict) -> Path:
-    """The command's output folder (created): ``out`` when the config sets it, else Hydra's run folder."""
-    if cfg.get("out"):
-        out = Path(cfg["out"]).expanduser().resolve()
-    else:
-        from hydra.core.hydra_config import HydraConfig
-
-        out = Path(HydraConfig.get().runtime.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    return out
 
 
 def compose(config_name: str, overrides: list[str] | None = None) -> dict:

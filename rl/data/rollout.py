@@ -19,12 +19,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict
 
 from rl import keys
 from rl.data.returns import discounted_return_to_go, discounted_window_sum
 from rl.envs.env import TaskEnv
 from rl.envs.gym_env import GymTaskEnv
+from rl.envs.registry import task_class
 from rl.envs.specs import check_start_echo
 from rl.seeding import mix
 
@@ -41,6 +42,14 @@ class EpisodeSpec:
     seed: int
     state: np.ndarray | None = None
     first_chunk: torch.Tensor | None = None  # [T, D]: execute this chunk at the first decision
+
+
+def episode_spec(task: str, variant_set: str, seed: int, episode: int) -> EpisodeSpec:
+    """The fixed initial condition of episode ``episode`` of a run: its variant and seed come from
+    ``SeedSequence([seed, episode])``, so they do not depend on which episodes ran before."""
+    variants = task_class(task).variants(variant_set)
+    s = np.random.SeedSequence([seed, episode]).generate_state(2)
+    return EpisodeSpec(episode=episode, variant=variants[int(s[0]) % len(variants)].id, seed=int(s[1]))
 
 
 @dataclass

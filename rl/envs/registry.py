@@ -2,28 +2,20 @@
 
 from __future__ import annotations
 
+from rl.envs.fold_towel import FoldTowelSim
+from rl.envs.gym_env import env_options, gym_task, is_gym_task, split_task_name
 from rl.envs.lift_cube import LiftCubeSim
 from rl.envs.reach import ReachSim
 from rl.envs.sim import TaskSim
 
-TASKS: dict[str, type[TaskSim]] = {"reach": ReachSim, "lift_cube": LiftCubeSim}
-
-try:  # fold_towel pulls in the flex cloth; registered when its module is present
-    from rl.envs.fold_towel import FoldTowelSim
-
-    TASKS["fold_towel"] = FoldTowelSim
-    import rl.policies.scripted_fold  # noqa: F401  (registers its scripted policy)
-except ImportError:  # pragma: no cover
-    pass
+TASKS: dict[str, type[TaskSim]] = {"reach": ReachSim, "lift_cube": LiftCubeSim, "fold_towel": FoldTowelSim}
 
 
 def task_from_config(task_cfg) -> type[TaskSim]:
     """The task a task config names, with its options (a gym task's ``max_episode_steps`` and
     ``success`` rule); what :func:`task_class` gives for the bare name otherwise."""
     name = str(task_cfg["name"])
-    if name == "gym" or name.startswith("gym:"):
-        from rl.envs.gym_env import env_options, gym_task, split_task_name
-
+    if is_gym_task(name):
         opts = env_options(task_cfg)
         return gym_task(split_task_name(name, task_cfg.get("id")), opts.get("max_episode_steps"),  # type: ignore[return-value]
                         opts.get("success", "auto"))
@@ -31,9 +23,7 @@ def task_from_config(task_cfg) -> type[TaskSim]:
 
 
 def task_class(name: str) -> type[TaskSim]:
-    if name == "gym" or name.startswith("gym:"):  # any gymnasium id, as rl.envs.gym_env.GymTask
-        from rl.envs.gym_env import gym_task, split_task_name
-
+    if is_gym_task(name):  # any gymnasium id, as rl.envs.gym_env.GymTask
         return gym_task(split_task_name(name))  # type: ignore[return-value]
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; valid tasks: {sorted(TASKS)} (or 'gym:<gymnasium id>')")

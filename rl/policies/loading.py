@@ -53,6 +53,27 @@ def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw:
     raise ValueError(f"unknown policy name {name!r}; valid names are {list(POLICY_NAMES)}")
 
 
+def build_policy(policy_cfg: dict, seed: int):
+    """A policy from its config, seeded where it takes a seed.
+
+    The base policies (``name`` scripted, flow, sb3) load through :func:`rl.policies.load`;
+    anything else is a Hydra ``_target_`` (how ``policy=reranked`` reaches ``rerank`` without
+    ``rl`` importing it).
+    """
+    if policy_cfg.get("name") in POLICY_NAMES:
+        policy = load(policy_cfg)
+    else:
+        from hydra.utils import instantiate
+
+        cfg = {k: v for k, v in policy_cfg.items() if k != "name"}
+        if "_target_" not in cfg:
+            raise ValueError(f"policy {policy_cfg.get('name')!r} is not one of {POLICY_NAMES} and has no _target_ to build it")
+        policy = instantiate(cfg, _convert_="all")
+    if hasattr(policy, "seed"):
+        policy.seed(seed)
+    return policy
+
+
 def _is_hydra_key(key: str) -> bool:
     """Hydra's reserved keys (``_target_``, ``_partial_``, ...): instructions to Hydra, not arguments."""
     return len(key) > 2 and key.startswith("_") and key.endswith("_")

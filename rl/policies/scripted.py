@@ -12,103 +12,26 @@ All samples of all environments are generated at once as tensors ``[B, n, ...]``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
-import mujoco
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 
 from rl import keys
-from rl.policies.noise import RowNoise, row_seeds
-from rl.robot import model as robot_model
-from rl.robot.pose import camera_frame, camera_to_world_position, tool_down_rotation, world_pose_to_camera, make_pose_continuous
+from rl.envs.lift_cube import LiftCubeSim
+from rl.envs.reach import ReachSim
+from rl.policies.scripted_base import ScriptedBase, state_block
+from rl.policies.scripted_fold import ScriptedFoldTowel
 
 
-def _state_block(task_cls, state: torch.Tensor, name: str) -> torch.Tensor:
-    start = 0
-    for block, size in task_cls.state_layout:
-        if block == name:
-            return state[..., start : start + size]
-        start += size
-    raise KeyError(f"{task_cls.name} state has no block {name!r}")
-
-
-@dataclass
-class ScriptedConfig:
-    noise: float = 1.0
-    chunk_len: int = 16
-    speed: float = 0.006  # m per control step of the virtual tool (0.18 m/s at 30 Hz)
-
-
-class _ScriptedBase:
-    """Shared machinery: camera frame, generator, chunk assembly."""
-
-    task_name: str
-    action_dim = 16
-
-    def __init__(self, noise: float = 1.0, chunk_len: int = 16, seed: int = 0, speed: float = 0.006):
-        if noise < 0:
-            raise ValueError(f"noise must be >= 0, got {noise}")
-        self.noise = float(noise)
-        self.chunk_len = int(chunk_len)
-        self.speed = float(speed)
-        self.generator = torch.Generator().manual_seed(seed)
-        model = mujoco.MjModel.from_xml_path(str(robot_model.ROBOT_XML))
-        self.r_wc, self.o_wc = camera_frame(model, robot_model.CAMERA_NAME)
-
-    def reset(self, batch_size: int) -> None:  # stateless
-        pass
-
-    def seed(self, seed: int) -> None:
-        self.generator.manual_seed(seed)
-
-    def _noise(self, obs: TensorDictBase) -> RowNoise:
-        """This call's draws: per row from the observation's ``"noise_seed"``, else from
-        :attr:`generator` (see :mod:`rl.policies.noise`)."""
-        return RowNoise(obs.batch_size[0], row_seeds(obs), self.generator)
-
-    def _assemble(self, obs: TensorDictBase, left_pos_w, left_yaw, left_grip, right_pose16=None) -> torch.Tensor:
-        """World-frame left-arm trajectories ``[B,n,T,·]`` to camera-frame 16D chunks ``[B,n,T,16]``.
-
-        The right arm holds its current pose unless a trajectory is given.
-        """
-        pos_c, quat_c = world_pose_to_camera(self.r_wc, self.o_wc, left_pos_w, tool_down_rotation(left_yaw))
-        left = torch.cat([pos_c, quat_c, left_grip[..., None]], -1)
-        pose = obs[keys.POSE].to(torch.float64)  # [B,16]
-        if right_pose16 is None:
-            right_pose16 = pose[:, None, None, 8:].expand(*left.shape[:-1], 8)
-        chunk = torch.cat([left, right_pose16], -1)
-        chunk = make_pose_continuous(chunk, dim=-2, reference=pose[:, None, :].expand(-1, chunk.shape[1], -1))
-        return chunk.to(torch.float32)
-
-    def _tool_world(self, obs: TensorDictBase, arm: int = 0) -> torch.Tensor:
-        pose = obs[keys.POSE].to(torch.float64)
-        return camera_to_world_position(self.r_wc, self.o_wc, pose[:, 8 * arm : 8 * arm + 3])
-
-    @staticmethod
-    def _check_obs(obs: TensorDictBase, state_dim: int) -> None:
-        for key in (keys.STATE, keys.POSE):
-            if key not in obs.keys(include_nested=True):
-                raise ValueError(f"scripted policy needs observation key {key}")
-        s = obs[keys.STATE]
-        if s.shape[-1] != state_dim:
-            raise ValueError(f"state has {s.shape[-1]} values, this task's layout has {state_dim}")
-        if not torch.isfinite(s).all() or not torch.isfinite(obs[keys.POSE]).all():
-            raise ValueError("observation contains NaN or inf")
-
-
-class ScriptedReach(_ScriptedBase):
+class ScriptedReach(ScriptedBase):
     """Moves the left tool towards the target plus a per-sample offset (std 1.5 cm × noise)."""
 
     task_name = "reach"
 
     def sample(self, obs: TensorDictBase, n: int) -> torch.Tensor:
-        from rl.envs.reach import ReachSim
-
         self._check_obs(obs, ReachSim.state_dim())
         b = obs.batch_size[0]
-        target = _state_block(ReachSim, obs[keys.STATE].to(torch.float64), "target")[:, None].expand(b, n, 3)
+        target = state_block(ReachSim, obs[keys.STATE].to(torch.float64), "target")[:, None].expand(b, n, 3)
         goal = target + 0.015 * self.noise * self._noise(obs).randn(n, 3, dtype=torch.float64)
         tool = self._tool_world(obs)[:, None].expand(b, n, 3)
         steps = torch.arange(1, self.chunk_len + 1, dtype=torch.float64)
@@ -125,7 +48,7 @@ class ScriptedReach(_ScriptedBase):
 APPROACH, DESCEND, CLOSE, LIFT = 0, 1, 2, 3
 
 
-class ScriptedLiftCube(_ScriptedBase):
+class ScriptedLiftCube(ScriptedBase):
     """Approach above the cube, descend, close, lift; noise in grasp offset, height, yaw, timing."""
 
     task_name = "lift_cube"
@@ -155,14 +78,12 @@ class ScriptedLiftCube(_ScriptedBase):
         return torch.atan2(x_w[:, 1, 0], x_w[:, 0, 0])
 
     def sample(self, obs: TensorDictBase, n: int) -> torch.Tensor:
-        from rl.envs.lift_cube import LiftCubeSim
-
         self._check_obs(obs, LiftCubeSim.state_dim())
         state = obs[keys.STATE].to(torch.float64)
         b, T, eps = state.shape[0], self.chunk_len, self.noise
-        cube = _state_block(LiftCubeSim, state, "cube_pos")[:, None].expand(b, n, 3)
-        cq = _state_block(LiftCubeSim, state, "cube_quat")
-        h = _state_block(LiftCubeSim, state, "cube_half_size")[:, None].expand(b, n, 1)[..., 0]
+        cube = state_block(LiftCubeSim, state, "cube_pos")[:, None].expand(b, n, 3)
+        cq = state_block(LiftCubeSim, state, "cube_quat")
+        h = state_block(LiftCubeSim, state, "cube_half_size")[:, None].expand(b, n, 1)[..., 0]
         cube_yaw = 2 * torch.atan2(cq[:, 3], cq[:, 0])
         yaw0 = torch.remainder(cube_yaw + math.pi / 4, math.pi / 2) - math.pi / 4  # nearest face pair
         tool = self._tool_world(obs)[:, None].expand(b, n, 3)
@@ -238,20 +159,11 @@ class ScriptedLiftCube(_ScriptedBase):
         return self._assemble(obs, pos_t, yaw_t, grip_t)
 
 
-SCRIPTED = {"reach": ScriptedReach, "lift_cube": ScriptedLiftCube}
+SCRIPTED: dict[str, type[ScriptedBase]] = {"reach": ScriptedReach, "lift_cube": ScriptedLiftCube, "fold_towel": ScriptedFoldTowel}
 
 
-def register(task_name: str, cls) -> None:
-    SCRIPTED[task_name] = cls
-
-
-def make_scripted(task_name: str, noise: float = 1.0, seed: int = 0, chunk_len: int = 16, **kw):
+def make_scripted(task_name: str, noise: float = 1.0, seed: int = 0, chunk_len: int = 16, **kw) -> ScriptedBase:
     """The scripted chunk policy of a task."""
-    if task_name not in SCRIPTED:
-        try:  # tasks that register their policy on import
-            import rl.envs.registry  # noqa: F401
-        except ImportError:
-            pass
     if task_name not in SCRIPTED:
         raise ValueError(f"no scripted policy for task {task_name!r}; available: {sorted(SCRIPTED)}")
     return SCRIPTED[task_name](noise=noise, chunk_len=chunk_len, seed=seed, **kw)

@@ -28,13 +28,14 @@ import torch
 from tensordict import TensorDictBase
 
 from rl import keys
-from rl.policies.scripted import _ScriptedBase, _state_block, register
+from rl.envs.fold_towel import FoldTowelSim
+from rl.policies.scripted_base import ScriptedBase, state_block
 from rl.robot.pose import make_pose_continuous, tool_down_rotation, world_pose_to_camera
 
 APPROACH, DESCEND, CLOSE, REOPEN, LIFT, CARRY, LOWER, RELEASE, RETREAT = range(9)
 
 
-class ScriptedFoldTowel(_ScriptedBase):
+class ScriptedFoldTowel(ScriptedBase):
     """Two-arm fold: grasp the near corners, lift, carry over the far corners, lower, release."""
 
     task_name = "fold_towel"
@@ -57,17 +58,15 @@ class ScriptedFoldTowel(_ScriptedBase):
     sigma_speed = 0.3
 
     def sample(self, obs: TensorDictBase, n: int) -> torch.Tensor:
-        from rl.envs.fold_towel import FoldTowelSim
-
         self._check_obs(obs, FoldTowelSim.state_dim())
         state = obs[keys.STATE].to(torch.float64)
         pose = obs[keys.POSE].to(torch.float64)
         b, T, eps = state.shape[0], self.chunk_len, self.noise
         shape = (b, n, 2)
 
-        corners = _state_block(FoldTowelSim, state, "corners").reshape(b, 4, 3)
-        held = _state_block(FoldTowelSim, state, "held").round().long()  # [b,2] 0 none, 1 + corner
-        length = _state_block(FoldTowelSim, state, "cloth_size")[:, 1]
+        corners = state_block(FoldTowelSim, state, "corners").reshape(b, 4, 3)
+        held = state_block(FoldTowelSim, state, "held").round().long()  # [b,2] 0 none, 1 + corner
+        length = state_block(FoldTowelSim, state, "cloth_size")[:, 1]
         tool = torch.stack([self._tool_world(obs, 0), self._tool_world(obs, 1)], 1)  # [b,2,3]
         g_meas = pose[:, [7, 15]]  # [b,2]
 
@@ -178,5 +177,3 @@ class ScriptedFoldTowel(_ScriptedBase):
         ref = pose[:, None, :].expand(-1, chunk.shape[1], -1)
         return make_pose_continuous(chunk, dim=-2, reference=ref).to(torch.float32)
 
-
-register("fold_towel", ScriptedFoldTowel)

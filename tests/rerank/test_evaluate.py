@@ -50,8 +50,8 @@ from pathlib import Path  # noqa: E402
 @pytest.fixture(scope="module")
 def lift_critic(tmp_path_factory):
     """A small MC critic trained on 24 scripted lift episodes (seen variants)."""
-    from rl.collect import collect
-    from rl.train import train_critic_from_config
+    from rl.data.collection import collect
+    from rl.critics.fit import train_critic_from_config
 
     root = tmp_path_factory.mktemp("lift")
     data = collect({"task": {"name": "lift_cube", "shaped_reward": False},

@@ -1,6 +1,6 @@
 """An SB3 agent on a gymnasium env: collected like a robot task, reranked by a critic of its own rollouts.
 
-PPO on Pendulum-v1 for 2k steps -> ``rl.collect.collect`` (task gym) -> MC critic -> RerankedPolicy
+PPO on Pendulum-v1 for 2k steps -> ``rl.data.collection.collect`` (task gym) -> MC critic -> RerankedPolicy
 in the RolloutRunner, in rerank-collect, and through ``predict`` in a plain gymnasium loop.
 """
 
@@ -16,7 +16,8 @@ import pytest
 import torch
 
 from rl import keys
-from rl.collect import collect, episode_spec
+from rl.data.collection import collect
+from rl.data.rollout import episode_spec
 from rl.critics import load as load_critic
 from rl.critics import train_critic
 from rl.data import EpisodeDataset

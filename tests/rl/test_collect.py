@@ -40,7 +40,7 @@ def _assert_same_tables(a: EpisodeDataset, b: EpisodeDataset) -> None:
 def test_a_collection_killed_at_random_moments_resumes_into_the_uninterrupted_dataset(tmp_path):
     import random
 
-    from rl.collect import collect
+    from rl.data.collection import collect
 
     episodes = 40
     # the reference: uninterrupted, in-process, with another worker count and batch size
@@ -77,7 +77,8 @@ def test_a_collection_killed_at_random_moments_resumes_into_the_uninterrupted_da
 def test_every_episode_simulated_the_variant_its_row_names(tmp_path):
     import numpy as np
 
-    from rl.collect import collect, episode_spec
+    from rl.data.collection import collect
+    from rl.data.rollout import episode_spec
     from rl.envs.lift_cube import LiftCubeSim
 
     ds = EpisodeDataset.open(collect(_lift_cfg(tmp_path / "v", 24, workers=1, envs_per_worker=5)))
@@ -112,7 +113,7 @@ def test_unknown_task_lists_valid_options(tmp_path):
 
 
 def test_two_workers_collect_every_episode_once(tmp_path):
-    from rl.collect import collect
+    from rl.data.collection import collect
 
     out = tmp_path / "two"
     cfg = {"task": {"name": "reach", "shaped_reward": False},
@@ -136,7 +137,7 @@ def _two_worker_cfg(out, worker_start):
 
 
 def test_forked_and_spawned_workers_record_the_same_episodes(tmp_path):
-    from rl.collect import collect
+    from rl.data.collection import collect
 
     tables = {}
     for method in ("fork", "spawn"):
@@ -153,7 +154,7 @@ def test_forked_and_spawned_workers_record_the_same_episodes(tmp_path):
 def test_an_unknown_worker_start_method_is_named(tmp_path):
     import pytest
 
-    from rl.collect import collect
+    from rl.data.collection import collect
 
     with pytest.raises(ValueError, match="start_method 'thread'.*choose one of"):
         collect(_two_worker_cfg(tmp_path / "x", "thread"))

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from rl import keys
-from rl.collect import collect
+from rl.data.collection import collect
 from rl.data.dataset import EpisodeDataset
 
 GAMMA = 0.9

@@ -3,7 +3,7 @@
 import torch
 
 from rl import keys
-from rl.collect import episode_spec
+from rl.data.rollout import episode_spec
 from rl.data.rollout import RolloutRunner
 from rl.envs.env import make_env
 from rl.policies.scripted import make_scripted

@@ -204,7 +204,7 @@ def test_task_names_and_unknown_ids_give_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="Box"):
         GymTaskEnv("CartPole-v1")  # Discrete actions
 
-    from rl.collect import collect
+    from rl.data.collection import collect
 
     out = tmp_path / "nope"
     with pytest.raises(ValueError, match="unknown gymnasium environment id 'NoSuchEnv-v0'"):

@@ -1,0 +1,180 @@
+"""Collection: record rewarded episodes of a base policy into an episode dataset (``rerank-collect``).
+
+Workers are processes, each stepping ``envs_per_worker`` simulations together; each commits
+whole episodes as shards (see :mod:`rl.data.store`). Our own pool rather than torchrl's
+multi-process collectors: those yield fixed-size frame batches, our commit unit is an episode.
+Episode ``e`` always gets the same variant and seed (derived from ``seed`` and ``e``), so a
+resumed collection runs exactly the missing episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import torch
+
+from rl import __version__ as package_version
+from rl.data import store
+from rl.data.pool import run_workers
+from rl.data.rollout import EpisodeRecord, RolloutRunner, episode_spec
+from rl.envs.env import make_env
+from rl.envs.gym_env import env_options, prepare_config, task_key
+from rl.envs.registry import task_class
+from rl.policies.loading import build_policy
+from rl.seeding import digest, mix
+
+# manifest fields that must agree for a resume to continue an existing dataset
+IDENTITY_FIELDS = ("task", "variant_set", "policy", "gamma", "replan_every", "seed", "chunk_len")
+
+
+def _worker(cfg: dict, worker: int, episodes: list[int], out: str, queue) -> None:
+    torch.set_num_threads(int(cfg.get("torch_threads", 1)))
+    parent = os.getppid()
+    task = cfg["task"]
+    env = make_env(task_key(task), num_envs=min(int(cfg["envs_per_worker"]), max(1, len(episodes))),
+                   variant_set=cfg["variant_set"], shaped_reward=bool(task.get("shaped_reward", False)),
+                   seed=int(cfg["seed"]) * 1000 + worker, **env_options(task))
+    policy = build_policy(cfg["policy"], seed=int(cfg["seed"]) * 1000 + worker)
+    # per-episode noise (rl.policies.noise): an episode records the same whichever worker, batch
+    # or resumed run it lands in
+    runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]),
+                           align_decisions=bool(cfg.get("align_decisions", True)),
+                           noise_seed=mix(int(cfg["seed"]), digest("collect")))
+    buffer: list[EpisodeRecord] = []
+    steps_committed = 0
+
+    def flush() -> None:
+        nonlocal steps_committed
+        if not buffer:
+            return
+        steps = torch.cat([r.steps for r in buffer])
+        decisions = torch.cat([r.decisions for r in buffer])
+        meta = {"episodes": [r.episode for r in buffer], "success": [bool(r.success) for r in buffer],
+                "start_digests": [r.start_digest for r in buffer], "steps": int(steps.shape[0]), "worker": worker}
+        store.commit_shard(Path(out), f"w{worker:02d}-e{buffer[0].episode:07d}-{time.time_ns() % 10**9:09d}", steps, decisions, meta)
+        if queue is not None:
+            queue.put(("shard", meta))
+        buffer.clear()
+
+    def on_episode(rec: EpisodeRecord) -> None:
+        if os.getppid() != parent:  # the collector was killed: stop, leaving committed shards
+            raise SystemExit(1)
+        buffer.append(rec)
+        if queue is not None:
+            queue.put(("episode", {"success": rec.success, "steps": int(rec.steps.shape[0])}))
+        if len(buffer) >= int(cfg["shard_episodes"]):
+            flush()
+
+    specs = [episode_spec(task_key(task), cfg["variant_set"], int(cfg["seed"]), e) for e in episodes]
+    runner.run(specs, on_episode)
+    flush()
+    if queue is not None:
+        queue.put(("done", worker))
+
+
+def worker_start_method(cfg: dict) -> str:
+    """How the collector starts its extra workers: ``worker_start`` of the config, where ``auto``
+    forks on Linux (the parent has run no torch yet and workers use one torch thread, see
+    :mod:`rl.data.pool`) and spawns elsewhere or when workers use several torch threads."""
+    import multiprocessing as mp
+    import sys
+
+    choice = str(cfg.get("worker_start", "auto"))
+    if choice != "auto":
+        return choice
+    forkable = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+    return "fork" if forkable and int(cfg.get("torch_threads", 1)) == 1 else "spawn"
+
+
+def _manifest(cfg: dict, out: Path, metas: list[dict] | None = None) -> dict:
+    """The manifest of ``out``; ``metas``: the committed shards' metadata when the caller keeps
+    them (the collector does, so that updating the manifest per shard stays O(1) in reads)."""
+    if metas is None:
+        metas = [store.read_meta(s) for s in store.committed_shards(out)]
+    n = sum(len(m["episodes"]) for m in metas)
+    policy = {k: v for k, v in cfg["policy"].items()}
+    return {
+        "schema_version": store.SCHEMA_VERSION,
+        "package_version": package_version,
+        "task": task_key(cfg["task"]),  # gym tasks: "gym:<id>"
+        "task_config": cfg["task"],
+        "variant_set": cfg["variant_set"],
+        "variant_ids": [v.id for v in task_class(task_key(cfg["task"])).variants(cfg["variant_set"])],
+        "state_layout": [list(x) for x in task_class(task_key(cfg["task"])).state_layout],
+        "policy": policy,
+        "gamma": float(cfg["gamma"]),
+        "chunk_len": int(cfg.get("chunk_len") or cfg["policy"].get("chunk_len") or 16),
+        "replan_every": int(cfg["replan_every"]),
+        "seed": int(cfg["seed"]),
+        "episodes_requested": int(cfg["episodes"]),
+        "episodes": n,
+        "success_rate": (sum(sum(m["success"]) for m in metas) / n) if n else None,
+        "env_steps": sum(m["steps"] for m in metas),
+        "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
+    }
+
+
+def collect(cfg: dict) -> Path:
+    """Run (or resume) a collection described by a plain config dict; returns the dataset path."""
+    out = Path(cfg["out"]).expanduser().resolve()
+    cfg = prepare_config(cfg)  # gym tasks: chunk length 1, so replan_every = 1
+    task_class(task_key(cfg["task"]))  # unknown task (or gym id): clear error before any process starts
+    if cfg["variant_set"] not in ("seen", "unseen"):
+        raise ValueError(f"variant_set must be 'seen' or 'unseen', got {cfg['variant_set']!r}")
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / store.MANIFEST
+    fresh = _manifest(cfg, out)
+    if manifest_path.exists():
+        old = json.loads(manifest_path.read_text())
+        diff = [f for f in IDENTITY_FIELDS if old.get(f) != fresh.get(f)]
+        if diff and not cfg.get("overwrite", False):
+            raise ValueError(
+                f"{out} holds a dataset collected with a different config ({', '.join(f'{f}: {old.get(f)!r} -> {fresh.get(f)!r}' for f in diff)}); "
+                "choose another out=, or pass overwrite=true to delete it"
+            )
+        if diff:
+            shutil.rmtree(out / store.SHARDS, ignore_errors=True)
+    store.clean_partial_shards(out)
+    metas = [store.read_meta(s) for s in store.committed_shards(out)]
+    done = {e for m in metas for e in m["episodes"]}
+    todo = [e for e in range(int(cfg["episodes"])) if e not in done]
+    store.write_json_atomic(manifest_path, _manifest(cfg, out, metas))
+    if not todo:
+        print(f"{out}: all {cfg['episodes']} episodes already collected")
+        return out
+    workers = max(1, min(int(cfg["workers"]), len(todo)))
+    parts = [todo[w::workers] for w in range(workers)]
+    bar = None
+    if cfg.get("progress", True):
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(cfg["episodes"]), initial=len(done), desc=f"collect {cfg['task']['name']}", unit="ep")
+    t0, steps, successes, finished = time.time(), 0, 0, 0
+
+    def handle(kind: str, payload) -> None:
+        nonlocal steps, successes, finished
+        if kind == "episode":
+            steps += payload["steps"]
+            successes += int(payload["success"])
+            finished += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(success=f"{successes / finished:.2f}", steps_s=f"{steps / max(time.time() - t0, 1e-9):.0f}")
+        elif kind == "shard":
+            metas.append(payload)  # the shard's meta.json, as committed
+            store.write_json_atomic(manifest_path, _manifest(cfg, out, metas))
+
+    run_workers(_worker, [(cfg, w, parts[w], str(out)) for w in range(workers)], handle, "collection",
+                start_method=worker_start_method(cfg))
+    if bar is not None:
+        bar.close()
+    manifest = _manifest(cfg, out)  # from disk: exactly what was committed
+    manifest["collect_seconds"] = time.time() - t0
+    store.write_json_atomic(manifest_path, manifest)
+    rate = manifest["success_rate"]
+    print(f"dataset {out}: {manifest['episodes']} episodes, success rate {rate:.3f}, {manifest['env_steps']} env steps")
+    return out
