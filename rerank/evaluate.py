@@ -102,9 +102,9 @@ def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]], qu
                    "discounted_return": rec.discounted_return, "start_digest": rec.start_digest,
                    "steps": int(rec.steps.shape[0])}
             if full:
-                out["decisions"] = rec.decisions.exclude("info") if "info" in rec.decisions.keys() else rec.decisions
-            if "info" in rec.decisions.keys():
-                info = rec.decisions["info"]
+                out["decisions"] = rec.decisions.exclude(keys.DECISION_INFO)
+            if keys.DECISION_INFO in rec.decisions.keys():
+                info = rec.decisions[keys.DECISION_INFO]
                 out["fallbacks"] = int(info["fallback"].sum())
                 out["chosen_std_mean"] = float(info["chosen_std"].mean())
             queue.put(("episode", out))
@@ -390,7 +390,7 @@ def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
                 if ep in done:
                     continue
                 specs_by_job.append({"episode": ep, "variant": int(st[keys.VARIANT]), "seed": ep,
-                                     "state": st["sim_state"].numpy(), "first_chunk": cands[i, c]})
+                                     "state": st[keys.SIM_STATE].numpy(), "first_chunk": cands[i, c]})
     run_jobs(cfg, [("branch", dict(cfg["policy"]), specs_by_job)], log.append, "branched rollouts")
     truth = np.full((m_states, n_cand), np.nan)
     sums = defaultdict(list)

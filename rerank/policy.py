@@ -2,7 +2,7 @@
 
 It is itself a :class:`~rl.policies.base.ChunkPolicy` (so it can be collected, evaluated and
 nested like any other) and a TensorDict module (``forward`` writes ``"chunk"`` and the first
-step as ``"pose_action"``), and offers an SB3-style ``predict`` for gymnasium users.
+step as ``keys.POSE_ACTION``), and offers an SB3-style ``predict`` for gymnasium users.
 
 Safety: observations with NaN or the wrong layout raise; non-finite critic scores fall back to
 the base policy's first sample for that row (counted in ``fallback_count``), so garbage scores
@@ -25,8 +25,10 @@ from rerank.select import ArgmaxSelector, make_selector
 
 
 class RerankedPolicy(TensorDictModuleBase):
-    in_keys = [keys.STATE]
-    out_keys = [keys.CHUNK, "pose_action"]
+    # what forward reads (pose and joints where the base policy or the critic uses them; the noise
+    # seed where the caller gives one) and writes
+    in_keys = [keys.STATE, keys.POSE, keys.JOINTS, keys.NOISE_SEED]
+    out_keys = [keys.CHUNK, keys.POSE_ACTION]
 
     def __init__(self, base, critic, n: int = 16, selector=None, proposal: str = "base", seed: int = 0):
         super().__init__()
@@ -125,7 +127,7 @@ class RerankedPolicy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         chunk = self.sample(tensordict, 1)[:, 0]
         tensordict.set(keys.CHUNK, chunk)
-        tensordict.set("pose_action", chunk[:, 0])
+        tensordict.set(keys.POSE_ACTION, chunk[:, 0])
         return tensordict
 
     # ------------------------------------------------------------------ gymnasium / SB3 style

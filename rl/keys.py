@@ -58,6 +58,8 @@ SUCCESS_NEXT = ("next", "success")
 EPISODE = "episode"
 STEP = "step"
 
+TARGET = "target"
+
 # decision level
 CHUNK = "chunk"
 EXEC_LEN = "k"
@@ -71,6 +73,8 @@ DONE_K = "done_k"
 SUCCESS = "success"
 DECISION_T = "t"
 VARIANT = "variant"
+SIM_STATE = "sim_state"
+DECISION_INFO = "info"
 
 # requests (and their echoes)
 RESET = "_reset"

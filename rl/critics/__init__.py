@@ -19,12 +19,13 @@ from typing import Any
 
 import torch
 
+from rl import checkpoint
 from rl.critics.base import Critic
 from rl.critics.config import CriticConfig, register_configs
 from rl.critics.layout import ObsLayout
 from rl.critics.latent import LatentPlanCritic
 from rl.critics.mc import MCCritic
-from rl.critics.offline import CHECKPOINT_FORMAT, CHECKPOINT_VERSION, OfflineCritic
+from rl.critics.offline import CHECKPOINT_KIND, CHECKPOINT_VERSION, OfflineCritic
 from rl.critics.train import CRITIC_CLASSES, build_critic, train_critic
 
 
@@ -40,14 +41,7 @@ def load(
     ``{"task": "lift_cube", "state_dim": 30, "chunk_len": 16}``) is compared with the saved layout;
     a ``ValueError`` names every field that differs, saved vs expected.
     """
-    ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{os.fspath(path)} is not a chunk-rerank critic checkpoint (no format {CHECKPOINT_FORMAT!r})")
-    if ckpt.get("format_version") != CHECKPOINT_VERSION:
-        raise ValueError(
-            f"{os.fspath(path)}: checkpoint format_version {ckpt.get('format_version')!r}, "
-            f"this code reads version {CHECKPOINT_VERSION}"
-        )
+    ckpt = checkpoint.read(path, CHECKPOINT_KIND, CHECKPOINT_VERSION, map_location=map_location)
     name = ckpt.get("critic")
     if name not in CRITIC_CLASSES:
         raise ValueError(f"{os.fspath(path)}: unknown critic {name!r}; known: {sorted(CRITIC_CLASSES)}")

@@ -6,7 +6,7 @@ For an observation ``o`` (state, optionally the 16D pose and the 12D joints) and
     x_obs   = N_obs([state, pose?, joints?])                       [O]
     x_chunk = N_chunk(flatten(frame(c, pose)))                     [T * D]
 
-where ``N_obs`` and ``N_chunk`` are :class:`~rl.critics.normalize.RunningNormalizer` fitted on the
+where ``N_obs`` and ``N_chunk`` are :class:`~rl.normalize.RunningNormalizer` fitted on the
 training rows (``N_chunk`` per ``(t, d)`` entry, since in the relative frame the spread grows with
 ``t``) and ``frame`` is one of
 
@@ -43,7 +43,7 @@ from torch import nn
 
 from rl import keys
 from rl.critics.layout import ObsLayout
-from rl.critics.normalize import RunningNormalizer
+from rl.normalize import RunningNormalizer
 
 #: an observation group: ``td["observation"]`` or a dict with "state" (and "pose", "joints")
 ObsGroup = TensorDictBase | Mapping[str, torch.Tensor]

@@ -26,7 +26,7 @@ from rl.critics.config import CriticConfig
 from rl.critics.layout import ObsLayout
 from rl.critics.losses import HLGauss, squared_error, value_range
 from rl.critics.networks import EnsembleMLP
-from rl.critics.normalize import RunningNormalizer
+from rl.normalize import RunningNormalizer
 from rl.critics.offline import OfflineCritic
 
 

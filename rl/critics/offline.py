@@ -1,11 +1,12 @@
 """What every offline critic shares: input checks, batched row prediction and the checkpoint.
 
-Checkpoint format (one ``.pt`` written by :meth:`OfflineCritic.save`, read by
-:func:`rl.critics.load`; only tensors and builtins, so ``torch.load(weights_only=True)`` reads it)::
+Checkpoint (the :mod:`rl.checkpoint` convention: one ``.pt`` written by :meth:`OfflineCritic.save`,
+read by :func:`rl.critics.load`; only tensors and builtins)::
 
     {
       "format": "chunk-rerank/critic",
       "format_version": 1,
+      "torch_version": str,
       "critic": "mc" | "cql_latent",
       "config": CriticConfig.to_dict(),
       "obs_layout": ObsLayout.to_dict(),   # task, state_dim, state_names, chunk_len, action_dim, has_pose, has_joints
@@ -13,7 +14,6 @@ Checkpoint format (one ``.pt`` written by :meth:`OfflineCritic.save`, read by
       "normalization": {module_name: {"count", "mean", "var", "std"}},  # every RunningNormalizer
       "value_range": [v_min, v_max] | None,  # HL-Gauss support (also inside "weights")
       "weights": state_dict without the normaliser entries,
-      "torch_version": str,
     }
 """
 
@@ -27,13 +27,13 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
-from rl import keys
+from rl import checkpoint, keys
 from rl.critics.config import CriticConfig
 from rl.critics.features import FeatureBuilder
 from rl.critics.layout import ObsLayout
-from rl.critics.normalize import RunningNormalizer
+from rl.normalize import RunningNormalizer
 
-CHECKPOINT_FORMAT = "chunk-rerank/critic"
+CHECKPOINT_KIND = "critic"
 CHECKPOINT_VERSION = 1
 
 
@@ -162,9 +162,7 @@ class OfflineCritic(nn.Module):
             n: {k[len(n) + 1 :]: v for k, v in state.items() if k.startswith(n + ".")} for n in norm_names
         }
         weights = {k: v for k, v in state.items() if not any(k.startswith(n + ".") for n in norm_names)}
-        ckpt: dict[str, Any] = {
-            "format": CHECKPOINT_FORMAT,
-            "format_version": CHECKPOINT_VERSION,
+        body: dict[str, Any] = {
             "critic": self.name,
             "config": self.cfg.to_dict(),
             "obs_layout": self.layout.to_dict(),
@@ -172,14 +170,8 @@ class OfflineCritic(nn.Module):
             "normalization": normalization,
             "value_range": self.value_range(),
             "weights": weights,
-            "torch_version": str(torch.__version__),
         }
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(ckpt, tmp)
-        os.replace(tmp, path)
-        return path
+        return checkpoint.write(path, CHECKPOINT_KIND, CHECKPOINT_VERSION, body)
 
     @classmethod
     def from_checkpoint(cls, ckpt: dict[str, Any]) -> OfflineCritic:

@@ -20,6 +20,7 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from rl import keys
+from rl.device import resolve_device
 from rl.critics.config import CriticConfig
 from rl.critics.cql import cql_h_loss, polyak_update, td_target
 from rl.critics.evaluation import value_report
@@ -29,15 +30,6 @@ from rl.critics.mc import MCCritic
 from rl.critics.offline import OfflineCritic
 
 CRITIC_CLASSES: dict[str, type[OfflineCritic]] = {"mc": MCCritic, "cql_latent": LatentPlanCritic}
-
-
-def resolve_device(name: str) -> torch.device:
-    """``"auto"`` -> CUDA when available, else CPU; ``"cuda"`` without a GPU is an error."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
-        raise ValueError("CriticConfig.device='cuda' but torch.cuda.is_available() is False; use 'auto' or 'cpu'")
-    return torch.device(name)
 
 
 def build_critic(cfg: CriticConfig, layout: ObsLayout) -> OfflineCritic:

@@ -221,11 +221,11 @@ class RolloutRunner:
                 chunk[deciding] = new
                 chunk_pos[deciding] = 0
                 for j, i in enumerate(deciding):
-                    row = {"chunk": new[j], "t": int(slot_t[i])}
+                    row = {keys.CHUNK: new[j], keys.DECISION_T: int(slot_t[i])}
                     if info is not None:
-                        row["info"] = info[j]
+                        row[keys.DECISION_INFO] = info[j]
                     if self.record_sim_state:
-                        row["sim_state"] = torch.as_tensor(tenv.get_state(i))
+                        row[keys.SIM_STATE] = torch.as_tensor(tenv.get_state(i))
                     slot_decisions[i].append(row)
             idx = torch.as_tensor(chunk_pos.clip(0, chunk.shape[1] - 1))
             target = chunk[torch.arange(b), idx]
@@ -248,7 +248,7 @@ class RolloutRunner:
             for name in obs_names:
                 record("obs." + name, obs[keys.OBS, name])
                 record("next.obs." + name, nxt[keys.OBS, name])
-            record("target", target)
+            record(keys.TARGET, target)
             for name in ("reward", "done", "terminated", "truncated", "success"):
                 record("next." + name, nxt[name])
             for name in (keys.JOINT_COMMAND, keys.DIK_POSITION_ERROR, keys.DIK_ORIENTATION_ERROR):
@@ -275,7 +275,7 @@ class RolloutRunner:
 
     # ------------------------------------------------------------------ episode assembly
     def _finish(self, spec: EpisodeSpec, cut: dict[str, torch.Tensor], decisions: list[dict], digest: str) -> EpisodeRecord:
-        n = cut["target"].shape[0]
+        n = cut[keys.TARGET].shape[0]
         obs_of = lambda prefix: TensorDict({k: cut[f"{prefix}.{k}"] for k in OBS_NAMES if f"{prefix}.{k}" in cut}, batch_size=[n])  # noqa: E731
         nxt = TensorDict(
             {keys.OBS: obs_of("next.obs"), **{k: cut["next." + k] for k in ("reward", "done", "terminated", "truncated", "success")}},
@@ -288,8 +288,8 @@ class RolloutRunner:
         steps = TensorDict(
             {
                 keys.OBS: obs_of("obs"),
-                "target": cut["target"],
-                keys.ACTION: cut[keys.JOINT_COMMAND] if keys.JOINT_COMMAND in cut else cut["target"],
+                keys.TARGET: cut[keys.TARGET],
+                keys.ACTION: cut[keys.JOINT_COMMAND] if keys.JOINT_COMMAND in cut else cut[keys.TARGET],
                 "next": nxt,
                 keys.EPISODE: ep,
                 keys.STEP: torch.arange(n, dtype=torch.int64),
@@ -306,7 +306,7 @@ class RolloutRunner:
         # the step row at its t (the step recorded the very observation the policy saw), and its
         # next_obs the next-observation row of its last executed step.
         nd = len(decisions)
-        ts = [d["t"] for d in decisions]
+        ts = [d[keys.DECISION_T] for d in decisions]
         ends = ts[1:] + [n]
         t_idx = torch.tensor(ts, dtype=torch.int64)
         last_idx = torch.tensor(ends, dtype=torch.int64) - 1
@@ -314,7 +314,7 @@ class RolloutRunner:
         before = torch.where(t_idx > 0, term_count[(t_idx - 1).clamp_min(0)], torch.zeros_like(t_idx))
         row = {
             keys.OBS: TensorDict({k: v[t_idx] for k, v in obs_of("obs").items()}, batch_size=[nd]),
-            keys.CHUNK: torch.stack([d["chunk"] for d in decisions]),
+            keys.CHUNK: torch.stack([d[keys.CHUNK] for d in decisions]),
             keys.EXEC_LEN: torch.tensor([e - t for t, e in zip(ts, ends)], dtype=torch.int64),
             keys.RETURN_TO_GO: rtg[t_idx],
             keys.REWARD_K: torch.tensor([discounted_window_sum(rewards, t, e - t, self.gamma) for t, e in zip(ts, ends)],
@@ -326,10 +326,9 @@ class RolloutRunner:
             keys.DECISION_T: t_idx,
             keys.VARIANT: torch.full((nd,), spec.variant, dtype=torch.int64),
         }
-        if nd and "sim_state" in decisions[0]:
-            row["sim_state"] = torch.stack([d["sim_state"] for d in decisions])
-        if nd and "info" in decisions[0]:
-            row["info"] = torch.stack([d["info"] for d in decisions])
+        for name in (keys.SIM_STATE, keys.DECISION_INFO):
+            if nd and name in decisions[0]:
+                row[name] = torch.stack([d[name] for d in decisions])
         dec = TensorDict(row, batch_size=[nd])
         return EpisodeRecord(spec.episode, spec.variant, success, steps, dec, episode_return=float(rewards.double().sum()),
                              discounted_return=float(rtg[0]) if n else 0.0, start_digest=digest)

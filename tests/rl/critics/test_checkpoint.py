@@ -63,7 +63,7 @@ def test_layout_mismatch_names_every_differing_field(mc_mse_run, tmp_path) -> No
 def test_load_rejects_foreign_files(tmp_path) -> None:
     bad = tmp_path / "bad.pt"
     torch.save({"weights": {}}, bad)
-    with pytest.raises(ValueError, match="not a chunk-rerank critic checkpoint"):
+    with pytest.raises(ValueError, match="not a critic checkpoint.*chunk-rerank/critic"):
         rl.critics.load(bad)
 
 

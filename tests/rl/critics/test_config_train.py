@@ -10,7 +10,7 @@ import torch
 from omegaconf import OmegaConf
 
 from rl.critics import CriticConfig, train_critic
-from rl.critics.train import resolve_device
+from rl.device import resolve_device
 
 from .conftest import make_gym_decisions
 

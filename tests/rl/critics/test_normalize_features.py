@@ -8,7 +8,7 @@ import torch
 from rl import keys
 from rl.critics.features import FeatureBuilder
 from rl.critics.layout import ObsLayout
-from rl.critics.normalize import RunningNormalizer
+from rl.normalize import RunningNormalizer
 
 from .conftest import make_decisions, make_gym_decisions
 

@@ -1,0 +1,48 @@
+"""One checkpoint convention for everything the toolkit saves (critics, chunk policies).
+
+A checkpoint is one ``.pt`` file holding a dict of tensors and builtins only, so that
+``torch.load(weights_only=True)`` reads it safely::
+
+    {"format": "chunk-rerank/<kind>", "format_version": int, "torch_version": str, ...body}
+
+:func:`write` saves it atomically (a temporary file renamed into place: a killed writer never
+leaves a torn checkpoint); :func:`read` checks the kind and version and says what it found.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+PREFIX = "chunk-rerank/"
+
+
+def write(path: str | os.PathLike[str], kind: str, version: int, body: dict[str, Any]) -> Path:
+    """Save ``body`` as a ``kind`` checkpoint of ``version``; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ckpt = {"format": PREFIX + kind, "format_version": int(version), "torch_version": str(torch.__version__), **body}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def read(path: str | os.PathLike[str], kind: str, version: int, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """The dict of a ``kind`` checkpoint of ``version``; a clear error for anything else."""
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"no {kind} checkpoint at {path!r}")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # a torn file, a pickle with code in it, not a torch file at all
+        raise ValueError(f"{path!r} is not a readable torch checkpoint: {e}") from e
+    found = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+    if found != PREFIX + kind:
+        raise ValueError(f"{path!r} is not a {kind} checkpoint (format {found!r}, expected {PREFIX + kind!r})")
+    if ckpt.get("format_version") != version:
+        raise ValueError(f"{path!r} is {kind} checkpoint version {ckpt.get('format_version')!r}; this code reads version {version}")
+    return ckpt
