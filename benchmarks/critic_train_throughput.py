@@ -28,7 +28,7 @@ import torch  # noqa: E402  (after the OpenMP setting)
 from tensordict import TensorDict  # noqa: E402
 
 from rl import keys  # noqa: E402
-from rl.critics import CriticConfig, OfflineCritic, build_critic, train_critic  # noqa: E402
+from rl.critics import CQLLatentConfig, MCConfig, OfflineCritic, build_critic, train_critic  # noqa: E402
 
 
 def synthetic_decisions(rows: int, state_dim: int, chunk_len: int, action_dim: int, seed: int = 0) -> TensorDict:
@@ -81,18 +81,18 @@ def main() -> None:
     data = synthetic_decisions(args.rows + 2_000, args.state_dim, args.chunk_len, args.action_dim)
     train, val = data[: args.rows], data[args.rows :]
     base = dict(
-        name="mc", ensemble_size=args.ensemble, hidden_sizes=args.hidden, loss=args.loss,
+        ensemble_size=args.ensemble, hidden_sizes=args.hidden, loss=args.loss,
         batch_size=args.batch_size, device="cpu", lr=1e-3,
     )
     # one short epoch to size the run, then enough epochs to fill --seconds
-    _, probe = train_critic(CriticConfig(**base, epochs=1), train[:4096], val, progress=False)
+    _, probe = train_critic(MCConfig(**base, epochs=1), train[:4096], val, progress=False)
     epochs = max(1, round(args.seconds * probe["train_samples_per_s"] / args.rows))
-    critic, metrics = train_critic(CriticConfig(**base, epochs=epochs), train, val, progress=False, task="synthetic")
+    critic, metrics = train_critic(MCConfig(**base, epochs=epochs), train, val, progress=False, task="synthetic")
 
     torch.set_num_threads(1)
     obs = val[:1]
     latency = {str(n): score_latency(critic, obs, n, args.latency_iters) for n in (4, 16, 64)}
-    latent = build_critic(CriticConfig(name="cql_latent", hidden_sizes=args.hidden, device="cpu"), critic.layout)
+    latent = build_critic(CQLLatentConfig(hidden_sizes=args.hidden, device="cpu"), critic.layout)
     latent.fit_statistics(train)
     latent.eval()
     latent_latency = {str(n): score_latency(latent, obs, n, args.latency_iters) for n in (4, 16, 64)}

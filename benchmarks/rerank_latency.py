@@ -78,7 +78,7 @@ def main() -> None:
     flow = FlowChunkPolicy(FlowConfig(), state_dim=S, chunk_len=T, action_dim=D, has_pose=True, task="bench").eval()
     critics = {}
     for name in ("mc", "cql_latent"):
-        c = build_critic(CriticConfig(name=name, ensemble_size=5), layout)
+        c = build_critic(CriticConfig.from_dict({"name": name, **({"ensemble_size": 5} if name == "mc" else {})}), layout)
         c.fit_statistics(td)
         critics[name] = c.eval()
     obs = td[:1].select(keys.OBS)

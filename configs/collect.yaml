@@ -1,6 +1,7 @@
 # rerank-collect: run a base policy on a task and record rewarded episodes.
 #   rerank-collect task=lift_cube policy=scripted episodes=200 workers=2 out=data/lift_scripted seed=0
 defaults:
+  - collect_schema
   - task: lift_cube
   - policy: scripted
   - _self_

@@ -1,6 +1,7 @@
 # rerank-demo: the whole idea on a laptop in minutes. Each stage reads the previous stage's
 # files, so any stage can be rerun alone:  rerank-demo stages=[eval]
 defaults:
+  - demo_schema
   - task: lift_cube
   - policy: scripted
   - _self_
@@ -16,10 +17,7 @@ collect:
 train:
   critic: mc
   epochs: 50
-  overrides:              # chosen on seen-variant validation splits (docs/architecture.md)
-    chunk_frame: object
-    object_block: cube_pos_camera
-    loss: hl_gauss
+  overrides: {}           # critic fields over the critic config's (the task's frame and HL-Gauss by default)
 eval:
   episodes: 100           # unseen variants, paired
   n: [4, 16]

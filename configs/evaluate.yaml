@@ -1,12 +1,13 @@
 # rerank-eval: offline (return prediction), branched (ground truth by simulator branching) and
 # online (paired success of base / random-of-N / reranked-of-N / best-of-N oracle).
-#   rerank-eval task=lift_cube policy=scripted critic=PATH/critic.pt variants=unseen episodes=200 'n=[2,4,8,16,32]'
+#   rerank-eval task=lift_cube policy=scripted critic_path=PATH/critic.pt variants=unseen episodes=200 'n=[2,4,8,16,32]'
 defaults:
+  - evaluate_schema
   - task: lift_cube
   - policy: scripted     # the base policy
   - _self_
 
-critic_checkpoint: ???   # critic.pt of rerank-train-critic; pass it as critic=PATH
+critic_path: ???         # the critic.pt written by rerank-train-critic
 extra_critics: []        # more checkpoints scored offline and branched on the same data
 variants: unseen         # seen | unseen
 episodes: 200            # paired start states

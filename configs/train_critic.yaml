@@ -2,12 +2,13 @@
 #   rerank-train-critic critic=mc dataset=data/lift_scripted
 #   rerank-train-critic -m critic=mc,cql_latent seed=0,1,2 dataset=data/lift_scripted
 defaults:
+  - train_critic_schema
   - critic: mc
   - _self_
 
 dataset: ???
 seed: 0                # overrides critic.seed
-split_by: auto         # auto (variant if the data has >= 4 variants, else episode) | episode | variant
+split_by: episode      # episode | variant | auto (variant if the data has >= 4 variants, else episode)
 val_fraction: 0.2
 split_seed: 0
 logger: csv            # csv | tensorboard | wandb | none  (torchrl loggers)

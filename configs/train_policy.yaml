@@ -1,6 +1,7 @@
 # rerank-train-policy: behaviour-clone a flow-matching chunk policy on a collected dataset.
 #   rerank-train-policy policy=flow dataset=data/lift_scripted
 defaults:
+  - train_policy_schema
   - policy: flow
   - _self_
 

@@ -11,14 +11,15 @@ import json
 import shutil
 from pathlib import Path
 
-from rl.cli import compose, hydra_command
+from rl.cli import hydra_command
+from rl.critics.config import CriticConfig
 from rl.data.collection import collect
 from rl.critics.fit import train_critic_from_config
 
 
 def _critic_defaults(name: str) -> dict:
-    """The critic group's config ``name`` as rerank-train-critic composes it."""
-    return compose("train_critic", [f"critic={name}", "dataset=unused"])["critic"]
+    """The defaults of critic ``name`` (its YAML in configs/critic/ holds only its schema)."""
+    return CriticConfig.from_dict({"name": name}).to_dict()
 
 
 def run_demo(cfg: dict) -> Path:
@@ -57,7 +58,7 @@ def run_demo(cfg: dict) -> Path:
             shutil.rmtree(eval_dir)
         e = cfg["eval"]
         print(f"[3/3] evaluate base vs reranked on {e['episodes']} paired unseen-variant starts -> {eval_dir}")
-        evaluate({**common, "critic_checkpoint": str(ckpt), "extra_critics": [], "variants": "unseen",
+        evaluate({**common, "critic_path": str(ckpt), "extra_critics": [], "variants": "unseen",
                   "episodes": int(e["episodes"]), "n": list(e["n"]), "oracle_samples": int(e["oracle_samples"]),
                   "random_arm": True, "modes": list(e["modes"]), "branched": {"states": 20, "n": 8, "rollouts": 2},
                   "selector": "argmax", "out": str(eval_dir), "torch_threads": 1})

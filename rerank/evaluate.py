@@ -66,7 +66,7 @@ def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None) -> dict:
     if arm == "base":
         return base
     return {"name": "reranked", "_target_": "rerank.policy.build_reranked", "_recursive_": False, "base": base,
-            "critic": "random" if arm == "random" else (critic or cfg["critic"]), "n": int(n),
+            "critic_path": "random" if arm == "random" else (critic or cfg["critic_path"]), "n": int(n),
             "selector": cfg.get("selector", "argmax"), "chunk_len": base.get("chunk_len", 16)}
 
 
@@ -463,10 +463,10 @@ def evaluate(cfg: dict) -> Path:
     cfg = prepare_config(cfg)  # gym tasks: replan_every 1, no branched mode
     out = run_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.get("critic_checkpoint") in (None, "???"):
-        raise ValueError("rerank-eval needs critic=PATH/TO/critic.pt (written by rerank-train-critic)")
-    cfg["critic"] = str(Path(cfg.pop("critic_checkpoint")).expanduser().resolve())
-    critic_paths = {"critic": cfg["critic"], **{f"extra_{i}": str(Path(p).resolve()) for i, p in enumerate(cfg.get("extra_critics", []) or [])}}
+    if cfg.get("critic_path") in (None, "???"):
+        raise ValueError("rerank-eval needs critic_path=PATH/TO/critic.pt (written by rerank-train-critic)")
+    cfg["critic_path"] = str(Path(cfg["critic_path"]).expanduser().resolve())
+    critic_paths = {"critic": cfg["critic_path"], **{f"extra_{i}": str(Path(p).resolve()) for i, p in enumerate(cfg.get("extra_critics", []) or [])}}
     critics, paths_by_name = {}, {}
     for name, path in critic_paths.items():
         if not Path(path).is_file():
@@ -544,16 +544,7 @@ def print_summary(report: dict, out: Path) -> None:
     print(f"report: {out / 'report.md'}")
 
 
-_hydra_main = hydra_command("evaluate", evaluate, "rerank-eval")
-
-
-def main() -> None:
-    # `critic=PATH` names a checkpoint here, but configs/critic/ is a config group (for training),
-    # so Hydra would read it as a group choice: hand it over as `critic_checkpoint` instead.
-    import sys
-
-    sys.argv = [("critic_checkpoint=" + a.split("=", 1)[1]) if a.startswith("critic=") else a for a in sys.argv]
-    _hydra_main()
+main = hydra_command("evaluate", evaluate, "rerank-eval")
 
 
 if __name__ == "__main__":

@@ -148,14 +148,14 @@ class RerankedPolicy(TensorDictModuleBase):
         return (action[0] if single else action), None
 
 
-def build_reranked(base: dict, critic: str, n: int = 16, selector: dict | str = "argmax", proposal: str = "base",
+def build_reranked(base: dict, critic_path: str, n: int = 16, selector: dict | str = "argmax", proposal: str = "base",
                    seed: int = 0, chunk_len: int | None = None, **_ignored) -> RerankedPolicy:
     """Hydra entry: a base policy config and a critic checkpoint path (``"random"``: random-of-N)."""
-    from rl.policies.loading import build_policy
     from rl.critics import load as load_critic
+    from rl.policies.loading import build_policy
     from rerank.random_critic import RandomCritic
 
     base_policy = build_policy(dict(base), seed=seed + 7)
-    critic_model = RandomCritic(seed) if critic == "random" else load_critic(critic)
+    critic_model = RandomCritic(seed) if critic_path == "random" else load_critic(critic_path)
     sel = make_selector(selector) if isinstance(selector, str) else make_selector(**dict(selector))
     return RerankedPolicy(base_policy, critic_model, n=n, selector=sel, proposal=proposal, seed=seed)

@@ -2,7 +2,8 @@
 
 The configs are written in the repository's ``configs/`` folder, which installs as the package
 ``rl.configs`` (pyproject.toml), so every command finds them through Hydra's ``pkg://`` search
-path from any folder, editable install or not. :func:`hydra_command` turns a function of a plain
+path from any folder, editable install or not; every config is checked against its schema
+(:mod:`rl.schemas`) as it is composed. :func:`hydra_command` turns a function of a plain
 config dict into a console-script entry point; a ``ValueError`` or ``FileNotFoundError`` it
 raises (bad input: a wrong task for a critic, a missing dataset) is printed as one line,
 ``<command>: error: <message>``, and the command exits with status 2, instead of a traceback
@@ -26,10 +27,14 @@ def hydra_command(config_name: str, run: Callable[[dict], Any], prog: str) -> Ca
     import hydra
     from omegaconf import DictConfig, OmegaConf
 
+    from rl import schemas
+
+    schemas.register()
+
     @hydra.main(version_base=None, config_path=CONFIG_PATH, config_name=config_name)
     def _main(cfg: DictConfig) -> None:
         try:
-            run(OmegaConf.to_container(cfg, resolve=True))
+            run(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
         except USER_ERRORS as e:
             if os.environ.get("RERANK_TRACEBACK"):
                 raise
@@ -49,6 +54,14 @@ def compose(config_name: str, overrides: list[str] | None = None) -> dict:
     from hydra import initialize_config_module
     from omegaconf import OmegaConf
 
+    from rl import schemas
+
+    from hydra.errors import ConfigCompositionException
+
+    schemas.register()
     with initialize_config_module(config_module="rl.configs", version_base=None):
-        cfg = hydra_compose(config_name=config_name, overrides=list(overrides or []))
-    return OmegaConf.to_container(cfg, resolve=True)
+        try:
+            cfg = hydra_compose(config_name=config_name, overrides=list(overrides or []))
+        except ConfigCompositionException as e:  # the reason is in the cause: say it in one message
+            raise ValueError(f"{e}: {e.__cause__}" if e.__cause__ else str(e)) from e
+    return OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)

@@ -19,7 +19,7 @@ def test_collect_train_rerank_resume(tmp_path):
     _run(["rl.train", "critic=mc", f"dataset={data}", "critic.epochs=1", "critic.ensemble_size=2", "split_by=episode",
           "val_fraction=0.25", f"out={critic}", "progress=false", "logger=none", f"hydra.run.dir={tmp_path}/h2"])
     assert (critic / "critic.pt").exists() and json.loads((critic / "metrics.json").read_text())["epochs"] == 1
-    args = ["rerank.evaluate", "task=lift_cube", f"critic={critic}/critic.pt", "episodes=2", "n=[2]", "oracle_samples=2",
+    args = ["rerank.evaluate", "task=lift_cube", f"critic_path={critic}/critic.pt", "episodes=2", "n=[2]", "oracle_samples=2",
             "modes=[online,offline]", "workers=1", "envs_per_worker=2", f"out={ev}", "progress=false", f"hydra.run.dir={tmp_path}/h3"]
     _run(args)
     report = json.loads((ev / "report.json").read_text())
@@ -34,7 +34,7 @@ def test_collect_train_rerank_resume(tmp_path):
 
     # the reranked policy is collected like any other, with its per-decision diagnostics
     reranked = tmp_path / "reranked"
-    _run(["rl.collect", "task=lift_cube", "policy=reranked", f"policy.critic={critic}/critic.pt", "policy.n=4", "episodes=2",
+    _run(["rl.collect", "task=lift_cube", "policy=reranked", f"policy.critic_path={critic}/critic.pt", "policy.n=4", "episodes=2",
           "workers=1", "envs_per_worker=2", f"out={reranked}", "progress=false", f"hydra.run.dir={tmp_path}/h4"])
     from rl.data import EpisodeDataset
 

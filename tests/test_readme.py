@@ -33,17 +33,13 @@ CONFIG_NAMES = {"rerank-collect": "collect", "rerank-train-critic": "train_criti
 @pytest.mark.parametrize("line", [c for c in _commands() if not c.startswith("rerank-dik-check")])
 def test_hydra_commands_compose_as_written(line):
     """Compose each command's config from its exact overrides (a sweep: its first job)."""
-    from hydra import compose, initialize_config_dir
+    from rl.cli import compose
 
     words = shlex.split(line)
     overrides = [w for w in words[1:] if w != "-m"]
     if "-m" in words:
         overrides = [w.split(",")[0] if "=" in w else w for w in overrides]
-    if words[0] == "rerank-eval":  # the same translation rerank.evaluate.main applies
-        overrides = [("critic_checkpoint=" + w.split("=", 1)[1]) if w.startswith("critic=") else w for w in overrides]
-    with initialize_config_dir(config_dir=str(ROOT / "configs"), version_base=None):
-        cfg = compose(config_name=CONFIG_NAMES[words[0]], overrides=overrides)
-    assert cfg is not None
+    assert compose(CONFIG_NAMES[words[0]], overrides) is not None
 
 
 def test_dik_check_runs_as_written(tmp_path):

@@ -1,5 +1,8 @@
 # A base policy reranked by a critic checkpoint:
-#   rerank-collect policy=reranked policy.critic=PATH/critic.pt policy.n=16
+#   rerank-collect policy=reranked policy.critic_path=PATH/critic.pt policy.n=16
+defaults:
+  - reranked_schema
+  - _self_
 name: reranked
 _target_: rerank.policy.build_reranked
 _recursive_: false     # build_reranked builds the base itself
@@ -8,7 +11,7 @@ base:
   task_name: ${task.name}
   noise: 1.0
   chunk_len: 16
-critic: ???            # path to a critic.pt written by rerank-train-critic
+critic_path: ???       # a critic.pt written by rerank-train-critic
 n: 16
 selector: argmax       # argmax | softmax | lcb, or {name: softmax, temperature: 0.1}
 proposal: base         # base | prior (latent critic only)

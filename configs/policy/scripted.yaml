@@ -1,4 +1,7 @@
 # The task's scripted stochastic chunk policy.
+defaults:
+  - scripted_schema
+  - _self_
 name: scripted
 _target_: rl.policies.scripted.make_scripted
 task_name: ${task.name}

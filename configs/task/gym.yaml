@@ -3,6 +3,9 @@
 #   rerank-collect task=gym task.id=Pendulum-v1 policy=sb3 policy.path=ppo.zip episodes=50 out=data/pendulum_ppo
 # Datasets and critics record the task as "gym:<id>". Gym envs have no variants (variant 0 is both
 # seen and unseen), no simulator state (no branched evaluation), and replan_every is always 1.
+defaults:
+  - gym_schema
+  - _self_
 name: gym
 id: ???                   # a gymnasium id, e.g. Pendulum-v1, or module:Id for another package's envs
 max_episode_steps: null   # null: the env's own TimeLimit (required when it has none)

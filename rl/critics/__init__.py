@@ -21,7 +21,7 @@ import torch
 
 from rl import checkpoint
 from rl.critics.base import Critic
-from rl.critics.config import CriticConfig, register_configs
+from rl.critics.config import CQLLatentConfig, CriticConfig, MCConfig
 from rl.critics.layout import ObsLayout
 from rl.critics.latent import LatentPlanCritic
 from rl.critics.mc import MCCritic
@@ -52,13 +52,14 @@ def load(
 
 __all__ = [
     "Critic",
+    "CQLLatentConfig",
     "CriticConfig",
+    "MCConfig",
     "LatentPlanCritic",
     "MCCritic",
     "ObsLayout",
     "OfflineCritic",
     "build_critic",
     "load",
-    "register_configs",
     "train_critic",
 ]

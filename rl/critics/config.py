@@ -1,76 +1,77 @@
-"""The critic's configuration: one dataclass, Hydra structured-config friendly.
+"""The critics' configurations: shared fields, then each variant's own (Hydra structured configs).
 
-``configs/critic/mc.yaml`` and ``configs/critic/cql_latent.yaml`` mirror these defaults field for
-field (a test checks it). Fields marked *mc only* are ignored by ``cql_latent`` and vice versa;
-the few combinations that would silently do something other than asked raise instead.
+``configs/critic/mc.yaml`` and ``configs/critic/cql_latent.yaml`` select these dataclasses as their
+schemas (registered by :mod:`rl.schemas`), so an unknown key or an out-of-range choice
+(``critic.loss=hl_guass``) fails when the command composes its config, naming the valid choices.
+Each config holds only its own variant's fields.
+
+``chunk_frame`` and ``object_block`` default to ``None``: the task's own setting (``chunk_frame``
+and ``object_block`` in ``configs/task/<task>.yaml``), resolved by :func:`with_task_frame` when
+the task is known. The other combinations that would silently do something other than asked
+raise instead.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
-from typing import Any
+from dataclasses import asdict, dataclass, field, fields, replace
+from enum import Enum
+from typing import Any, ClassVar, Optional
 
-CRITIC_NAMES = ("mc", "cql_latent")
-LOSSES = ("mse", "hl_gauss")
-CHUNK_FRAMES = ("absolute", "relative", "object")
-DEVICES = ("auto", "cpu", "cuda")
+
+class Loss(str, Enum):
+    """The MC critic's loss: squared error on standardised returns, or the HL-Gauss histogram loss."""
+
+    mse = "mse"
+    hl_gauss = "hl_gauss"
+
+
+class ChunkFrame(str, Enum):
+    """Chunk positions as stored, minus the current tool positions, or minus an object's position."""
+
+    absolute = "absolute"
+    relative = "relative"
+    object = "object"
+
+
+class Device(str, Enum):
+    auto = "auto"
+    cpu = "cpu"
+    cuda = "cuda"
+
+
+def _plain(value: Any) -> Any:
+    """An enum member as its string value (what the code compares and the checkpoint stores)."""
+    return value.value if isinstance(value, Enum) else value
 
 
 @dataclass
 class CriticConfig:
-    """Everything that defines how a critic is built and trained.
+    """What every critic shares.
 
-    Shared:
-        name: ``"mc"`` (Monte Carlo return ensemble, :mod:`rl.critics.mc`) or ``"cql_latent"``
-            (TACO-RL-style latent plan critic, :mod:`rl.critics.latent`).
+    Attributes:
+        name: the variant, ``"mc"`` or ``"cql_latent"`` (set by the subclass).
         hidden_sizes: hidden widths of the value MLP (MC members, or each of the two Q nets).
-        chunk_frame: ``"absolute"``, ``"relative"`` or ``"object"`` chunk positions (see :mod:`rl.critics.features`).
+        chunk_frame: ``"absolute"``, ``"relative"`` or ``"object"`` chunk positions (see
+            :mod:`rl.critics.features`); ``None``: the task's setting.
         object_block: with ``chunk_frame="object"``: the state block of the object's position.
         use_pose / use_joints: append ``("observation", "pose")`` / ``"joints"`` to the state when
             the dataset has them.
         lr, batch_size, epochs, weight_decay: Adam(W) optimisation of the value network;
             ``epochs`` counts the CQL epochs for ``cql_latent`` (after ``vae_epochs``).
         grad_clip_norm: clip the global gradient norm to this; ``0`` disables.
-        gamma: the dataset's discount. The MC critic regresses the stored ``return_to_go`` and does
-            not use it; ``cql_latent`` uses ``gamma ** k`` in its backup and checks that it is
-            consistent with the stored returns.
+        gamma: the dataset's discount (the training command takes it from the dataset).
         seed: seeds initialisation, minibatch order, bootstrap weights and CQL negatives.
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         eval_batch_size: rows per forward pass when evaluating.
-
-    MC only:
-        ensemble_size: members K of the vectorised ensemble.
-        loss: ``"mse"`` on standardised returns, or ``"hl_gauss"`` (histogram loss).
-        num_bins, hl_gauss_sigma: HL-Gauss bins and Gaussian width in bin widths (``0`` = two-hot).
-        value_margin: the HL-Gauss support is the training returns' range widened by this fraction
-            on each side.
-        bootstrap: online bootstrap, each member weights each row by its own ``Poisson(1)`` draw.
-        stop_fraction, patience: early stopping. ``stop_fraction`` of the *training* episodes
-            (never the validation split, so the reported validation figures stay untuned) is held
-            back as a stopping set; training ends after ``patience`` epochs without a lower
-            stopping-set loss and keeps the weights of the best epoch. ``stop_fraction=0`` trains
-            all ``epochs`` and keeps the last weights.
-
-    cql_latent only:
-        latent_dim, vae_hidden_sizes, vae_epochs, vae_lr: the plan VAE and its warm start.
-        kl_weight, kl_balance: beta of the KL term and the KL-balancing alpha (prior side).
-        tau: Polyak rate of the target Q nets.
-        cql_weight, cql_num_random, cql_temperature: the CQL(H) regulariser.
     """
 
+    names: ClassVar[tuple[str, ...]] = ("mc", "cql_latent")
+
     name: str = "mc"
-    ensemble_size: int = 5
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
-    loss: str = "mse"
-    num_bins: int = 51
-    hl_gauss_sigma: float = 0.75
-    value_margin: float = 0.1
-    bootstrap: bool = True
-    stop_fraction: float = 0.15
-    patience: int = 8
-    chunk_frame: str = "absolute"
-    object_block: str | None = None
+    chunk_frame: Optional[ChunkFrame] = None
+    object_block: Optional[str] = None
     use_pose: bool = True
     use_joints: bool = False
     lr: float = 3e-4
@@ -80,8 +81,124 @@ class CriticConfig:
     grad_clip_norm: float = 10.0
     gamma: float = 0.99
     seed: int = 0
-    device: str = "auto"
+    device: Device = Device.auto
     eval_batch_size: int = 8192
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            setattr(self, f.name, _plain(getattr(self, f.name)))
+        self.hidden_sizes = [int(h) for h in self.hidden_sizes]
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first field that is out of range."""
+        expected = VARIANTS.get(self.name)
+        if expected is None:
+            raise ValueError(f"critic name must be one of {tuple(VARIANTS)}, got {self.name!r}")
+        if type(self) is not expected:
+            raise ValueError(f"critic {self.name!r} is configured by {expected.__name__}, not {type(self).__name__}")
+        _one_of("chunk_frame", self.chunk_frame, tuple(f.value for f in ChunkFrame), optional=True)
+        _one_of("device", self.device, tuple(d.value for d in Device))
+        if self.chunk_frame == "object" and not self.object_block:
+            raise ValueError("chunk_frame='object' needs object_block: the state block holding the object's position")
+        for name in ("batch_size", "eval_batch_size"):
+            _at_least(self, name, 1)
+        _at_least(self, "epochs", 0)
+        _widths(self, "hidden_sizes")
+        _positive(self, "lr")
+        for name in ("weight_decay", "grad_clip_norm"):
+            _at_least(self, name, 0)
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"critic gamma must be in (0, 1], got {self.gamma}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of builtins (what the checkpoint stores)."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any], *, drop_unknown: bool = False) -> CriticConfig:
+        """The config of the variant ``values["name"]`` names (default ``"mc"``); unknown keys are an
+        error naming the valid ones, unless ``drop_unknown`` (reading a checkpoint written when
+        one config held every variant's fields)."""
+        if type(values).__module__.startswith("omegaconf"):
+            from omegaconf import OmegaConf
+
+            values = OmegaConf.to_container(values, resolve=True, enum_to_str=True)  # type: ignore[assignment]
+        if not isinstance(values, Mapping):
+            raise TypeError(f"a critic config must be a mapping, got {type(values).__name__}")
+        name = values.get("name", "mc")
+        variant = VARIANTS.get(name)
+        if variant is None:
+            raise ValueError(f"critic name must be one of {tuple(VARIANTS)}, got {name!r}")
+        known = {f.name for f in fields(variant)}
+        unknown = sorted(set(values) - known)
+        if unknown and not drop_unknown:
+            raise ValueError(f"unknown {name} critic field(s) {unknown}; valid fields are {sorted(known)}")
+        return variant(**{k: v for k, v in values.items() if k in known})
+
+    @classmethod
+    def coerce(cls, cfg: CriticConfig | Mapping[str, Any]) -> CriticConfig:
+        """Accept a critic config, a dict, or a Hydra/OmegaConf config node."""
+        if isinstance(cfg, CriticConfig):
+            cfg.validate()
+            return cfg
+        return CriticConfig.from_dict(cfg)
+
+
+@dataclass
+class MCConfig(CriticConfig):
+    """The Monte Carlo return ensemble (:mod:`rl.critics.mc`).
+
+    Attributes:
+        ensemble_size: members K of the vectorised ensemble.
+        loss: ``"hl_gauss"`` (histogram loss, the default: it measured best on lift, see
+            docs/architecture.md) or ``"mse"`` on standardised returns.
+        num_bins, hl_gauss_sigma: HL-Gauss bins and Gaussian width in bin widths (``0`` = two-hot).
+        value_margin: the HL-Gauss support is the training returns' range widened by this fraction
+            on each side.
+        bootstrap: online bootstrap, each member weights each row by its own ``Poisson(1)`` draw.
+        stop_fraction, patience: early stopping. ``stop_fraction`` of the *training* episodes
+            (never the validation split, so the reported validation figures stay untuned) is held
+            back as a stopping set; training ends after ``patience`` epochs without a lower
+            stopping-set loss and keeps the weights of the best epoch. ``stop_fraction=0`` trains
+            all ``epochs`` and keeps the last weights.
+    """
+
+    name: str = "mc"
+    ensemble_size: int = 5
+    loss: Loss = Loss.hl_gauss
+    num_bins: int = 51
+    hl_gauss_sigma: float = 0.75
+    value_margin: float = 0.1
+    bootstrap: bool = True
+    stop_fraction: float = 0.15
+    patience: int = 8
+
+    def validate(self) -> None:
+        super().validate()
+        _one_of("loss", self.loss, tuple(x.value for x in Loss))
+        _at_least(self, "ensemble_size", 1)
+        _at_least(self, "num_bins", 2 if self.loss == "hl_gauss" else 1)
+        for name in ("hl_gauss_sigma", "value_margin"):
+            _at_least(self, name, 0)
+        if not 0.0 <= self.stop_fraction < 1.0:
+            raise ValueError(f"critic stop_fraction must be in [0, 1), got {self.stop_fraction}")
+        _at_least(self, "patience", 1)
+
+
+@dataclass
+class CQLLatentConfig(CriticConfig):
+    """The TACO-RL-style latent plan critic (:mod:`rl.critics.latent`): a plan VAE warm start, then
+    twin CQL(H) Q nets over latent plans, trained on the squared TD error.
+
+    Attributes:
+        latent_dim, vae_hidden_sizes, vae_epochs, vae_lr: the plan VAE and its warm start.
+        kl_weight, kl_balance: beta of the KL term and the KL-balancing alpha (prior side).
+        tau: Polyak rate of the target Q nets.
+        cql_weight, cql_num_random, cql_temperature: the CQL(H) regulariser.
+    """
+
+    name: str = "cql_latent"
     latent_dim: int = 16
     vae_hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
     vae_epochs: int = 5
@@ -93,87 +210,69 @@ class CriticConfig:
     cql_num_random: int = 4
     cql_temperature: float = 1.0
 
-    def __post_init__(self) -> None:
-        self.hidden_sizes = [int(h) for h in self.hidden_sizes]
-        self.vae_hidden_sizes = [int(h) for h in self.vae_hidden_sizes]
-        self.validate()
-
     def validate(self) -> None:
-        """Raise ``ValueError`` naming the first field that is out of range."""
-        _one_of("name", self.name, CRITIC_NAMES)
-        _one_of("loss", self.loss, LOSSES)
-        _one_of("chunk_frame", self.chunk_frame, CHUNK_FRAMES)
-        _one_of("device", self.device, DEVICES)
-        for name in ("ensemble_size", "num_bins", "batch_size", "eval_batch_size", "latent_dim",
-                     "cql_num_random"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"CriticConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("epochs", "vae_epochs"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"CriticConfig.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("hidden_sizes", "vae_hidden_sizes"):
-            sizes = getattr(self, name)
-            if not sizes or min(sizes) < 1:
-                raise ValueError(f"CriticConfig.{name} must be a non-empty list of positive widths, got {sizes}")
-        if self.num_bins < 2 and self.loss == "hl_gauss":
-            raise ValueError(f"CriticConfig.num_bins must be >= 2 for loss='hl_gauss', got {self.num_bins}")
-        for name in ("lr", "vae_lr", "cql_temperature"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"CriticConfig.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("weight_decay", "grad_clip_norm", "hl_gauss_sigma", "value_margin",
-                     "kl_weight", "cql_weight"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"CriticConfig.{name} must be >= 0, got {getattr(self, name)}")
-        if not 0.0 <= self.stop_fraction < 1.0:
-            raise ValueError(f"CriticConfig.stop_fraction must be in [0, 1), got {self.stop_fraction}")
-        if self.patience < 1:
-            raise ValueError(f"CriticConfig.patience must be >= 1, got {self.patience}")
-        if not 0.0 < self.gamma <= 1.0:
-            raise ValueError(f"CriticConfig.gamma must be in (0, 1], got {self.gamma}")
+        self.vae_hidden_sizes = [int(h) for h in self.vae_hidden_sizes]
+        super().validate()
+        for name in ("latent_dim", "cql_num_random"):
+            _at_least(self, name, 1)
+        _at_least(self, "vae_epochs", 0)
+        _widths(self, "vae_hidden_sizes")
+        for name in ("vae_lr", "cql_temperature"):
+            _positive(self, name)
+        for name in ("kl_weight", "cql_weight"):
+            _at_least(self, name, 0)
         if not 0.0 <= self.kl_balance <= 1.0:
-            raise ValueError(f"CriticConfig.kl_balance must be in [0, 1], got {self.kl_balance}")
+            raise ValueError(f"critic kl_balance must be in [0, 1], got {self.kl_balance}")
         if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"CriticConfig.tau must be in (0, 1], got {self.tau}")
-
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict of builtins (what the checkpoint stores)."""
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> CriticConfig:
-        """Build from a dict or an OmegaConf ``DictConfig``; unknown keys are an error."""
-        if _is_omegaconf(values):
-            from omegaconf import OmegaConf
-
-            values = OmegaConf.to_container(values, resolve=True)  # type: ignore[assignment]
-        if not isinstance(values, Mapping):
-            raise TypeError(f"CriticConfig.from_dict expects a mapping, got {type(values).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"unknown CriticConfig field(s) {unknown}; valid fields are {sorted(known)}")
-        return cls(**dict(values))
-
-    @classmethod
-    def coerce(cls, cfg: CriticConfig | Mapping[str, Any]) -> CriticConfig:
-        """Accept a ``CriticConfig``, a dict, or a Hydra/OmegaConf config node."""
-        if isinstance(cfg, cls):
-            cfg.validate()
-            return cfg
-        return cls.from_dict(cfg)
+            raise ValueError(f"critic tau must be in (0, 1], got {self.tau}")
 
 
-def register_configs(group: str = "critic", name: str = "base_critic") -> None:
-    """Store :class:`CriticConfig` in Hydra's ConfigStore as the schema of ``group``."""
-    from hydra.core.config_store import ConfigStore
-
-    ConfigStore.instance().store(group=group, name=name, node=CriticConfig)
+VARIANTS: dict[str, type[CriticConfig]] = {"mc": MCConfig, "cql_latent": CQLLatentConfig}
 
 
-def _is_omegaconf(obj: object) -> bool:
-    return type(obj).__module__.startswith("omegaconf")
+def task_frame(task: str) -> dict[str, Any]:
+    """``{"chunk_frame", "object_block"}`` of the task's config (``configs/task/<task>.yaml``, the
+    package ``rl.configs``); empty for a task without one (gym tasks: their chunks are actions)."""
+    from importlib import resources
+
+    from omegaconf import OmegaConf
+
+    path = resources.files("rl.configs") / "task" / f"{'gym' if task.startswith('gym:') else task}.yaml"
+    if not path.is_file():
+        return {}
+    values = OmegaConf.to_container(OmegaConf.create(path.read_text()))
+    return {k: values[k] for k in ("chunk_frame", "object_block") if values.get(k) is not None}
 
 
-def _one_of(field_name: str, value: str, allowed: tuple[str, ...]) -> None:
+def with_task_frame(cfg: CriticConfig, task_frame: Mapping[str, Any] | None) -> CriticConfig:
+    """``cfg`` with ``chunk_frame`` / ``object_block`` left ``None`` taken from the task's setting
+    (``{"chunk_frame", "object_block"}`` of its task config), else ``"absolute"``."""
+    frame = dict(task_frame or {})
+    if cfg.chunk_frame is not None:
+        return cfg
+    chosen = frame.get("chunk_frame") or "absolute"
+    block = cfg.object_block if cfg.object_block is not None else frame.get("object_block")
+    return replace(cfg, chunk_frame=chosen, object_block=block if chosen == "object" else cfg.object_block)
+
+
+def _one_of(field_name: str, value: Any, allowed: tuple[str, ...], optional: bool = False) -> None:
+    if optional and value is None:
+        return
     if value not in allowed:
-        raise ValueError(f"CriticConfig.{field_name} must be one of {allowed}, got {value!r}")
+        raise ValueError(f"critic {field_name} must be one of {allowed}, got {value!r}")
+
+
+def _at_least(cfg: CriticConfig, name: str, low: float) -> None:
+    if getattr(cfg, name) < low:
+        raise ValueError(f"critic {name} must be >= {low}, got {getattr(cfg, name)}")
+
+
+def _positive(cfg: CriticConfig, name: str) -> None:
+    if not getattr(cfg, name) > 0:
+        raise ValueError(f"critic {name} must be > 0, got {getattr(cfg, name)}")
+
+
+def _widths(cfg: CriticConfig, name: str) -> None:
+    sizes = getattr(cfg, name)
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"critic {name} must be a non-empty list of positive widths, got {sizes}")

@@ -36,7 +36,7 @@ def choose_split(ds: EpisodeDataset, split_by: str, val_fraction: float, seed: i
 def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     torch.set_num_threads(int(cfg.get("torch_threads", 2)))
     ds = EpisodeDataset.open(cfg["dataset"])
-    by, split = choose_split(ds, cfg.get("split_by", "auto"), float(cfg.get("val_fraction", 0.2)), int(cfg.get("split_seed", 0)))
+    by, split = choose_split(ds, cfg.get("split_by", "episode"), float(cfg.get("val_fraction", 0.2)), int(cfg.get("split_seed", 0)))
     critic_cfg = dict(cfg["critic"])
     critic_cfg["seed"] = int(cfg.get("seed", critic_cfg.get("seed", 0)))
     if abs(float(critic_cfg.get("gamma", ds.manifest["gamma"])) - float(ds.manifest["gamma"])) > 1e-12:
@@ -45,12 +45,17 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     out = run_dir(cfg)
     state_names = [f"{name}[{i}]" for name, size in ds.manifest.get("state_layout", []) for i in range(size)] or None
     t0 = time.time()
+    # the frame of the task config the data was collected with, where it names one (else the
+    # task's config in this package, see rl.critics.config.task_frame)
+    collected = ds.manifest.get("task_config") or {}
+    frame = {k: collected[k] for k in ("chunk_frame", "object_block") if collected.get(k)} or None
     critic, metrics = train_critic(critic_cfg, split.train, split.val, progress=bool(cfg.get("progress", True)),
                                    logger=_logger(cfg.get("logger", "csv"), out), task=ds.task,
-                                   state_names=state_names, dataset_hash=ds.hash)
+                                   state_names=state_names, dataset_hash=ds.hash, task_frame=frame)
     path = critic.save(out / "critic.pt", dataset_hash=ds.hash)
     metrics.update(dataset=str(ds.root), dataset_hash=ds.hash, split_by=by, val_episodes=split.val_episodes,
-                   val_variants=split.val_variants, wall_time_s=time.time() - t0, config=cfg)
+                   val_variants=split.val_variants, wall_time_s=time.time() - t0, config=cfg,
+                   critic_config=critic.cfg.to_dict())
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
     print(f"critic {critic_cfg['name']}: val spearman {metrics.get('val_spearman', float('nan')):.3f} "
           f"(a perfect ordering: {metrics.get('val_spearman_ceiling', float('nan')):.3f}), auroc {metrics.get('val_auroc', float('nan')):.3f}, r2 {metrics.get('val_r2', float('nan')):.3f}")

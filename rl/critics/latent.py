@@ -31,7 +31,7 @@ import copy
 import torch
 from tensordict import TensorDictBase
 
-from rl.critics.config import CriticConfig
+from rl.critics.config import CQLLatentConfig
 from rl.critics.features import ObsGroup
 from rl.critics.layout import ObsLayout
 from rl.critics.networks import EnsembleMLP
@@ -46,12 +46,8 @@ class LatentPlanCritic(OfflineCritic):
 
     name = "cql_latent"
 
-    def __init__(self, cfg: CriticConfig, layout: ObsLayout) -> None:
+    def __init__(self, cfg: CQLLatentConfig, layout: ObsLayout) -> None:
         super().__init__(cfg, layout)
-        if cfg.loss != "mse":
-            raise ValueError(
-                f"cql_latent trains its Q nets on the squared TD error; loss={cfg.loss!r} is only for name='mc'"
-            )
         obs_dim, chunk_dim, latent = self.features.obs_dim, self.features.chunk_dim, cfg.latent_dim
         self.latent_dim = latent
         self.vae = PlanVAE(obs_dim, chunk_dim, latent, cfg.vae_hidden_sizes)

@@ -22,7 +22,7 @@ import torch
 from tensordict import TensorDictBase
 
 from rl import keys
-from rl.critics.config import CriticConfig
+from rl.critics.config import MCConfig
 from rl.critics.layout import ObsLayout
 from rl.critics.losses import HLGauss, squared_error, value_range
 from rl.critics.networks import EnsembleMLP
@@ -35,7 +35,7 @@ class MCCritic(OfflineCritic):
 
     name = "mc"
 
-    def __init__(self, cfg: CriticConfig, layout: ObsLayout) -> None:
+    def __init__(self, cfg: MCConfig, layout: ObsLayout) -> None:
         super().__init__(cfg, layout)
         self.in_dim = self.features.obs_dim + self.features.chunk_dim
         head = 1 if cfg.loss == "mse" else cfg.num_bins

@@ -176,7 +176,7 @@ class OfflineCritic(nn.Module):
     @classmethod
     def from_checkpoint(cls, ckpt: dict[str, Any]) -> OfflineCritic:
         """Rebuild from a loaded checkpoint dict (see :func:`rl.critics.load`)."""
-        cfg = CriticConfig.from_dict(ckpt["config"])
+        cfg = CriticConfig.from_dict(ckpt["config"], drop_unknown=True)  # early checkpoints held every variant's fields
         layout = ObsLayout.from_dict(ckpt["obs_layout"])
         critic = cls(cfg, layout)
         state = dict(ckpt["weights"])

@@ -21,7 +21,8 @@ from tqdm.auto import tqdm
 
 from rl import keys
 from rl.device import resolve_device
-from rl.critics.config import CriticConfig
+from rl.critics.config import CQLLatentConfig, CriticConfig, MCConfig, with_task_frame
+from rl.critics.config import task_frame as config_task_frame
 from rl.critics.cql import cql_h_loss, polyak_update, td_target
 from rl.critics.evaluation import value_report
 from rl.critics.latent import LatentPlanCritic, next_decision_index
@@ -32,8 +33,10 @@ from rl.critics.offline import OfflineCritic
 CRITIC_CLASSES: dict[str, type[OfflineCritic]] = {"mc": MCCritic, "cql_latent": LatentPlanCritic}
 
 
-def build_critic(cfg: CriticConfig, layout: ObsLayout) -> OfflineCritic:
-    """An untrained critic of the configured variant."""
+def build_critic(cfg: CriticConfig, layout: ObsLayout, task_frame: Mapping[str, Any] | None = None) -> OfflineCritic:
+    """An untrained critic of the configured variant; a ``chunk_frame`` left ``None`` is the task's
+    (``task_frame``, else the task config of ``layout.task``)."""
+    cfg = with_task_frame(cfg, task_frame if task_frame is not None else config_task_frame(layout.task))
     return CRITIC_CLASSES[cfg.name](cfg, layout)
 
 
@@ -47,8 +50,13 @@ def train_critic(
     task: str = "unknown",
     state_names: Sequence[str] | None = None,
     dataset_hash: str = "",
+    task_frame: Mapping[str, Any] | None = None,
 ) -> tuple[OfflineCritic, dict[str, Any]]:
     """Train the critic ``cfg.name`` on decision rows; return ``(critic in eval mode, metrics)``.
+
+    A ``chunk_frame`` left ``None`` in ``cfg`` is the task's: ``task_frame`` when given (the task
+    config the data was collected with), else ``configs/task/<task>.yaml``'s
+    (:func:`rl.critics.config.task_frame`), else ``"absolute"``.
 
     Args:
         cfg: a :class:`CriticConfig` (or a dict / Hydra node with its fields).
@@ -66,7 +74,7 @@ def train_critic(
         ``device``. With early stopping (MC, ``stop_fraction > 0``) the figures are those of the
         restored ``best_epoch``; ``cql_latent`` adds ``val_q_gap`` and ``vae_val_recon``.
     """
-    cfg = CriticConfig.coerce(cfg)
+    cfg = with_task_frame(CriticConfig.coerce(cfg), task_frame if task_frame is not None else config_task_frame(task))
     _check_decisions(train_td, cfg, "train_td")
     layout = ObsLayout.from_decisions(train_td, task=task, state_names=state_names)
     if val_td is not None and val_td.shape[0] > 0:
@@ -120,7 +128,7 @@ class _Loop:
     """Epoch bookkeeping: history, tqdm bar, logger, optimiser-step timing."""
 
     def __init__(self, cfg: CriticConfig, progress: bool, logger: Any | None) -> None:
-        total = cfg.epochs + (cfg.vae_epochs if cfg.name == "cql_latent" else 0)
+        total = cfg.epochs + getattr(cfg, "vae_epochs", 0)
         self.bar = tqdm(total=total, desc=f"critic[{cfg.name}]", disable=not progress, leave=False)
         self.logger = logger
         self.history: list[dict[str, Any]] = []
@@ -199,7 +207,7 @@ def _stopping_split(td: TensorDictBase, fraction: float, seed: int) -> tuple[Ten
 
 def _train_mc(
     critic: MCCritic,
-    cfg: CriticConfig,
+    cfg: MCConfig,
     train_td: TensorDictBase,
     val_td: TensorDictBase | None,
     device: torch.device,
@@ -253,7 +261,7 @@ def _train_mc(
 
 @torch.no_grad()
 def _mean_loss(
-    critic: MCCritic, cfg: CriticConfig, x: torch.Tensor, y: torch.Tensor, preds: list[torch.Tensor] | None = None
+    critic: MCCritic, cfg: MCConfig, x: torch.Tensor, y: torch.Tensor, preds: list[torch.Tensor] | None = None
 ) -> float:
     """The mean loss over rows ``x``, in batches; appends each batch's ensemble-mean prediction to
     ``preds`` when given."""
@@ -269,7 +277,7 @@ def _mean_loss(
 
 @torch.no_grad()
 def _eval_mc(
-    critic: MCCritic, cfg: CriticConfig, x: torch.Tensor, y: torch.Tensor, success: torch.Tensor | None
+    critic: MCCritic, cfg: MCConfig, x: torch.Tensor, y: torch.Tensor, success: torch.Tensor | None
 ) -> dict[str, float]:
     preds: list[torch.Tensor] = []
     loss = _mean_loss(critic, cfg, x, y, preds)
@@ -281,7 +289,7 @@ def _eval_mc(
 class _Transitions:
     """Standardised tensors of decision rows for the latent critic, on one device."""
 
-    def __init__(self, critic: LatentPlanCritic, td: TensorDictBase, cfg: CriticConfig, device: torch.device) -> None:
+    def __init__(self, critic: LatentPlanCritic, td: TensorDictBase, cfg: CQLLatentConfig, device: torch.device) -> None:
         f = critic.features
         with torch.no_grad():
             x_obs, x_chunk = f.decision_features(td)
@@ -344,7 +352,7 @@ def _next_group(td: TensorDictBase, needs_pose: bool, needs_joints: bool) -> Ten
 
 
 def _cql_batch_loss(
-    critic: LatentPlanCritic, cfg: CriticConfig, data: _Transitions, idx: torch.Tensor, gen: torch.Generator
+    critic: LatentPlanCritic, cfg: CQLLatentConfig, data: _Transitions, idx: torch.Tensor, gen: torch.Generator
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     assert data.z is not None and data.z_next is not None
     obs, z = data.obs[idx], data.z[idx]
@@ -361,7 +369,7 @@ def _cql_batch_loss(
 
 def _train_latent(
     critic: LatentPlanCritic,
-    cfg: CriticConfig,
+    cfg: CQLLatentConfig,
     train_td: TensorDictBase,
     val_td: TensorDictBase | None,
     device: torch.device,
@@ -416,7 +424,7 @@ def _train_latent(
 
 
 @torch.no_grad()
-def _eval_vae(critic: LatentPlanCritic, cfg: CriticConfig, val: _Transitions) -> dict[str, float]:
+def _eval_vae(critic: LatentPlanCritic, cfg: CQLLatentConfig, val: _Transitions) -> dict[str, float]:
     critic.eval()
     sums = {"val_loss": 0.0, "val_recon": 0.0, "val_kl": 0.0}
     for start in range(0, len(val), cfg.eval_batch_size):
@@ -432,7 +440,7 @@ def _eval_vae(critic: LatentPlanCritic, cfg: CriticConfig, val: _Transitions) ->
 
 
 @torch.no_grad()
-def _eval_latent(critic: LatentPlanCritic, cfg: CriticConfig, val: _Transitions, gen: torch.Generator) -> dict[str, float]:
+def _eval_latent(critic: LatentPlanCritic, cfg: CQLLatentConfig, val: _Transitions, gen: torch.Generator) -> dict[str, float]:
     critic.eval()
     preds, loss_sum, gap_sum, td_sum = [], 0.0, 0.0, 0.0
     n = len(val)

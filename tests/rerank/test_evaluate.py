@@ -66,7 +66,7 @@ def lift_critic(tmp_path_factory):
 
 
 def _eval(critic: Path, out: Path, *extra: str) -> dict:
-    args = [sys.executable, "-m", "rerank.evaluate", "task=lift_cube", f"critic={critic}", "episodes=4", "n=[2]",
+    args = [sys.executable, "-m", "rerank.evaluate", "task=lift_cube", f"critic_path={critic}", "episodes=4", "n=[2]",
             "oracle_samples=2", "modes=[online,offline,branched]", "branched.states=2", "branched.n=3", "branched.rollouts=1",
             "workers=2", "envs_per_worker=2", f"out={out}", "progress=false", f"hydra.run.dir={out}_hydra", *extra]
     r = subprocess.run(args, capture_output=True, text=True, timeout=600)
@@ -104,7 +104,7 @@ def test_two_evaluations_with_one_config_give_identical_figures_and_paired_start
 
 def test_a_critic_for_another_task_is_refused_before_any_episode(lift_critic, tmp_path):
     out = tmp_path / "wrong"
-    r = subprocess.run([sys.executable, "-m", "rerank.evaluate", "task=reach", f"critic={lift_critic}", "episodes=2", "n=[2]",
+    r = subprocess.run([sys.executable, "-m", "rerank.evaluate", "task=reach", f"critic_path={lift_critic}", "episodes=2", "n=[2]",
                         f"out={out}", "progress=false", f"hydra.run.dir={out}_hydra"], capture_output=True, text=True, timeout=300)
     assert r.returncode != 0
     last = [line for line in r.stderr.strip().splitlines() if line.strip()][-1]

@@ -110,7 +110,7 @@ def test_reranked_sb3_runs_in_rollouts(ppo_zip, critic_path):
 
 def test_reranked_sb3_through_rerank_collect(ppo_zip, critic_path, tmp_path):
     policy = {"name": "reranked", "_target_": "rerank.policy.build_reranked", "_recursive_": False,
-              "base": {"name": "sb3", "path": str(ppo_zip)}, "critic": str(critic_path), "n": 4, "chunk_len": 16}
+              "base": {"name": "sb3", "path": str(ppo_zip)}, "critic_path": str(critic_path), "n": 4, "chunk_len": 16}
     ds = EpisodeDataset.open(collect(_collect_cfg(tmp_path / "reranked", policy, episodes=2, max_episode_steps=30)))
     assert ds.manifest["chunk_len"] == 1 and ds.num_episodes == 2
     dec = ds.decisions()

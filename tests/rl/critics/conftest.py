@@ -153,27 +153,27 @@ def rollout_split() -> tuple[TensorDict, TensorDict]:
 
 @pytest.fixture(scope="package")
 def mc_mse_run(smooth_split):
-    from rl.critics import CriticConfig, train_critic
+    from rl.critics import MCConfig, train_critic
 
     train, val = smooth_split
-    return train_critic(CriticConfig(**MC_TEST_CONFIG, loss="mse"), train, val, progress=False, task="synthetic_reach")
+    return train_critic(MCConfig(**MC_TEST_CONFIG, loss="mse"), train, val, progress=False, task="synthetic_reach")
 
 
 @pytest.fixture(scope="package")
 def mc_hl_run(smooth_split):
-    from rl.critics import CriticConfig, train_critic
+    from rl.critics import MCConfig, train_critic
 
     train, val = smooth_split
-    return train_critic(CriticConfig(**MC_TEST_CONFIG, loss="hl_gauss"), train, val, progress=False, task="synthetic_reach")
+    return train_critic(MCConfig(**MC_TEST_CONFIG, loss="hl_gauss"), train, val, progress=False, task="synthetic_reach")
 
 
 @pytest.fixture(scope="package")
 def latent_run(rollout_split):
-    from rl.critics import CriticConfig, train_critic
+    from rl.critics import CQLLatentConfig, train_critic
 
     train, val = rollout_split
-    cfg = CriticConfig(
-        name="cql_latent", hidden_sizes=[128, 128], vae_hidden_sizes=[128, 128], lr=1e-3, vae_lr=2e-3,
+    cfg = CQLLatentConfig(
+        hidden_sizes=[128, 128], vae_hidden_sizes=[128, 128], lr=1e-3, vae_lr=2e-3,
         batch_size=256, vae_epochs=5, epochs=30, gamma=GAMMA, chunk_frame="relative", device="cpu", seed=0,
         tau=0.05,  # 0.005 in production; 210 steps here would leave the target nets near their init
     )

@@ -3,37 +3,60 @@
 from __future__ import annotations
 
 import csv
-from pathlib import Path
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
-from rl.critics import CriticConfig, train_critic
+from dataclasses import fields
+
+from rl.cli import compose
+from rl.critics import CQLLatentConfig, CriticConfig, MCConfig, train_critic
+from rl.critics.config import task_frame, with_task_frame
 from rl.device import resolve_device
 
 from .conftest import make_gym_decisions
 
-CONFIG_DIR = Path(__file__).resolve().parents[3] / "configs" / "critic"
+@pytest.mark.parametrize("name,schema", [("mc", MCConfig), ("cql_latent", CQLLatentConfig)])
+def test_the_critic_group_composes_its_schemas_defaults_and_holds_only_its_own_fields(name, schema) -> None:
+    composed = compose("train_critic", [f"critic={name}", "dataset=unused"])["critic"]
+    assert composed == schema().to_dict()
+    assert CriticConfig.from_dict(composed) == schema()
+    other = CQLLatentConfig if schema is MCConfig else MCConfig
+    own = {f.name for f in fields(schema)}
+    assert set(composed) == own and {f.name for f in fields(other)} - own, "a config holds only its own fields"
 
 
-@pytest.mark.parametrize("name", ["mc", "cql_latent"])
-def test_yaml_mirrors_the_dataclass_defaults(name: str) -> None:
-    loaded = OmegaConf.to_container(OmegaConf.load(CONFIG_DIR / f"{name}.yaml"))
-    assert loaded == CriticConfig(name=name).to_dict()
-    merged = OmegaConf.merge(OmegaConf.structured(CriticConfig), loaded)
-    assert CriticConfig.coerce(merged) == CriticConfig(name=name)
+def test_the_mc_default_is_the_best_known_critic_and_takes_the_tasks_frame() -> None:
+    composed = compose("train_critic", ["critic=mc", "dataset=unused"])["critic"]
+    assert composed["loss"] == "hl_gauss" and composed["chunk_frame"] is None
+    cfg = with_task_frame(CriticConfig.from_dict(composed), task_frame("lift_cube"))
+    assert (cfg.chunk_frame, cfg.object_block) == ("object", "cube_pos_camera")
+    assert with_task_frame(CriticConfig.from_dict(composed), task_frame("fold_towel")).chunk_frame == "relative"
+    assert with_task_frame(CriticConfig.from_dict(composed), task_frame("gym:Pendulum-v1")).chunk_frame == "absolute"
+    explicit = with_task_frame(MCConfig(chunk_frame="relative"), task_frame("lift_cube"))
+    assert explicit.chunk_frame == "relative", "a frame set on the critic wins over the task's"
+
+
+def test_bad_critic_settings_fail_when_the_config_is_composed() -> None:
+    with pytest.raises(Exception, match=r"Invalid value 'hl_guass', expected one of \[mse, hl_gauss\]"):
+        compose("train_critic", ["critic=mc", "dataset=unused", "critic.loss=hl_guass"])
+    with pytest.raises(Exception, match="Key 'ensemble' not in 'MCConfig'"):
+        compose("train_critic", ["critic=mc", "dataset=unused", "critic.ensemble=3"])
+    with pytest.raises(Exception, match="Key 'ensemble_size' not in 'CQLLatentConfig'"):
+        compose("train_critic", ["critic=cql_latent", "dataset=unused", "critic.ensemble_size=3"])
 
 
 def test_config_validation_messages() -> None:
     with pytest.raises(ValueError, match="name must be one of"):
-        CriticConfig(name="iql")
+        CriticConfig.from_dict({"name": "iql"})
     with pytest.raises(ValueError, match="chunk_frame"):
-        CriticConfig(chunk_frame="delta")
-    with pytest.raises(ValueError, match=r"unknown CriticConfig field\(s\) \['ensemble'\]"):
+        MCConfig(chunk_frame="delta")
+    with pytest.raises(ValueError, match="object_block"):
+        MCConfig(chunk_frame="object")
+    with pytest.raises(ValueError, match=r"unknown mc critic field\(s\) \['ensemble'\]"):
         CriticConfig.from_dict({"ensemble": 3})
     with pytest.raises(ValueError, match="gamma"):
-        CriticConfig(gamma=1.5)
+        MCConfig(gamma=1.5)
 
 
 def test_csv_logger_gets_per_epoch_scalars(tmp_path) -> None:
@@ -41,7 +64,7 @@ def test_csv_logger_gets_per_epoch_scalars(tmp_path) -> None:
 
     logger = CSVLogger(exp_name="critic", log_dir=str(tmp_path))
     td = make_gym_decisions(200)
-    cfg = CriticConfig(name="mc", hidden_sizes=[16], epochs=3, device="cpu", ensemble_size=2)
+    cfg = MCConfig(hidden_sizes=[16], epochs=3, device="cpu", ensemble_size=2)
     train_critic(cfg, td[:150], td[150:], progress=True, logger=logger)
     files = {p.stem: p for p in tmp_path.rglob("*.csv")}
     assert {"train_loss", "val_loss", "val_spearman", "val_r2", "val_auroc"} <= set(files)
@@ -62,7 +85,7 @@ def test_early_stopping_restores_the_best_stopping_set_epoch(smooth_split) -> No
     from rl.critics.train import _stopping_split
 
     train, val = smooth_split
-    cfg = CriticConfig(name="mc", hidden_sizes=[64, 64], lr=3e-3, batch_size=128, epochs=60, ensemble_size=2,
+    cfg = MCConfig(hidden_sizes=[64, 64], lr=3e-3, batch_size=128, epochs=60, ensemble_size=2,
                        seed=0, device="cpu", stop_fraction=0.2, patience=3)
     critic, metrics = train_critic(cfg, train, val, progress=False, task="synthetic_reach")
     losses = [row["stop_loss"] for row in metrics["history"]]
@@ -80,7 +103,7 @@ def test_early_stopping_restores_the_best_stopping_set_epoch(smooth_split) -> No
 
 def test_stop_fraction_zero_trains_every_epoch(smooth_split) -> None:
     train, val = smooth_split
-    cfg = CriticConfig(name="mc", hidden_sizes=[32], epochs=3, ensemble_size=2, device="cpu", stop_fraction=0.0)
+    cfg = MCConfig(hidden_sizes=[32], epochs=3, ensemble_size=2, device="cpu", stop_fraction=0.0)
     _, metrics = train_critic(cfg, train, val, progress=False)
     assert metrics["epochs"] == 3 and metrics["best_epoch"] is None
     assert "stop_loss" not in metrics["history"][0]

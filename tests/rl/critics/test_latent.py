@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from rl import keys
-from rl.critics import CriticConfig, LatentPlanCritic, train_critic
+from rl.critics import CQLLatentConfig, LatentPlanCritic, train_critic
 from rl.critics.cql import cql_h_loss, td_target
 from rl.critics.latent import next_decision_index
 
@@ -107,14 +107,16 @@ def test_td_target_and_cql_loss_by_hand() -> None:
 
 def test_gamma_inconsistent_with_the_returns_is_refused() -> None:
     td = make_decisions(20, gamma=GAMMA)
-    cfg = CriticConfig(name="cql_latent", gamma=0.5, epochs=1, vae_epochs=0, device="cpu")
+    cfg = CQLLatentConfig(gamma=0.5, epochs=1, vae_epochs=0, device="cpu")
     with pytest.raises(ValueError, match="gamma=0.5"):
         train_critic(cfg, td, None, progress=False)
 
 
-def test_latent_rejects_hl_gauss_and_missing_keys() -> None:
+def test_latent_rejects_mc_fields_and_missing_keys() -> None:
     td = make_decisions(10)
-    with pytest.raises(ValueError, match="loss='hl_gauss' is only for name='mc'"):
-        train_critic(CriticConfig(name="cql_latent", loss="hl_gauss", device="cpu"), td, None, progress=False)
+    with pytest.raises(TypeError, match="loss"):  # the latent critic's config has no loss: it trains on the TD error
+        CQLLatentConfig(loss="hl_gauss", device="cpu")
+    with pytest.raises(ValueError, match=r"unknown cql_latent critic field\(s\) \['loss'\]"):
+        train_critic({"name": "cql_latent", "loss": "hl_gauss"}, td, None, progress=False)
     with pytest.raises(ValueError, match="reward_k"):
-        train_critic(CriticConfig(name="cql_latent", device="cpu"), td.exclude(keys.REWARD_K), None, progress=False)
+        train_critic(CQLLatentConfig(device="cpu"), td.exclude(keys.REWARD_K), None, progress=False)

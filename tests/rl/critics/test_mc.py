@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from rl import keys
-from rl.critics import Critic, CriticConfig, MCCritic, train_critic
+from rl.critics import Critic, MCConfig, MCCritic, train_critic
 
 from .conftest import MC_TEST_CONFIG, make_gym_decisions
 
@@ -102,7 +102,7 @@ def test_ensemble_std_is_member_disagreement(mc_mse_run, smooth_split) -> None:
 
 def test_single_member_has_zero_std() -> None:
     td = make_gym_decisions(200)
-    cfg = CriticConfig(name="mc", ensemble_size=1, hidden_sizes=[16], epochs=2, device="cpu")
+    cfg = MCConfig(ensemble_size=1, hidden_sizes=[16], epochs=2, device="cpu")
     critic, metrics = train_critic(cfg, td[:150], td[150:], progress=False)
     _, std = critic.score(td[:4], td[:4].get(keys.CHUNK).unsqueeze(1))
     assert torch.equal(std, torch.zeros(4, 1))
@@ -111,7 +111,7 @@ def test_single_member_has_zero_std() -> None:
 
 def test_gym_dataset_without_pose_trains_and_scores() -> None:
     td = make_gym_decisions(600, state_dim=5, chunk_len=2, action_dim=3)
-    cfg = CriticConfig(name="mc", hidden_sizes=[32, 32], epochs=15, lr=3e-3, batch_size=64, device="cpu")
+    cfg = MCConfig(hidden_sizes=[32, 32], epochs=15, lr=3e-3, batch_size=64, device="cpu")
     critic, metrics = train_critic(cfg, td[:450], td[450:], progress=False, task="toy-v0")
     assert metrics["val_spearman"] > 0.8
     mean, std = critic.score(td[:2], torch.zeros(2, 7, 2, 3))

@@ -9,22 +9,15 @@ from __future__ import annotations
 
 import copy
 import math
-from pathlib import Path
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 from rl.policies.base import ChunkPolicy
-from rl.policies.flow import (
-    FlowChunkPolicy,
-    FlowConfig,
-    VelocityField,
-    canonicalize_pose_chunk,
-    mean_pairwise_distance,
-    train_flow,
-)
+from rl.policies.flow import FlowChunkPolicy, FlowConfig, canonicalize_pose_chunk, mean_pairwise_distance, train_flow
+from rl.policies.flow.network import VelocityField
+from rl.cli import compose
 from rl.policies.loading import load
 
 T, S, OFFSET = 4, 3, 0.08
@@ -307,9 +300,8 @@ def test_save_load_round_trip(trained, tmp_path):
     assert set(ckpt["normalization"]) == {"obs_mean", "obs_std", "chunk_mean", "chunk_std"}
     assert ckpt["config"]["target_frame"] == "delta"
     # the generic loader, by path and by config (build first: building draws initial weights)
-    hydra_cfg = OmegaConf.load(Path(__file__).parents[3] / "configs" / "policy" / "flow.yaml")
-    hydra_cfg.checkpoint = str(path)
-    hydra_cfg.expect_layout = {"task": "synthetic", "state_dim": S}
+    hydra_cfg = compose("train_policy", ["policy=flow", "dataset=unused", f"policy.checkpoint={path}"])["policy"]
+    hydra_cfg["expect_layout"] = {"task": "synthetic", "state_dim": S}
     for generic in (load(str(path)), load({"name": "flow", "checkpoint": str(path), "hidden": 999}), load(hydra_cfg)):
         torch.manual_seed(7)
         assert torch.equal(generic.sample(obs, 8), a)
@@ -382,10 +374,10 @@ def test_mean_pairwise_distance_exact():
         mean_pairwise_distance(x[:1])
 
 
-def test_yaml_mirrors_config():
-    cfg = OmegaConf.load(Path(__file__).parents[3] / "configs" / "policy" / "flow.yaml")
-    assert cfg.name == "flow" and "checkpoint" in cfg
-    fields = {k: v for k, v in OmegaConf.to_container(cfg).items() if k not in ("name", "checkpoint")}
+def test_the_policy_group_composes_the_flow_config_defaults():
+    cfg = compose("train_policy", ["policy=flow", "dataset=unused"])["policy"]
+    assert cfg["name"] == "flow" and cfg["checkpoint"] is None and cfg["temperature"] == 1.0
+    fields = {k: v for k, v in cfg.items() if k not in ("name", "checkpoint", "temperature")}
     assert FlowConfig.from_mapping(cfg) == FlowConfig()
     assert set(fields) == set(FlowConfig.__dataclass_fields__)
 

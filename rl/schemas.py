@@ -1,0 +1,273 @@
+"""Structured-config schemas of every command and config group, registered with Hydra's ConfigStore.
+
+Each YAML file in ``configs/`` names its schema first in its defaults list (``collect_schema``,
+``task/robot_schema``, ``critic/mc_schema``, ...), so composing a command's config checks every
+key and value against these dataclasses: an unknown key or a value outside a choice
+(``critic.loss=hl_guass``, ``variant_set=unsen``) fails before anything runs, with the valid
+choices in the message. The YAML files hold each command's settings; these dataclasses hold the
+types, the choices and the defaults the YAML does not override. The critics' schemas are their
+own config dataclasses (:mod:`rl.critics.config`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any, Dict, List, Optional
+
+from omegaconf import MISSING
+
+from rl.critics.config import ChunkFrame, CQLLatentConfig, MCConfig
+from rl.policies.flow.config import FlowConfig
+
+
+class VariantSet(str, Enum):
+    seen = "seen"
+    unseen = "unseen"
+
+
+class WorkerStart(str, Enum):
+    auto = "auto"
+    fork = "fork"
+    spawn = "spawn"
+
+
+class SplitBy(str, Enum):
+    episode = "episode"
+    variant = "variant"
+    auto = "auto"
+
+
+class GymSuccess(str, Enum):
+    auto = "auto"
+    info = "info"
+    terminated = "terminated"
+    none = "none"
+
+
+class SB3Algo(str, Enum):
+    ppo = "ppo"
+    a2c = "a2c"
+    sac = "sac"
+    td3 = "td3"
+
+
+class Mode(str, Enum):
+    online = "online"
+    offline = "offline"
+    branched = "branched"
+
+
+class Stage(str, Enum):
+    collect = "collect"
+    train = "train"
+    eval = "eval"
+
+
+class Logger(str, Enum):
+    csv = "csv"
+    tensorboard = "tensorboard"
+    wandb = "wandb"
+    none = "none"
+
+
+# ----------------------------------------------------------------------------- groups
+@dataclass
+class RobotTaskConfig:
+    """A MuJoCo task of :mod:`rl.envs` (``configs/task/<name>.yaml``).
+
+    ``chunk_frame`` / ``object_block``: the frame in which this task's chunk positions are
+    learnable, used by critics and learned policies whose own setting is ``null``.
+    """
+
+    name: str = MISSING
+    shaped_reward: bool = False
+    chunk_frame: Optional[ChunkFrame] = None
+    object_block: Optional[str] = None
+
+
+@dataclass
+class GymTaskConfig:
+    """Any gymnasium environment (``configs/task/gym.yaml``, :mod:`rl.envs.gym_env`)."""
+
+    name: str = "gym"
+    id: str = MISSING
+    max_episode_steps: Optional[int] = None
+    success: GymSuccess = GymSuccess.auto
+    shaped_reward: bool = False
+
+
+@dataclass
+class ScriptedPolicyConfig:
+    name: str = "scripted"
+    _target_: str = "rl.policies.scripted.make_scripted"
+    task_name: str = "${task.name}"
+    noise: float = 1.0
+    chunk_len: int = 16
+
+
+@dataclass
+class FlowPolicyConfig(FlowConfig):
+    """Training fields (:class:`~rl.policies.flow.config.FlowConfig`) plus how to load one."""
+
+    name: str = "flow"
+    checkpoint: Optional[str] = None
+    temperature: float = 1.0
+
+
+@dataclass
+class SB3PolicyConfig:
+    name: str = "sb3"
+    path: str = MISSING
+    algo: Optional[SB3Algo] = None
+    td3_noise_std: float = 0.1
+    device: str = "cpu"
+
+
+@dataclass
+class RerankedPolicyConfig:
+    name: str = "reranked"
+    _target_: str = "rerank.policy.build_reranked"
+    _recursive_: bool = False
+    base: Any = field(default_factory=lambda: {"name": "scripted", "task_name": "${task.name}", "noise": 1.0, "chunk_len": 16})
+    critic_path: str = MISSING
+    n: int = 16
+    selector: Any = "argmax"
+    proposal: str = "base"
+    chunk_len: int = 16
+
+
+# ----------------------------------------------------------------------------- commands
+@dataclass
+class CollectConfig:
+    task: Any = MISSING
+    policy: Any = MISSING
+    episodes: int = 200
+    workers: int = 2
+    envs_per_worker: int = 128
+    align_decisions: bool = True
+    variant_set: VariantSet = VariantSet.seen
+    out: str = "data/${task.name}_${policy.name}"
+    seed: int = 0
+    gamma: float = 0.99
+    replan_every: int = 8
+    shard_episodes: int = 32
+    overwrite: bool = False
+    progress: bool = True
+    torch_threads: int = 1
+    worker_start: WorkerStart = WorkerStart.auto
+
+
+@dataclass
+class TrainCriticConfig:
+    critic: Any = MISSING
+    dataset: str = MISSING
+    seed: int = 0
+    split_by: SplitBy = SplitBy.episode
+    val_fraction: float = 0.2
+    split_seed: int = 0
+    logger: Logger = Logger.csv
+    progress: bool = True
+    torch_threads: int = 2
+    out: Optional[str] = None
+
+
+@dataclass
+class TrainPolicyConfig:
+    policy: Any = MISSING
+    dataset: str = MISSING
+    seed: int = 0
+    val_fraction: float = 0.1
+    success_only: bool = False
+    progress: bool = True
+    torch_threads: int = 2
+    out: Optional[str] = None
+
+
+@dataclass
+class BranchedConfig:
+    states: int = 50
+    n: int = 16
+    rollouts: int = 4
+
+
+@dataclass
+class EvaluateConfig:
+    task: Any = MISSING
+    policy: Any = MISSING
+    critic_path: str = MISSING
+    extra_critics: List[str] = field(default_factory=list)
+    variants: VariantSet = VariantSet.unseen
+    episodes: int = 200
+    n: List[int] = field(default_factory=lambda: [2, 4, 8, 16, 32])
+    oracle_samples: int = 16
+    random_arm: bool = True
+    modes: List[Mode] = field(default_factory=lambda: [Mode.online, Mode.offline, Mode.branched])
+    branched: BranchedConfig = field(default_factory=BranchedConfig)
+    selector: Any = "argmax"
+    workers: int = 2
+    envs_per_worker: int = 8
+    replan_every: int = 8
+    gamma: float = 0.99
+    seed: int = 0
+    out: Optional[str] = None
+    progress: bool = True
+    torch_threads: int = 1
+
+
+@dataclass
+class DemoCollectConfig:
+    episodes: int = 800
+
+
+@dataclass
+class DemoTrainConfig:
+    critic: str = "mc"
+    epochs: int = 50
+    overrides: Dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class DemoEvalConfig:
+    episodes: int = 100
+    n: List[int] = field(default_factory=lambda: [4, 16])
+    oracle_samples: int = 4
+    modes: List[Mode] = field(default_factory=lambda: [Mode.online, Mode.offline])
+
+
+@dataclass
+class DemoConfig:
+    task: Any = MISSING
+    policy: Any = MISSING
+    out: str = "outputs/demo"
+    stages: List[Stage] = field(default_factory=lambda: [Stage.collect, Stage.train, Stage.eval])
+    force: bool = False
+    workers: int = 2
+    envs_per_worker: int = 8
+    seed: int = 0
+    collect: DemoCollectConfig = field(default_factory=DemoCollectConfig)
+    train: DemoTrainConfig = field(default_factory=DemoTrainConfig)
+    eval: DemoEvalConfig = field(default_factory=DemoEvalConfig)
+
+
+GROUPS: dict[str, dict[str, type]] = {
+    "task": {"robot_schema": RobotTaskConfig, "gym_schema": GymTaskConfig},
+    "policy": {"scripted_schema": ScriptedPolicyConfig, "flow_schema": FlowPolicyConfig, "sb3_schema": SB3PolicyConfig,
+               "reranked_schema": RerankedPolicyConfig},
+    "critic": {"mc_schema": MCConfig, "cql_latent_schema": CQLLatentConfig},
+}
+COMMANDS: dict[str, type] = {"collect_schema": CollectConfig, "train_critic_schema": TrainCriticConfig,
+                             "train_policy_schema": TrainPolicyConfig, "evaluate_schema": EvaluateConfig,
+                             "demo_schema": DemoConfig}
+
+
+def register() -> None:
+    """Store every schema in Hydra's ConfigStore (idempotent)."""
+    from hydra.core.config_store import ConfigStore
+
+    cs = ConfigStore.instance()
+    for group, nodes in GROUPS.items():
+        for name, node in nodes.items():
+            cs.store(group=group, name=name, node=node)
+    for name, node in COMMANDS.items():
+        cs.store(name=name, node=node)
