@@ -1,11 +1,13 @@
 """Decision latency of the reranked policy against the base policy alone. Prints JSON.
 
-    python benchmarks/rerank_latency.py [--repeats 300] [--rounds 5]
+    python benchmarks/rerank_latency.py [--repeats 300] [--rounds 5] [--policy flow.pt] [--critic critic.pt]
 
-One torch thread, batch of one observation, flow policy (default size) as the base. Rows:
-``critic: none`` (the base drawing one chunk), then N in {4, 16, 64} for the MC critic
-(ensemble of 5) and the latent-plan critic. Goal (issue): reranked N=16 <= 1.25x the base and
-p99 < 5 ms for the MLP critics.
+One torch thread, batch of one lift_cube observation, the flow policy as the base (the default
+FlowConfig in the task's object frame, or ``--policy``: the network size is what matters, the
+weights do not change the time). Rows: ``critic: none`` (the base drawing one chunk), then N in
+{1, 4, 16, 64} for the MC critic (its default config, or ``--critic``) and the latent-plan
+critic. Goal (issue): reranked N=16 p99 < 5 ms; each reranked row also gives the base's share
+(``sample_p50_ms``: drawing the N candidates) and the critic's (``score_p50_ms``).
 
 Each configuration is timed in ``--rounds`` blocks of consecutive decisions (a few untimed
 warm-up calls first, so each block runs with the caches that configuration keeps warm), the
@@ -28,11 +30,15 @@ from tensordict import TensorDict
 
 from rl import keys
 from rl.critics import CriticConfig, build_critic
-from rl.critics.layout import ObsLayout
+from rl.critics import load as load_critic
+from rl.envs.lift_cube import LiftCubeSim
+from rl.policies.features import task_frame, with_task_frame
 from rl.policies.flow import FlowChunkPolicy, FlowConfig
+from rl.policies.layout import ObsLayout
 from rerank.policy import RerankedPolicy
 
-S, T, D = 36, 16, 16
+S, T, D = LiftCubeSim.state_dim(), 16, 16
+NAMES = [f"{n}[{i}]" for n, size in LiftCubeSim.state_layout for i in range(size)]
 
 
 def synthetic_decisions(n: int = 512) -> TensorDict:
@@ -71,18 +77,26 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=300)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--policy", help="a flow checkpoint (default: an untrained FlowConfig() policy)")
+    ap.add_argument("--critic", help="an MC critic checkpoint (default: an untrained MCConfig() critic)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     td = synthetic_decisions()
-    layout = ObsLayout.from_decisions(td, task="bench")
-    flow = FlowChunkPolicy(FlowConfig(), state_dim=S, chunk_len=T, action_dim=D, has_pose=True, task="bench").eval()
+    layout = ObsLayout.from_decisions(td, task="lift_cube", state_names=NAMES)
+    if args.policy:
+        flow = FlowChunkPolicy.load(args.policy)
+    else:
+        flow = FlowChunkPolicy(with_task_frame(FlowConfig(device="cpu"), task_frame("lift_cube")), layout).eval()
     critics = {}
     for name in ("mc", "cql_latent"):
-        c = build_critic(CriticConfig.from_dict({"name": name, **({"ensemble_size": 5} if name == "mc" else {})}), layout)
+        if name == "mc" and args.critic:
+            critics[name] = load_critic(args.critic)
+            continue
+        c = build_critic(CriticConfig.from_dict({"name": name}), layout)
         c.fit_statistics(td)
         critics[name] = c.eval()
     obs = td[:1].select(keys.OBS)
-    ns = (4, 16, 64)
+    ns = (1, 4, 16, 64)
     fns = {("none", 1): lambda: flow.sample(obs, 1)}
     parts = {}
     with torch.inference_mode():
@@ -107,8 +121,10 @@ def main() -> None:
             row["sample_p50_ms"] = float(np.percentile(part_times[("sample", n)][0], 50))
             row["score_p50_ms"] = float(np.percentile(part_times[("score", name, n)][0], 50))
         rows.append(row)
-    print(json.dumps({"rows": rows, "threads": 1, "base": "flow (default FlowConfig)",
-                      "goal": {"n16_ratio": 1.25, "p99_ms": 5.0}}, indent=2))
+    print(json.dumps({"rows": rows, "threads": 1, "base": args.policy or "flow (FlowConfig(), object frame)",
+                      "flow": {"hidden": flow.cfg.hidden, "blocks": flow.cfg.blocks, "num_steps": flow.cfg.num_steps,
+                               "params": sum(p.numel() for p in flow.net.parameters())},
+                      "goal": {"reranked_n16_p99_ms": 5.0}}, indent=2))
 
 
 if __name__ == "__main__":

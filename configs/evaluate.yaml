@@ -7,13 +7,16 @@ defaults:
   - policy: scripted     # the base policy
   - _self_
 
-critic_path: ???         # the critic.pt written by rerank-train-critic
+critic_path: ???         # the critic.pt written by rerank-train-critic, an SB3 agent's .zip, or sb3_q (the SB3 base's own Q nets)
 extra_critics: []        # more checkpoints scored offline and branched on the same data
 variants: unseen         # seen | unseen
 episodes: 200            # paired start states
 n: [2, 4, 8, 16, 32]
 oracle_samples: 16       # base episodes per start for best-of-N (pass@N needs N <= oracle_samples)
 random_arm: true         # random-of-N for every N
+mode_arm: false          # the base's deterministic chunk (its mode) as an arm
+mode_candidate_arm: false  # reranked-of-N with the base's mode among the candidates (N + 1 of them)
+online_extra_critics: false  # reranked-of-N arms for every extra critic too (else they are scored offline only)
 modes: [online, offline, branched]
 branched:
   states: 50             # M saved held-out states

@@ -6,7 +6,7 @@ defaults:
   - critic: mc
   - _self_
 
-dataset: ???
+dataset: ???           # a dataset folder, or a list: 'dataset=[data/a,data/b]' (rows keep their "source")
 seed: 0                # overrides critic.seed
 split_by: episode      # episode | variant | auto (variant if the data has >= 4 variants, else episode)
 val_fraction: 0.2

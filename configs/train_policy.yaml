@@ -9,6 +9,7 @@ dataset: ???
 seed: 0
 val_fraction: 0.1
 success_only: false     # filtered BC: train on the successful episodes only
+rows: decisions         # decisions: the chunks the data's policy sampled | steps: windows of executed targets at every step
 progress: true
 torch_threads: 2
 out: null

@@ -61,13 +61,26 @@ EVAL_SEED_OFFSET = 1_000_003  # evaluation starts never coincide with a collecti
 
 
 # ----------------------------------------------------------------------------- arms and jobs
-def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None) -> dict:
+SPECIAL_CRITICS = ("random", "sb3_q")  # not files: a uniform scorer; the SB3 base's own Q networks
+
+
+def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None, include_mode: bool = False) -> dict:
+    """The policy config of an arm: ``base``, ``mode`` (the base's deterministic chunk), ``random``
+    (random-of-N) or ``reranked`` (by ``critic``, default the main one; ``include_mode``: the
+    base's mode joins the N candidates)."""
     base = dict(cfg["policy"])
     if arm == "base":
         return base
+    if arm == "mode":
+        return {**base, "deterministic": True}
     return {"name": "reranked", "_target_": "rerank.policy.build_reranked", "_recursive_": False, "base": base,
             "critic_path": "random" if arm == "random" else (critic or cfg["critic_path"]), "n": int(n),
-            "selector": cfg.get("selector", "argmax"), "chunk_len": base.get("chunk_len", 16)}
+            "selector": cfg.get("selector", "argmax"), "chunk_len": base.get("chunk_len", 16), "include_mode": include_mode}
+
+
+def extra_critic_label(path: str) -> str:
+    """How an extra critic is named in the report: its run folder (``sb3_q`` as is)."""
+    return path if path in SPECIAL_CRITICS else Path(path).parent.name
 
 
 def arm_noise_seed(cfg: dict, key: str) -> int:
@@ -194,9 +207,16 @@ def online(cfg: dict, out: Path, log: ResultLog) -> dict:
     # Replicate j of the base runs every start again with fresh policy noise; replicate 0 is the
     # base arm. The compared arms run first, the oracle's extra replicates last.
     add("base#0", arm_policy(cfg, "base", 1))
+    if cfg.get("mode_arm", False):
+        add("mode@1", arm_policy(cfg, "mode", 1))
     for n in ns:
         for arm in ["reranked"] + (["random"] if cfg.get("random_arm", True) else []):
             add(f"{arm}@{n}", arm_policy(cfg, arm, n))
+        if cfg.get("mode_candidate_arm", False):
+            add(f"reranked+mode@{n}", arm_policy(cfg, "reranked", n, include_mode=True))
+        if cfg.get("online_extra_critics", False):
+            for path in cfg.get("extra_critics") or []:
+                add(f"reranked[{extra_critic_label(path)}]@{n}", arm_policy(cfg, "reranked", n, critic=path))
     for j in range(1, max(1, m)):
         add(f"base#{j}", arm_policy(cfg, "base", 1))
     dec_dir = out / "base_decisions"
@@ -253,8 +273,8 @@ def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has
     arms = [_arm_row("base", 1, [base[i] for i in have], has_success)] if have else []
     reps = [by_key.get(f"base#{j}", {}) for j in range(m)]
     headroom, mcnemar, oracle_rates, vs_base = {}, {}, {}, []
-    for n in ns:
-        if has_success and n <= m:
+    for n in sorted(set(ns) | ({1} if "mode@1" in by_key else set())):
+        if has_success and n <= m and n > 1:
             starts = [i for i in ids if all(i in r for r in reps)]
             if starts:
                 p = np.array([M.pass_at_n(sum(bool(r[i]["success"]) for r in reps), m, n) for i in starts])
@@ -264,8 +284,9 @@ def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has
                              "mean_return": None, "return_ci_low": None, "return_ci_high": None,
                              "mean_discounted_return": None})
                 oracle_rates[n] = rate
-        for arm in ("random", "reranked"):
-            res = by_key.get(f"{arm}@{n}", {})
+        # every other arm at this N: random, reranked, reranked+mode, reranked[<critic>], mode (N = 1)
+        for key in sorted(k for k in by_key if "@" in k and int(k.rsplit("@", 1)[1]) == n):
+            arm, res = key.rsplit("@", 1)[0], by_key[key]
             common = [i for i in have if i in res]
             if not common:
                 continue
@@ -465,20 +486,29 @@ def evaluate(cfg: dict) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     if cfg.get("critic_path") in (None, "???"):
         raise ValueError("rerank-eval needs critic_path=PATH/TO/critic.pt (written by rerank-train-critic)")
-    cfg["critic_path"] = str(Path(cfg["critic_path"]).expanduser().resolve())
-    critic_paths = {"critic": cfg["critic_path"], **{f"extra_{i}": str(Path(p).resolve()) for i, p in enumerate(cfg.get("extra_critics", []) or [])}}
+    if cfg["critic_path"] not in SPECIAL_CRITICS:
+        cfg["critic_path"] = str(Path(cfg["critic_path"]).expanduser().resolve())
+    resolve = lambda p: p if p in SPECIAL_CRITICS else str(Path(p).expanduser().resolve())  # noqa: E731
+    cfg["extra_critics"] = [resolve(p) for p in cfg.get("extra_critics", []) or []]
+    critic_paths = {"critic": cfg["critic_path"], **{f"extra_{i}": p for i, p in enumerate(cfg["extra_critics"])}}
     critics, paths_by_name = {}, {}
     for name, path in critic_paths.items():
-        if not Path(path).is_file():
+        if path == "sb3_q":  # the SB3 base's own Q networks
+            from rl.critics.sb3_q import SB3QCritic
+
+            c = SB3QCritic(build_policy(dict(cfg["policy"]), seed=0))
+        elif not Path(path).is_file():
             raise FileNotFoundError(f"no critic checkpoint at {path} (write one with rerank-train-critic)")
-        c = load_critic(path)
-        key = f"{c.name}:{Path(path).parent.name}" if name != "critic" else c.name
+        else:
+            c = load_critic(path)
+        key = f"{c.name}:{extra_critic_label(path)}" if name != "critic" else c.name
         critics[key], paths_by_name[key] = c, path
     check_compatible(cfg, critics, paths_by_name)
     main_name = next(iter(critics))
     modes = set(cfg.get("modes", ["online", "offline", "branched"]))
     log = ResultLog(out / "episodes.jsonl")
-    report: dict = {"config": cfg, "hashes": {n: hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16] for n, p in critic_paths.items()}}
+    report: dict = {"config": cfg, "hashes": {n: (p if p in SPECIAL_CRITICS else hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16])
+                                              for n, p in critic_paths.items()}}
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
     t0 = time.time()
     report["online"] = online(cfg, out, log) if "online" in modes else {}

@@ -17,7 +17,8 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from rl import keys
-from rl.policies.base import all_finite
+from rl.policies.base import all_finite, require_observation
+from rl.policies.loading import as_chunk_policy
 from rl.policies.noise import RowNoise, derive, row_seeds, with_row_seeds
 from rl.seeding import mix
 from rerank.sampler import CandidateSampler
@@ -30,11 +31,17 @@ class RerankedPolicy(TensorDictModuleBase):
     in_keys = [keys.STATE, keys.POSE, keys.JOINTS, keys.NOISE_SEED]
     out_keys = [keys.CHUNK, keys.POSE_ACTION]
 
-    def __init__(self, base, critic, n: int = 16, selector=None, proposal: str = "base", seed: int = 0):
+    def __init__(self, base, critic, n: int = 16, selector=None, proposal: str = "base", seed: int = 0,
+                 include_mode: bool = False):
         super().__init__()
         if n < 1:
             raise ValueError(f"n (candidates per decision) must be >= 1, got {n}")
+        base = as_chunk_policy(base)  # a Stable-Baselines3 model is wrapped as an SB3ChunkPolicy
+        if include_mode and not callable(getattr(base, "mode", None)):
+            raise ValueError(f"include_mode=True needs a base with mode(obs); {type(base).__name__} has none")
         self.base, self.critic, self.n = base, critic, int(n)
+        #: the base's deterministic chunk joins the n samples as candidate 0 (n + 1 in all)
+        self.include_mode = bool(include_mode)
         self.selector = selector if selector is not None else ArgmaxSelector()
         self.sampler = CandidateSampler(base, critic, proposal)
         self.chunk_len = base.chunk_len
@@ -54,10 +61,9 @@ class RerankedPolicy(TensorDictModuleBase):
             self.base.seed(seed + 1)
 
     def _validate(self, obs: TensorDictBase) -> None:
-        state = obs.get(keys.STATE, None) if isinstance(obs, TensorDictBase) else None
+        state = require_observation(obs, "RerankedPolicy.sample").get(keys.STATE, None)
         if state is None:
-            found = list(obs.keys(True, True)) if isinstance(obs, TensorDictBase) else type(obs).__name__
-            raise ValueError(f"observation must hold {keys.STATE}; got keys {found}")
+            raise ValueError(f"observation must hold {keys.STATE}; got keys {list(obs.keys(True, True))}")
         if state.dim() != 2:
             raise ValueError(f"observation state must be [B, S], got {tuple(state.shape)}")
         if self.state_dim is not None and state.shape[-1] != self.state_dim:
@@ -79,6 +85,8 @@ class RerankedPolicy(TensorDictModuleBase):
         if seeds is not None and n > 1:
             seeds = [mix(s, j) for s in seeds for j in range(n)]
         cand = self.sampler(with_row_seeds(flat, derive(seeds, 1)), self.n)  # [B*n, N, T, D]
+        if self.include_mode:
+            cand = torch.cat([self.base.mode(flat).to(cand), cand], dim=1)
         mean, std = self.critic.score(with_row_seeds(flat, derive(seeds, 3)), cand)
         pick_noise = RowNoise(b * n, derive(seeds, 2), self.generator)
         if all_finite(mean + std):  # the usual case: every score finite (inf + -inf is NaN too)
@@ -149,13 +157,21 @@ class RerankedPolicy(TensorDictModuleBase):
 
 
 def build_reranked(base: dict, critic_path: str, n: int = 16, selector: dict | str = "argmax", proposal: str = "base",
-                   seed: int = 0, chunk_len: int | None = None, **_ignored) -> RerankedPolicy:
-    """Hydra entry: a base policy config and a critic checkpoint path (``"random"``: random-of-N)."""
+                   seed: int = 0, chunk_len: int | None = None, include_mode: bool = False, **_ignored) -> RerankedPolicy:
+    """Hydra entry: a base policy config and a critic: a checkpoint path (a critic.pt, or an SB3
+    agent's .zip whose Q networks score), ``"random"`` (random-of-N) or ``"sb3_q"`` (the SB3
+    base's own Q networks)."""
     from rl.critics import load as load_critic
     from rl.policies.loading import build_policy
+    from rl.critics.sb3_q import SB3QCritic
     from rerank.random_critic import RandomCritic
 
     base_policy = build_policy(dict(base), seed=seed + 7)
-    critic_model = RandomCritic(seed) if critic_path == "random" else load_critic(critic_path)
+    if critic_path == "random":
+        critic_model = RandomCritic(seed)
+    elif critic_path == "sb3_q":
+        critic_model = SB3QCritic(base_policy)
+    else:
+        critic_model = load_critic(critic_path)
     sel = make_selector(selector) if isinstance(selector, str) else make_selector(**dict(selector))
-    return RerankedPolicy(base_policy, critic_model, n=n, selector=sel, proposal=proposal, seed=seed)
+    return RerankedPolicy(base_policy, critic_model, n=n, selector=sel, proposal=proposal, seed=seed, include_mode=include_mode)

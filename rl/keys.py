@@ -74,6 +74,7 @@ SUCCESS = "success"
 DECISION_T = "t"
 VARIANT = "variant"
 SIM_STATE = "sim_state"
+SOURCE = "source"
 DECISION_INFO = "info"
 
 # requests (and their echoes)

@@ -17,7 +17,8 @@ from typing import Any, Dict, List, Optional
 
 from omegaconf import MISSING
 
-from rl.critics.config import ChunkFrame, CQLLatentConfig, MCConfig
+from rl.critics.config import CQLLatentConfig, MCConfig
+from rl.policies.features import ChunkFrame
 from rl.policies.flow.config import FlowConfig
 
 
@@ -64,6 +65,11 @@ class Stage(str, Enum):
     eval = "eval"
 
 
+class BCRows(str, Enum):
+    steps = "steps"
+    decisions = "decisions"
+
+
 class Logger(str, Enum):
     csv = "csv"
     tensorboard = "tensorboard"
@@ -108,11 +114,13 @@ class ScriptedPolicyConfig:
 
 @dataclass
 class FlowPolicyConfig(FlowConfig):
-    """Training fields (:class:`~rl.policies.flow.config.FlowConfig`) plus how to load one."""
+    """:class:`~rl.policies.flow.config.FlowConfig` (training and sampling) plus the checkpoint to load.
+
+    Loading a checkpoint takes its trained fields from it; ``temperature`` and ``device`` given
+    here apply (``temperature: 1.0`` unless set)."""
 
     name: str = "flow"
     checkpoint: Optional[str] = None
-    temperature: float = 1.0
 
 
 @dataclass
@@ -134,6 +142,7 @@ class RerankedPolicyConfig:
     n: int = 16
     selector: Any = "argmax"
     proposal: str = "base"
+    include_mode: bool = False
     chunk_len: int = 16
 
 
@@ -161,7 +170,7 @@ class CollectConfig:
 @dataclass
 class TrainCriticConfig:
     critic: Any = MISSING
-    dataset: str = MISSING
+    dataset: Any = MISSING  # a dataset folder, or a list of folders of one task trained on together
     seed: int = 0
     split_by: SplitBy = SplitBy.episode
     val_fraction: float = 0.2
@@ -179,6 +188,7 @@ class TrainPolicyConfig:
     seed: int = 0
     val_fraction: float = 0.1
     success_only: bool = False
+    rows: BCRows = BCRows.decisions
     progress: bool = True
     torch_threads: int = 2
     out: Optional[str] = None
@@ -202,6 +212,9 @@ class EvaluateConfig:
     n: List[int] = field(default_factory=lambda: [2, 4, 8, 16, 32])
     oracle_samples: int = 16
     random_arm: bool = True
+    mode_arm: bool = False
+    mode_candidate_arm: bool = False
+    online_extra_critics: bool = False
     modes: List[Mode] = field(default_factory=lambda: [Mode.online, Mode.offline, Mode.branched])
     branched: BranchedConfig = field(default_factory=BranchedConfig)
     selector: Any = "argmax"

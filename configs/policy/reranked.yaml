@@ -11,8 +11,9 @@ base:
   task_name: ${task.name}
   noise: 1.0
   chunk_len: 16
-critic_path: ???       # a critic.pt written by rerank-train-critic
+critic_path: ???       # a critic.pt written by rerank-train-critic; an SB3 agent's .zip or sb3_q (the SB3 base's own Q nets)
 n: 16
 selector: argmax       # argmax | softmax | lcb, or {name: softmax, temperature: 0.1}
 proposal: base         # base | prior (latent critic only)
+include_mode: false    # the base's deterministic chunk joins the n samples as a candidate
 chunk_len: 16

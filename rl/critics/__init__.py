@@ -22,7 +22,7 @@ import torch
 from rl import checkpoint
 from rl.critics.base import Critic
 from rl.critics.config import CQLLatentConfig, CriticConfig, MCConfig
-from rl.critics.layout import ObsLayout
+from rl.policies.layout import ObsLayout
 from rl.critics.latent import LatentPlanCritic
 from rl.critics.mc import MCCritic
 from rl.critics.offline import CHECKPOINT_KIND, CHECKPOINT_VERSION, OfflineCritic
@@ -35,12 +35,17 @@ def load(
     *,
     map_location: str | torch.device = "cpu",
 ) -> OfflineCritic:
-    """Read a checkpoint written by ``critic.save`` and return the right critic class, in eval mode.
+    """Read a checkpoint written by ``critic.save`` and return the right critic class, in eval mode;
+    a ``.zip`` is an off-policy SB3 agent whose Q networks score (:class:`~rl.critics.sb3_q.SB3QCritic`).
 
     ``expect_layout`` (any subset of the :class:`ObsLayout` fields, e.g.
     ``{"task": "lift_cube", "state_dim": 30, "chunk_len": 16}``) is compared with the saved layout;
     a ``ValueError`` names every field that differs, saved vs expected.
     """
+    if os.fspath(path).lower().endswith(".zip"):  # an SB3 agent: its own Q networks (rl.critics.sb3_q)
+        from rl.critics.sb3_q import SB3QCritic
+
+        return SB3QCritic.load(path)
     ckpt = checkpoint.read(path, CHECKPOINT_KIND, CHECKPOINT_VERSION, map_location=map_location)
     name = ckpt.get("critic")
     if name not in CRITIC_CLASSES:

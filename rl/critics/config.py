@@ -14,9 +14,11 @@ raise instead.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields
 from enum import Enum
 from typing import Any, ClassVar, Optional
+
+from rl.policies.features import ChunkFrame
 
 
 class Loss(str, Enum):
@@ -24,14 +26,6 @@ class Loss(str, Enum):
 
     mse = "mse"
     hl_gauss = "hl_gauss"
-
-
-class ChunkFrame(str, Enum):
-    """Chunk positions as stored, minus the current tool positions, or minus an object's position."""
-
-    absolute = "absolute"
-    relative = "relative"
-    object = "object"
 
 
 class Device(str, Enum):
@@ -53,7 +47,7 @@ class CriticConfig:
         name: the variant, ``"mc"`` or ``"cql_latent"`` (set by the subclass).
         hidden_sizes: hidden widths of the value MLP (MC members, or each of the two Q nets).
         chunk_frame: ``"absolute"``, ``"relative"`` or ``"object"`` chunk positions (see
-            :mod:`rl.critics.features`); ``None``: the task's setting.
+            :mod:`rl.policies.features`); ``None``: the task's setting.
         object_block: with ``chunk_frame="object"``: the state block of the object's position.
         use_pose / use_joints: append ``("observation", "pose")`` / ``"joints"`` to the state when
             the dataset has them.
@@ -228,31 +222,6 @@ class CQLLatentConfig(CriticConfig):
 
 
 VARIANTS: dict[str, type[CriticConfig]] = {"mc": MCConfig, "cql_latent": CQLLatentConfig}
-
-
-def task_frame(task: str) -> dict[str, Any]:
-    """``{"chunk_frame", "object_block"}`` of the task's config (``configs/task/<task>.yaml``, the
-    package ``rl.configs``); empty for a task without one (gym tasks: their chunks are actions)."""
-    from importlib import resources
-
-    from omegaconf import OmegaConf
-
-    path = resources.files("rl.configs") / "task" / f"{'gym' if task.startswith('gym:') else task}.yaml"
-    if not path.is_file():
-        return {}
-    values = OmegaConf.to_container(OmegaConf.create(path.read_text()))
-    return {k: values[k] for k in ("chunk_frame", "object_block") if values.get(k) is not None}
-
-
-def with_task_frame(cfg: CriticConfig, task_frame: Mapping[str, Any] | None) -> CriticConfig:
-    """``cfg`` with ``chunk_frame`` / ``object_block`` left ``None`` taken from the task's setting
-    (``{"chunk_frame", "object_block"}`` of its task config), else ``"absolute"``."""
-    frame = dict(task_frame or {})
-    if cfg.chunk_frame is not None:
-        return cfg
-    chosen = frame.get("chunk_frame") or "absolute"
-    block = cfg.object_block if cfg.object_block is not None else frame.get("object_block")
-    return replace(cfg, chunk_frame=chosen, object_block=block if chosen == "object" else cfg.object_block)
 
 
 def _one_of(field_name: str, value: Any, allowed: tuple[str, ...], optional: bool = False) -> None:

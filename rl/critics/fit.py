@@ -13,7 +13,7 @@ from pathlib import Path
 import torch
 
 from rl.critics.train import train_critic
-from rl.data.dataset import EpisodeDataset
+from rl.data.dataset import EpisodeDataset, open_datasets
 from rl.outputs import run_dir
 
 
@@ -35,7 +35,7 @@ def choose_split(ds: EpisodeDataset, split_by: str, val_fraction: float, seed: i
 
 def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     torch.set_num_threads(int(cfg.get("torch_threads", 2)))
-    ds = EpisodeDataset.open(cfg["dataset"])
+    ds = open_datasets(cfg["dataset"])  # a folder, or a list of folders trained on together
     by, split = choose_split(ds, cfg.get("split_by", "episode"), float(cfg.get("val_fraction", 0.2)), int(cfg.get("split_seed", 0)))
     critic_cfg = dict(cfg["critic"])
     critic_cfg["seed"] = int(cfg.get("seed", critic_cfg.get("seed", 0)))
@@ -43,7 +43,7 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
         print(f"critic.gamma {critic_cfg.get('gamma')} differs from the dataset's {ds.manifest['gamma']}: using the dataset's")
     critic_cfg["gamma"] = float(ds.manifest["gamma"])
     out = run_dir(cfg)
-    state_names = [f"{name}[{i}]" for name, size in ds.manifest.get("state_layout", []) for i in range(size)] or None
+    state_names = [f"{name}[{i}]" for name, size in ds.manifest.get("state_layout", []) for i in range(size)] or None  # as collected
     t0 = time.time()
     # the frame of the task config the data was collected with, where it names one (else the
     # task's config in this package, see rl.critics.config.task_frame)
@@ -53,7 +53,7 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
                                    logger=_logger(cfg.get("logger", "csv"), out), task=ds.task,
                                    state_names=state_names, dataset_hash=ds.hash, task_frame=frame)
     path = critic.save(out / "critic.pt", dataset_hash=ds.hash)
-    metrics.update(dataset=str(ds.root), dataset_hash=ds.hash, split_by=by, val_episodes=split.val_episodes,
+    metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, split_by=by, val_episodes=split.val_episodes,
                    val_variants=split.val_variants, wall_time_s=time.time() - t0, config=cfg,
                    critic_config=critic.cfg.to_dict())
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))

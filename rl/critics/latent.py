@@ -32,8 +32,8 @@ import torch
 from tensordict import TensorDictBase
 
 from rl.critics.config import CQLLatentConfig
-from rl.critics.features import ObsGroup
-from rl.critics.layout import ObsLayout
+from rl.policies.features import ObsGroup
+from rl.policies.layout import ObsLayout
 from rl.critics.networks import EnsembleMLP
 from rl.critics.offline import OfflineCritic
 from rl.critics.plan_vae import PlanVAE

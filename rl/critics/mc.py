@@ -2,7 +2,7 @@
 
 Each member ``k`` models ``Q_k(s, c) ~ G_t``, the discounted return observed after executing chunk
 ``c`` from state ``s`` and then following the data's policy, on the input
-``x = [x_obs(s), x_chunk(c)]`` of :mod:`rl.critics.features`. The head is either
+``x = [x_obs(s), x_chunk(c)]`` of :mod:`rl.policies.features`. The head is either
 
 * ``mse``: ``Q_k = mu_G + sigma_G f_k(x)`` with ``f_k`` fit by squared error to the standardised
   return ``(G - mu_G) / sigma_G``, or
@@ -23,7 +23,7 @@ from tensordict import TensorDictBase
 
 from rl import keys
 from rl.critics.config import MCConfig
-from rl.critics.layout import ObsLayout
+from rl.policies.layout import ObsLayout
 from rl.critics.losses import HLGauss, squared_error, value_range
 from rl.critics.networks import EnsembleMLP
 from rl.normalize import RunningNormalizer

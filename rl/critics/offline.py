@@ -29,8 +29,8 @@ from torch import nn
 
 from rl import checkpoint, keys
 from rl.critics.config import CriticConfig
-from rl.critics.features import FeatureBuilder
-from rl.critics.layout import ObsLayout
+from rl.policies.features import FeatureBuilder
+from rl.policies.layout import ObsLayout
 from rl.normalize import RunningNormalizer
 
 CHECKPOINT_KIND = "critic"
@@ -82,8 +82,11 @@ class OfflineCritic(nn.Module):
         group = self.obs_group(obs, device)
         batch = group["state"].shape[0]
         lay = self.layout
-        if not isinstance(chunks, torch.Tensor) or chunks.dim() != 4:
-            shape = list(chunks.shape) if isinstance(chunks, torch.Tensor) else type(chunks).__name__
+        if not isinstance(chunks, torch.Tensor):
+            raise TypeError(f"chunks must be a torch.Tensor [B, n, {lay.chunk_len}, {lay.action_dim}], got "
+                            f"{type(chunks).__module__.split('.')[0]}.{type(chunks).__name__} (torch.as_tensor(x) converts an array)")
+        if chunks.dim() != 4:
+            shape = list(chunks.shape)
             raise ValueError(
                 f"chunks must be [B, n, T, D] = [B, n, {lay.chunk_len}, {lay.action_dim}], got {shape}"
             )
@@ -96,37 +99,9 @@ class OfflineCritic(nn.Module):
         return group, _to(chunks, device)
 
     def obs_group(self, obs: TensorDictBase, device: torch.device | None = None) -> dict[str, torch.Tensor]:
-        """The tensors of ``obs["observation"]`` the features use, checked and on the critic's device.
-
-        State ``[B, S]`` always; pose ``[B, 16]`` / joints ``[B, 12]`` where the features use them.
-        """
-        if not isinstance(obs, TensorDictBase):
-            raise ValueError(f"obs must be a TensorDict holding {keys.STATE} [B, S], got {type(obs).__name__}")
-        try:
-            group = obs.get(keys.OBS)
-            state = group.get("state")
-        except KeyError:
-            raise ValueError(f"obs must be a TensorDict holding {keys.STATE} [B, S]; it has keys "
-                             f"{sorted(map(str, obs.keys(include_nested=True)))}") from None
-        lay = self.layout
-        if state.dim() != 2 or state.shape[-1] != lay.state_dim:
-            raise ValueError(
-                f"observation state has shape {list(state.shape)}, but the critic was trained on "
-                f"state_dim={lay.state_dim} (task {lay.task!r}): expected [B, {lay.state_dim}]"
-            )
-        device = self.device if device is None else device
-        out = {"state": _to(state, device)}
-        f = self.features
-        for name, needed, dim in (("pose", f.needs_pose, keys.POSE_DIM), ("joints", f.use_joints, keys.JOINT_DIM)):
-            if not needed:
-                continue
-            value = group.get(name, None)
-            if value is None:
-                raise ValueError(f"the critic uses ('observation', {name!r}) [B, {dim}], which obs lacks")
-            if tuple(value.shape) != (state.shape[0], dim):
-                raise ValueError(f"('observation', {name!r}) must be [{state.shape[0]}, {dim}], got {list(value.shape)}")
-            out[name] = _to(value, device)
-        return out
+        """The observation tensors the features use, checked and on the critic's device
+        (:meth:`~rl.policies.features.FeatureBuilder.read`)."""
+        return self.features.read(obs, self.device if device is None else device, "a critic's score")
 
     # ---------------------------------------------------------------------------- row prediction
     @torch.no_grad()

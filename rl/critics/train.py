@@ -21,16 +21,25 @@ from tqdm.auto import tqdm
 
 from rl import keys
 from rl.device import resolve_device
-from rl.critics.config import CQLLatentConfig, CriticConfig, MCConfig, with_task_frame
-from rl.critics.config import task_frame as config_task_frame
+from rl.envs.registry import TASKS
+from rl.critics.config import CQLLatentConfig, CriticConfig, MCConfig
+from rl.policies.features import task_frame as config_task_frame
+from rl.policies.features import with_task_frame
 from rl.critics.cql import cql_h_loss, polyak_update, td_target
 from rl.critics.evaluation import value_report
 from rl.critics.latent import LatentPlanCritic, next_decision_index
-from rl.critics.layout import ObsLayout
+from rl.policies.layout import ObsLayout
 from rl.critics.mc import MCCritic
 from rl.critics.offline import OfflineCritic
 
 CRITIC_CLASSES: dict[str, type[OfflineCritic]] = {"mc": MCCritic, "cql_latent": LatentPlanCritic}
+
+
+def task_state_names(task: str) -> list[str] | None:
+    """``block[i]`` for every entry of a registered task's flat state (``None`` for any other task)."""
+    if task not in TASKS:
+        return None
+    return [f"{name}[{i}]" for name, size in TASKS[task].state_layout for i in range(size)]
 
 
 def build_critic(cfg: CriticConfig, layout: ObsLayout, task_frame: Mapping[str, Any] | None = None) -> OfflineCritic:
@@ -64,7 +73,8 @@ def train_critic(
         progress: show a tqdm bar with the running validation Spearman.
         logger: optional torchrl logger (e.g. ``torchrl.record.loggers.CSVLogger``); every
             per-epoch scalar is sent through ``logger.log_scalar(name, value, step=epoch)``.
-        task, state_names: recorded in the checkpoint's ``obs_layout``.
+        task, state_names: recorded in the checkpoint's ``obs_layout``; the names default to the
+            task's ``state_layout`` (``block[i]``) when ``task`` is one of :mod:`rl.envs`'s.
         dataset_hash: recorded in the checkpoint (``critic.save(path)`` writes it).
 
     Returns:
@@ -74,8 +84,11 @@ def train_critic(
         ``device``. With early stopping (MC, ``stop_fraction > 0``) the figures are those of the
         restored ``best_epoch``; ``cql_latent`` adds ``val_q_gap`` and ``vae_val_recon``.
     """
+    torch.set_flush_denormal(True)  # denormal floats slow CPU training steps many-fold (see rl.policies.flow.train)
     cfg = with_task_frame(CriticConfig.coerce(cfg), task_frame if task_frame is not None else config_task_frame(task))
     _check_decisions(train_td, cfg, "train_td")
+    if state_names is None:
+        state_names = task_state_names(task)
     layout = ObsLayout.from_decisions(train_td, task=task, state_names=state_names)
     if val_td is not None and val_td.shape[0] > 0:
         _check_decisions(val_td, cfg, "val_td")

@@ -31,6 +31,40 @@ def _by_episode(td: TensorDict) -> TensorDict:
     return td[torch.argsort(ep, stable=True)]
 
 
+def split_table(td: TensorDict, by: str = "episode", val_fraction: float = 0.2, seed: int = 0) -> Split:
+    """Hold out whole episodes (``by="episode"``) or whole variants (``by="variant"``) of any
+    table with ``"episode"`` and ``"variant"`` columns; the held-out episodes depend only on the
+    episode (or variant) ids present and the seed, so every table of one dataset splits alike.
+
+    Never random rows: rows of one episode are strongly correlated, so a row-level split
+    would leak (the seed's lesson 3).
+    """
+    if not 0.0 < val_fraction < 1.0:
+        raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
+    ep_key = keys.EPISODE
+    g = torch.Generator().manual_seed(seed)
+    if by == "episode":
+        eps = torch.unique(td[ep_key])
+        perm = eps[torch.randperm(len(eps), generator=g)]
+        n_val = max(1, int(round(val_fraction * len(eps))))
+        val_eps = perm[:n_val]
+        mask = torch.isin(td[ep_key], val_eps)
+        val_vars: list[int] = []
+    elif by == "variant":
+        variants = torch.unique(td[keys.VARIANT])
+        if len(variants) < 2:
+            raise ValueError(f"split by variant needs >= 2 variants in the data, found {variants.tolist()}")
+        perm = variants[torch.randperm(len(variants), generator=g)]
+        n_val = max(1, int(round(val_fraction * len(variants))))
+        val_v = perm[:n_val]
+        mask = torch.isin(td[keys.VARIANT], val_v)
+        val_eps = torch.unique(td[ep_key][mask])
+        val_vars = sorted(val_v.tolist())
+    else:
+        raise ValueError(f"split 'by' must be 'episode' or 'variant', got {by!r}")
+    return Split(td[~mask], td[mask], sorted(val_eps.tolist()), val_vars)
+
+
 class EpisodeDataset:
     """A collected dataset: ``steps()`` and ``decisions()`` tables plus its manifest."""
 
@@ -91,36 +125,66 @@ class EpisodeDataset:
 
     # ------------------------------------------------------------------ splits
     def split(self, by: str = "episode", val_fraction: float = 0.2, seed: int = 0, table: str = "decisions") -> Split:
-        """Hold out whole episodes (``by="episode"``) or whole variants (``by="variant"``).
-
-        Never random rows: rows of one episode are strongly correlated, so a row-level split
-        would leak (the seed's lesson 3).
-        """
-        if not 0.0 < val_fraction < 1.0:
-            raise ValueError(f"val_fraction must be in (0, 1), got {val_fraction}")
-        td = self.decisions() if table == "decisions" else self.steps()
-        ep_key = keys.EPISODE
-        g = torch.Generator().manual_seed(seed)
-        if by == "episode":
-            eps = torch.unique(td[ep_key])
-            perm = eps[torch.randperm(len(eps), generator=g)]
-            n_val = max(1, int(round(val_fraction * len(eps))))
-            val_eps = perm[:n_val]
-            mask = torch.isin(td[ep_key], val_eps)
-            val_vars: list[int] = []
-        elif by == "variant":
-            variants = torch.unique(td[keys.VARIANT])
-            if len(variants) < 2:
-                raise ValueError(f"split by variant needs >= 2 variants in the data, found {variants.tolist()}")
-            perm = variants[torch.randperm(len(variants), generator=g)]
-            n_val = max(1, int(round(val_fraction * len(variants))))
-            val_v = perm[:n_val]
-            mask = torch.isin(td[keys.VARIANT], val_v)
-            val_eps = torch.unique(td[ep_key][mask])
-            val_vars = sorted(val_v.tolist())
-        else:
-            raise ValueError(f"split 'by' must be 'episode' or 'variant', got {by!r}")
-        return Split(td[~mask], td[mask], sorted(val_eps.tolist()), val_vars)
+        """Hold out whole episodes (``by="episode"``) or whole variants (``by="variant"``) of the
+        decision (or step) table; see :func:`split_table`."""
+        return split_table(self.decisions() if table == "decisions" else self.steps(), by, val_fraction, seed)
 
     def __repr__(self) -> str:
         return f"EpisodeDataset({self.root}, task={self.manifest.get('task')}, episodes={self.num_episodes}, shards={len(self.shards)})"
+
+
+class UnionDataset(EpisodeDataset):
+    """Several datasets of one task read as one: rows keep their dataset in ``"source"`` (its index)
+    and get episode ids ``source * EPISODE_STRIDE + episode``, so whole-episode splits stay whole and
+    no two datasets' episodes collide. Task, gamma, chunk length and state layout must agree."""
+
+    EPISODE_STRIDE = 10**9
+    MUST_AGREE = ("task", "gamma", "chunk_len", "replan_every", "state_layout")
+
+    def __init__(self, parts: list[EpisodeDataset]):
+        if not parts:
+            raise ValueError("a dataset union needs at least one dataset")
+        first = parts[0]
+        for other in parts[1:]:
+            diff = [f"{k}: {first.manifest.get(k)!r} vs {other.manifest.get(k)!r}" for k in self.MUST_AGREE
+                    if first.manifest.get(k) != other.manifest.get(k)]
+            if diff:
+                raise ValueError(f"{first.root} and {other.root} cannot train one model: " + "; ".join(diff))
+        manifest = {**first.manifest, "sources": [str(p.root) for p in parts],
+                    "policies": [p.manifest.get("policy") for p in parts]}
+        super().__init__(first.root, manifest, [s for p in parts for s in p.shards])
+        self.parts = parts
+
+    def _union(self, table: str) -> TensorDict:
+        tables = []
+        for i, part in enumerate(self.parts):
+            td = getattr(part, table)().clone()
+            td.set(keys.EPISODE, td.get(keys.EPISODE) + i * self.EPISODE_STRIDE)
+            td.set(keys.SOURCE, torch.full((td.shape[0],), i, dtype=torch.int64))
+            tables.append(td)
+        return torch.cat(tables, 0)
+
+    def steps(self) -> TensorDict:
+        if self._steps is None:
+            self._steps = self._union("steps")
+        return self._steps
+
+    def decisions(self) -> TensorDict:
+        if self._decisions is None:
+            self._decisions = self._union("decisions")
+        return self._decisions
+
+    def episode_ids(self) -> list[int]:
+        return [i * self.EPISODE_STRIDE + e for i, p in enumerate(self.parts) for e in p.episode_ids()]
+
+    @property
+    def hash(self) -> str:
+        return store.config_hash([p.hash for p in self.parts])
+
+
+def open_datasets(paths) -> EpisodeDataset:
+    """One dataset folder, or a list of them read as a :class:`UnionDataset`."""
+    if isinstance(paths, (list, tuple)):
+        parts = [EpisodeDataset.open(p) for p in paths]
+        return parts[0] if len(parts) == 1 else UnionDataset(parts)
+    return EpisodeDataset.open(paths)

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import torch
 from tensordict import TensorDictBase
+
+from rl import keys
 
 
 @runtime_checkable
@@ -31,8 +33,45 @@ class ChunkPolicy(Protocol):
         ...
 
 
+class ModePolicy:
+    """A policy's deterministic arm: every draw is ``base.mode(obs)`` (its most likely chunk:
+    a flow's zero-noise sample, an SB3 agent's ``predict(deterministic=True)``, the scripted
+    policy's noise-free plan)."""
+
+    def __init__(self, base: Any) -> None:
+        if not callable(getattr(base, "mode", None)):
+            raise TypeError(f"{type(base).__name__} has no mode(obs): it cannot give a deterministic arm")
+        self.base = base
+        self.chunk_len, self.action_dim = base.chunk_len, base.action_dim
+
+    def reset(self, batch_size: int) -> None:
+        self.base.reset(batch_size)
+
+    def sample(self, obs: TensorDictBase, n: int) -> torch.Tensor:
+        chunk = self.base.mode(obs)  # [B, 1, T, D]
+        return chunk.expand(chunk.shape[0], n, *chunk.shape[2:]).clone()
+
+    def mode(self, obs: TensorDictBase) -> torch.Tensor:
+        return self.base.mode(obs)
+
+
 def all_finite(x: torch.Tensor) -> bool:
     """Whether every element of ``x`` is finite, in one reduction in the usual case: a sum is
     finite only if no element is NaN or infinite; a finite input whose sum overflows goes on to
     the exact element-wise check."""
     return math.isfinite(float(x.sum())) or bool(torch.isfinite(x).all())
+
+
+def require_observation(obs: Any, who: str) -> TensorDictBase:
+    """``obs`` if it is a TensorDict observation, else a ``TypeError`` that says how to make one.
+
+    Policies and critics take the TensorDict an env returns (``("observation", "state")`` and, for
+    the robot tasks, ``"pose"`` and ``"joints"``), not a bare array.
+    """
+    if isinstance(obs, TensorDictBase):
+        return obs
+    kind = type(obs).__module__.split(".")[0] + "." + type(obs).__name__
+    raise TypeError(
+        f"{who} takes a TensorDict observation of batch [B] holding {keys.STATE} (the TensorDict an env "
+        f"returns), got {kind}; wrap an array as TensorDict({{'observation': {{'state': torch.as_tensor(x)}}}}, "
+        "batch_size=[B]), or use RerankedPolicy.predict for SB3-style numpy observations")

@@ -12,7 +12,7 @@ Accepted forms:
   - ``sb3``: ``path`` (the ``.zip``), optional ``algo``, ``td3_noise_std``, ``device``,
     ``env_action_space``.
   - ``scripted``: ``task`` (or ``task_name``) and optional ``noise``, ``seed``, ...; passed to
-    ``rl.policies.scripted.make_scripted(task, noise=..., seed=...)``, imported on first use.
+    ``rl.policies.scripted.make_scripted(task, noise=..., seed=...)``.
 
 Hydra's reserved keys (``_target_`` and the like) are dropped, so the same group configs that
 ``hydra.utils.instantiate`` reads also load here.
@@ -23,12 +23,11 @@ Keyword arguments are merged over the config (or passed to the loader for a path
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import os
 from collections.abc import Mapping
 from typing import Any
 
-from rl.policies.base import ChunkPolicy
+from rl.policies.base import ChunkPolicy, ModePolicy
 
 POLICY_NAMES = ("flow", "sb3", "scripted")
 FLOW_SUFFIXES = (".pt", ".pth")
@@ -58,8 +57,11 @@ def build_policy(policy_cfg: dict, seed: int):
 
     The base policies (``name`` scripted, flow, sb3) load through :func:`rl.policies.load`;
     anything else is a Hydra ``_target_`` (how ``policy=reranked`` reaches ``rerank`` without
-    ``rl`` importing it).
+    ``rl`` importing it). ``deterministic: true`` gives the policy's mode instead (every draw its
+    most likely chunk, :class:`~rl.policies.base.ModePolicy`).
     """
+    policy_cfg = dict(policy_cfg)
+    deterministic = bool(policy_cfg.pop("deterministic", False))  # the policy's mode (rl.policies.base.ModePolicy)
     if policy_cfg.get("name") in POLICY_NAMES:
         policy = load(policy_cfg)
     else:
@@ -71,7 +73,22 @@ def build_policy(policy_cfg: dict, seed: int):
         policy = instantiate(cfg, _convert_="all")
     if hasattr(policy, "seed"):
         policy.seed(seed)
-    return policy
+    return ModePolicy(policy) if deterministic else policy
+
+
+def as_chunk_policy(policy: Any) -> ChunkPolicy:
+    """``policy`` itself when it is a chunk policy; a Stable-Baselines3 model (PPO, A2C, SAC, TD3)
+    wrapped in :class:`~rl.policies.sb3.SB3ChunkPolicy`; anything else a ``TypeError``."""
+    if hasattr(policy, "chunk_len") and callable(getattr(policy, "sample", None)):
+        return policy
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    if isinstance(policy, BaseAlgorithm):
+        from rl.policies.sb3 import SB3ChunkPolicy
+
+        return SB3ChunkPolicy(policy)
+    raise TypeError(f"{type(policy).__name__} is not a chunk policy (sample(obs, n), chunk_len, action_dim) "
+                    "nor a Stable-Baselines3 model")
 
 
 def _is_hydra_key(key: str) -> bool:
@@ -97,12 +114,10 @@ def _load_path(path: str, kw: dict[str, Any]) -> ChunkPolicy:
 
 def _as_dict(cfg: Any) -> dict[str, Any]:
     """A plain dict of a mapping; a Hydra ``DictConfig`` is resolved into plain containers first."""
-    try:
-        from omegaconf import DictConfig, OmegaConf
-    except ImportError:  # pragma: no cover - omegaconf ships with hydra-core
-        DictConfig = None  # type: ignore[assignment,misc]
-    if DictConfig is not None and isinstance(cfg, DictConfig):
-        out = OmegaConf.to_container(cfg, resolve=True)
+    from omegaconf import DictConfig, OmegaConf
+
+    if isinstance(cfg, DictConfig):
+        out = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
         assert isinstance(out, dict)
         return {str(k): v for k, v in out.items()}
     if isinstance(cfg, Mapping):
@@ -122,19 +137,15 @@ def _take(cfg: dict[str, Any], allowed: set[str], ignored: set[str], name: str) 
 def _load_flow_config(cfg: dict[str, Any]) -> ChunkPolicy:
     from rl.policies.flow import FlowChunkPolicy, FlowConfig
 
-    training_fields = {f.name for f in dataclasses.fields(FlowConfig)} - {"device"}
-    args = _take(cfg, {"checkpoint", "expect_layout", "device", "temperature"}, training_fields, "flow")
+    sampling = {"device", "temperature", "num_steps"}  # applied to a loaded policy; its other fields are trained
+    training_fields = {f.name for f in dataclasses.fields(FlowConfig)} - sampling
+    args = _take(cfg, {"checkpoint", "expect_layout"} | sampling, training_fields, "flow")
     if "checkpoint" not in args:
-        raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by FlowChunkPolicy.save")
+        raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by rerank-train-policy")
     expect = args.get("expect_layout")
-    if expect is not None:
-        expect = _as_dict(expect)
-    policy = FlowChunkPolicy.load(args["checkpoint"], expect, device=args.get("device", "cpu"))
-    temperature = float(args.get("temperature", 1.0))
-    if temperature <= 0:
-        raise ValueError(f"flow sampling temperature must be > 0, got {temperature}")
-    policy.temperature = temperature  # scales the initial noise of sampling
-    return policy
+    return FlowChunkPolicy.load(args["checkpoint"], None if expect is None else _as_dict(expect),
+                                device=args.get("device", "cpu"), temperature=args.get("temperature"),
+                                num_steps=args.get("num_steps"))
 
 
 def _load_sb3_config(cfg: dict[str, Any]) -> ChunkPolicy:
@@ -149,21 +160,11 @@ def _load_sb3_config(cfg: dict[str, Any]) -> ChunkPolicy:
 
 
 def _load_scripted(cfg: dict[str, Any]) -> ChunkPolicy:
-    try:
-        module = importlib.import_module("rl.policies.scripted")
-    except ModuleNotFoundError as e:
-        if e.name not in ("rl.policies.scripted", "rl.policies"):
-            raise
-        raise ImportError(
-            "policy 'scripted' needs rl.policies.scripted.make_scripted, but the module rl.policies.scripted "
-            "is not installed in this tree yet"
-        ) from e
-    make = getattr(module, "make_scripted", None)
-    if make is None:
-        raise ImportError("rl.policies.scripted has no make_scripted(task_name, noise=..., seed=...)")
+    from rl.policies.scripted import make_scripted
+
     task = cfg.pop("task", None)
     if task is None:
         task = cfg.pop("task_name", None)
     if task is None:
         raise ValueError("policy 'scripted' needs 'task': the task name (e.g. 'reach')")
-    return make(task, **{k: v for k, v in cfg.items() if v is not None})
+    return make_scripted(task, **{k: v for k, v in cfg.items() if v is not None})

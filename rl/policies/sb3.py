@@ -48,6 +48,7 @@ from gymnasium import spaces
 from tensordict import TensorDictBase
 
 from rl.keys import OBS, STATE
+from rl.policies.base import require_observation
 from rl.policies.noise import RowNoise, row_seeds
 
 ALGOS = ("ppo", "a2c", "sac", "td3")
@@ -171,10 +172,9 @@ class SB3ChunkPolicy:
         """Seed the generator used when an observation carries no ``"noise_seed"``."""
         self.generator.manual_seed(int(seed))
 
-    def _read_obs(self, obs: TensorDictBase) -> tuple[torch.Tensor, torch.device]:
+    def read_obs(self, obs: TensorDictBase) -> tuple[torch.Tensor, torch.device]:
         """Validated observation ``[B, *obs_shape]`` on the model's device, and its own device."""
-        if not isinstance(obs, TensorDictBase):
-            raise TypeError(f"SB3ChunkPolicy.sample expects a TensorDict observation, got {type(obs).__name__}")
+        require_observation(obs, "SB3ChunkPolicy.sample")
         keys = obs.keys(include_nested=True)
         if OBS in keys and isinstance(obs.get(OBS), torch.Tensor):
             x, where = obs.get(OBS), OBS
@@ -198,7 +198,7 @@ class SB3ChunkPolicy:
         """``n`` action draws per row: ``[B, n, 1, A]`` float32 on the observation's device."""
         if not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
-        x, out_device = self._read_obs(obs)
+        x, out_device = self.read_obs(obs)
         b = x.shape[0]
         x = x.repeat_interleave(n, dim=0)
         policy = self.policy
@@ -233,6 +233,30 @@ class SB3ChunkPolicy:
                 a = (mu + self.td3_noise_std * eps()).clamp(-1.0, 1.0)
                 a = self._unscale(a)
         return a.reshape(b, n, 1, self.action_dim).float().to(out_device)
+
+    def mode(self, obs: TensorDictBase) -> torch.Tensor:
+        """The agent's deterministic action (SB3's ``predict(deterministic=True)``): ``[B, 1, 1, A]``.
+
+        PPO / A2C: the Gaussian's mean, clipped (or mapped by ``u`` when squashed); SAC:
+        ``u(tanh(mu))``; TD3: ``u(mu)``."""
+        x, out_device = self.read_obs(obs)
+        policy = self.policy
+        policy.set_training_mode(False)
+        with torch.no_grad():
+            if self.kind == "actor_critic":
+                a = policy.get_distribution(x).mode().reshape(x.shape[0], -1)
+                a = self._unscale(a) if policy.squash_output else torch.maximum(torch.minimum(a, self._high), self._low)
+            elif self.kind == "sac":
+                mean, _, _ = policy.actor.get_action_dist_params(x)
+                a = self._unscale(torch.tanh(mean).reshape(x.shape[0], -1))
+            else:
+                a = self._unscale(policy.actor(x).reshape(x.shape[0], -1).clamp(-1.0, 1.0))
+        return a.reshape(x.shape[0], 1, 1, self.action_dim).float().to(out_device)
+
+    def scale(self, action: torch.Tensor) -> torch.Tensor:
+        """Env-unit actions to the agent's ``[-1, 1]`` scale (what its Q networks take): the inverse of ``u``."""
+        low, high = self._low.to(action.device), self._high.to(action.device)
+        return 2.0 * (action - low) / (high - low) - 1.0
 
     @contextlib.contextmanager
     def _seeded_global_rng(self):

@@ -11,6 +11,7 @@ import torch
 from tensordict import TensorDictBase
 
 from rl import keys
+from rl.policies.base import require_observation
 from rl.policies.noise import RowNoise, row_seeds
 from rl.robot import model as robot_model
 from rl.robot.pose import camera_frame, camera_to_world_position, make_pose_continuous, tool_down_rotation, world_pose_to_camera
@@ -48,6 +49,14 @@ class ScriptedBase:
     def seed(self, seed: int) -> None:
         self.generator.manual_seed(seed)
 
+    def mode(self, obs: TensorDictBase) -> torch.Tensor:
+        """The noise-free plan (what ``noise=0`` samples): ``[B, 1, T, 16]``."""
+        noise, self.noise = self.noise, 0.0
+        try:
+            return self.sample(obs, 1)
+        finally:
+            self.noise = noise
+
     def _noise(self, obs: TensorDictBase) -> RowNoise:
         """This call's draws: per row from the observation's ``"noise_seed"``, else from
         :attr:`generator` (see :mod:`rl.policies.noise`)."""
@@ -73,6 +82,7 @@ class ScriptedBase:
 
     @staticmethod
     def _check_obs(obs: TensorDictBase, state_dim: int) -> None:
+        require_observation(obs, "a scripted policy's sample")
         for key in (keys.STATE, keys.POSE):
             if key not in obs.keys(include_nested=True):
                 raise ValueError(f"scripted policy needs observation key {key}")

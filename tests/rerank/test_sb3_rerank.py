@@ -173,3 +173,61 @@ def test_rerank_collect_cli_on_a_gym_env(ppo_zip, tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     ds = EpisodeDataset.open(out)
     assert ds.task == f"gym:{ENV_ID}" and ds.num_episodes == 2 and ds.steps().shape[0] == 40
+
+
+@pytest.fixture(scope="module")
+def sac_zip(tmp_path_factory):
+    from stable_baselines3 import SAC
+
+    model = SAC("MlpPolicy", ENV_ID, learning_starts=100, batch_size=64, seed=0, device="cpu",
+                policy_kwargs={"net_arch": [32, 32]})
+    model.learn(400)
+    path = tmp_path_factory.mktemp("sac") / "sac.zip"
+    model.save(path)
+    return path
+
+
+def test_a_stable_baselines3_model_is_a_base_as_it_is(ppo_zip, critic_path):
+    from stable_baselines3 import PPO
+
+    policy = RerankedPolicy(PPO.load(ppo_zip, device="cpu"), load_critic(critic_path), n=4)
+    obs = make_env(f"gym:{ENV_ID}", num_envs=3).reset()
+    assert policy.sample(obs, 2).shape == (3, 2, 1, 1) and policy.chunk_len == 1
+
+
+def test_the_agents_own_q_networks_score_and_the_mode_joins_the_candidates(sac_zip):
+    from stable_baselines3 import SAC
+
+    from rl.critics.sb3_q import SB3QCritic
+    from rl.policies.loading import build_policy
+
+    sac = SAC.load(sac_zip, device="cpu")
+    agent = SB3ChunkPolicy(sac)
+    critic = load_critic(str(sac_zip))  # a .zip loads as the agent's Q networks
+    assert isinstance(critic, SB3QCritic)
+    obs = make_env(f"gym:{ENV_ID}", num_envs=2).reset()
+    chunks = agent.sample(obs, 5)
+    mean, std = critic.score(obs, chunks)
+    x = obs[keys.STATE].repeat_interleave(5, 0)
+    scaled = chunks[:, :, 0].reshape(10, 1) / 2.0  # Pendulum's Box is [-2, 2]
+    with torch.no_grad():
+        q = torch.cat(sac.policy.critic(x, scaled), -1)
+    torch.testing.assert_close(mean, q.min(-1).values.reshape(2, 5))
+    torch.testing.assert_close(std, (0.5 * (q.max(-1).values - q.min(-1).values)).reshape(2, 5))
+    # the deterministic arm is SB3's predict(deterministic=True)
+    mode = build_policy({"name": "sb3", "path": str(sac_zip), "deterministic": True}, seed=0)
+    predicted, _ = sac.predict(obs[keys.STATE].numpy(), deterministic=True)
+    torch.testing.assert_close(mode.sample(obs, 3)[:, 0, 0], torch.as_tensor(predicted), rtol=1e-5, atol=1e-5)
+    assert torch.equal(mode.sample(obs, 3)[:, 0], mode.sample(obs, 3)[:, 2])
+
+    class PreferMode:  # scores a candidate by its closeness to the agent's mode
+        def score(self, o, c):
+            m = agent.mode(o)
+            return -(c - m).abs().sum((-1, -2)), torch.zeros(c.shape[:2])
+
+    with_mode = RerankedPolicy(agent, PreferMode(), n=4, include_mode=True)
+    picked = with_mode.sample(obs, 1)
+    assert torch.equal(picked[:, 0], agent.mode(obs)[:, 0]) and with_mode.last_decision_info["candidate_mean"].shape == (2, 5)
+    assert int(with_mode.last_decision_info["chosen_index"][0]) == 0  # the mode is candidate 0
+    own = RerankedPolicy(agent, SB3QCritic(agent), n=8)
+    assert own.sample(obs, 1).shape == (2, 1, 1, 1)

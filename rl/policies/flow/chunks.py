@@ -1,4 +1,4 @@
-"""Pose-chunk helpers of the flow policy: quaternion canonicalisation, target frames, diversity."""
+"""Pose-chunk helpers of the flow policy: quaternion canonicalisation and sample diversity."""
 
 from __future__ import annotations
 
@@ -7,10 +7,7 @@ from collections.abc import Sequence
 import torch
 
 from rl.keys import POSE_DIM
-
-# indices into a 16D pose: per arm 8 numbers [x, y, z, qw, qx, qy, qz, g]
-POSITION_IDX = (0, 1, 2, 8, 9, 10)
-QUAT_SLICES = (slice(3, 7), slice(11, 15))
+from rl.policies.features import POSITION_INDEX
 
 
 def canonicalize_pose_chunk(chunk: torch.Tensor, pose: torch.Tensor | None = None) -> torch.Tensor:
@@ -31,7 +28,7 @@ def canonicalize_pose_chunk(chunk: torch.Tensor, pose: torch.Tensor | None = Non
 def canonicalize_pose_chunk_(out: torch.Tensor, pose: torch.Tensor | None) -> torch.Tensor:
     """:func:`canonicalize_pose_chunk` in place on a contiguous ``out [..., T, 16]``."""
     # both arms at once: [..., T, 16] viewed as [..., T, arm, 8], quaternions at [..., 3:7]
-    # (QUAT_SLICES); the arithmetic is the same, element for element, as arm by arm
+    # (per arm [x, y, z, qw, qx, qy, qz, g]); the arithmetic is the same, element for element, as arm by arm
     t_len = out.shape[-2]
     quats = out.view(*out.shape[:-1], 2, POSE_DIM // 2).narrow(-1, 3, 4)  # [..., T, 2, 4], a view
     if pose is None:
@@ -58,14 +55,6 @@ def mean_pairwise_distance(chunks: torch.Tensor, dims: Sequence[int] | None = No
     if chunks.ndim != 3 or chunks.shape[0] < 2:
         raise ValueError(f"mean_pairwise_distance expects [n, T, D] with n >= 2, got {tuple(chunks.shape)}")
     if dims is None:
-        dims = POSITION_IDX if chunks.shape[-1] == POSE_DIM else range(chunks.shape[-1])
+        dims = POSITION_INDEX if chunks.shape[-1] == POSE_DIM else range(chunks.shape[-1])
     flat = chunks[..., list(dims)].reshape(chunks.shape[0], -1).double()
     return float(torch.pdist(flat).mean())
-
-
-def positions_to_delta(chunk: torch.Tensor, pose: torch.Tensor, sign: float) -> torch.Tensor:
-    """``chunk [M, T, 16]`` positions minus (``sign=-1``) or plus (``+1``) ``pose [M, 16]``'s."""
-    out = chunk.clone()
-    idx = list(POSITION_IDX)
-    out[..., idx] = chunk[..., idx] + sign * pose[..., None, idx]
-    return out

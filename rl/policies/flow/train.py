@@ -1,4 +1,10 @@
-"""Behaviour cloning of a :class:`~rl.policies.flow.policy.FlowChunkPolicy` on decision rows."""
+"""Behaviour cloning of a :class:`~rl.policies.flow.policy.FlowChunkPolicy` on decision rows.
+
+Read top to bottom: resolve the chunk frame, fit the normalisers on the training rows, then
+AdamW on the flow-matching loss for ``epochs`` passes, keeping an exponential moving average of
+the weights (what Diffusion Policy samples with), and report the loss on held-out rows with one
+fixed draw of ``(x_0, t)`` per row, so that its curve is not blurred by fresh noise.
+"""
 
 from __future__ import annotations
 
@@ -10,136 +16,99 @@ from typing import Any
 import torch
 from tensordict import TensorDictBase
 from torch import nn
+from torch.optim.swa_utils import AveragedModel
 from tqdm import tqdm
 
+from rl import keys
 from rl.device import resolve_device
-from rl.keys import CHUNK, POSE, POSE_DIM, STATE
-from rl.policies.flow.chunks import positions_to_delta
+from rl.envs.registry import TASKS
+from rl.policies.features import task_frame as config_task_frame
+from rl.policies.features import with_task_frame
 from rl.policies.flow.config import FlowConfig
-from rl.policies.flow.policy import FlowChunkPolicy, sample_time
-from rl.policies.normalize import Standardizer
+from rl.policies.flow.policy import FlowChunkPolicy
+from rl.policies.layout import ObsLayout
 
 
-def _decision_tensors(td: TensorDictBase, name: str) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
-    """``(state [N, S], pose [N, 16] | None, chunk [N, T, D])`` from decision-level rows."""
-    if not isinstance(td, TensorDictBase):
-        raise TypeError(f"{name} must be a TensorDict of decision rows, got {type(td).__name__}")
-    if td.batch_dims != 1 or td.batch_size[0] < 1:
-        raise ValueError(f"{name} must have batch size [N] with N >= 1, got {list(td.batch_size)}")
-    keys = td.keys(include_nested=True)
-    missing = [k for k in (STATE, CHUNK) if k not in keys]
+def sample_time(m: int, kind: str, generator: torch.Generator | None = None) -> torch.Tensor:
+    """``m`` flow times: ``U(0, 1)`` or ``sigmoid(N(0, 1))`` (``"logit_normal"``)."""
+    if kind == "uniform":
+        return torch.rand(m, generator=generator)
+    return torch.sigmoid(torch.randn(m, generator=generator))
+
+
+def _check_rows(td: TensorDictBase, name: str) -> None:
+    if not isinstance(td, TensorDictBase) or td.batch_dims != 1 or td.batch_size[0] < 1:
+        raise ValueError(f"{name} must be a TensorDict of decision rows with batch size [N], N >= 1")
+    missing = [k for k in (keys.STATE, keys.CHUNK) if k not in td.keys(include_nested=True)]
     if missing:
-        raise ValueError(f"{name} lacks {missing}; decision rows need {STATE} [S] and {CHUNK!r} [T, D]")
-    state = td.get(STATE).float().cpu()
-    chunk = td.get(CHUNK).float().cpu()
-    if state.ndim != 2 or chunk.ndim != 3:
-        raise ValueError(
-            f"{name}: expected {STATE} [N, S] and {CHUNK!r} [N, T, D], got {tuple(state.shape)} and {tuple(chunk.shape)}"
-        )
-    pose = td.get(POSE).float().cpu() if POSE in keys else None
-    if pose is not None and pose.shape != (state.shape[0], POSE_DIM):
-        raise ValueError(f"{name}: {POSE} must be [N, {POSE_DIM}], got {tuple(pose.shape)}")
-    for key, x in ((STATE, state), (POSE, pose), (CHUNK, chunk)):
-        if x is not None and not torch.isfinite(x).all():
+        raise ValueError(f"{name} lacks {missing}; decision rows need {keys.STATE} [S] and {keys.CHUNK!r} [T, D]")
+    for key in (keys.STATE, keys.POSE, keys.CHUNK):
+        if key in td.keys(include_nested=True) and not torch.isfinite(td.get(key)).all():
             raise ValueError(f"{name}: {key} holds NaN or inf; drop those rows before training")
-    return state, pose, chunk
 
 
-def train_flow(
-    cfg: FlowConfig | Mapping[str, Any],
-    train_td: TensorDictBase,
-    val_td: TensorDictBase | None = None,
-    *,
-    progress: bool = True,
-    task: str = "",
-) -> tuple[FlowChunkPolicy, dict[str, Any]]:
-    """Fit a :class:`FlowChunkPolicy` on decision-level rows.
+def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, val_td: TensorDictBase | None = None, *,
+               progress: bool = True, task: str = "", task_frame: Mapping[str, Any] | None = None) -> tuple[FlowChunkPolicy, dict[str, Any]]:
+    """Fit a flow policy on decision rows (``("observation", ...)`` and ``"chunk"`` ``[T, D]``).
 
-    ``train_td`` (and ``val_td``) have batch size ``[N]`` and hold ``("observation",
-    "state")`` ``[S]``, ``"chunk"`` ``[T, D]`` and, optionally, ``("observation", "pose")``
-    ``[16]`` (used as an input when present in ``train_td``). Normalisation statistics are fitted
-    on ``train_td`` only. AdamW on mini-batches of ``cfg.batch_size`` for ``cfg.epochs`` passes.
-
-    The validation loss uses one fixed draw of ``(x0, t)`` per validation row (seeded by
-    ``cfg.seed``), so its curve over epochs is not blurred by fresh noise.
-
-    Returns ``(policy, metrics)`` with ``metrics``: ``train_loss`` and ``val_loss`` (per-epoch
-    lists; ``val_loss`` empty without ``val_td``), ``initial_val_loss`` (before the first step,
-    or ``None``), ``steps``, ``seconds``, ``num_train``, ``num_val``.
+    A ``chunk_frame`` left ``None`` is the task's (``task_frame``, else ``configs/task/<task>.yaml``).
+    Returns ``(policy in eval mode, metrics)``; metrics: per-epoch ``train_loss`` and ``val_loss``
+    (empty without ``val_td``), ``initial_val_loss``, ``steps``, ``seconds``, ``num_train``,
+    ``num_val``, ``config`` (as resolved).
     """
-    if not isinstance(cfg, FlowConfig):
-        cfg = FlowConfig.from_mapping(cfg)
-    cfg.validate()
+    # Denormal floats (tiny gradients of near-zero weights) made CPU steps up to 10x slower on
+    # small datasets (0.26 s against 0.03 s a step); flushing them to zero changes nothing else.
+    torch.set_flush_denormal(True)
+    cfg = cfg if isinstance(cfg, FlowConfig) else FlowConfig.from_mapping(cfg)
+    cfg = with_task_frame(cfg, task_frame if task_frame is not None else config_task_frame(task))
+    _check_rows(train_td, "train_td")
     device = resolve_device(cfg.device)
+    names = [f"{n}[{i}]" for n, size in TASKS[task].state_layout for i in range(size)] if task in TASKS else None
+    layout = ObsLayout.from_decisions(train_td, task=task or "unknown", state_names=names)
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
-
-    state, pose, chunk = _decision_tensors(train_td, "train_td")
-    has_pose = pose is not None
-    n_rows, chunk_len, action_dim = chunk.shape
-    if cfg.target_frame == "delta" and not (has_pose and action_dim == POSE_DIM):
-        raise ValueError(
-            "target_frame='delta' needs pose chunks (action_dim=16) and ('observation', 'pose') in train_td, got "
-            f"action_dim={action_dim}, has_pose={has_pose}; use target_frame='absolute'"
-        )
-    feats = torch.cat([state, pose], -1) if has_pose else state
-    raw_target = positions_to_delta(chunk, pose, -1.0) if cfg.target_frame == "delta" else chunk  # type: ignore[arg-type]
-    policy = FlowChunkPolicy(
-        cfg,
-        state_dim=state.shape[1],
-        chunk_len=chunk_len,
-        action_dim=action_dim,
-        has_pose=has_pose,
-        task=task,
-        obs_norm=Standardizer.fit(feats),
-        chunk_norm=Standardizer.fit(raw_target.reshape(n_rows, -1)),
-    ).to(device)
-    x_train = policy._features(state.to(device), None if pose is None else pose.to(device))
-    y_train = policy.chunk_to_target(chunk.to(device), None if pose is None else pose.to(device))
+    policy = FlowChunkPolicy(cfg, layout)
+    policy.features.fit(train_td.to("cpu"))
+    policy.to(device)
+    x_train, y_train = (t.to(device) for t in policy.features.decision_features(train_td.to(device)))
 
     val = None
-    if val_td is not None:
-        v_state, v_pose, v_chunk = _decision_tensors(val_td, "val_td")
-        if v_state.shape[1] != state.shape[1] or v_chunk.shape[1:] != chunk.shape[1:]:
-            raise ValueError(
-                f"val_td layout (state {v_state.shape[1]}, chunk {tuple(v_chunk.shape[1:])}) differs from train_td "
-                f"(state {state.shape[1]}, chunk {tuple(chunk.shape[1:])})"
-            )
-        if has_pose and v_pose is None:
-            raise ValueError(f"train_td has {POSE} but val_td does not")
-        v_pose_d = None if v_pose is None else v_pose.to(device)
-        vx = policy._features(v_state.to(device), v_pose_d)
-        vy = policy.chunk_to_target(v_chunk.to(device), v_pose_d)
+    if val_td is not None and val_td.shape[0] > 0:
+        _check_rows(val_td, "val_td")
+        ObsLayout.from_decisions(val_td, task=layout.task, state_names=names).check(layout, what="val_td")
+        vx, vy = policy.features.decision_features(val_td.to(device))
         vgen = torch.Generator().manual_seed(cfg.seed + 1)
-        v_x0 = torch.randn(vy.shape, generator=vgen).to(device)
-        v_t = sample_time(vy.shape[0], cfg.time_sampling, torch.device("cpu"), vgen).to(device)
-        val = (vx, vy, v_x0, v_t)
+        val = (vx, vy, torch.randn(vy.shape, generator=vgen).to(device), sample_time(vy.shape[0], cfg.time_sampling, vgen).to(device))
+
+    # EMA with warm-up: decay_k = min(ema, (1 + k) / (10 + k)) after k updates, so that a short
+    # run (a few hundred steps on a small dataset) averages over its own steps, not over its
+    # initial weights (with a fixed 0.999 a 700-step run kept most of its random start)
+    def ema_avg(averaged: torch.Tensor, current: torch.Tensor, updates: torch.Tensor) -> torch.Tensor:
+        decay = min(cfg.ema, (1.0 + float(updates)) / (10.0 + float(updates)))
+        return averaged * decay + current * (1.0 - decay)
+
+    ema = AveragedModel(policy.net, avg_fn=ema_avg) if cfg.ema > 0 else None
 
     def val_loss() -> float:
-        assert val is not None
-        policy.eval()
-        with torch.no_grad():
-            losses = [
-                policy.flow_loss(val[0][i : i + 4096], val[1][i : i + 4096], val[2][i : i + 4096], val[3][i : i + 4096])
-                * min(4096, val[1].shape[0] - i)
-                for i in range(0, val[1].shape[0], 4096)
-            ]
-        policy.train()
-        return float(sum(losses) / val[1].shape[0])
+        net = policy.net
+        if ema is not None:
+            policy.net = ema.module  # evaluate the weights that will be sampled with
+        try:
+            with torch.no_grad():
+                rows = val[1].shape[0]
+                return float(sum(policy.flow_loss(*(v[i : i + 4096] for v in val)) * min(4096, rows - i)
+                                 for i in range(0, rows, 4096)) / rows)
+        finally:
+            policy.net = net
 
     opt = torch.optim.AdamW(policy.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    n_rows = x_train.shape[0]
     batch = min(cfg.batch_size, n_rows)
     steps_per_epoch = math.ceil(n_rows / batch)
-    metrics: dict[str, Any] = {
-        "train_loss": [],
-        "val_loss": [],
-        "initial_val_loss": val_loss() if val is not None else None,
-        "steps": 0,
-        "num_train": n_rows,
-        "num_val": 0 if val is None else val[1].shape[0],
-    }
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs * steps_per_epoch)
+    metrics: dict[str, Any] = {"train_loss": [], "val_loss": [], "initial_val_loss": val_loss() if val else None,
+                               "steps": 0, "num_train": n_rows, "num_val": 0 if val is None else val[1].shape[0]}
     start = time.perf_counter()
-    running = None
     bar = tqdm(total=cfg.epochs * steps_per_epoch, desc="train flow", disable=not progress, dynamic_ncols=True)
     policy.train()
     for epoch in range(cfg.epochs):
@@ -147,22 +116,27 @@ def train_flow(
         total = 0.0
         for i in range(steps_per_epoch):
             idx = perm[i * batch : (i + 1) * batch]
-            loss = policy.flow_loss(x_train[idx], y_train[idx])
+            x0 = torch.randn(idx.shape[0], y_train.shape[1], generator=gen).to(device)
+            t = sample_time(idx.shape[0], cfg.time_sampling, gen).to(device)
+            loss = policy.flow_loss(x_train[idx], y_train[idx], x0, t)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
                 nn.utils.clip_grad_norm_(policy.net.parameters(), cfg.grad_clip)
             opt.step()
-            value = loss.item()
-            total += value * idx.shape[0]
-            running = value if running is None else 0.98 * running + 0.02 * value
+            sched.step()
+            if ema is not None:
+                ema.update_parameters(policy.net)
+            total += loss.item() * idx.shape[0]
             metrics["steps"] += 1
             bar.update(1)
-            bar.set_postfix(epoch=epoch + 1, loss=f"{running:.4f}", refresh=False)
         metrics["train_loss"].append(total / n_rows)
         if val is not None:
             metrics["val_loss"].append(val_loss())
-            bar.set_postfix(epoch=epoch + 1, loss=f"{running:.4f}", val=f"{metrics['val_loss'][-1]:.4f}")
+            bar.set_postfix(epoch=epoch + 1, loss=f"{metrics['train_loss'][-1]:.4f}", val=f"{metrics['val_loss'][-1]:.4f}")
     bar.close()
+    if ema is not None:
+        policy.net.load_state_dict(ema.module.state_dict())
     metrics["seconds"] = time.perf_counter() - start
+    metrics["config"] = {k: v for k, v in vars(cfg).items()}
     return policy.eval(), metrics

@@ -11,7 +11,7 @@ from dataclasses import fields
 
 from rl.cli import compose
 from rl.critics import CQLLatentConfig, CriticConfig, MCConfig, train_critic
-from rl.critics.config import task_frame, with_task_frame
+from rl.policies.features import task_frame, with_task_frame
 from rl.device import resolve_device
 
 from .conftest import make_gym_decisions

@@ -95,3 +95,38 @@ def test_dik_check_on_recorded_steps(reach_dataset, tmp_path):
     assert report["samples"] == min(300, reach_dataset.steps().shape[0])
     assert report["nan_count"] == 0
     assert report["position_m"]["median"] < 1e-4
+
+
+def test_a_union_of_datasets_keeps_every_rows_source_and_whole_episodes(reach_dataset, tmp_path):
+    from rl.data.dataset import UnionDataset, open_datasets
+
+    other_out = tmp_path / "other"
+    collect({"task": {"name": "reach", "shaped_reward": True},
+             "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
+                        "noise": 0.5, "chunk_len": 16},
+             "episodes": 4, "workers": 1, "envs_per_worker": 4, "variant_set": "seen", "out": str(other_out), "seed": 1,
+             "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False})
+    union = open_datasets([reach_dataset.root, other_out])
+    assert isinstance(union, UnionDataset) and union.num_episodes == 10
+    dec = union.decisions()
+    assert dec.shape[0] == reach_dataset.decisions().shape[0] + EpisodeDataset.open(other_out).decisions().shape[0]
+    source, ep = dec[keys.SOURCE], dec[keys.EPISODE]
+    assert set(source.tolist()) == {0, 1} and torch.equal(ep // UnionDataset.EPISODE_STRIDE, source)
+    assert len(set(union.episode_ids())) == 10 and union.manifest["sources"] == [str(reach_dataset.root), str(other_out)]
+    split = union.split(by="episode", val_fraction=0.3, seed=0)
+    held = set(split.val[keys.EPISODE].tolist())
+    assert held and not held & set(split.train[keys.EPISODE].tolist()), "an episode is split across train and val"
+    assert union.hash != reach_dataset.hash and open_datasets([reach_dataset.root]).hash == reach_dataset.hash
+
+
+def test_a_union_refuses_datasets_of_different_tasks(reach_dataset, tmp_path):
+    from rl.data.dataset import open_datasets
+
+    lift = tmp_path / "lift"
+    collect({"task": {"name": "lift_cube", "shaped_reward": False},
+             "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
+                        "noise": 1.0, "chunk_len": 16},
+             "episodes": 2, "workers": 1, "envs_per_worker": 2, "variant_set": "seen", "out": str(lift), "seed": 0,
+             "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False})
+    with pytest.raises(ValueError, match="cannot train one model: task: 'reach' vs 'lift_cube'"):
+        open_datasets([reach_dataset.root, lift])

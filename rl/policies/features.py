@@ -1,7 +1,9 @@
-"""The critic's input vector, built from an observation and a chunk.
+"""The input vectors of a learned model of chunks (a critic, a flow policy): observation and chunk.
 
-For an observation ``o`` (state, optionally the 16D pose and the 12D joints) and a chunk
-``c [T, D]`` the critic sees two standardised vectors::
+Critics score ``(x_obs, x_chunk)``; a learned policy generates ``x_chunk`` given ``x_obs`` and maps
+it back with :meth:`FeatureBuilder.chunk_from_features`. For an observation ``o`` (state,
+optionally the 16D pose and the 12D joints) and a chunk ``c [T, D]`` the model sees two
+standardised vectors::
 
     x_obs   = N_obs([state, pose?, joints?])                       [O]
     x_chunk = N_chunk(flatten(frame(c, pose)))                     [T * D]
@@ -36,14 +38,27 @@ not a rotation; the gripper command is already a relative quantity (open..closed
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import replace
+from enum import Enum
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
 from torch import nn
 
 from rl import keys
-from rl.critics.layout import ObsLayout
+from rl.policies.base import all_finite, require_observation
+from rl.policies.layout import ObsLayout
 from rl.normalize import RunningNormalizer
+
+class ChunkFrame(str, Enum):
+    """The frame of a chunk's positions: as stored, minus the current tool positions, or minus an
+    object's position (see the module docstring)."""
+
+    absolute = "absolute"
+    relative = "relative"
+    object = "object"
+
 
 #: an observation group: ``td["observation"]`` or a dict with "state" (and "pose", "joints")
 ObsGroup = TensorDictBase | Mapping[str, torch.Tensor]
@@ -53,7 +68,7 @@ POSITION_INDEX = (0, 1, 2, keys.ARM_POSE_DIM + 0, keys.ARM_POSE_DIM + 1, keys.AR
 
 
 class FeatureBuilder(nn.Module):
-    """Observation and chunk features of one critic, with their normalisers.
+    """Observation and chunk features of one model, with their normalisers.
 
     Args:
         layout: the training data's layout.
@@ -134,6 +149,41 @@ class FeatureBuilder(nn.Module):
             chunks = chunks - offset.view(offset.shape[0], *([1] * (chunks.dim() - 2)), offset.shape[-1])
         return chunks.flatten(-2).float()
 
+    # ----------------------------------------------------------------------------------- inputs
+    def read(self, obs: TensorDictBase, device: torch.device, who: str, finite: bool = False) -> dict[str, torch.Tensor]:
+        """The tensors of ``obs["observation"]`` these features use, checked against the layout and
+        moved to ``device`` as float32: state ``[B, S]`` always, pose ``[B, 16]`` / joints ``[B, 12]``
+        where the features use them. ``finite``: NaN or inf is an error too (what a policy must not act on)."""
+        require_observation(obs, who)
+        try:
+            group = obs.get(keys.OBS)
+            state = group.get("state")
+        except KeyError:
+            raise ValueError(f"{who} needs {keys.STATE} [B, S]; the observation has keys "
+                             f"{sorted(map(str, obs.keys(include_nested=True)))}") from None
+        lay = self.layout
+        if state.dim() != 2 or state.shape[-1] != lay.state_dim:
+            raise ValueError(
+                f"observation state has shape {list(state.shape)}, but this model was trained on "
+                f"state_dim={lay.state_dim} (task {lay.task!r}): expected [B, {lay.state_dim}]"
+            )
+        out = {"state": state}
+        for name, needed, dim in (("pose", self.needs_pose, keys.POSE_DIM), ("joints", self.use_joints, keys.JOINT_DIM)):
+            if not needed:
+                continue
+            value = group.get(name, None)
+            if value is None:
+                raise ValueError(f"{who} uses ('observation', {name!r}) [B, {dim}], which the observation lacks")
+            if tuple(value.shape) != (state.shape[0], dim):
+                raise ValueError(f"('observation', {name!r}) must be [{state.shape[0]}, {dim}], got {list(value.shape)}")
+            out[name] = value
+        if finite:
+            for name, value in out.items():
+                if not all_finite(value):
+                    rows = (~torch.isfinite(value).all(-1)).nonzero().flatten()[:8].tolist()
+                    raise ValueError(f"('observation', {name!r}) holds NaN or inf in rows {rows}; the observation must be finite")
+        return {k: v.to(device=device, dtype=torch.float32) for k, v in out.items()}
+
     # ------------------------------------------------------------------------ normalised features
     def obs(self, group: ObsGroup) -> torch.Tensor:
         """Standardised observation vector ``[B, O]``."""
@@ -179,3 +229,29 @@ class FeatureBuilder(nn.Module):
         """``(x_obs [N, O], x_chunk [N, T*D])`` of decision rows ``[N]`` (each row's own chunk)."""
         group = td.get(keys.OBS)
         return self.obs(group), self.chunk(td.get(keys.CHUNK), self.pose_of(group))
+
+
+def task_frame(task: str) -> dict[str, Any]:
+    """``{"chunk_frame", "object_block"}`` of the task's config (``configs/task/<task>.yaml``, the
+    package ``rl.configs``); empty for a task without one (gym tasks: their chunks are actions)."""
+    from importlib import resources
+
+    from omegaconf import OmegaConf
+
+    path = resources.files("rl.configs") / "task" / f"{'gym' if task.startswith('gym:') else task}.yaml"
+    if not path.is_file():
+        return {}
+    values = OmegaConf.to_container(OmegaConf.create(path.read_text()))
+    return {k: values[k] for k in ("chunk_frame", "object_block") if values.get(k) is not None}
+
+
+def with_task_frame(cfg, task_frame: Mapping[str, Any] | None):
+    """The dataclass ``cfg`` (a critic's or a flow policy's config) with ``chunk_frame`` /
+    ``object_block`` left ``None`` taken from the task's setting (``{"chunk_frame",
+    "object_block"}`` of its task config), else ``"absolute"``."""
+    frame = dict(task_frame or {})
+    if cfg.chunk_frame is not None:
+        return cfg
+    chosen = frame.get("chunk_frame") or "absolute"
+    block = cfg.object_block if cfg.object_block is not None else frame.get("object_block")
+    return replace(cfg, chunk_frame=chosen, object_block=block if chosen == "object" else cfg.object_block)

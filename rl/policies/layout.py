@@ -1,6 +1,6 @@
-"""What a critic was trained on: the observation and chunk layout saved in its checkpoint.
+"""What a learned model (a critic, a flow policy) was trained on: the layout saved in its checkpoint.
 
-A critic is only meaningful for inputs laid out as in its training data. The layout is saved with
+Such a model is only meaningful for inputs laid out as in its training data. The layout is saved with
 the weights and checked twice: at load time against what the caller expects (``expect_layout``),
 and at every ``score`` call against the tensors' shapes.
 """

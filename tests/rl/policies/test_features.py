@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from rl import keys
-from rl.critics.features import FeatureBuilder
-from rl.critics.layout import ObsLayout
+from rl.policies.features import FeatureBuilder
+from rl.policies.layout import ObsLayout
 from rl.normalize import RunningNormalizer
 
 from .conftest import make_decisions, make_gym_decisions
