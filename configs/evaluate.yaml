@@ -22,6 +22,7 @@ branched:
   states: 50             # M saved held-out states
   n: 16                  # candidates per state
   rollouts: 4            # R rollouts per candidate, base policy continuing
+  min_candidate_spread: 0.005  # a state is drawn only where a candidate's tool path strays this far from another's (m)
 selector: argmax
 workers: 2
 envs_per_worker: 8

@@ -53,6 +53,7 @@ from rl.data.pool import run_workers
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
 from rl.envs.gym_env import env_options, prepare_config, task_key
 from rl.envs.registry import task_from_config
+from rl.policies.features import POSITION_INDEX
 from rl.policies.noise import with_row_seeds
 from rl.seeding import digest, mix
 from rerank import metrics as M
@@ -352,7 +353,12 @@ def offline(cfg: dict, out: Path, critics: dict) -> dict:
 # ----------------------------------------------------------------------------- branched
 def _informative_states(cfg: dict, decisions: TensorDict, m_states: int, n_cand: int) -> tuple[TensorDict, torch.Tensor, dict]:
     """Up to ``m_states`` open decision states (the episode goes on after them) at which the base
-    policy's ``n_cand`` candidates differ, their candidates, and how many states were examined.
+    policy's ``n_cand`` candidates differ: some candidate's tool path passes farther than
+    ``branched.min_candidate_spread`` (metres) from the first candidate's at some step (for chunks
+    that are not 16D poses, some entry differs by more). A learned policy's candidates after a
+    committed grasp differ by float noise and fractions of a millimetre, which no rollout tells
+    apart; the scripted policy's are identical there. Returns the states, their candidates and
+    how many states were examined.
 
     States are visited in a seeded random order; at each, the candidates are drawn with a
     per-state noise seed, so the selection is the same in every process.
@@ -366,7 +372,12 @@ def _informative_states(cfg: dict, decisions: TensorDict, m_states: int, n_cand:
         states = decisions[rows]
         seeds = [mix(int(cfg["seed"]), digest("branched candidates"), int(r)) for r in rows]
         cands = base.sample(with_row_seeds(states.select(keys.OBS), seeds), n_cand)
-        differs = (cands - cands[:, :1]).abs().flatten(1).amax(1) > 1e-6
+        gap = cands - cands[:, :1]
+        if gap.shape[-1] == keys.POSE_DIM:  # tool positions of both arms: [S, n, T, 2, 3]
+            spread = gap[..., list(POSITION_INDEX)].unflatten(-1, (2, 3)).norm(dim=-1).flatten(1).amax(1)
+        else:
+            spread = gap.abs().flatten(1).amax(1)
+        differs = spread > float(cfg["branched"].get("min_candidate_spread", 5e-3))
         for j in range(len(rows)):
             if len(keep_rows) == m_states:
                 break

@@ -33,11 +33,11 @@ def hydra_command(config_name: str, run: Callable[[dict], Any], prog: str) -> Ca
 
     @hydra.main(version_base=None, config_path=CONFIG_PATH, config_name=config_name)
     def _main(cfg: DictConfig) -> None:
-        import torch
+        from rl.device import flush_denormals
 
-        torch.set_flush_denormal(True)  # denormal floats slow CPU arithmetic many-fold; zero is as good
         try:
-            run(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
+            with flush_denormals():  # the command's process: tiny floats slow CPU arithmetic many-fold
+                run(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
         except USER_ERRORS as e:
             if os.environ.get("RERANK_TRACEBACK"):
                 raise

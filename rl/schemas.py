@@ -199,6 +199,7 @@ class BranchedConfig:
     states: int = 50
     n: int = 16
     rollouts: int = 4
+    min_candidate_spread: float = 5e-3
 
 
 @dataclass

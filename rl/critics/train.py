@@ -20,7 +20,7 @@ from tensordict import TensorDictBase
 from tqdm.auto import tqdm
 
 from rl import keys
-from rl.device import resolve_device
+from rl.device import flush_denormals, resolve_device
 from rl.envs.registry import TASKS
 from rl.critics.config import CQLLatentConfig, CriticConfig, MCConfig
 from rl.policies.features import task_frame as config_task_frame
@@ -84,7 +84,12 @@ def train_critic(
         ``device``. With early stopping (MC, ``stop_fraction > 0``) the figures are those of the
         restored ``best_epoch``; ``cql_latent`` adds ``val_q_gap`` and ``vae_val_recon``.
     """
-    torch.set_flush_denormal(True)  # denormal floats slow CPU training steps many-fold (see rl.policies.flow.train)
+    with flush_denormals():  # tiny gradients slow CPU steps many-fold (rl.device.flush_denormals)
+        return _train_critic(cfg, train_td, val_td, progress=progress, logger=logger, task=task, state_names=state_names,
+                             dataset_hash=dataset_hash, task_frame=task_frame)
+
+
+def _train_critic(cfg, train_td, val_td, *, progress, logger, task, state_names, dataset_hash, task_frame):
     cfg = with_task_frame(CriticConfig.coerce(cfg), task_frame if task_frame is not None else config_task_frame(task))
     _check_decisions(train_td, cfg, "train_td")
     if state_names is None:

@@ -23,7 +23,7 @@ from rl.data.pool import run_workers
 from rl.data.rollout import EpisodeRecord, RolloutRunner, episode_spec
 from rl.envs.env import make_env
 from rl.envs.gym_env import env_options, prepare_config, task_key
-from rl.envs.registry import task_class
+from rl.envs.registry import task_class, task_from_config
 from rl.policies.loading import build_policy
 from rl.seeding import digest, mix
 
@@ -97,6 +97,7 @@ def _manifest(cfg: dict, out: Path, metas: list[dict] | None = None) -> dict:
         metas = [store.read_meta(s) for s in store.committed_shards(out)]
     n = sum(len(m["episodes"]) for m in metas)
     policy = {k: v for k, v in cfg["policy"].items()}
+    has_success = bool(getattr(task_from_config(cfg["task"]), "has_success", True))
     return {
         "schema_version": store.SCHEMA_VERSION,
         "package_version": package_version,
@@ -112,7 +113,8 @@ def _manifest(cfg: dict, out: Path, metas: list[dict] | None = None) -> dict:
         "seed": int(cfg["seed"]),
         "episodes_requested": int(cfg["episodes"]),
         "episodes": n,
-        "success_rate": (sum(sum(m["success"]) for m in metas) / n) if n else None,
+        # null for a task without a success signal (a gym env that reports no is_success)
+        "success_rate": (sum(sum(m["success"]) for m in metas) / n) if n and has_success else None,
         "env_steps": sum(m["steps"] for m in metas),
         "updated": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
@@ -176,5 +178,6 @@ def collect(cfg: dict) -> Path:
     manifest["collect_seconds"] = time.time() - t0
     store.write_json_atomic(manifest_path, manifest)
     rate = manifest["success_rate"]
-    print(f"dataset {out}: {manifest['episodes']} episodes, success rate {rate:.3f}, {manifest['env_steps']} env steps")
+    outcome = f"success rate {rate:.3f}" if rate is not None else "no success signal"
+    print(f"dataset {out}: {manifest['episodes']} episodes, {outcome}, {manifest['env_steps']} env steps")
     return out

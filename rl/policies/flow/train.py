@@ -20,7 +20,7 @@ from torch.optim.swa_utils import AveragedModel
 from tqdm import tqdm
 
 from rl import keys
-from rl.device import resolve_device
+from rl.device import flush_denormals, resolve_device
 from rl.envs.registry import TASKS
 from rl.policies.features import task_frame as config_task_frame
 from rl.policies.features import with_task_frame
@@ -56,9 +56,11 @@ def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, va
     (empty without ``val_td``), ``initial_val_loss``, ``steps``, ``seconds``, ``num_train``,
     ``num_val``, ``config`` (as resolved).
     """
-    # Denormal floats (tiny gradients of near-zero weights) made CPU steps up to 10x slower on
-    # small datasets (0.26 s against 0.03 s a step); flushing them to zero changes nothing else.
-    torch.set_flush_denormal(True)
+    with flush_denormals():  # tiny gradients slow CPU steps many-fold (rl.device.flush_denormals)
+        return _train_flow(cfg, train_td, val_td, progress=progress, task=task, task_frame=task_frame)
+
+
+def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame) -> tuple[FlowChunkPolicy, dict[str, Any]]:
     cfg = cfg if isinstance(cfg, FlowConfig) else FlowConfig.from_mapping(cfg)
     cfg = with_task_frame(cfg, task_frame if task_frame is not None else config_task_frame(task))
     _check_rows(train_td, "train_td")

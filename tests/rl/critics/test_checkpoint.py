@@ -9,7 +9,7 @@ import rl.critics
 from rl import keys
 from rl.critics import LatentPlanCritic, MCCritic
 
-from .conftest import make_decisions
+from tests.rl.synthetic_decisions import make_decisions
 
 
 @pytest.mark.parametrize("run", ["mc_mse_run", "mc_hl_run", "latent_run"])

@@ -14,7 +14,7 @@ from rl.critics import CQLLatentConfig, CriticConfig, MCConfig, train_critic
 from rl.policies.features import task_frame, with_task_frame
 from rl.device import resolve_device
 
-from .conftest import make_gym_decisions
+from tests.rl.synthetic_decisions import make_gym_decisions
 
 @pytest.mark.parametrize("name,schema", [("mc", MCConfig), ("cql_latent", CQLLatentConfig)])
 def test_the_critic_group_composes_its_schemas_defaults_and_holds_only_its_own_fields(name, schema) -> None:

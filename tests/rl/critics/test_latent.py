@@ -12,7 +12,7 @@ from rl.critics import CQLLatentConfig, LatentPlanCritic, train_critic
 from rl.critics.cql import cql_h_loss, td_target
 from rl.critics.latent import next_decision_index
 
-from .conftest import GAMMA, make_decisions
+from tests.rl.synthetic_decisions import GAMMA, make_decisions
 
 
 def test_cql_is_conservative_on_held_out_states(latent_run, rollout_split, record_property) -> None:

@@ -10,7 +10,8 @@ import torch
 from rl import keys
 from rl.critics import Critic, MCConfig, MCCritic, train_critic
 
-from .conftest import MC_TEST_CONFIG, make_gym_decisions
+from tests.rl.critics.conftest import MC_TEST_CONFIG
+from tests.rl.synthetic_decisions import make_gym_decisions
 
 
 def test_mc_mse_fits_a_smooth_return(mc_mse_run, record_property) -> None:

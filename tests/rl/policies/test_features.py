@@ -10,7 +10,7 @@ from rl.policies.features import FeatureBuilder
 from rl.policies.layout import ObsLayout
 from rl.normalize import RunningNormalizer
 
-from .conftest import make_decisions, make_gym_decisions
+from tests.rl.synthetic_decisions import make_decisions, make_gym_decisions
 
 
 def test_running_normalizer_matches_full_batch_statistics() -> None:
