@@ -14,7 +14,7 @@ chunk, its executed length, per-decision diagnostics, the simulator state for br
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -301,34 +301,49 @@ class RolloutRunner:
         if keys.DIK_POSITION_ERROR in cut:
             steps.set(keys.DIK_POSITION_ERROR, cut[keys.DIK_POSITION_ERROR])
             steps.set(keys.DIK_ORIENTATION_ERROR, cut[keys.DIK_ORIENTATION_ERROR])
-        terminated = nxt["terminated"].reshape(n)
-        # Decision rows, one tensor per key for the whole episode: a decision's observation is
-        # the step row at its t (the step recorded the very observation the policy saw), and its
-        # next_obs the next-observation row of its last executed step.
-        nd = len(decisions)
-        ts = [d[keys.DECISION_T] for d in decisions]
-        ends = ts[1:] + [n]
-        t_idx = torch.tensor(ts, dtype=torch.int64)
-        last_idx = torch.tensor(ends, dtype=torch.int64) - 1
-        term_count = torch.cumsum(terminated.to(torch.int64), 0)
-        before = torch.where(t_idx > 0, term_count[(t_idx - 1).clamp_min(0)], torch.zeros_like(t_idx))
-        row = {
-            keys.OBS: TensorDict({k: v[t_idx] for k, v in obs_of("obs").items()}, batch_size=[nd]),
-            keys.CHUNK: torch.stack([d[keys.CHUNK] for d in decisions]),
-            keys.EXEC_LEN: torch.tensor([e - t for t, e in zip(ts, ends)], dtype=torch.int64),
-            keys.RETURN_TO_GO: rtg[t_idx],
-            keys.REWARD_K: torch.tensor([discounted_window_sum(rewards, t, e - t, self.gamma) for t, e in zip(ts, ends)],
-                                        dtype=torch.float32),
-            keys.NEXT_OBS: TensorDict({k: v[last_idx] for k, v in nxt[keys.OBS].items()}, batch_size=[nd]),
-            keys.DONE_K: (term_count[last_idx] - before) > 0,
-            keys.SUCCESS: torch.full((nd,), success, dtype=torch.bool),
-            keys.EPISODE: torch.full((nd,), spec.episode, dtype=torch.int64),
-            keys.DECISION_T: t_idx,
-            keys.VARIANT: torch.full((nd,), spec.variant, dtype=torch.int64),
-        }
-        for name in (keys.SIM_STATE, keys.DECISION_INFO):
-            if nd and name in decisions[0]:
-                row[name] = torch.stack([d[name] for d in decisions])
-        dec = TensorDict(row, batch_size=[nd])
+        extras = {name: torch.stack([d[name] for d in decisions]) for name in (keys.SIM_STATE, keys.DECISION_INFO)
+                  if decisions and name in decisions[0]}
+        dec = decision_rows(obs_of("obs"), nxt[keys.OBS], rewards, nxt["terminated"].reshape(n), rtg,
+                            [d[keys.DECISION_T] for d in decisions], torch.stack([d[keys.CHUNK] for d in decisions]),
+                            success=success, episode=spec.episode, variant=spec.variant, gamma=self.gamma, extras=extras)
         return EpisodeRecord(spec.episode, spec.variant, success, steps, dec, episode_return=float(rewards.double().sum()),
                              discounted_return=float(rtg[0]) if n else 0.0, start_digest=digest)
+
+
+def decision_rows(obs: TensorDict, next_obs: TensorDict, rewards: torch.Tensor, terminated: torch.Tensor,
+                  return_to_go: torch.Tensor, ts: list[int], chunks: torch.Tensor, *, success: bool, episode: int,
+                  variant: int, gamma: float, extras: Mapping[str, torch.Tensor | TensorDict] | None = None) -> TensorDict:
+    """The decision rows of one episode of ``n`` steps, one tensor per key.
+
+    ``obs`` / ``next_obs``: the step rows' observations and next observations ``[n]``; ``rewards``,
+    ``terminated``, ``return_to_go``: ``[n]``; ``ts``: the decision steps (ascending, ``ts[0] = 0``);
+    ``chunks``: ``[len(ts), T, D]``; ``extras``: further per-decision columns (``sim_state``, ``info``).
+    A decision executes its steps up to the next decision (the last one: to the episode's end); its
+    observation is the step row at its ``t`` (the step recorded the very observation the policy
+    saw), its ``next_obs`` the next-observation row of its last executed step. The collector and
+    the dataset importers (:mod:`rl.data.formats`) both build decision rows here, so an imported
+    dataset's rows are computed exactly as a collected one's.
+    """
+    n = int(rewards.shape[0])
+    nd = len(ts)
+    ends = list(ts[1:]) + [n]
+    t_idx = torch.tensor(ts, dtype=torch.int64)
+    last_idx = torch.tensor(ends, dtype=torch.int64) - 1
+    term_count = torch.cumsum(terminated.to(torch.int64), 0)
+    before = torch.where(t_idx > 0, term_count[(t_idx - 1).clamp_min(0)], torch.zeros_like(t_idx))
+    row = {
+        keys.OBS: TensorDict({k: v[t_idx] for k, v in obs.items()}, batch_size=[nd]),
+        keys.CHUNK: chunks,
+        keys.EXEC_LEN: torch.tensor([e - t for t, e in zip(ts, ends)], dtype=torch.int64),
+        keys.RETURN_TO_GO: return_to_go[t_idx],
+        keys.REWARD_K: torch.tensor([discounted_window_sum(rewards, t, e - t, gamma) for t, e in zip(ts, ends)],
+                                    dtype=torch.float32),
+        keys.NEXT_OBS: TensorDict({k: v[last_idx] for k, v in next_obs.items()}, batch_size=[nd]),
+        keys.DONE_K: (term_count[last_idx] - before) > 0,
+        keys.SUCCESS: torch.full((nd,), success, dtype=torch.bool),
+        keys.EPISODE: torch.full((nd,), episode, dtype=torch.int64),
+        keys.DECISION_T: t_idx,
+        keys.VARIANT: torch.full((nd,), variant, dtype=torch.int64),
+    }
+    row.update(extras or {})
+    return TensorDict(row, batch_size=[nd])
