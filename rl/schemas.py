@@ -70,6 +70,17 @@ class BCRows(str, Enum):
     decisions = "decisions"
 
 
+class DataFormat(str, Enum):
+    lerobot = "lerobot"
+    minari = "minari"
+
+
+class MinariDataFormat(str, Enum):
+    arrow = "arrow"
+    parquet = "parquet"
+    hdf5 = "hdf5"
+
+
 class Logger(str, Enum):
     csv = "csv"
     tensorboard = "tensorboard"
@@ -229,6 +240,53 @@ class EvaluateConfig:
 
 
 @dataclass
+class LeRobotExportConfig:
+    """LeRobot v3.0 options of ``rerank-export format=lerobot`` (:mod:`rl.data.formats.lerobot`)."""
+
+    fps: Optional[int] = None  # null: the task's control rate (robot tasks 30 Hz; gym: the env's render_fps)
+    robot_type: Optional[str] = None  # null: dual_so101_sim for the robot tasks, none for gym tasks
+    task: Optional[str] = None  # the task string of meta/tasks.parquet; null: the dataset's task name
+    data_files_size_in_mb: float = 100  # LeRobot's default; a new data file past this many MB of columns
+    chunks_size: int = 1000
+
+
+@dataclass
+class MinariExportConfig:
+    """Minari options of ``rerank-export format=minari`` (:mod:`rl.data.formats.minari`)."""
+
+    dataset_id: Optional[str] = None  # null: chunk-rerank/<dataset folder name>-v0
+    data_format: MinariDataFormat = MinariDataFormat.arrow
+    author: Optional[str] = None
+    author_email: Optional[str] = None
+    code_permalink: Optional[str] = None
+    description: Optional[str] = None
+
+
+@dataclass
+class ExportConfig:
+    dataset: str = MISSING
+    format: DataFormat = MISSING
+    out: Optional[str] = None  # lerobot: the dataset folder; minari: the datasets root (null: Minari's own)
+    overwrite: bool = False
+    side_data: bool = True
+    lerobot: LeRobotExportConfig = field(default_factory=LeRobotExportConfig)
+    minari: MinariExportConfig = field(default_factory=MinariExportConfig)
+
+
+@dataclass
+class ImportConfig:
+    format: DataFormat = MISSING
+    path: str = MISSING  # lerobot: the dataset folder; minari: the dataset folder or a dataset id
+    out: str = MISSING
+    overwrite: bool = False
+    task: Optional[str] = None
+    gamma: Optional[float] = None
+    chunk_len: Optional[int] = None
+    replan_every: Optional[int] = None
+    shard_episodes: int = 32
+
+
+@dataclass
 class DemoCollectConfig:
     episodes: int = 800
 
@@ -271,7 +329,7 @@ GROUPS: dict[str, dict[str, type]] = {
 }
 COMMANDS: dict[str, type] = {"collect_schema": CollectConfig, "train_critic_schema": TrainCriticConfig,
                              "train_policy_schema": TrainPolicyConfig, "evaluate_schema": EvaluateConfig,
-                             "demo_schema": DemoConfig}
+                             "demo_schema": DemoConfig, "export_schema": ExportConfig, "import_schema": ImportConfig}
 
 
 def register() -> None:

@@ -27,7 +27,8 @@ def test_readme_lists_every_pipeline_command():
 
 
 CONFIG_NAMES = {"rerank-collect": "collect", "rerank-train-critic": "train_critic", "rerank-eval": "evaluate",
-                "rerank-demo": "demo", "rerank-train-policy": "train_policy"}
+                "rerank-demo": "demo", "rerank-train-policy": "train_policy", "rerank-export": "export",
+                "rerank-import": "import"}
 
 
 @pytest.mark.parametrize("line", [c for c in _commands() if not c.startswith("rerank-dik-check")])

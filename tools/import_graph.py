@@ -7,8 +7,8 @@ import still makes one module depend on another. The rules (docs/architecture.md
 * the layers ``rl.robot`` <- ``rl.envs`` <- ``rl.policies`` <- ``rl.data`` <- ``rl.critics``:
   a module imports only its own layer or lower ones;
 * shared leaf modules (``rl.keys``, ``rl.seeding``, ...) import no layer and no command;
-* the command modules (``rl.collect``, ``rl.train``, ``rl.dik_check``, ``rl.cli``, ``rl.schemas``) may import any
-  layer, and no layer imports them;
+* the command modules (``rl.collect``, ``rl.train``, ``rl.dik_check``, ``rl.export``, ``rl.import_data``,
+  ``rl.cli``, ``rl.schemas``) may import any layer, and no layer imports them;
 * no cycle among modules.
 
     python tools/import_graph.py            # the graph, then the verdict; exit 1 on a violation
@@ -23,7 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("rl", "rerank")
 LAYERS = ("rl.robot", "rl.envs", "rl.policies", "rl.data", "rl.critics")
-COMMANDS = ("rl.collect", "rl.train", "rl.dik_check", "rl.cli", "rl.schemas")
+COMMANDS = ("rl.collect", "rl.train", "rl.dik_check", "rl.export", "rl.import_data", "rl.cli", "rl.schemas")
 
 
 def module_name(path: Path) -> str:
