@@ -143,7 +143,8 @@ def finish_import(src: Source, cfg: dict) -> tuple[Path, Report]:
     else:
         manifest = {
             "schema_version": store.SCHEMA_VERSION, "package_version": package_version,
-            "task": str(cfg.get("task") or src.task), "task_config": src.task_config or {"name": str(cfg.get("task") or src.task)},
+            "task": str(cfg.get("task") or src.task),
+            "task_config": {"name": str(cfg["task"])} if cfg.get("task") else (src.task_config or {"name": src.task}),
             "variant_set": "seen", "variant_ids": sorted(set(steps.get(keys.VARIANT).tolist())) or [0],
             "state_layout": src.state_layout, "policy": {"name": "imported", "format": src.format, "source": src.path},
             "gamma": gamma, "chunk_len": chunk_len, "replan_every": replan_every, "seed": 0,
