@@ -159,7 +159,8 @@ def export(ds, out: Path, cfg: dict, *, side: bool = True) -> dict:
     frame_keys = [k for k, v in leaves(steps) if k not in derived
                   and not (k == (keys.TARGET,) and same_leaf(v, steps.get(keys.ACTION)))]
     columns = [ColumnSpec.of(k, steps.get(k), column=feature_name(k)) for k in frame_keys]
-    plan = side_data.plan(ds, frame_keys, columns, final_obs_in_format=False)
+    # frame_index holds the step (LeRobot's own column, so not among the feature columns)
+    plan = side_data.plan(ds, [*frame_keys, (keys.STEP,)], columns, final_obs_in_format=False)
     lengths = np.array(plan.lengths, dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     n_eps = len(lengths)

@@ -48,7 +48,7 @@ from rl import keys
 from rl.data.formats import side as side_data
 from rl.data.formats.columns import ColumnSpec, Key, column_name, leaves, same_leaf
 from rl.data.formats.importing import Source
-from rl.data.formats.rebuild import DERIVED_STEP_KEYS, Report
+from rl.data.formats.rebuild import DERIVED_STEP_KEYS, Report, positions
 
 NATIVE = {keys.ACTION: "actions", keys.REWARD: "rewards", keys.TERMINATED: "terminations", keys.TRUNCATED: "truncations"}
 INFO_NAMES = {(keys.TARGET,): "pose_target", keys.SUCCESS_NEXT: "success"}
@@ -316,7 +316,7 @@ def read(path: str) -> Source:
     for k, parts in cols.items():
         frames.set(k, torch.from_numpy(np.ascontiguousarray(np.concatenate(parts).astype(dtypes[k]))))
     frames.set(keys.EPISODE, torch.repeat_interleave(torch.tensor(ids, dtype=torch.int64), torch.tensor(lengths)))
-    frames.set(keys.STEP, torch.cat([torch.arange(n, dtype=torch.int64) for n in lengths]))
+    frames.set(keys.STEP, positions(lengths))
     src.frames = frames
     dtype_of = {c.key[-1]: c.dtype for c in side.columns if c.column.startswith("observations")} if side else {}
     src.final_obs = TensorDict({k: torch.from_numpy(np.ascontiguousarray(np.concatenate(v).astype(dtype_of.get(k, "float32"))))

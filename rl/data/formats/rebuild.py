@@ -61,6 +61,11 @@ def episode_bounds(episode: torch.Tensor) -> tuple[list[int], list[int], list[in
     return (ends - counts).tolist(), ends.tolist(), ids.tolist()
 
 
+def positions(lengths: list[int]) -> torch.Tensor:
+    """``0..n-1`` within each episode of these lengths (the step index of a format that has none)."""
+    return torch.cat([torch.arange(n, dtype=torch.int64) for n in lengths]) if lengths else torch.zeros(0, dtype=torch.int64)
+
+
 def _flag(frames: TensorDict, name: str) -> torch.Tensor | None:
     return frames.get(("next", name)).to(torch.bool) if ("next", name) in frames.keys(True) else None
 

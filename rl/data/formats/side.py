@@ -38,7 +38,7 @@ from tensordict import TensorDict
 from rl import __version__ as package_version
 from rl import keys
 from rl.data.formats.columns import ColumnSpec, Key, differing_keys, leaves, table_of, tensordict_of
-from rl.data.formats.rebuild import DERIVED_DECISION_KEYS, build_decisions, complete_steps, episode_bounds
+from rl.data.formats.rebuild import DERIVED_DECISION_KEYS, build_decisions, complete_steps, episode_bounds, positions
 
 SIDE_JSON = "chunk_rerank.json"
 SIDE_DIR = "chunk_rerank"
@@ -92,8 +92,9 @@ def _start_digests(ds) -> dict[int, str]:
 def plan(ds, frame_keys: list[Key], columns: list[ColumnSpec], *, final_obs_in_format: bool) -> SideData:
     """The side data of exporting ``ds`` to a format whose fields hold the step columns
     ``frame_keys`` (stored as ``columns``), with or without each episode's final observation.
+    A format without a ``"step"`` column among ``frame_keys`` gives steps ``0..n-1`` per episode.
 
-    Rebuilds the tables from exactly what the format will hold and keeps every column the
+    Rebuilds the tables from exactly what the import will have and keeps every column the
     rebuild does not reproduce bit for bit.
     """
     steps, decisions = ds.steps(), ds.decisions()
@@ -103,8 +104,10 @@ def plan(ds, frame_keys: list[Key], columns: list[ColumnSpec], *, final_obs_in_f
     final_obs = steps.get(("next", keys.OBS))[last].clone()
     variants = steps.get(keys.VARIANT)[torch.tensor(starts, dtype=torch.int64)]
     frames = TensorDict({}, batch_size=steps.batch_size)
-    for k in [*frame_keys, (keys.EPISODE,), (keys.STEP,)]:
+    for k in [*frame_keys, (keys.EPISODE,)]:
         frames.set(k, steps.get(k))
+    if (keys.STEP,) not in frame_keys:
+        frames.set(keys.STEP, positions([e - s for s, e in zip(starts, ends)]))
     rebuilt = complete_steps(frames, gamma=gamma, final_obs=final_obs, variants=variants)
     residual = differing_keys(steps, rebuilt)
     own = [k for k in decisions.keys() if k not in DERIVED_DECISION_KEYS]

@@ -43,17 +43,19 @@ def pendulum(tmp_path_factory):
 @pytest.fixture(scope="session")
 def decorated(lift, tmp_path_factory):
     """``lift`` plus decision ``info`` diagnostics (as a reranked policy records), a float64 step
-    column, and a ``return_to_go`` no rebuild reproduces (as if another tool had written it)."""
+    column, and ``return_to_go`` and ``step`` values no rebuild reproduces (as if another tool had
+    written them)."""
     out = tmp_path_factory.mktemp("formats") / "decorated"
     steps, dec = lift.steps().clone(), lift.decisions().clone()
     nd = dec.shape[0]
     dec.set(("info", "chosen"), torch.arange(nd, dtype=torch.int64) % 4)
     dec.set(("info", "score_mean"), torch.linspace(-1, 1, nd, dtype=torch.float32))
     steps.set("extra_f64", torch.randn(steps.shape[0], 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0)))
+    ep = steps.get(keys.EPISODE)
+    steps.get(keys.STEP)[ep == ep[0]] += 100  # as if its recording had started late: Minari has no step column
     rtg = steps.get(keys.RETURN_TO_GO)
     rtg[3] = -0.0  # bits only: -0.0 is what a rebuild never writes there
     rtg[5] = float("nan")
-    ep = steps.get(keys.EPISODE)
     ids = sorted(set(ep.tolist()))
     for i in range(0, len(ids), 3):
         group = ids[i:i + 3]

@@ -48,6 +48,16 @@ def test_round_trip_gives_the_same_tables(name, request, root, tmp_path, assert_
     assert report["format"] == "minari" and report["filled"] == [] and report["dropped"] == []
 
 
+def test_what_minari_has_no_place_for_is_kept_in_the_side_file(decorated, root):
+    """Minari has no step column: the decorated dataset's late-starting steps are kept, as are the
+    decision info and a return_to_go no rebuild writes."""
+    summary = _export(decorated, root)
+    side = json.loads((root / summary["dataset_id"] / "chunk_rerank.json").read_text())
+    assert sorted(c["key"] for c in side["tables"]["steps"]) == [[keys.RETURN_TO_GO], [keys.STEP]]
+    assert ["info", "chosen"] in [c["key"] for c in side["tables"]["decisions"]]
+    assert "extra_f64" in next(minari.load_dataset(summary["dataset_id"]).iterate_episodes()).infos
+
+
 def test_minaris_loader_reads_the_exported_robot_dataset(lift, root):
     summary = _export(lift, root, minari={"dataset_id": "chunk-rerank/lift-v3", "author": "a tester"})
     dataset = minari.load_dataset("chunk-rerank/lift-v3")
