@@ -366,7 +366,7 @@ def _informative_states(cfg: dict, decisions: TensorDict, m_states: int, n_cand:
     open_rows = torch.nonzero(~decisions[keys.DONE_K]).flatten()
     order = open_rows[torch.randperm(len(open_rows), generator=torch.Generator().manual_seed(int(cfg["seed"])))]
     base = build_policy(dict(cfg["policy"]), seed=int(cfg["seed"]) + 17)
-    keep_rows, keep_cands, examined, identical = [], [], 0, 0
+    keep_rows, keep_cands, examined, close = [], [], 0, 0
     for start in range(0, len(order), 256):
         rows = order[start : start + 256]
         states = decisions[rows]
@@ -386,12 +386,12 @@ def _informative_states(cfg: dict, decisions: TensorDict, m_states: int, n_cand:
                 keep_rows.append(int(rows[j]))
                 keep_cands.append(cands[j])
             else:
-                identical += 1
+                close += 1
         if len(keep_rows) == m_states:
             break
     pick = torch.tensor(keep_rows, dtype=torch.long)
     cands = torch.stack(keep_cands) if keep_cands else torch.zeros(0, n_cand, 1, 1)
-    return decisions[pick], cands, {"examined_states": examined, "identical_candidate_states": identical}
+    return decisions[pick], cands, {"examined_states": examined, "close_candidate_states": close}
 
 
 def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
@@ -579,7 +579,7 @@ def print_summary(report: dict, out: Path) -> None:
     br = report.get("branched") or {}
     if br and "top1_agreement" in br:
         print(f"branched ({br['informative_states']} informative of {br['states']} states; "
-              f"{br['identical_candidate_states']} examined states had identical candidates): "
+              f"{br['close_candidate_states']} examined states had candidates within min_candidate_spread): "
               + ", ".join(f"{k} {_f(br[k])} [{_f(br[k + '_ci'][0])}, {_f(br[k + '_ci'][1])}]"
                           for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
     print(f"report: {out / 'report.md'}")

@@ -69,7 +69,7 @@ _BRANCHED_ROWS = (
     ("informative_states", "Informative states (truth differs among candidates)"),
     ("constant_truth_states", "States with constant truth (counted, not scored)"),
     ("examined_states", "States examined to find M"),
-    ("identical_candidate_states", "Examined states whose candidates were all identical"),
+    ("close_candidate_states", "Examined states whose candidates all stay within min_candidate_spread"),
     ("n", "Candidates per state (N)"),
     ("rollouts", "Rollouts per candidate (R)"),
 )
