@@ -5,7 +5,8 @@ The configs are written in the repository's ``configs/`` folder, which installs 
 path from any folder, editable install or not; every config is checked against its schema
 (:mod:`rl.schemas`) as it is composed. :func:`hydra_command` turns a function of a plain
 config dict into a console-script entry point; a ``ValueError`` or ``FileNotFoundError`` it
-raises (bad input: a wrong task for a critic, a missing dataset) is printed as one line,
+raises (bad input: a wrong task for a critic, a missing dataset), or a
+:class:`~rl.errors.SetupError` (a missing system library, such as an OpenGL backend), is printed as one line,
 ``<command>: error: <message>``, and the command exits with status 2, instead of a traceback
 (``RERANK_TRACEBACK=1`` shows the traceback).
 """
@@ -17,8 +18,10 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from rl.errors import SetupError
+
 CONFIG_PATH = "pkg://rl.configs"
-USER_ERRORS = (ValueError, FileNotFoundError)
+USER_ERRORS = (ValueError, FileNotFoundError, SetupError)  # SetupError: a missing system library, e.g. OpenGL
 
 
 def hydra_command(config_name: str, run: Callable[[dict], Any], prog: str) -> Callable[[], None]:

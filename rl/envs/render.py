@@ -1,0 +1,265 @@
+"""Offscreen rendering of a task's simulator state, with action chunks drawn into the scene.
+
+:class:`SceneRenderer` owns one ``mujoco.Renderer`` (one OpenGL context and one offscreen
+buffer) for a task model and renders the current state of a :class:`~rl.envs.sim.TaskSim` (or any
+``MjData`` of that model) from
+
+- ``"top"``, the fixed task camera that defines the policy frame of the pose contract
+  (:data:`rl.robot.model.CAMERA_NAME`), and
+- ``"overview"``, a free camera behind and above the arms (:data:`OVERVIEW`),
+
+at any size up to the model's offscreen buffer (raised on the renderer's own copy of the visual
+settings when a larger frame is asked for). Paths such as a chunk's end-effector positions are
+added to the scene as thin capsules (:class:`Trace`), so they are lit, occluded and projected like
+the robot itself: a trace point lands on the pixel its world position projects to.
+
+Shadows are off by default: with Mesa's software rasteriser they cost about nine tenths of a
+frame (``shadows=True`` turns them on). The OpenGL backend is MuJoCo's, chosen by ``MUJOCO_GL`` when ``mujoco`` is first imported
+(``egl`` by default on a Linux machine without a display, see :mod:`rl`; ``osmesa`` also works
+without a GPU). When none loads, :func:`open_renderer` raises :class:`RendererUnavailable`
+naming the Debian packages that provide one (:data:`GL_PACKAGES`).
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import torch
+
+from rl import keys
+from rl.errors import SetupError
+from rl.robot.model import CAMERA_NAME
+from rl.robot.pose import camera_frame, camera_to_world_position
+
+GL_PACKAGES = ("EGL through Mesa: apt-get install -y libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri "
+               "(then MUJOCO_GL=egl, the default without a display), or OSMesa: apt-get install -y libosmesa6 "
+               "(then MUJOCO_GL=osmesa)")
+CAMERAS = ("top", "overview")
+#: the free overview camera: in front of the arms (they face +y), a little to the left arm's side,
+#: looking down at the workspace in front of both bases
+OVERVIEW = {"lookat": (-0.03, -0.22, 0.03), "distance": 0.78, "azimuth": -100.0, "elevation": -38.0}
+_MAX_GEOM = 10_000
+
+
+class RendererUnavailable(SetupError):
+    """No OpenGL backend could be loaded for MuJoCo's offscreen renderer."""
+
+
+def gl_backend() -> str:
+    """The backend MuJoCo loaded (``MUJOCO_GL`` as it was when ``mujoco`` was imported; ``glfw`` if unset)."""
+    try:
+        from mujoco.rendering.classic import gl_context
+
+        return getattr(gl_context, "_MUJOCO_GL", "") or "glfw"
+    except ImportError:
+        return os.environ.get("MUJOCO_GL", "") or "glfw"
+
+
+def open_renderer(model: mujoco.MjModel, width: int, height: int, max_geom: int = _MAX_GEOM) -> mujoco.Renderer:
+    """A ``mujoco.Renderer`` of ``width`` x ``height`` for ``model``; :class:`RendererUnavailable`
+    (one line, naming the Debian packages) when no OpenGL backend loads."""
+    if width < 1 or height < 1:
+        raise ValueError(f"frame size must be positive, got {width}x{height}")
+    glob = model.vis.global_
+    if width > glob.offwidth or height > glob.offheight:  # a larger offscreen buffer, on a copy of the model
+        model = copy.copy(model)
+        model.vis.global_.offwidth = max(width, glob.offwidth)
+        model.vis.global_.offheight = max(height, glob.offheight)
+    try:
+        return mujoco.Renderer(model, height=height, width=width, max_geom=max_geom)
+    except Exception as e:  # ImportError, mujoco.FatalError, OpenGL's NullFunctionError, ...: no GL backend
+        reason = " ".join(str(e).split())[:160]
+        backend = gl_backend()
+        hint = ""
+        if backend == "glfw" and not os.environ.get("DISPLAY"):
+            hint = ("; GLFW needs a display: set MUJOCO_GL=egl (or osmesa) before mujoco is first imported "
+                    "(importing rl first does that)")
+        raise RendererUnavailable(f"no OpenGL backend loads for MuJoCo rendering (MUJOCO_GL={backend!r}: "
+                                  f"{type(e).__name__}: {reason}){hint}; install {GL_PACKAGES}") from e
+
+
+def check_renderer() -> str:
+    """Raise :class:`RendererUnavailable` now, before any work, when no GL backend loads; else the backend's name."""
+    model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size="0.1"/></worldbody></mujoco>')
+    open_renderer(model, 16, 16).close()
+    return gl_backend()
+
+
+@dataclass(frozen=True)
+class Trace:
+    """A path of world points ``[P, 3]`` drawn as connected capsules of ``radius`` metres in ``rgba``."""
+
+    points: np.ndarray
+    rgba: tuple[float, float, float, float]
+    radius: float = 0.002
+
+
+def overview_camera() -> mujoco.MjvCamera:
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = OVERVIEW["lookat"]
+    cam.distance, cam.azimuth, cam.elevation = OVERVIEW["distance"], OVERVIEW["azimuth"], OVERVIEW["elevation"]
+    return cam
+
+
+class SceneRenderer:
+    """Frames of one task model's states from ``cameras`` (``"top"``, ``"overview"``), ``width`` x ``height``."""
+
+    def __init__(self, model: mujoco.MjModel, width: int = 128, height: int = 128, cameras: Sequence[str] = CAMERAS,
+                 shadows: bool = False):
+        unknown = [c for c in cameras if c not in CAMERAS]
+        if unknown or not cameras:
+            raise ValueError(f"cameras must be some of {list(CAMERAS)}, got {list(cameras)}")
+        self.model, self.width, self.height, self.cameras = model, int(width), int(height), tuple(cameras)
+        self._renderer = open_renderer(model, self.width, self.height)
+        self._cams = {"top": CAMERA_NAME, "overview": overview_camera()}
+        self.shadows = bool(shadows)  # shadow maps cost ~90% of a software-rendered frame (benchmarks/render_speed.py)
+
+    def render(self, data: mujoco.MjData, camera: str = "top", traces: Sequence[Trace] = ()) -> np.ndarray:
+        """The frame ``[H, W, 3]`` uint8 of ``data``'s current state from ``camera``, ``traces`` drawn in."""
+        if camera not in self._cams:
+            raise ValueError(f"camera must be one of {list(CAMERAS)}, got {camera!r}")
+        r = self._renderer
+        r.update_scene(data, camera=self._cams[camera])
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
+        add_traces(r.scene, traces)
+        return r.render().copy()
+
+    def render_all(self, data: mujoco.MjData, traces: Sequence[Trace] = ()) -> dict[str, np.ndarray]:
+        """One frame per camera of this renderer."""
+        return {c: self.render(data, c, traces) for c in self.cameras}
+
+    def close(self) -> None:
+        self._renderer.close()
+
+    def __enter__(self) -> "SceneRenderer":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def add_traces(scene: mujoco.MjvScene, traces: Sequence[Trace]) -> int:
+    """Append every trace's segments to ``scene`` as capsules; returns how many were added (segments
+    beyond the scene's capacity are dropped, never written past it)."""
+    added = 0
+    eye, zero = np.eye(3).flatten(), np.zeros(3)
+    for tr in traces:
+        pts = np.asarray(tr.points, dtype=np.float64)
+        rgba = np.asarray(tr.rgba, dtype=np.float32)
+        for a, b in zip(pts[:-1], pts[1:]):
+            if scene.ngeom >= scene.maxgeom:
+                return added
+            if not np.all(np.isfinite(a)) or not np.all(np.isfinite(b)) or np.allclose(a, b, atol=1e-9):
+                continue
+            g = scene.geoms[scene.ngeom]
+            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.array([tr.radius, 0.0, 0.0]), zero, eye, rgba)
+            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, tr.radius, a, b)
+            g.emission = 0.6  # traces stay readable in the shadow of an arm
+            scene.ngeom += 1
+            added += 1
+    return added
+
+
+# ------------------------------------------------------------------------------------ chunk traces
+def chunk_world_positions(model: mujoco.MjModel, chunks: np.ndarray | torch.Tensor) -> np.ndarray:
+    """The tool positions of pose chunks ``[..., T, 16]`` (policy camera frame) in the world, ``[..., T, 2, 3]``
+    (left tool, right tool)."""
+    r_wc, o_wc = camera_frame(model, CAMERA_NAME)
+    c = torch.as_tensor(np.asarray(chunks), dtype=torch.float64)
+    if c.shape[-1] != keys.POSE_DIM:
+        raise ValueError(f"chunks must be [..., T, {keys.POSE_DIM}] poses, got {tuple(c.shape)}")
+    pos = torch.stack([c[..., 0:3], c[..., keys.ARM_POSE_DIM : keys.ARM_POSE_DIM + 3]], dim=-2)
+    return camera_to_world_position(r_wc, o_wc, pos).numpy()
+
+
+def score_colors(scores: np.ndarray, cmap: str = "RdYlGn") -> np.ndarray:
+    """RGBA ``[N, 4]`` for ``scores [N]`` normalised to [0, 1] over the N (all equal: the middle colour)."""
+    from matplotlib import colormaps
+
+    s = np.asarray(scores, dtype=np.float64)
+    lo, hi = np.nanmin(s), np.nanmax(s)
+    u = np.full_like(s, 0.5) if not np.isfinite(hi - lo) or hi - lo < 1e-12 else (s - lo) / (hi - lo)
+    return np.asarray(colormaps[cmap](np.nan_to_num(u, nan=0.0)), dtype=np.float64)
+
+
+def chunk_traces(model: mujoco.MjModel, chunks: np.ndarray | torch.Tensor, scores: np.ndarray | None = None,
+                 chosen: int | None = None, start: np.ndarray | None = None, radius: float = 0.0018,
+                 chosen_radius: float = 0.0045, moving_tol: float = 0.003) -> list[Trace]:
+    """Traces of N candidate chunks ``[N, T, 16]``: each one's left-tool path, and its right-tool
+    path where that arm moves (by more than ``moving_tol`` metres), coloured by ``scores`` (red
+    low, green high; white without scores), the ``chosen`` one drawn thicker, last (on top).
+    ``start`` ``[16]``: the current pose, where each path starts."""
+    pos = chunk_world_positions(model, chunks)  # [N, T, 2, 3]
+    if start is not None:
+        first = chunk_world_positions(model, np.asarray(start)[None, None])[0]  # [1, 2, 3]
+        pos = np.concatenate([np.broadcast_to(first, (pos.shape[0], 1, 2, 3)), pos], axis=1)
+    n = pos.shape[0]
+    colors = score_colors(scores) if scores is not None else np.tile([1.0, 1.0, 1.0, 1.0], (n, 1))
+    order = [i for i in range(n) if i != chosen] + ([chosen] if chosen is not None else [])
+    out = []
+    for i in order:
+        for arm in (0, 1):
+            path = pos[i, :, arm]
+            if arm == 1 and np.ptp(path, axis=0).max() <= moving_tol:
+                continue
+            out.append(Trace(path, tuple(colors[i]), chosen_radius if i == chosen else radius))
+    return out
+
+
+# ------------------------------------------------------------------------------------ replay
+class EpisodeReplay:
+    """A recorded episode simulated again: ``sim.reset(variant, seed)`` (then ``sim.set_state(state)``
+    when the episode started from a saved state), then ``sim.step`` with each recorded joint
+    command. The commands are what the episode's simulator was stepped with (float32 in the data,
+    widened to float64 exactly as the env does), so the replay retraces it bit for bit.
+
+    After :meth:`frames` has run: ``start_state`` (the simulator state before the first step),
+    ``success`` and ``steps`` (how many commands ran before the episode ended).
+    """
+
+    def __init__(self, sim, actions: np.ndarray | torch.Tensor, variant: int, seed: int, state: np.ndarray | None = None):
+        self.sim, self.variant, self.seed = sim, int(variant), int(seed)
+        self.actions = np.asarray(actions, dtype=np.float32).astype(np.float64)
+        if self.actions.ndim != 2 or self.actions.shape[1] != keys.JOINT_DIM:
+            raise ValueError(f"recorded actions must be [steps, {keys.JOINT_DIM}] joint commands, got {self.actions.shape}")
+        self.state = None if state is None else np.asarray(state, dtype=np.float64)
+        self.start_state: np.ndarray | None = None
+        self.success = False
+        self.steps = 0
+
+    def reset(self) -> None:
+        sim = self.sim
+        sim.reset(sim.variant_by_id(self.variant), self.seed)
+        if self.state is not None:
+            sim.set_state(self.state)
+        self.start_state = sim.get_state()
+        self.success, self.steps = False, 0
+
+    def frame_steps(self, stride: int) -> list[int]:
+        """The steps whose state :meth:`frames` renders: ``0, stride, 2 stride, ...`` and the last."""
+        n = self.actions.shape[0]
+        return sorted(set(range(0, n + 1, max(1, int(stride)))) | {n})
+
+    def frames(self, renderer: SceneRenderer, stride: int = 1, traces_at=None):
+        """Yield ``(t, {camera: frame})`` for the state after ``t`` commands, at :meth:`frame_steps`;
+        ``traces_at(t)`` gives the traces drawn into that frame. A replay that ends earlier than the
+        recording (a different simulation) raises."""
+        self.reset()
+        want = set(self.frame_steps(stride))
+        n = self.actions.shape[0]
+        for t in range(n + 1):
+            if t in want:
+                yield t, renderer.render_all(self.sim.data, traces_at(t) if traces_at is not None else ())
+            if t == n:
+                break
+            _, terminated, truncated, success = self.sim.step(self.actions[t])
+            self.steps, self.success = t + 1, bool(success) or self.success
+            if (terminated or truncated) and t + 1 < n:
+                raise ValueError(f"the replay ended at step {t + 1} but the recording has {n} steps: "
+                                 "it did not retrace the recorded episode (wrong variant, seed or task version)")
