@@ -23,6 +23,21 @@ branched:
   n: 16                  # candidates per state
   rollouts: 4            # R rollouts per candidate, base policy continuing
 selector: argmax
+# Episode videos: the first K paired episodes, base and reranked-of-N from the same start, as MP4,
+# GIF and a frame strip in videos/ (linked from report.html and report.md), the N candidates drawn
+# at each decision. Rendered after the episodes by replaying their recorded commands.
+videos: 0
+video:
+  n: null                # the reranked arm shown (null: the largest N)
+  width: 256             # pixels per camera frame
+  height: 256
+  stride: 2              # render every stride-th control step (30 Hz / 2 = 15 fps)
+  cameras: [top, overview]  # the task camera (the pose contract's frame) and a free overview camera
+  fps: 15
+  gif: true
+  gif_scale: 0.5
+  shadows: false         # shadow maps cost ~90% of a software-rendered frame
+  traces: true
 workers: 2
 envs_per_worker: 8
 replan_every: 8

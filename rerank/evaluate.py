@@ -51,11 +51,12 @@ from rl.policies.loading import build_policy
 from rl.data import store
 from rl.data.pool import run_workers
 from rl.data.rollout import EpisodeRecord, EpisodeSpec, RolloutRunner
-from rl.envs.gym_env import env_options, prepare_config, task_key
+from rl.envs.gym_env import env_options, is_gym_task, prepare_config, task_key
 from rl.envs.registry import task_from_config
 from rl.policies.noise import with_row_seeds
 from rl.seeding import digest, mix
 from rerank import metrics as M
+from rerank.videos import VideoSettings, evaluation_videos, recording_from_episode, recording_path, save_recording
 
 EVAL_SEED_OFFSET = 1_000_003  # evaluation starts never coincide with a collection's episode seeds
 
@@ -78,6 +79,24 @@ def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None, include_m
             "selector": cfg.get("selector", "argmax"), "chunk_len": base.get("chunk_len", 16), "include_mode": include_mode}
 
 
+def arm_label(key: str) -> str:
+    """How a job is named to a person: ``base#0`` -> ``base``, ``reranked@16`` -> ``reranked-of-16``."""
+    if key.startswith("base#"):
+        return "base" if key == "base#0" else f"base (replicate {key[5:]})"
+    arm, _, n = key.rpartition("@")
+    return f"{arm}-of-{n}" if arm else key
+
+
+def video_arms(cfg: dict) -> list[str]:
+    """The job keys whose first ``videos`` episodes are recorded: the base and the reranked arm at
+    ``video.n`` (default: the largest N)."""
+    ns = sorted({int(x) for x in cfg["n"]})
+    n = (cfg.get("video") or {}).get("n") or ns[-1]
+    if int(n) not in ns:
+        raise ValueError(f"video.n={n} is not one of the evaluated n={ns}")
+    return ["base#0", f"reranked@{int(n)}"]
+
+
 def extra_critic_label(path: str) -> str:
     """How an extra critic is named in the report: its run folder (``sb3_q`` as is)."""
     return path if path in SPECIAL_CRITICS else Path(path).parent.name
@@ -98,6 +117,9 @@ def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]], qu
     for key, policy_cfg, specs in jobs:
         if not specs:
             continue
+        # episodes to record for a video (their commands, decisions and candidates; see rerank.videos)
+        record = {s["episode"]: s["seed"] for s in specs if s.get("record")}
+        specs = [{k: v for k, v in s.items() if k != "record"} for s in specs]
         env = make_env(task_key(cfg["task"]), num_envs=min(int(cfg["envs_per_worker"]), len(specs)),
                        variant_set=cfg["variants"], shaped_reward=bool(cfg["task"].get("shaped_reward", False)),
                        **env_options(cfg["task"]))
@@ -108,7 +130,7 @@ def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]], qu
         runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]),
                                record_sim_state=full, noise_seed=arm_noise_seed(cfg, key))
 
-        def on_episode(rec: EpisodeRecord, key=key, full=full) -> None:
+        def on_episode(rec: EpisodeRecord, key=key, full=full, record=record) -> None:
             if os.getppid() != parent:
                 raise SystemExit(1)
             out = {"key": key, "episode": rec.episode, "success": bool(rec.success), "return": rec.episode_return,
@@ -120,6 +142,9 @@ def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]], qu
                 info = rec.decisions[keys.DECISION_INFO]
                 out["fallbacks"] = int(info["fallback"].sum())
                 out["chosen_std_mean"] = float(info["chosen_std"].mean())
+            if rec.episode in record:
+                out["recording"] = recording_from_episode(rec, task_key(cfg["task"]), key, arm_label(key),
+                                                          record[rec.episode])
             queue.put(("episode", out))
 
         runner.run([EpisodeSpec(**s) for s in specs], on_episode)
@@ -199,10 +224,22 @@ def online(cfg: dict, out: Path, log: ResultLog) -> dict:
     if not has_success and int(cfg["oracle_samples"]) > 1:
         print(f"{task} has no success signal: arms are compared by return, no best-of-N oracle (oracle_samples ignored)")
     jobs = []
+    k_videos = min(int(cfg.get("videos", 0) or 0), e)
+    recorded = video_arms(cfg) if k_videos else []
+    rec_dir = out / "videos" / "recordings"
 
     def add(key: str, policy: dict) -> None:
         done = log.done(key)
-        jobs.append((key, policy, [_spec_dict(s) for s in starts if s.episode not in done]))
+        if key not in recorded:
+            jobs.append((key, policy, [_spec_dict(s) for s in starts if s.episode not in done]))
+            return
+        # The video episodes run as their own job of the same arm (same key, so the same noise:
+        # an episode does not depend on its batch) whose policy records the candidates; one that
+        # finished in an earlier run without a recording runs again for it (logged once).
+        jobs.append((key, policy, [_spec_dict(s) for s in starts[k_videos:] if s.episode not in done]))
+        todo = [s for s in starts[:k_videos] if s.episode not in done or not recording_path(rec_dir, key, s.episode).exists()]
+        policy = {**policy, "record_candidates": True} if key != "base#0" else policy
+        jobs.append((key, policy, [{**_spec_dict(s), "record": True} for s in todo]))
 
     # Replicate j of the base runs every start again with fresh policy noise; replicate 0 is the
     # base arm. The compared arms run first, the oracle's extra replicates last.
@@ -223,6 +260,11 @@ def online(cfg: dict, out: Path, log: ResultLog) -> dict:
 
     def on_result(row: dict) -> None:
         decisions = row.pop("decisions", None)
+        recording = row.pop("recording", None)
+        if recording is not None:
+            save_recording(recording_path(rec_dir, row["key"], row["episode"]), recording)
+            if row["episode"] in log.done(row["key"]):  # re-run only for its recording
+                return
         if decisions is not None:
             store.commit_shard(dec_dir, f"e{row['episode']:07d}-{time.time_ns() % 10**9:09d}", TensorDict({}, [0]), decisions,
                                {"episodes": [row["episode"]], "success": [row["success"]], "steps": row["steps"]})
@@ -306,7 +348,22 @@ def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has
             vs_base.append(cmp)
     return {"episodes": episodes, "has_success": has_success, "arms": arms, "vs_base": vs_base,
             "headroom_captured": headroom, "mcnemar_p": mcnemar, "oracle_samples": m, "pairing": _pairing(rows),
-            "start_digests": [base[i].get("start_digest") for i in have]}
+            "start_digests": [base[i].get("start_digest") for i in have], "per_episode": _per_episode(by_key, ids)}
+
+
+def _per_episode(by_key: dict[str, dict[int, dict]], ids: list[int]) -> list[dict]:
+    """One row per start: its digest and each compared arm's outcome (the oracle's replicates left out)."""
+    arms = ["base#0"] + sorted(k for k in by_key if "@" in k)
+    out = []
+    for i in ids:
+        got = {arm_label(k): by_key[k][i] for k in arms if i in by_key.get(k, {})}
+        if not got:
+            continue
+        digest = next((r.get("start_digest") for r in got.values() if r.get("start_digest")), None)
+        out.append({"episode": i, "start_digest": digest,
+                    "outcomes": {a: {"success": bool(r["success"]), "return": float(r["return"]), "steps": int(r.get("steps", 0))}
+                                 for a, r in got.items()}})
+    return out
 
 
 # ----------------------------------------------------------------------------- offline
@@ -504,8 +561,18 @@ def evaluate(cfg: dict) -> Path:
         key = f"{c.name}:{extra_critic_label(path)}" if name != "critic" else c.name
         critics[key], paths_by_name[key] = c, path
     check_compatible(cfg, critics, paths_by_name)
-    main_name = next(iter(critics))
     modes = set(cfg.get("modes", ["online", "offline", "branched"]))
+    if int(cfg.get("videos", 0) or 0) > 0:  # before any episode runs: the arms, the task and a GL backend
+        if "online" not in modes:
+            raise ValueError("videos=K shows online episodes: add online to modes")
+        if is_gym_task(task_key(cfg["task"])):
+            raise ValueError("videos=K renders MuJoCo tasks of rl.envs; a gymnasium task renders through gymnasium's render_mode")
+        video_arms(cfg)
+        VideoSettings.from_config(cfg.get("video"))
+        from rl.envs.render import check_renderer
+
+        check_renderer()
+    main_name = next(iter(critics))
     log = ResultLog(out / "episodes.jsonl")
     report: dict = {"config": cfg, "hashes": {n: (p if p in SPECIAL_CRITICS else hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16])
                                               for n, p in critic_paths.items()}}
@@ -513,6 +580,9 @@ def evaluate(cfg: dict) -> Path:
     t0 = time.time()
     report["online"] = online(cfg, out, log) if "online" in modes else {}
     report["online"]["variants"] = cfg["variants"]
+    if int(cfg.get("videos", 0) or 0) > 0 and "online" in modes:
+        report["videos"] = evaluation_videos(out, video_arms(cfg), min(int(cfg["videos"]), int(cfg["episodes"])),
+                                             VideoSettings.from_config(cfg.get("video")), labels=[arm_label(k) for k in video_arms(cfg)])
     if "offline" in modes:
         off = offline(cfg, out, critics)
         report["offline"] = off.get(main_name, {})

@@ -32,7 +32,7 @@ class RerankedPolicy(TensorDictModuleBase):
     out_keys = [keys.CHUNK, keys.POSE_ACTION]
 
     def __init__(self, base, critic, n: int = 16, selector=None, proposal: str = "base", seed: int = 0,
-                 include_mode: bool = False):
+                 include_mode: bool = False, record_candidates: bool = False):
         super().__init__()
         if n < 1:
             raise ValueError(f"n (candidates per decision) must be >= 1, got {n}")
@@ -42,6 +42,9 @@ class RerankedPolicy(TensorDictModuleBase):
         self.base, self.critic, self.n = base, critic, int(n)
         #: the base's deterministic chunk joins the n samples as candidate 0 (n + 1 in all)
         self.include_mode = bool(include_mode)
+        #: put every candidate chunk ``[N, T, D]`` into ``last_decision_info["candidates"]`` (for
+        #: episode videos, which draw them; off by default: it is N chunks per decision row)
+        self.record_candidates = bool(record_candidates)
         self.selector = selector if selector is not None else ArgmaxSelector()
         self.sampler = CandidateSampler(base, critic, proposal)
         self.chunk_len = base.chunk_len
@@ -101,20 +104,21 @@ class RerankedPolicy(TensorDictModuleBase):
             self.fallback_count += int(bad.sum())
         chosen = cand[torch.arange(cand.shape[0]), idx] if cand.shape[0] > 1 else cand[0, idx]
         # per-output info only when one chunk is drawn per row; the TensorDict is built on first read
-        self._decision = (idx, mean, std, bad) if n == 1 else None
+        self._decision = (idx, mean, std, bad, cand if self.record_candidates else None) if n == 1 else None
         return chosen.reshape(b, n, *chosen.shape[1:])
 
     @property
     def last_decision_info(self) -> TensorDict | None:
         """The last :meth:`sample`'s per-row decision (``chosen_index``, ``chosen_mean``,
-        ``chosen_std``, ``candidate_mean``, ``candidate_std``, ``fallback``), or ``None`` when it
+        ``chosen_std``, ``candidate_mean``, ``candidate_std``, ``fallback``, and with
+        ``record_candidates`` the ``candidates`` ``[N, T, D]`` themselves), or ``None`` when it
         drew more than one chunk per row (or nothing was sampled yet)."""
         if self._decision is None:
             return None
         if not isinstance(self._decision, TensorDict):
-            idx, mean, std, bad = self._decision
+            idx, mean, std, bad, cand = self._decision
             rows = torch.arange(mean.shape[0])
-            self._decision = TensorDict(
+            info = TensorDict(
                 {
                     "chosen_index": idx,
                     "chosen_mean": mean[rows, idx],
@@ -125,6 +129,9 @@ class RerankedPolicy(TensorDictModuleBase):
                 },
                 batch_size=[mean.shape[0]],
             )
+            if cand is not None:
+                info.set("candidates", cand.clone())
+            self._decision = info
         return self._decision
 
     @last_decision_info.setter
@@ -157,7 +164,8 @@ class RerankedPolicy(TensorDictModuleBase):
 
 
 def build_reranked(base: dict, critic_path: str, n: int = 16, selector: dict | str = "argmax", proposal: str = "base",
-                   seed: int = 0, chunk_len: int | None = None, include_mode: bool = False, **_ignored) -> RerankedPolicy:
+                   seed: int = 0, chunk_len: int | None = None, include_mode: bool = False, record_candidates: bool = False,
+                   **_ignored) -> RerankedPolicy:
     """Hydra entry: a base policy config and a critic: a checkpoint path (a critic.pt, or an SB3
     agent's .zip whose Q networks score), ``"random"`` (random-of-N) or ``"sb3_q"`` (the SB3
     base's own Q networks)."""
@@ -174,4 +182,5 @@ def build_reranked(base: dict, critic_path: str, n: int = 16, selector: dict | s
     else:
         critic_model = load_critic(critic_path)
     sel = make_selector(selector) if isinstance(selector, str) else make_selector(**dict(selector))
-    return RerankedPolicy(base_policy, critic_model, n=n, selector=sel, proposal=proposal, seed=seed, include_mode=include_mode)
+    return RerankedPolicy(base_policy, critic_model, n=n, selector=sel, proposal=proposal, seed=seed, include_mode=include_mode,
+                          record_candidates=record_candidates)

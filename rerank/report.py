@@ -1,4 +1,4 @@
-"""Write an evaluation report (markdown tables + PNG plots) from a report dict.
+"""Write an evaluation report (markdown tables + PNG plots, and the same as one HTML page) from a report dict.
 
 The report dict is produced by the evaluation driver; every section is optional and a missing
 section (or a missing optional sub-key such as ``offline.scatter``) is skipped, both in
@@ -9,14 +9,19 @@ section (or a missing optional sub-key such as ``offline.scatter``) is skipped, 
                 "arms": [{"arm": "base|random|reranked|oracle", "n": int, "success_rate": float,
                           "ci_low": float, "ci_high": float, "mean_return": float,
                           "episodes": int}, ...],
-                "headroom_captured": {"16": float, ...}, "mcnemar_p": {"16": float, ...}},
+                "headroom_captured": {"16": float, ...}, "mcnemar_p": {"16": float, ...},
+                "per_episode": [{"episode": int, "start_digest": str,
+                                 "outcomes": {"base": {"success", "return", "steps"}, ...}}, ...]},
      "offline": {"mse", "r2", "spearman", "kendall", "auroc", "ece", "soft_opc": float,
                  "n_decisions": int,
                  "scatter": {"pred": [...], "observed": [...]},
                  "calibration": {"centres", "predicted", "observed", "counts": [...]}},
      "branched": {"within_state_spearman", "top1_agreement", "regret_ratio": float,
                   "states", "n", "rollouts": int,
-                  "example": {"pred": [...], "truth": [...]}}}
+                  "example": {"pred": [...], "truth": [...]}},
+     "videos": [{"episode": int, "start_digest": str, "same_start": bool,
+                 "arms": [{"label", "success", "return", "steps"}, ...],
+                 "mp4", "gif", "strip", "poster": paths relative to the report's folder}, ...]}
 
 Rates (``success_rate``, ``ci_low``, ``ci_high``) are fractions in [0, 1]; the report shows them
 as percentages. ``nan`` / ``None`` values print as "n/a". Plots are drawn on
@@ -38,10 +43,12 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FixedLocator, NullLocator, PercentFormatter
 
 from rerank import metrics
+from rerank.html_report import write_html
+from rerank.report_tables import (ARM_ORDER, BRANCHED_NOTE, VS_BASE_NOTE, sorted_arms, fmt, is_missing, arms_table, branched_table,
+                                  headroom_line, offline_table, online_meta, video_caption, vs_base_table)
 
 __all__ = ["write_report", "ARM_ORDER"]
 
-ARM_ORDER = ("base", "random", "reranked", "oracle")
 _ARM_STYLE = {
     "base": {"color": "0.35", "marker": "s"},
     "random": {"color": "tab:orange", "marker": "v"},
@@ -49,72 +56,6 @@ _ARM_STYLE = {
     "oracle": {"color": "tab:green", "marker": "^"},
 }
 _DPI = 120
-
-_OFFLINE_ROWS = (
-    ("mse", "MSE (pred vs observed return)"),
-    ("r2", "R²"),
-    ("spearman", "Spearman ρ"),
-    ("spearman_ceiling", "Spearman ρ of a perfect ordering (tie ceiling)"),
-    ("kendall", "Kendall τ-b"),
-    ("auroc", "Success AUROC"),
-    ("ece", "ECE (expected calibration error)"),
-    ("soft_opc", "SoftOPC"),
-    ("n_decisions", "Decisions"),
-)
-_BRANCHED_ROWS = (
-    ("within_state_spearman", "Within-state Spearman ρ"),
-    ("top1_agreement", "Top-1 agreement"),
-    ("regret_ratio", "Regret ratio (critic / random pick)"),
-    ("states", "States rolled out (M)"),
-    ("informative_states", "Informative states (truth differs among candidates)"),
-    ("constant_truth_states", "States with constant truth (counted, not scored)"),
-    ("examined_states", "States examined to find M"),
-    ("identical_candidate_states", "Examined states whose candidates were all identical"),
-    ("n", "Candidates per state (N)"),
-    ("rollouts", "Rollouts per candidate (R)"),
-)
-
-
-# --------------------------------------------------------------------------------------------
-# number formatting
-# --------------------------------------------------------------------------------------------
-
-
-def _is_missing(x: Any) -> bool:
-    return x is None or (isinstance(x, float) and math.isnan(x))
-
-
-def _fmt(x: Any, decimals: int = 3) -> str:
-    """A number for a table: ints as ints; floats fixed-point with ``decimals`` places, or in
-    scientific notation (``decimals - 1`` places) when nonzero and below 1e-3 or from 1e5 up."""
-    if _is_missing(x):
-        return "n/a"
-    if isinstance(x, bool):
-        return str(x)
-    if isinstance(x, (int, np.integer)):
-        return str(int(x))
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        if math.isinf(v):
-            return "∞" if v > 0 else "−∞"
-        if v != 0.0 and (abs(v) >= 1e5 or abs(v) < 1e-3):
-            return f"{v:.{max(1, decimals - 1)}e}"
-        return f"{v:.{decimals}f}"
-    return str(x)
-
-
-def _pct(x: Any, decimals: int = 1) -> str:
-    """A fraction in [0, 1] as a percentage."""
-    return "n/a" if _is_missing(x) else f"{100.0 * float(x):.{decimals}f}"
-
-
-def _fmt_p(p: Any) -> str:
-    """A p-value: three decimals, scientific below 0.001."""
-    if _is_missing(p):
-        return "n/a"
-    p = float(p)
-    return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
-
 
 def _md_table(header: Sequence[str], rows: Sequence[Sequence[str]], align: str) -> list[str]:
     """Markdown table lines; ``align`` has one of 'l'/'r' per column."""
@@ -157,28 +98,6 @@ def _paired_vectors(
     return vecs
 
 
-def _arms(online: Mapping[str, Any]) -> list[Mapping[str, Any]]:
-    arms = online.get("arms") or []
-    for i, arm in enumerate(arms):
-        if not isinstance(arm, Mapping) or "arm" not in arm or "n" not in arm:
-            raise ValueError(
-                f"online['arms'][{i}] must be a dict with at least 'arm' and 'n', got {arm!r}"
-            )
-    rank = {name: i for i, name in enumerate(ARM_ORDER)}
-    return sorted(arms, key=lambda a: (int(a["n"]), rank.get(a["arm"], len(rank)), a["arm"]))
-
-
-def _per_n(online: Mapping[str, Any], key: str) -> dict[int, Any]:
-    d = online.get(key) or {}
-    if not isinstance(d, Mapping):
-        raise ValueError(f"online[{key!r}] must be a dict keyed by N, got {type(d).__name__}")
-    try:
-        return {int(k): v for k, v in d.items()}
-    except (TypeError, ValueError):
-        msg = f"online[{key!r}] keys must be N values like '16', got {list(d)}"
-        raise ValueError(msg) from None
-
-
 # --------------------------------------------------------------------------------------------
 # plots
 # --------------------------------------------------------------------------------------------
@@ -198,17 +117,17 @@ def _save(fig: Figure, path: Path) -> Path:
 
 def _rate_bounds(arm: Mapping[str, Any]) -> tuple[float, float, float]:
     rate = arm.get("success_rate")
-    rate = math.nan if _is_missing(rate) else float(rate)
+    rate = math.nan if is_missing(rate) else float(rate)
     lo = arm.get("ci_low")
     hi = arm.get("ci_high")
-    lo = rate if _is_missing(lo) else float(lo)
-    hi = rate if _is_missing(hi) else float(hi)
+    lo = rate if is_missing(lo) else float(lo)
+    hi = rate if is_missing(hi) else float(hi)
     return rate, lo, hi
 
 
 def plot_success_vs_n(online: Mapping[str, Any], path: Path) -> Path | None:
     """Success rate against N (log2 axis), Wilson intervals as error bars, base as a band."""
-    arms = [a for a in _arms(online) if not _is_missing(a.get("success_rate"))]
+    arms = [a for a in sorted_arms(online) if not is_missing(a.get("success_rate"))]
     if not arms:
         return None
     base = [a for a in arms if a["arm"] == "base"]
@@ -293,8 +212,8 @@ def plot_pred_vs_observed(offline: Mapping[str, Any], path: Path) -> Path | None
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("Observed return-to-go")
     ax.set_ylabel("Predicted value (critic)")
-    stats = [f"{label} = {_fmt(offline[k])}" for k, label in
-             (("spearman", "ρ"), ("r2", "R²")) if not _is_missing(offline.get(k))]
+    stats = [f"{label} = {fmt(offline[k])}" for k, label in
+             (("spearman", "ρ"), ("r2", "R²")) if not is_missing(offline.get(k))]
     title = "Critic prediction vs observed return"
     ax.set_title(title + ("\n" + ", ".join(stats) if stats else ""))
     ax.grid(True, alpha=0.3)
@@ -328,7 +247,7 @@ def plot_calibration(offline: Mapping[str, Any], path: Path) -> Path | None:
     ax.set_ylabel("Observed success frequency")
     ax.tick_params(labelbottom=False)
     ece = offline.get("ece")
-    ax.set_title("Reliability diagram" + ("" if _is_missing(ece) else f" (ECE = {_fmt(ece)})"))
+    ax.set_title("Reliability diagram" + ("" if is_missing(ece) else f" (ECE = {fmt(ece)})"))
     ax.grid(True, alpha=0.3)
     ax.legend(loc="upper left", fontsize="small")
     axc.bar(centres, counts, width=0.9 * width, color="0.5")
@@ -371,7 +290,7 @@ def plot_ranking_example(branched: Mapping[str, Any], path: Path) -> Path | None
     ax.set_xlabel("True value (mean return over rollouts)")
     ax.set_ylabel("Predicted value (critic)")
     rho = metrics.spearman(pred, truth) if pred.size > 1 else math.nan
-    ax.set_title(f"One state's {pred.size} candidates (Spearman ρ = {_fmt(rho)})\n"
+    ax.set_title(f"One state's {pred.size} candidates (Spearman ρ = {fmt(rho)})\n"
                  "labels: true rank / predicted rank, 1 = best", fontsize="medium")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
@@ -385,72 +304,28 @@ def plot_ranking_example(branched: Mapping[str, Any], path: Path) -> Path | None
 
 def _online_md(online: Mapping[str, Any], plot: Path | None) -> list[str]:
     lines = ["## Online evaluation", ""]
-    meta = []
-    if online.get("variants") is not None:
-        meta.append(f"Variants: **{online['variants']}**")
-    if online.get("episodes") is not None:
-        meta.append(f"episodes per arm: **{online['episodes']}**")
-    has_success = online.get("has_success", True)
-    pairing = online.get("pairing")
-    if pairing:
-        meta.append("every arm and oracle replicate started episode e from the same simulator state (checked by digest)"
-                    if pairing.get("paired") else
-                    f"**start states differ** in episodes {pairing.get('mismatched_episodes')}: NOT a paired comparison")
+    meta = online_meta(online)
     if meta:
-        lines += [", ".join(meta) + ". Success intervals are 95% Wilson, return intervals 95% Student t; "
-                  "returns are undiscounted episode returns (the discounted return at t = 0 beside them)."
-                  + ("" if has_success else " This task has no success signal: arms are compared by return."), ""]
-    arms = _arms(online)
-    if arms:
-        rows = []
-        for a in arms:
-            lo, hi = a.get("ci_low"), a.get("ci_high")
-            ci = "n/a" if _is_missing(lo) or _is_missing(hi) else f"[{_pct(lo)}, {_pct(hi)}]"
-            rlo, rhi = a.get("return_ci_low"), a.get("return_ci_high")
-            rci = "n/a" if _is_missing(rlo) or _is_missing(rhi) else f"[{_fmt(rlo, 2)}, {_fmt(rhi, 2)}]"
-            row = [str(a["arm"]), str(int(a["n"]))]
-            if has_success:
-                row += [_pct(a.get("success_rate")), ci]
-            rows.append(row + [_fmt(a.get("mean_return"), 2), rci, _fmt(a.get("mean_discounted_return"), 3),
-                               _fmt(a.get("episodes"))])
-        header = ["Arm", "N"] + (["Success %", "95% CI (%)"] if has_success else [])
-        header += ["Return", "95% CI", "Discounted return", "Episodes"]
-        lines += _md_table(header, rows, "l" + "r" * (len(header) - 1)) + [""]
-
-    vs = online.get("vs_base") or []
-    if vs:
-        lines += ["### Against base, paired by start", "",
-                  "Return difference: mean over starts of (arm − base), 95% t-interval; McNemar p: exact or "
-                  "chi-square test of success on the same starts.", ""]
-        rows = []
-        for c in vs:
-            row = [str(c["arm"]), str(int(c["n"])), _fmt(c.get("return_difference"), 3),
-                   f"[{_fmt(c.get('return_diff_ci_low'), 3)}, {_fmt(c.get('return_diff_ci_high'), 3)}]"]
-            if has_success:
-                diff = c.get("success_difference")
-                row += ["n/a" if _is_missing(diff) else f"{100 * diff:+.1f}", _fmt_p(c.get("mcnemar_p"))]
-            rows.append(row)
-        header = ["Arm", "N", "Return − base", "95% CI"] + (["Success − base (points)", "McNemar p"] if has_success else [])
-        lines += _md_table(header, rows, "l" + "r" * (len(header) - 1)) + [""]
-
-    headroom = _per_n(online, "headroom_captured")
-    if headroom:
-        lines += ["Headroom captured = (reranked − base) / (oracle − base), at the same N: "
-                  + ", ".join(f"N={n}: {_pct(h)}" + ("" if _is_missing(h) else "%") for n, h in sorted(headroom.items())) + ".", ""]
+        lines += [meta, ""]
+    table = arms_table(online)
+    if table:
+        lines += _md_table(*table) + [""]
+    table = vs_base_table(online)
+    if table:
+        lines += ["### Against base, paired by start", "", VS_BASE_NOTE, ""] + _md_table(*table) + [""]
+    head = headroom_line(online)
+    if head:
+        lines += [head, ""]
     if plot is not None:
         lines += [f"![Success rate vs N]({plot.name})", ""]
     return lines
 
 
-def _metric_rows(sec: Mapping[str, Any], spec: Sequence[tuple[str, str]]) -> list[list[str]]:
-    return [[label, _fmt(sec[key])] for key, label in spec if key in sec]
-
-
 def _offline_md(offline: Mapping[str, Any], plots: Sequence[Path | None]) -> list[str]:
     lines = ["## Offline evaluation (held-out episodes)", ""]
-    rows = _metric_rows(offline, _OFFLINE_ROWS)
-    if rows:
-        lines += _md_table(["Metric", "Value"], rows, "lr") + [""]
+    table = offline_table(offline)
+    if table:
+        lines += _md_table(*table) + [""]
     for p, title in zip(plots, ("Predicted vs observed", "Calibration")):
         if p is not None:
             lines += [f"![{title}]({p.name})", ""]
@@ -458,24 +333,24 @@ def _offline_md(offline: Mapping[str, Any], plots: Sequence[Path | None]) -> lis
 
 
 def _branched_md(branched: Mapping[str, Any], plot: Path | None) -> list[str]:
-    lines = ["## Offline evaluation (branched rollouts)", "",
-             "States are drawn where the base policy's candidates differ; metrics are over the informative "
-             "states (some candidate's true return differs from another's), with bootstrap 95% intervals over "
-             "states. Regret ratio: the critic pick's regret divided by a uniform random pick's "
-             "(0 = always best, 1 = no better than random).", ""]
-    rows = []
-    for key, label in _BRANCHED_ROWS:
-        if key not in branched:
-            continue
-        ci = branched.get(key + "_ci")
-        cell = _fmt(branched[key])
-        if isinstance(ci, Sequence) and len(ci) == 2:
-            cell += f" [{_fmt(ci[0])}, {_fmt(ci[1])}]"
-        rows.append([label, cell])
-    if rows:
-        lines += _md_table(["Metric", "Value"], rows, "lr") + [""]
+    lines = ["## Offline evaluation (branched rollouts)", "", BRANCHED_NOTE, ""]
+    table = branched_table(branched)
+    if table:
+        lines += _md_table(*table) + [""]
     if plot is not None:
         lines += [f"![Ranking example]({plot.name})", ""]
+    return lines
+
+
+def _videos_md(videos: Sequence[Mapping[str, Any]]) -> list[str]:
+    lines = ["## Episode videos", "",
+             "Base and reranked from the same start, replayed from their recorded commands; at each decision the "
+             "reranked arm's N candidates are drawn coloured by the critic's score (red low, green high), the chosen "
+             "one thicker. The MP4s (full size) are linked; report.html plays them.", ""]
+    for v in videos:
+        lines += [f"**{video_caption(v)}** ([MP4]({v['mp4']}))", ""]
+        if v.get("gif"):
+            lines += [f"![{video_caption(v)}]({v['gif']})", ""]
     return lines
 
 
@@ -499,11 +374,13 @@ def _provenance_md(report: Mapping[str, Any]) -> list[str]:
 
 
 def write_report(report: dict, out_dir: Path) -> list[Path]:
-    """Write ``report.md`` and the PNG plots for ``report`` into ``out_dir`` (created if needed).
+    """Write ``report.md``, the PNG plots and ``report.html`` for ``report`` into ``out_dir`` (created if needed).
 
     Returns the written paths, ``report.md`` first, then the plots in the order
-    ``success_vs_n.png``, ``pred_vs_observed.png``, ``calibration.png``, ``ranking_example.png``;
-    a plot whose data is missing from the report is not written (and not linked).
+    ``success_vs_n.png``, ``pred_vs_observed.png``, ``calibration.png``, ``ranking_example.png``,
+    then ``report.html`` (:mod:`rerank.html_report`); a plot whose data is missing from the
+    report is not written (and not linked). ``report["videos"]`` (episode videos, written by
+    ``rerank-eval videos=K``) are linked from both pages.
     Raises ``ValueError`` if a present section is malformed.
     """
     if not isinstance(report, Mapping):
@@ -528,8 +405,13 @@ def write_report(report: dict, out_dir: Path) -> list[Path]:
         lines += _offline_md(offline, (p_scatter, p_calib))
     if branched:
         lines += _branched_md(branched, p_rank)
+    videos = report.get("videos") or []
+    if videos:
+        lines += _videos_md(videos)
     lines += _provenance_md(report)
 
     md = out_dir / "report.md"
     md.write_text("\n".join(lines).rstrip() + "\n", encoding="utf-8")
-    return [md] + [p for p in (p_success, p_scatter, p_calib, p_rank) if p is not None]
+    plots = [p for p in (p_success, p_scatter, p_calib, p_rank) if p is not None]
+    html = write_html(report, out_dir, plots)
+    return [md] + plots + [html]

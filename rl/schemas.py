@@ -143,6 +143,7 @@ class RerankedPolicyConfig:
     selector: Any = "argmax"
     proposal: str = "base"
     include_mode: bool = False
+    record_candidates: bool = False
     chunk_len: int = 16
 
 
@@ -201,6 +202,28 @@ class BranchedConfig:
     rollouts: int = 4
 
 
+class Camera(str, Enum):
+    top = "top"
+    overview = "overview"
+
+
+@dataclass
+class VideoConfig:
+    """How episode videos are rendered (:class:`rerank.videos.VideoSettings`); ``n``: in an
+    evaluation, the reranked arm shown beside the base (``null``: the largest N)."""
+
+    n: Optional[int] = None
+    width: int = 256
+    height: int = 256
+    stride: int = 2
+    cameras: List[Camera] = field(default_factory=lambda: [Camera.top, Camera.overview])
+    fps: float = 15.0
+    gif: bool = True
+    gif_scale: float = 0.5
+    shadows: bool = False
+    traces: bool = True
+
+
 @dataclass
 class EvaluateConfig:
     task: Any = MISSING
@@ -218,6 +241,8 @@ class EvaluateConfig:
     modes: List[Mode] = field(default_factory=lambda: [Mode.online, Mode.offline, Mode.branched])
     branched: BranchedConfig = field(default_factory=BranchedConfig)
     selector: Any = "argmax"
+    videos: int = 0
+    video: VideoConfig = field(default_factory=VideoConfig)
     workers: int = 2
     envs_per_worker: int = 8
     replan_every: int = 8
@@ -226,6 +251,14 @@ class EvaluateConfig:
     out: Optional[str] = None
     progress: bool = True
     torch_threads: int = 1
+
+
+@dataclass
+class RenderConfig:
+    dataset: str = MISSING
+    episodes: List[int] = field(default_factory=lambda: [0])
+    out: Optional[str] = None
+    video: VideoConfig = field(default_factory=VideoConfig)
 
 
 @dataclass
@@ -271,7 +304,7 @@ GROUPS: dict[str, dict[str, type]] = {
 }
 COMMANDS: dict[str, type] = {"collect_schema": CollectConfig, "train_critic_schema": TrainCriticConfig,
                              "train_policy_schema": TrainPolicyConfig, "evaluate_schema": EvaluateConfig,
-                             "demo_schema": DemoConfig}
+                             "demo_schema": DemoConfig, "render_schema": RenderConfig}
 
 
 def register() -> None:

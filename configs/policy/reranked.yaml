@@ -16,4 +16,5 @@ n: 16
 selector: argmax       # argmax | softmax | lcb, or {name: softmax, temperature: 0.1}
 proposal: base         # base | prior (latent critic only)
 include_mode: false    # the base's deterministic chunk joins the n samples as a candidate
+record_candidates: false  # every candidate chunk in the decision info (what episode videos draw)
 chunk_len: 16

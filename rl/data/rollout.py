@@ -80,10 +80,14 @@ def start_digest(env, slot: int) -> str:
     """
     base = _task_env(env)
     if getattr(base, "supports_sim_state", True):
-        data = np.ascontiguousarray(base.get_state(slot), dtype=np.float64)
-    else:
-        data = np.ascontiguousarray(base.observation()[keys.STATE][slot].numpy())
+        return state_digest(base.get_state(slot))
+    data = np.ascontiguousarray(base.observation()[keys.STATE][slot].numpy())
     return hashlib.sha256(data.tobytes()).hexdigest()[:16]
+
+
+def state_digest(state: np.ndarray) -> str:
+    """The digest of a simulator state vector (``TaskSim.get_state()``), as :func:`start_digest` records it."""
+    return hashlib.sha256(np.ascontiguousarray(state, dtype=np.float64).tobytes()).hexdigest()[:16]
 
 
 def _task_env(env) -> TaskEnv | GymTaskEnv:

@@ -121,3 +121,39 @@ def test_summary_without_a_success_signal_compares_returns_only():
     (cmp,) = out["vs_base"]
     assert cmp["return_difference"] == pytest.approx(0.75) and cmp["mcnemar_p"] is None
     assert cmp["return_diff_ci_low"] < 0.75 < cmp["return_diff_ci_high"]
+
+
+def test_eval_videos_show_the_paired_episodes_the_tables_count(lift_critic, tmp_path):
+    import imageio.v2 as iio
+
+    out = tmp_path / "v"
+    args = [sys.executable, "-m", "rerank.evaluate", "task=lift_cube", f"critic_path={lift_critic}", "episodes=2", "n=[2]",
+            "oracle_samples=1", "modes=[online]", "random_arm=false", "videos=1", "video.width=64", "video.height=64",
+            "video.stride=8", "workers=1", "envs_per_worker=2", f"out={out}", "progress=false", f"hydra.run.dir={out}_hydra"]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    rows = {(x["key"], x["episode"]): x for x in map(json.loads, (out / "episodes.jsonl").read_text().splitlines())}
+    assert len(rows) == 4, "each arm ran each start once (the video episode is not counted twice)"
+    (video,) = report["videos"]
+    assert video["episode"] == 0 and video["same_start"]
+    assert video["start_digest"] == rows[("base#0", 0)]["start_digest"] == rows[("reranked@2", 0)]["start_digest"]
+    assert [(a["label"], a["success"], a["steps"]) for a in video["arms"]] == \
+        [("base", rows[("base#0", 0)]["success"], rows[("base#0", 0)]["steps"]),
+         ("reranked-of-2", rows[("reranked@2", 0)]["success"], rows[("reranked@2", 0)]["steps"])]
+    per = report["online"]["per_episode"]
+    assert [p["episode"] for p in per] == [0, 1] and per[0]["start_digest"] == video["start_digest"]
+    with iio.get_reader(out / video["mp4"]) as reader:
+        assert sum(1 for _ in reader) == video["frames"]
+    page = (out / "report.html").read_text()
+    assert 'id="video-0"' in page and f'src="{video["mp4"]}"' in page and 'href="#video-0"' in page
+    assert f'<img src="{video["gif"]}"' in page and page.count('<tr><td class="r">') >= 2
+    assert "![episode 0" in (out / "report.md").read_text() and (out / video["gif"]).exists()
+
+    # a rerun whose reranked recording is gone runs that episode again for it alone: counted once still
+    recording = out / "videos" / "recordings" / "e00000_reranked_2.pt"
+    recording.unlink()
+    r = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert recording.exists() and len((out / "episodes.jsonl").read_text().splitlines()) == 4
+    assert json.loads((out / "report.json").read_text())["videos"][0]["arms"] == video["arms"]

@@ -99,9 +99,9 @@ def test_write_report_full(tmp_path):
     report = synthetic_report()
     out = tmp_path / "nested" / "report"
     paths = write_report(report, out)
-    assert [p.name for p in paths] == ["report.md", *PNGS]
+    assert [p.name for p in paths] == ["report.md", *PNGS, "report.html"]
     assert all(p.parent == out and p.exists() for p in paths)
-    for p in paths[1:]:
+    for p in paths[1:-1]:
         _check_png(p)
 
     md = (out / "report.md").read_text()
@@ -138,7 +138,7 @@ def test_write_report_skips_missing_sections(tmp_path):
     del report["offline"]["scatter"]
     del report["offline"]["kendall"]
     paths = write_report(report, tmp_path)
-    assert [p.name for p in paths] == ["report.md", "success_vs_n.png", "calibration.png"]
+    assert [p.name for p in paths] == ["report.md", "success_vs_n.png", "calibration.png", "report.html"]
     md = (tmp_path / "report.md").read_text()
     assert "pred_vs_observed.png" not in md and "ranking_example" not in md
     assert "branched" not in md and "Kendall" not in md and "## Config" not in md
@@ -147,7 +147,7 @@ def test_write_report_skips_missing_sections(tmp_path):
 
 def test_write_report_empty_and_nan(tmp_path):
     paths = write_report({}, tmp_path / "empty")
-    assert [p.name for p in paths] == ["report.md"]
+    assert [p.name for p in paths] == ["report.md", "report.html"]
     report = {"online": {"arms": [_arm("base", 1, 0, 10, 0.0)],
                          "headroom_captured": {"4": math.nan}, "mcnemar_p": {"4": 1.0}},
               "offline": {"r2": math.nan, "mse": 1.2e-5}}
@@ -178,4 +178,4 @@ def test_render_preview():
         paths = write_report(synthetic_report(), out)
     except OSError as e:  # a read-only /tmp is no reason to fail the suite
         pytest.skip(f"cannot write the preview: {e}")
-    assert len(paths) == 5
+    assert len(paths) == 6

@@ -1,0 +1,345 @@
+"""Episode videos: recorded episodes replayed and rendered, labelled, written as MP4, GIF and a frame strip.
+
+Nothing is rendered while an evaluation runs. The episodes to show are *recorded* (their joint
+commands, and at each decision the chunk, and for a reranked arm all N candidates with the
+critic's scores: :func:`recording_from_episode`), and rendered afterwards by replaying those
+commands from the episode's start (:class:`rl.envs.render.EpisodeReplay`), which retraces the
+episode exactly; the replay checks that it started from the recorded start state (by digest) and
+reached the recorded outcome, so a video can never show another episode than the table counts.
+
+:func:`paired_video` puts several recordings of one start side by side (base and reranked in
+``rerank-eval ... videos=K``; one recording in ``rerank-render``): one column per arm, one row
+per camera, a label bar per arm (arm, episode, outcome, step) and a footer with the shared start
+digest and the score colour scale. At each decision of an arm that recorded candidates, the N
+candidates' tool paths are drawn into the scene coloured by the critic's score (red low, green
+high) and the chosen one thicker; an arm without candidates shows the chunk it executes, white.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rl import keys
+from rl.data.rollout import EpisodeRecord, state_digest
+from rl.envs.registry import task_class
+from rl.envs.render import CAMERAS, EpisodeReplay, SceneRenderer, chunk_traces, score_colors
+
+RECORDING_FORMAT = "chunk-rerank/recording"
+_MACRO = 16  # H.264 frames are coded in 16x16 blocks: frames are padded to multiples of it
+_GREEN, _RED, _FG, _BG = (120, 220, 120), (240, 110, 100), (235, 235, 235), (24, 24, 28)
+
+
+@dataclass(frozen=True)
+class VideoSettings:
+    """How episodes are rendered: frame size per camera, every ``stride``-th control step, cameras,
+    playback ``fps``, a GIF at ``gif_scale`` of the MP4's size (every second video frame), shadows
+    (costly in software), and whether candidate traces are drawn."""
+
+    width: int = 256
+    height: int = 256
+    stride: int = 2
+    cameras: tuple[str, ...] = CAMERAS
+    fps: float = 15.0
+    gif: bool = True
+    gif_scale: float = 0.5
+    shadows: bool = False
+    traces: bool = True
+
+    @classmethod
+    def from_config(cls, cfg: dict | None) -> "VideoSettings":
+        cfg = dict(cfg or {})
+        cfg.pop("n", None)  # the evaluation's choice of arm, not a rendering setting
+        if "cameras" in cfg:
+            cfg["cameras"] = tuple(cfg["cameras"])
+        s = cls(**cfg)
+        if s.width < 16 or s.height < 16 or s.stride < 1 or s.fps <= 0 or not 0 < s.gif_scale <= 1:
+            raise ValueError(f"video settings out of range: {s} (width, height >= 16, stride >= 1, fps > 0, 0 < gif_scale <= 1)")
+        return s
+
+
+# ------------------------------------------------------------------------------------ recordings
+def recording_from_episode(rec: EpisodeRecord, task: str, key: str, label: str, seed: int,
+                           state: np.ndarray | None = None) -> dict:
+    """What a replay needs of a finished episode: its start, its joint commands, its decisions
+    (step, pose, chunk; and the candidates, their scores and the chosen index where the policy
+    recorded them), its outcome and start digest. Plain tensors, for ``torch.save``."""
+    d = rec.decisions
+    out = {"format": RECORDING_FORMAT, "task": task, "key": key, "label": label, "episode": int(rec.episode),
+           "variant": int(rec.variant), "seed": int(seed), "state": None if state is None else torch.as_tensor(state),
+           "start_digest": rec.start_digest, "success": bool(rec.success), "return": float(rec.episode_return),
+           "steps": int(rec.steps.shape[0]), "actions": rec.steps[keys.ACTION].to(torch.float32).clone(),
+           "decision_t": d[keys.DECISION_T].clone(), "decision_pose": d[keys.POSE].clone() if keys.POSE in d.keys(True) else None,
+           "chunks": d[keys.CHUNK].clone(), "candidates": None, "scores": None, "chosen": None}
+    if keys.DECISION_INFO in d.keys():
+        info = d[keys.DECISION_INFO]
+        if "candidates" in info.keys():
+            out["candidates"] = info["candidates"].clone()
+        out["scores"] = info["candidate_mean"].clone()
+        out["chosen"] = info["chosen_index"].clone()
+    return out
+
+
+def recording_path(folder: Path, key: str, episode: int) -> Path:
+    return Path(folder) / f"e{int(episode):05d}_{re.sub(r'[^A-Za-z0-9]+', '_', key).strip('_')}.pt"
+
+
+def save_recording(path: Path, recording: dict) -> None:
+    """Write atomically (a kill leaves the old file or none, never half of one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(recording, tmp)
+    os.replace(tmp, path)
+
+
+def load_recording(path: Path) -> dict:
+    rec = torch.load(path, weights_only=False)
+    if not isinstance(rec, dict) or rec.get("format") != RECORDING_FORMAT:
+        raise ValueError(f"{path} is not an episode recording ({RECORDING_FORMAT})")
+    return rec
+
+
+# ------------------------------------------------------------------------------------ rendering
+def _traces_at(recording: dict, model):
+    """``t -> traces`` of the decision in force at step ``t`` (the last one made at or before it)."""
+    dec_t = recording["decision_t"].numpy()
+    if len(dec_t) == 0:
+        return lambda t: []
+    cands, scores, chosen = recording["candidates"], recording["scores"], recording["chosen"]
+    poses = recording["decision_pose"]
+    cache: dict[int, list] = {}
+
+    def at(t: int) -> list:
+        d = max(0, int(np.searchsorted(dec_t, t, side="right")) - 1)
+        if d not in cache:
+            start = poses[d].numpy() if poses is not None else None
+            if cands is not None:
+                cache[d] = chunk_traces(model, cands[d].numpy(), scores[d].numpy(), int(chosen[d]), start=start)
+            else:
+                cache[d] = chunk_traces(model, recording["chunks"][d : d + 1].numpy(), None, 0, start=start)
+        return cache[d]
+
+    return at
+
+
+def render_recording(recording: dict, settings: VideoSettings) -> list[tuple[int, dict[str, np.ndarray]]]:
+    """Replay ``recording`` and render it: ``[(t, {camera: frame})]`` at every ``stride``-th step and
+    the last. Raises when the replay does not start from the recorded start state or does not
+    reach the recorded outcome."""
+    sim = task_class(recording["task"])()
+    state = recording.get("state")
+    replay = EpisodeReplay(sim, recording["actions"], recording["variant"], recording["seed"],
+                           None if state is None else np.asarray(state))
+    replay.reset()  # selects the variant (which may compile another model) before the renderer binds to it
+    where = f"{recording['task']} episode {recording['episode']} ({recording.get('label', recording.get('key', ''))})"
+    first = recording.get("first_observation")
+    if first is not None and not np.array_equal(sim.state().astype(np.float32), np.asarray(first, dtype=np.float32)):
+        raise ValueError(f"replay of {where} does not start from the recorded first observation "
+                         "(the dataset's seed or variant does not give its start)")
+    with SceneRenderer(sim.model, settings.width, settings.height, settings.cameras, shadows=settings.shadows) as r:
+        traces = _traces_at(recording, sim.model) if settings.traces else None
+        frames = list(replay.frames(r, settings.stride, traces))
+    if recording.get("start_digest") and state_digest(replay.start_state) != recording["start_digest"]:
+        raise ValueError(f"replay of {where} started from state {state_digest(replay.start_state)}, "
+                         f"not the recorded {recording['start_digest']}")
+    if replay.success != bool(recording["success"]):
+        raise ValueError(f"replay of {where} ended {'in success' if replay.success else 'without success'}, "
+                         f"the recording {'succeeded' if recording['success'] else 'did not'}")
+    return frames
+
+
+# ------------------------------------------------------------------------------------ labels and layout
+@lru_cache(maxsize=8)
+def _font(size: int):
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=size)
+
+
+def _font_size(width: int) -> int:
+    return int(np.clip(width // 17, 9, 18))
+
+
+def _text_panel(width: int, lines: Sequence[tuple[str, tuple[int, int, int]]], size: int) -> np.ndarray:
+    """A dark panel ``[h, width, 3]`` with one text line per ``(text, colour)``."""
+    from PIL import Image, ImageDraw
+
+    pad, step = max(2, size // 4), size + max(2, size // 4)
+    img = Image.new("RGB", (width, pad * 2 + step * len(lines)), _BG)
+    draw = ImageDraw.Draw(img)
+    for i, (text, color) in enumerate(lines):
+        draw.text((pad + 1, pad + i * step), text, fill=color, font=_font(size))
+    return np.asarray(img)
+
+
+def _legend(width: int, size: int, text: str, scale: bool = True) -> np.ndarray:
+    """The footer: ``text`` and the score colour scale (low -> high; thick = chosen), or without
+    ``scale`` (no candidates drawn) what the white path is."""
+    from PIL import Image, ImageDraw
+
+    if not scale:
+        return _text_panel(width, [(text, _FG), ("white path: the chunk being executed", _FG)], size)
+    panel = _text_panel(width, [(text, _FG), ("", _FG)], size)
+    img = Image.fromarray(panel)
+    draw = ImageDraw.Draw(img)
+    pad = max(2, size // 4)
+    y = pad + size + max(2, size // 4)
+    label = "critic score: low"
+    draw.text((pad + 1, y), label, fill=_FG, font=_font(size))
+    x0 = pad + 4 + int(draw.textlength(label, font=_font(size)))
+    bar = max(24, min(width // 4, width - x0 - 10 * size))
+    colors = (score_colors(np.linspace(0, 1, bar))[:, :3] * 255).astype(np.uint8)
+    arr = np.asarray(img).copy()
+    arr[y + 2 : y + size, x0 : x0 + bar] = colors[None]
+    img = Image.fromarray(arr)
+    ImageDraw.Draw(img).text((x0 + bar + 4, y), "high, thick = chosen", fill=_FG, font=_font(size))
+    return np.asarray(img)
+
+
+def _pad(frame: np.ndarray, multiple: int = _MACRO) -> np.ndarray:
+    h, w = frame.shape[:2]
+    return np.pad(frame, ((0, -h % multiple), (0, -w % multiple), (0, 0)))
+
+
+def _outcome(rec: dict) -> tuple[str, tuple[int, int, int]]:
+    return ("success", _GREEN) if rec["success"] else ("failure", _RED)
+
+
+def compose_frame(recordings: Sequence[dict], frames: Sequence[dict[str, np.ndarray]], steps: Sequence[int],
+                  settings: VideoSettings, footer: str) -> np.ndarray:
+    """One video frame: per recording a column (label bar, then one frame per camera), a footer below."""
+    size = _font_size(settings.width)
+    cols = []
+    for rec, fr, t in zip(recordings, frames, steps):
+        word, color = _outcome(rec)
+        n = int(rec["steps"])
+        step = f"step {t}/{n}" + ("  (ended)" if t >= n else "")
+        head = _text_panel(settings.width, [(rec["label"], _FG), (f"episode {rec['episode']}: {word}", color), (step, _FG)], size)
+        cols.append(np.concatenate([head] + [fr[c] for c in settings.cameras], axis=0))
+    body = np.concatenate(cols, axis=1)
+    return _pad(np.concatenate([body, _legend(body.shape[1], size, footer, _has_scores(recordings))], axis=0))
+
+
+def _has_scores(recordings: Sequence[dict]) -> bool:
+    return any(r.get("candidates") is not None for r in recordings)
+
+
+def _footer(recordings: Sequence[dict]) -> str:
+    digests = {r.get("start_digest") for r in recordings}
+    d = next(iter(digests)) or ""
+    if len(recordings) > 1:
+        same = "same start in every arm" if len(digests) == 1 else "START STATES DIFFER"
+        return f"{same}: state {d[:8]} (digests match)" if len(digests) == 1 else same
+    return f"{recordings[0]['task']}, variant {recordings[0]['variant']}" + (f", start state {d[:8]}" if d else ", replayed")
+
+
+# ------------------------------------------------------------------------------------ files
+def write_mp4(frames: Sequence[np.ndarray], path: Path, fps: float) -> Path:
+    """H.264 (yuv420p, what browsers play) through imageio-ffmpeg."""
+    import imageio.v2 as iio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with iio.get_writer(path, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=_MACRO,
+                        ffmpeg_log_level="error", output_params=["-movflags", "+faststart"]) as w:
+        for f in frames:
+            w.append_data(f)
+    return path
+
+
+def write_gif(frames: Sequence[np.ndarray], path: Path, fps: float, scale: float) -> Path:
+    """A small looping GIF (for markdown, which shows no MP4): every second frame at ``scale``."""
+    from PIL import Image
+
+    picked = frames[::2] if len(frames) > 2 else frames
+    h, w = frames[0].shape[:2]
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    imgs = [Image.fromarray(f).resize(size, Image.Resampling.LANCZOS).quantize(colors=128, method=Image.Quantize.MEDIANCUT)
+            for f in picked]
+    imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(round(2000 / fps)), loop=0, optimize=True)
+    return path
+
+
+def frame_strip(recordings: Sequence[dict], rendered: Sequence[list], settings: VideoSettings, count: int = 6,
+                camera: str | None = None) -> np.ndarray:
+    """``count`` labelled frames of each recording (one row each) at the same steps, spread over
+    the decisions of the recording that drew candidates (else the longest), where its traces
+    change; a recording that ended before a step shows its last frame. From ``camera`` (the
+    overview where rendered: traces read best there)."""
+    camera = camera or ("overview" if "overview" in settings.cameras else settings.cameras[0])
+    lead = max(range(len(recordings)), key=lambda i: (recordings[i].get("candidates") is not None, len(rendered[i])))
+    have = [t for t, _ in rendered[lead]]
+    dec = [int(t) for t in recordings[lead]["decision_t"].tolist()] or have
+    wanted = sorted({min(have, key=lambda s: (s < t, abs(s - t))) for t in dec})
+    idx = np.unique(np.linspace(0, len(wanted) - 1, min(count, len(wanted))).round().astype(int))
+    steps = [wanted[i] for i in idx]
+    size = _font_size(settings.width)
+    rows = []
+    for rec, frames in zip(recordings, rendered):
+        word, color = _outcome(rec)
+        cells = []
+        for t in steps:
+            shown, fr = max(((s, f) for s, f in frames if s <= t), key=lambda x: x[0])
+            head = _text_panel(settings.width, [(f"{rec['label']}, step {shown}" + (" (ended)" if shown < t else ""), _FG),
+                                                (f"episode {rec['episode']}: {word}", color)], size)
+            cells.append(np.pad(np.concatenate([head, fr[camera]], axis=0), ((0, 0), (0, 2), (0, 0))))
+        rows.append(np.pad(np.concatenate(cells, axis=1), ((0, 2), (0, 0), (0, 0))))
+    strip = np.concatenate(rows, axis=0)
+    return np.concatenate([strip, _legend(strip.shape[1], size, _footer(recordings), _has_scores(recordings))], axis=0)
+
+
+def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: Path, name: str) -> dict:
+    """Render ``recordings`` (episodes of one start) side by side into ``out_dir/name.mp4`` (and
+    ``name.gif``, ``name_strip.png``); returns their file names and the frame count and size."""
+    from PIL import Image
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rendered = [render_recording(r, settings) for r in recordings]
+    footer = _footer(recordings)
+    length = max(len(r) for r in rendered)
+    video = []
+    for i in range(length):
+        picked = [r[min(i, len(r) - 1)] for r in rendered]  # an arm that ended holds its last frame
+        video.append(compose_frame(recordings, [f for _, f in picked], [t for t, _ in picked], settings, footer))
+    files = {"mp4": write_mp4(video, out_dir / f"{name}.mp4", settings.fps).name}
+    if settings.gif:
+        files["gif"] = write_gif(video, out_dir / f"{name}.gif", settings.fps, settings.gif_scale).name
+    strip = frame_strip(recordings, rendered, settings)
+    Image.fromarray(strip).save(out_dir / f"{name}_strip.png")
+    poster = out_dir / f"{name}_poster.png"
+    Image.fromarray(video[min(len(video) - 1, len(video) // 2)]).save(poster)
+    files.update(strip=f"{name}_strip.png", poster=poster.name)
+    return {**files, "frames": len(video), "width": int(video[0].shape[1]), "height": int(video[0].shape[0])}
+
+
+def evaluation_videos(out: Path, keys_shown: Sequence[str], count: int, settings: VideoSettings,
+                      labels: Sequence[str] | None = None) -> list[dict]:
+    """Render the first ``count`` recorded episodes of an evaluation in ``out`` (their recordings in
+    ``out/videos/recordings``, one per job key) side by side into ``out/videos``; one dict per
+    episode for the report: the episode, its start digest, each arm's outcome and the files
+    (paths relative to ``out``)."""
+    folder = Path(out) / "videos"
+    items = []
+    for e in range(count):
+        paths = [recording_path(folder / "recordings", k, e) for k in keys_shown]
+        missing = [p.name for p in paths if not p.exists()]
+        if missing:
+            raise FileNotFoundError(f"episode {e} has no recording {missing} in {folder / 'recordings'}: rerun the evaluation")
+        recs = [load_recording(p) for p in paths]
+        for rec, label in zip(recs, labels or [r["label"] for r in recs]):
+            rec["label"] = label
+        info = paired_video(recs, settings, folder, f"episode_{e:04d}")
+        files = {k: f"videos/{info[k]}" for k in ("mp4", "gif", "strip", "poster") if k in info}
+        items.append({"episode": e, "start_digest": recs[0]["start_digest"],
+                      "same_start": len({r["start_digest"] for r in recs}) == 1,
+                      "arms": [{"key": r["key"], "label": r["label"], "success": bool(r["success"]), "return": float(r["return"]),
+                                "steps": int(r["steps"])} for r in recs],
+                      **files, "frames": info["frames"], "width": info["width"], "height": info["height"]})
+    return items
