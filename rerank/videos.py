@@ -194,12 +194,17 @@ def _legend(width: int, size: int, text: str, scale: bool = True) -> np.ndarray:
     label = "critic score: low"
     draw.text((pad + 1, y), label, fill=_FG, font=_font(size))
     x0 = pad + 4 + int(draw.textlength(label, font=_font(size)))
-    bar = max(24, min(width // 4, width - x0 - 10 * size))
+    tail = "high, thick = chosen"
+    room = width - x0 - int(draw.textlength(tail, font=_font(size))) - 2 * pad
+    bar = int(np.clip(room, 0, max(24, width // 4)))
+    if bar < 12:  # a narrow frame: the words alone
+        ImageDraw.Draw(img).text((x0, y), "-> " + tail, fill=_FG, font=_font(size))
+        return np.asarray(img)
     colors = (score_colors(np.linspace(0, 1, bar))[:, :3] * 255).astype(np.uint8)
     arr = np.asarray(img).copy()
     arr[y + 2 : y + size, x0 : x0 + bar] = colors[None]
     img = Image.fromarray(arr)
-    ImageDraw.Draw(img).text((x0 + bar + 4, y), "high, thick = chosen", fill=_FG, font=_font(size))
+    ImageDraw.Draw(img).text((x0 + bar + 4, y), tail, fill=_FG, font=_font(size))
     return np.asarray(img)
 
 

@@ -99,3 +99,11 @@ def test_video_settings_are_checked():
     assert VideoSettings.from_config({"n": 16, "cameras": ["top"], "width": 96}).cameras == ("top",)
     with pytest.raises(ValueError, match="out of range"):
         VideoSettings.from_config({"stride": 0})
+
+
+def test_the_footer_fits_any_width():
+    from rerank.videos import _legend
+
+    for width in (40, 66, 128, 300, 1200):  # a strip of one cell is as narrow as one frame
+        panel = _legend(width, 9, "same start in every arm: state 0123abcd (digests match)")
+        assert panel.shape[1] == width and panel.shape[2] == 3

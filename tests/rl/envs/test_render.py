@@ -1,10 +1,7 @@
 """rl.envs.render: real offscreen MuJoCo frames (EGL through Mesa here), traces where their poses
-project, replays that render the frames of the live run, and one clear error without OpenGL."""
+project, replays that render the frames of the live run. (Without OpenGL: tests/rerank/test_render_cli.py.)"""
 
 import dataclasses
-import os
-import subprocess
-import sys
 
 import mujoco
 import numpy as np
@@ -141,16 +138,3 @@ def test_a_replayed_recorded_episode_renders_the_frames_of_its_live_run():
             sorted(set(range(0, rec.steps.shape[0] + 1, 7)) | {rec.steps.shape[0]})
     with pytest.raises(ValueError, match="joint commands"):
         EpisodeReplay(LiftCubeSim(), rec.steps[keys.ACTION][:, :6], rec.variant, spec.seed)
-
-
-@pytest.mark.skipif(bool(os.environ.get("DISPLAY")), reason="a display is present: GLFW may load, the failure cannot be shown")
-def test_without_a_gl_backend_rendering_fails_in_one_line_naming_the_debian_packages():
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    env["MUJOCO_GL"] = "glfw"  # honoured as set; GLFW cannot open a context without a display
-    code = "from rl.envs.render import check_renderer\ncheck_renderer()"
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
-    assert r.returncode != 0
-    last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("rl.envs.render.RendererUnavailable: no OpenGL backend loads"), last
-    for pkg in ("libegl1", "libgl1", "libegl-mesa0", "libgl1-mesa-dri", "libosmesa6", "MUJOCO_GL=egl"):
-        assert pkg in last
