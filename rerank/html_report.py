@@ -26,7 +26,7 @@ header { background: #23262d; color: #f2f2f2; padding: 14px 24px; }
 header h1 { margin: 0 0 4px 0; font-size: 22px; }
 header p { margin: 0; color: #c9ccd2; font-size: 14px; }
 nav a { color: #9ecbff; margin-right: 14px; font-size: 14px; }
-main { padding: 8px 24px 32px 24px; max-width: 1280px; }
+main { padding: 8px 24px 32px 24px; max-width: 1320px; }
 h2 { margin-top: 28px; border-bottom: 2px solid #d9d9d4; padding-bottom: 4px; }
 table { border-collapse: collapse; margin: 10px 0 14px 0; background: white; font-size: 14px; }
 th, td { border: 1px solid #d6d6d0; padding: 4px 9px; }
@@ -36,10 +36,11 @@ td.ok { color: #137333; font-weight: 600; } td.bad { color: #b3261e; font-weight
 code { font-size: 13px; }
 p.note { color: #55585e; font-size: 14px; max-width: 980px; }
 .row { display: flex; flex-wrap: wrap; gap: 8px 28px; align-items: flex-start; }
-.plots img { max-width: 460px; margin: 4px 12px 4px 0; border: 1px solid #ddd; background: white; }
+.row > div.tables { flex: 0 0 auto; max-width: 800px; } .row > div.plots { flex: 0 0 auto; }
+.plots img { max-width: 380px; margin: 4px 12px 4px 0; border: 1px solid #ddd; background: white; }
 figure.video { display: inline-block; margin: 8px 16px 16px 0; vertical-align: top; }
-figure.video video, figure.video img.strip { border: 1px solid #bbb; background: black; display: block; }
-figure.video img.strip { max-width: 100%; margin-top: 6px; }
+figure.video video { border: 1px solid #bbb; background: black; display: block; }
+figure.strip { margin: 6px 0 14px 0; } figure.strip img { max-width: 100%; border: 1px solid #bbb; display: block; }
 figcaption { font-size: 14px; margin-top: 4px; }
 details pre { background: white; border: 1px solid #ddd; padding: 8px; font-size: 12px; overflow-x: auto; }
 """
@@ -91,6 +92,7 @@ def _videos(videos: Sequence[Mapping[str, Any]]) -> list[str]:
            "commands. At each decision of the reranked arm its N candidate tool paths are drawn into the scene coloured "
            "by the critic's score (red low, green high), the chosen one thicker; the base shows the chunk it executes, "
            "white. Top: the task camera (the policy frame); below: the overview camera.</p>"]
+    out.append('<div class="row">')
     for v in videos:
         cap = video_caption(v)
         w = int(v.get("width") or 0) or None
@@ -101,11 +103,12 @@ def _videos(videos: Sequence[Mapping[str, Any]]) -> list[str]:
         out += [f'<figure class="video" id="video-{int(v["episode"])}">',
                 f'<video controls muted loop preload="metadata"{width}{poster}><source src="{_e(v["mp4"])}" type="video/mp4">'
                 f"{fallback}</video>",
-                f"<figcaption>{_e(cap)} ({' · '.join(links)})</figcaption>"]
+                f"<figcaption>{_e(cap)} ({' · '.join(links)})</figcaption></figure>"]
+    out.append("</div>")
+    for v in videos:  # the frame strips, full width: the decisions and the outcome at a glance
         if v.get("strip"):
-            out += [f'<img class="strip" src="{_e(v["strip"])}" alt="frames of episode {int(v["episode"])}"'
-                    f' style="max-width:{max(w or 0, 640)}px">']
-        out += ["</figure>"]
+            out += [f'<figure class="strip"><img class="strip" src="{_e(v["strip"])}" alt="frames of episode {int(v["episode"])}">',
+                    f"<figcaption>Frames of episode {int(v['episode'])} at the reranked arm's decisions and its end.</figcaption></figure>"]
     return out
 
 
@@ -157,7 +160,7 @@ def render_html(report: Mapping[str, Any], plots: Sequence[Path] = ()) -> str:
     body = []
     if online.get("arms"):
         body += ['<h2 id="online">Online evaluation</h2>', f'<p class="note">{_inline(online_meta(online))}</p>',
-                 '<div class="row"><div>']
+                 '<div class="row"><div class="tables">']
         body += _table(arms_table(online), "arms")
         vs = vs_base_table(online)
         if vs:

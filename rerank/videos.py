@@ -273,17 +273,24 @@ def write_gif(frames: Sequence[np.ndarray], path: Path, fps: float, scale: float
 
 def frame_strip(recordings: Sequence[dict], rendered: Sequence[list], settings: VideoSettings, count: int = 6,
                 camera: str | None = None) -> np.ndarray:
-    """``count`` labelled frames of each recording (one row each) at the same steps, spread over
-    the decisions of the recording that drew candidates (else the longest), where its traces
-    change; a recording that ended before a step shows its last frame. From ``camera`` (the
-    overview where rendered: traces read best there)."""
+    """``count`` labelled frames of each recording (one row each) at the same steps: the decisions
+    of the recording that drew candidates (else the longest), where its traces change, and its
+    last step (the outcome), then steps spread over the longest recording; a recording that ended
+    before a step shows its last frame. From ``camera`` (the overview where rendered: traces read
+    best there)."""
     camera = camera or ("overview" if "overview" in settings.cameras else settings.cameras[0])
     lead = max(range(len(recordings)), key=lambda i: (recordings[i].get("candidates") is not None, len(rendered[i])))
     have = [t for t, _ in rendered[lead]]
-    dec = [int(t) for t in recordings[lead]["decision_t"].tolist()] or have
-    wanted = sorted({min(have, key=lambda s: (s < t, abs(s - t))) for t in dec})
-    idx = np.unique(np.linspace(0, len(wanted) - 1, min(count, len(wanted))).round().astype(int))
-    steps = [wanted[i] for i in idx]
+    nearest = lambda t: min(have, key=lambda s: (s < t, abs(s - t)))  # noqa: E731  (the first rendered step at or after t)
+    key_steps = sorted({nearest(int(t)) for t in recordings[lead]["decision_t"].tolist()} | {have[-1]})
+    if len(key_steps) > count - 1:  # keep the last (the outcome), spread the decisions over the rest
+        pick = np.unique(np.linspace(0, len(key_steps) - 2, count - 1).round().astype(int))
+        key_steps = [key_steps[i] for i in pick] + [key_steps[-1]]
+    longest = max(t for r in rendered for t, _ in r)
+    more = count - len(key_steps)  # the rest of the strip: spread over what the longer arms did after that
+    if more > 0 and longest > key_steps[-1]:
+        key_steps += [int(t) for t in np.linspace(key_steps[-1], longest, more + 1).round()[1:]]
+    steps = sorted(set(key_steps))
     size = _font_size(settings.width)
     rows = []
     for rec, frames in zip(recordings, rendered):
@@ -319,7 +326,7 @@ def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: P
     strip = frame_strip(recordings, rendered, settings)
     Image.fromarray(strip).save(out_dir / f"{name}_strip.png")
     poster = out_dir / f"{name}_poster.png"
-    Image.fromarray(video[min(len(video) - 1, len(video) // 2)]).save(poster)
+    Image.fromarray(video[0]).save(poster)  # the first decision: every candidate drawn, the outcomes in the labels
     files.update(strip=f"{name}_strip.png", poster=poster.name)
     return {**files, "frames": len(video), "width": int(video[0].shape[1]), "height": int(video[0].shape[0])}
 

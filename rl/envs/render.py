@@ -6,18 +6,20 @@ buffer) for a task model and renders the current state of a :class:`~rl.envs.sim
 
 - ``"top"``, the fixed task camera that defines the policy frame of the pose contract
   (:data:`rl.robot.model.CAMERA_NAME`), and
-- ``"overview"``, a free camera behind and above the arms (:data:`OVERVIEW`),
+- ``"overview"``, a free camera in front of and above the arms (:data:`OVERVIEW`),
 
-at any size up to the model's offscreen buffer (raised on the renderer's own copy of the visual
-settings when a larger frame is asked for). Paths such as a chunk's end-effector positions are
-added to the scene as thin capsules (:class:`Trace`), so they are lit, occluded and projected like
-the robot itself: a trace point lands on the pixel its world position projects to.
+at any size (the offscreen buffer is raised on the renderer's own copy of the model when a
+larger frame is asked for). Paths such as a chunk's end-effector positions are added to the
+scene as lines or capsules (:class:`Trace`), so the camera projects and occludes them like the
+robot itself: a trace point lands on the pixel its world position projects to. Candidates are
+lines a few pixels wide and the chosen one a capsule: a capsule is a lit solid of hundreds of
+triangles, and 16 candidates of them cost ten times a frame in a software renderer.
 
 Shadows are off by default: with Mesa's software rasteriser they cost about nine tenths of a
-frame (``shadows=True`` turns them on). The OpenGL backend is MuJoCo's, chosen by ``MUJOCO_GL`` when ``mujoco`` is first imported
-(``egl`` by default on a Linux machine without a display, see :mod:`rl`; ``osmesa`` also works
-without a GPU). When none loads, :func:`open_renderer` raises :class:`RendererUnavailable`
-naming the Debian packages that provide one (:data:`GL_PACKAGES`).
+frame (``shadows=True`` turns them on). The OpenGL backend is MuJoCo's, chosen by ``MUJOCO_GL``
+when ``mujoco`` is first imported (``egl`` by default on a Linux machine without a display, see
+:mod:`rl`; ``osmesa`` also works without a GPU). When none loads, :func:`open_renderer` raises
+:class:`RendererUnavailable` naming the Debian packages that provide one (:data:`GL_PACKAGES`).
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ GL_PACKAGES = ("EGL through Mesa: apt-get install -y libegl1 libgl1 libegl-mesa0
 CAMERAS = ("top", "overview")
 #: the free overview camera: in front of the arms (they face +y), a little to the left arm's side,
 #: looking down at the workspace in front of both bases
-OVERVIEW = {"lookat": (-0.03, -0.22, 0.03), "distance": 0.78, "azimuth": -100.0, "elevation": -38.0}
+OVERVIEW = {"lookat": (-0.05, -0.21, 0.03), "distance": 0.68, "azimuth": -100.0, "elevation": -40.0}
 _MAX_GEOM = 10_000
 
 
@@ -92,11 +94,14 @@ def check_renderer() -> str:
 
 @dataclass(frozen=True)
 class Trace:
-    """A path of world points ``[P, 3]`` drawn as connected capsules of ``radius`` metres in ``rgba``."""
+    """A path of world points ``[P, 3]`` in ``rgba``: connected capsules of ``radius`` metres, or
+    with ``line_px`` lines that many pixels wide (about 7x cheaper in a software renderer: a
+    capsule is hundreds of triangles, benchmarks/render_speed.py)."""
 
     points: np.ndarray
     rgba: tuple[float, float, float, float]
     radius: float = 0.002
+    line_px: float | None = None
 
 
 def overview_camera() -> mujoco.MjvCamera:
@@ -145,21 +150,23 @@ class SceneRenderer:
 
 
 def add_traces(scene: mujoco.MjvScene, traces: Sequence[Trace]) -> int:
-    """Append every trace's segments to ``scene`` as capsules; returns how many were added (segments
-    beyond the scene's capacity are dropped, never written past it)."""
+    """Append every trace's segments to ``scene`` (capsules or lines); returns how many were added
+    (segments beyond the scene's capacity are dropped, never written past it)."""
     added = 0
     eye, zero = np.eye(3).flatten(), np.zeros(3)
     for tr in traces:
         pts = np.asarray(tr.points, dtype=np.float64)
         rgba = np.asarray(tr.rgba, dtype=np.float32)
+        kind = mujoco.mjtGeom.mjGEOM_LINE if tr.line_px else mujoco.mjtGeom.mjGEOM_CAPSULE
+        width = float(tr.line_px) if tr.line_px else tr.radius
         for a, b in zip(pts[:-1], pts[1:]):
             if scene.ngeom >= scene.maxgeom:
                 return added
             if not np.all(np.isfinite(a)) or not np.all(np.isfinite(b)) or np.allclose(a, b, atol=1e-9):
                 continue
             g = scene.geoms[scene.ngeom]
-            mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.array([tr.radius, 0.0, 0.0]), zero, eye, rgba)
-            mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, tr.radius, a, b)
+            mujoco.mjv_initGeom(g, kind, np.array([width, 0.0, 0.0]), zero, eye, rgba)
+            mujoco.mjv_connector(g, kind, width, a, b)
             g.emission = 0.6  # traces stay readable in the shadow of an arm
             scene.ngeom += 1
             added += 1
@@ -189,12 +196,13 @@ def score_colors(scores: np.ndarray, cmap: str = "RdYlGn") -> np.ndarray:
 
 
 def chunk_traces(model: mujoco.MjModel, chunks: np.ndarray | torch.Tensor, scores: np.ndarray | None = None,
-                 chosen: int | None = None, start: np.ndarray | None = None, radius: float = 0.0018,
+                 chosen: int | None = None, start: np.ndarray | None = None, line_px: float = 2.0,
                  chosen_radius: float = 0.0045, moving_tol: float = 0.003) -> list[Trace]:
     """Traces of N candidate chunks ``[N, T, 16]``: each one's left-tool path, and its right-tool
     path where that arm moves (by more than ``moving_tol`` metres), coloured by ``scores`` (red
-    low, green high; white without scores), the ``chosen`` one drawn thicker, last (on top).
-    ``start`` ``[16]``: the current pose, where each path starts."""
+    low, green high; white without scores), as ``line_px`` lines; the ``chosen`` one a capsule of
+    ``chosen_radius`` metres, drawn last (on top). ``start`` ``[16]``: the current pose, where
+    each path starts."""
     pos = chunk_world_positions(model, chunks)  # [N, T, 2, 3]
     if start is not None:
         first = chunk_world_positions(model, np.asarray(start)[None, None])[0]  # [1, 2, 3]
@@ -208,7 +216,10 @@ def chunk_traces(model: mujoco.MjModel, chunks: np.ndarray | torch.Tensor, score
             path = pos[i, :, arm]
             if arm == 1 and np.ptp(path, axis=0).max() <= moving_tol:
                 continue
-            out.append(Trace(path, tuple(colors[i]), chosen_radius if i == chosen else radius))
+            if i == chosen:
+                out.append(Trace(path, tuple(colors[i]), radius=chosen_radius))
+            else:
+                out.append(Trace(path, tuple(colors[i]), line_px=line_px))
     return out
 
 

@@ -61,12 +61,17 @@ def test_a_candidate_trace_lands_where_its_pose_projects_in_the_camera():
     chunk[0, :, 0:3] = (world - o_wc) @ r_wc  # world -> policy camera frame
     chunk[0, :, 8:11] = (np.array([0.3, -0.2, 0.1]) - o_wc) @ r_wc
     assert np.allclose(chunk_world_positions(sim.model, chunk)[0, :, 0], world)
-    traces = chunk_traces(sim.model, chunk, scores=None, chosen=0, chosen_radius=0.006)
-    assert len(traces) == 1, "the still right arm draws no path"
-    blue = [dataclasses.replace(t, rgba=(0.0, 0.1, 1.0, 1.0)) for t in traces]
     w = h = 96
     with SceneRenderer(sim.model, w, h, cameras=("top",)) as r:
-        plain, drawn = r.render(sim.data, "top").astype(int), r.render(sim.data, "top", blue).astype(int)
+        plain = r.render(sim.data, "top").astype(int)
+        for chosen in (0, None):  # the chosen candidate (a capsule), an other one (a line)
+            traces = chunk_traces(sim.model, chunk, scores=None, chosen=chosen, chosen_radius=0.006, line_px=3.0)
+            assert len(traces) == 1, "the still right arm draws no path"
+            blue = [dataclasses.replace(t, rgba=(0.0, 0.1, 1.0, 1.0)) for t in traces]
+            _check_trace_pixels(sim, plain, r.render(sim.data, "top", blue).astype(int), world, w, h)
+
+
+def _check_trace_pixels(sim, plain, drawn, world, w, h):
     for k in range(5):
         mid = (world[k] + world[k + 1]) / 2
         u, v = _project(sim.model, sim.data, mid, w, h)
@@ -87,9 +92,10 @@ def test_candidate_traces_are_coloured_by_score_and_the_chosen_one_is_drawn_thic
     chunks[:, :, 0] = np.linspace(0, 0.05, 4)[None] + np.array([0.0, 0.01, 0.02])[:, None]
     chunks[:, :, 2] = 0.9
     chunks[2, :, 8] = np.linspace(0, 0.1, 4)  # candidate 2 also moves the right tool
-    traces = chunk_traces(sim.model, chunks, scores=np.array([5.0, -1.0, 2.0]), chosen=1, radius=0.001, chosen_radius=0.004)
+    traces = chunk_traces(sim.model, chunks, scores=np.array([5.0, -1.0, 2.0]), chosen=1, line_px=3.0, chosen_radius=0.004)
     colors = score_colors(np.array([0.0, 1.0]))
-    assert [t.radius for t in traces] == [0.001, 0.001, 0.001, 0.004], "candidate 0, candidate 2 (both tools), then the chosen"
+    assert [(t.line_px, t.radius if t.line_px is None else None) for t in traces] == [(3.0, None)] * 3 + [(None, 0.004)], \
+        "candidate 0, candidate 2 (both tools) as lines, then the chosen as a capsule"
     assert np.allclose(traces[0].rgba, colors[1]) and np.allclose(traces[-1].rgba, colors[0]), "highest green, lowest red"
     assert np.allclose(score_colors(np.array([3.0, 3.0]))[0], score_colors(np.array([0.0, 0.5, 1.0]))[1]), "ties: the middle colour"
 
