@@ -25,9 +25,14 @@ run folder, and a rerun skips what is there):
   agreement, regret ratio and within-state Spearman are reported on the informative states with
   bootstrap 95% intervals over states.
 
+With ``videos=K`` the first K starts of the base arm and of reranked-of-``video.n`` are also
+recorded (their joint commands, and the reranked arm's N candidates and scores at every
+decision) and rendered after the run, side by side, by replaying them (:mod:`rerank.videos`);
+``report.md`` and ``report.html`` link the videos.
+
 Before any episode runs, every critic's saved layout (task, state size, chunk shape) is checked
-against the evaluated task and base policy. ``report.json`` is strict JSON (``null`` for a
-missing number).
+against the evaluated task and base policy (and, for videos, that a GL backend loads).
+``report.json`` is strict JSON (``null`` for a missing number).
 """
 
 from __future__ import annotations
