@@ -132,12 +132,18 @@ class FlowChunkPolicy(nn.Module):
                 x = x + out / steps
         return x
 
-    def flow_loss(self, obs_features: torch.Tensor, target: torch.Tensor, x0: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """Flow-matching loss on standardised rows (see the module docstring), mean over rows and entries."""
+    def flow_loss(self, obs_features: torch.Tensor, target: torch.Tensor, x0: torch.Tensor, t: torch.Tensor,
+                  weight: torch.Tensor | None = None) -> torch.Tensor:
+        """Flow-matching loss on standardised rows (see the module docstring), mean over rows and
+        entries; with ``weight [B]`` (weighted behaviour cloning) each row's mean over entries is
+        scaled by its weight before the mean over rows (weights normalised to mean 1 over the
+        training rows keep the loss on plain BC's scale)."""
         x_t = (1 - t[:, None]) * x0 + t[:, None] * target
         out = self.net(x_t, self.net.modulations(self.net.encode(obs_features), t))
         goal = target if self.cfg.prediction == "sample" else target - x0
-        return (out - goal).square().mean()
+        if weight is None:
+            return (out - goal).square().mean()
+        return ((out - goal).square().mean(-1) * weight).mean()
 
     # ---- persistence ---------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str]) -> Path:

@@ -4,10 +4,18 @@ Read top to bottom: resolve the chunk frame, fit the normalisers on the training
 AdamW on the flow-matching loss for ``epochs`` passes, keeping an exponential moving average of
 the weights (what Diffusion Policy samples with), and report the loss on held-out rows with one
 fixed draw of ``(x_0, t)`` per row, so that its curve is not blurred by fresh noise.
+
+Fine-tuning (``init``): start from a trained policy's weights *and its normalisers*, with the
+config's training fields (``lr``, ``epochs``, ...) and the trained policy's architecture, frame and
+sampling settings. The normalisers are kept, not refitted: refitting them on the new rows would
+move every input and output of the trained network at once, so the first step of fine-tuning
+would start from a different function than the policy being improved. Weighted behaviour cloning
+(``weights``): each row's loss counts by its weight (normalised to mean 1 over the rows).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Mapping
@@ -28,6 +36,11 @@ from rl.policies.flow.config import FlowConfig
 from rl.policies.flow.policy import FlowChunkPolicy
 from rl.policies.layout import ObsLayout
 
+#: what a fine-tuned policy keeps of the policy it starts from: the network's shape, the chunk's
+#: frame (its normalisers are fitted in it) and how it samples; the other fields of the config
+#: (lr, epochs, batch_size, weight_decay, grad_clip, ema, seed, time_sampling, device) train it
+INHERITED_FIELDS = ("hidden", "blocks", "time_dim", "prediction", "chunk_frame", "object_block", "num_steps", "temperature")
+
 
 def sample_time(m: int, kind: str, generator: torch.Generator | None = None) -> torch.Tensor:
     """``m`` flow times: ``U(0, 1)`` or ``sigmoid(N(0, 1))`` (``"logit_normal"``)."""
@@ -47,30 +60,65 @@ def _check_rows(td: TensorDictBase, name: str) -> None:
             raise ValueError(f"{name}: {key} holds NaN or inf; drop those rows before training")
 
 
+def _check_weights(weights: torch.Tensor | None, rows: int, name: str) -> torch.Tensor | None:
+    """``weights`` as float32 ``[rows]`` normalised to mean 1; ``ValueError`` for a wrong shape,
+    a negative or non-finite weight, or all zero."""
+    if weights is None:
+        return None
+    w = torch.as_tensor(weights, dtype=torch.float32).reshape(-1)
+    if w.shape[0] != rows:
+        raise ValueError(f"{name} has {w.shape[0]} entries for {rows} rows")
+    if not torch.isfinite(w).all() or bool((w < 0).any()) or not float(w.sum()) > 0:
+        raise ValueError(f"{name} must be finite, >= 0 and not all zero")
+    return w / w.mean()
+
+
+def fine_tune_config(init: FlowConfig, cfg: FlowConfig) -> FlowConfig:
+    """``cfg``'s training fields over ``init``'s :data:`INHERITED_FIELDS`."""
+    return dataclasses.replace(cfg, **{f: getattr(init, f) for f in INHERITED_FIELDS})
+
+
 def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, val_td: TensorDictBase | None = None, *,
-               progress: bool = True, task: str = "", task_frame: Mapping[str, Any] | None = None) -> tuple[FlowChunkPolicy, dict[str, Any]]:
+               progress: bool = True, task: str = "", task_frame: Mapping[str, Any] | None = None,
+               init: FlowChunkPolicy | None = None, weights: torch.Tensor | None = None,
+               val_weights: torch.Tensor | None = None) -> tuple[FlowChunkPolicy, dict[str, Any]]:
     """Fit a flow policy on decision rows (``("observation", ...)`` and ``"chunk"`` ``[T, D]``).
 
     A ``chunk_frame`` left ``None`` is the task's (``task_frame``, else ``configs/task/<task>.yaml``).
+    ``init``: fine-tune this trained policy (its weights, normalisers and :data:`INHERITED_FIELDS`;
+    it is not modified) instead of training a new one; the rows must have its layout.
+    ``weights`` / ``val_weights`` ``[N]``: per-row weights of the training / held-out loss
+    (weighted behaviour cloning), normalised to mean 1.
     Returns ``(policy in eval mode, metrics)``; metrics: per-epoch ``train_loss`` and ``val_loss``
     (empty without ``val_td``), ``initial_val_loss``, ``steps``, ``seconds``, ``num_train``,
-    ``num_val``, ``config`` (as resolved).
+    ``num_val``, ``config`` (as resolved), ``fine_tuned`` (whether it started from ``init``).
     """
     # Denormal floats (tiny gradients of near-zero weights) made CPU steps up to 10x slower on
     # small datasets (0.26 s against 0.03 s a step); flushing them to zero changes nothing else.
     torch.set_flush_denormal(True)
     cfg = cfg if isinstance(cfg, FlowConfig) else FlowConfig.from_mapping(cfg)
-    cfg = with_task_frame(cfg, task_frame if task_frame is not None else config_task_frame(task))
+    if init is not None:
+        cfg = fine_tune_config(init.cfg, cfg)
+    else:
+        cfg = with_task_frame(cfg, task_frame if task_frame is not None else config_task_frame(task))
     _check_rows(train_td, "train_td")
     device = resolve_device(cfg.device)
     names = [f"{n}[{i}]" for n, size in TASKS[task].state_layout for i in range(size)] if task in TASKS else None
     layout = ObsLayout.from_decisions(train_td, task=task or "unknown", state_names=names)
     torch.manual_seed(cfg.seed)
     gen = torch.Generator().manual_seed(cfg.seed)
-    policy = FlowChunkPolicy(cfg, layout)
-    policy.features.fit(train_td.to("cpu"))
+    if init is not None:
+        init.layout.check(layout, what="the policy to fine-tune (init)")
+        layout = init.layout
+        policy = FlowChunkPolicy(cfg, layout)
+        policy.load_state_dict({k: v.detach().cpu() for k, v in init.state_dict().items()})  # normalisers included
+    else:
+        policy = FlowChunkPolicy(cfg, layout)
+        policy.features.fit(train_td.to("cpu"))
     policy.to(device)
     x_train, y_train = (t.to(device) for t in policy.features.decision_features(train_td.to(device)))
+    w_train = _check_weights(weights, x_train.shape[0], "weights")
+    w_train = None if w_train is None else w_train.to(device)
 
     val = None
     if val_td is not None and val_td.shape[0] > 0:
@@ -79,6 +127,9 @@ def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, va
         vx, vy = policy.features.decision_features(val_td.to(device))
         vgen = torch.Generator().manual_seed(cfg.seed + 1)
         val = (vx, vy, torch.randn(vy.shape, generator=vgen).to(device), sample_time(vy.shape[0], cfg.time_sampling, vgen).to(device))
+        w_val = _check_weights(val_weights, vy.shape[0], "val_weights")
+        if w_val is not None:
+            val = (*val, w_val.to(device))
 
     # EMA with warm-up: decay_k = min(ema, (1 + k) / (10 + k)) after k updates, so that a short
     # run (a few hundred steps on a small dataset) averages over its own steps, not over its
@@ -118,7 +169,7 @@ def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, va
             idx = perm[i * batch : (i + 1) * batch]
             x0 = torch.randn(idx.shape[0], y_train.shape[1], generator=gen).to(device)
             t = sample_time(idx.shape[0], cfg.time_sampling, gen).to(device)
-            loss = policy.flow_loss(x_train[idx], y_train[idx], x0, t)
+            loss = policy.flow_loss(x_train[idx], y_train[idx], x0, t, None if w_train is None else w_train[idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.grad_clip > 0:
@@ -139,4 +190,5 @@ def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, va
         policy.net.load_state_dict(ema.module.state_dict())
     metrics["seconds"] = time.perf_counter() - start
     metrics["config"] = {k: v for k, v in vars(cfg).items()}
+    metrics["fine_tuned"] = init is not None
     return policy.eval(), metrics
