@@ -70,6 +70,22 @@ class BCRows(str, Enum):
     decisions = "decisions"
 
 
+class BCFilter(str, Enum):
+    all = "all"
+    success = "success"
+    top_fraction = "top_fraction"
+
+
+class BCWeighting(str, Enum):
+    none = "none"
+    exp_return = "exp_return"
+
+
+class DistilData(str, Enum):
+    round = "round"
+    all = "all"
+
+
 class Logger(str, Enum):
     csv = "csv"
     tensorboard = "tensorboard"
@@ -182,12 +198,24 @@ class TrainCriticConfig:
 
 
 @dataclass
+class BCConfig:
+    """Which episodes behaviour cloning imitates and how much each counts (:class:`rl.data.imitation.BCRule`)."""
+
+    filter: BCFilter = BCFilter.all
+    top_fraction: float = 0.5
+    weighting: BCWeighting = BCWeighting.none
+    beta: float = 10.0
+
+
+@dataclass
 class TrainPolicyConfig:
     policy: Any = MISSING
-    dataset: str = MISSING
+    dataset: Any = MISSING  # a dataset folder, or a list of folders of one task
     seed: int = 0
     val_fraction: float = 0.1
     success_only: bool = False
+    bc: BCConfig = field(default_factory=BCConfig)
+    init: Optional[str] = None
     rows: BCRows = BCRows.decisions
     progress: bool = True
     torch_threads: int = 2
@@ -263,6 +291,72 @@ class DemoConfig:
     eval: DemoEvalConfig = field(default_factory=DemoEvalConfig)
 
 
+@dataclass
+class ImproveCollectConfig:
+    envs_per_worker: int = 128
+    shard_episodes: int = 32
+
+
+@dataclass
+class ImproveDistilConfig(BCConfig):
+    """How each round's base is fine-tuned (see :mod:`rerank.improve`): the BC rule, the data it
+    reads (``round``: that round's collection, ``all``: every round's so far) and the training
+    fields over the base checkpoint's architecture."""
+
+    filter: BCFilter = BCFilter.success
+    data: DistilData = DistilData.round
+    rows: BCRows = BCRows.decisions
+    epochs: int = 50
+    lr: float = 3e-4
+    batch_size: int = 256
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    ema: float = 0.999
+    val_fraction: float = 0.1
+    device: str = "auto"
+
+
+@dataclass
+class ImproveCriticConfig:
+    overrides: Dict[str, Any] = field(default_factory=dict)
+    split_by: SplitBy = SplitBy.episode
+    val_fraction: float = 0.2
+    device: Optional[str] = None
+
+
+@dataclass
+class ImproveEvalConfig:
+    episodes: int = 200
+    envs_per_worker: int = 16
+    oracle_samples: int = 1
+    random_arm: bool = False
+    seed: int = 0
+
+
+@dataclass
+class ImproveConfig:
+    task: Any = MISSING
+    base: str = MISSING
+    critic_path: str = MISSING
+    initial_data: List[str] = field(default_factory=list)
+    out: str = "outputs/improve/${task.name}"
+    rounds: int = 3
+    episodes_per_round: int = 1000
+    n: int = 16
+    selector: Any = "argmax"
+    temperature: Optional[float] = None
+    seed: int = 0
+    workers: int = 2
+    gamma: float = 0.99
+    replan_every: int = 8
+    collect: ImproveCollectConfig = field(default_factory=ImproveCollectConfig)
+    distil: ImproveDistilConfig = field(default_factory=ImproveDistilConfig)
+    critic_fit: ImproveCriticConfig = field(default_factory=ImproveCriticConfig)
+    eval: ImproveEvalConfig = field(default_factory=ImproveEvalConfig)
+    progress: bool = True
+    torch_threads: int = 2
+
+
 GROUPS: dict[str, dict[str, type]] = {
     "task": {"robot_schema": RobotTaskConfig, "gym_schema": GymTaskConfig},
     "policy": {"scripted_schema": ScriptedPolicyConfig, "flow_schema": FlowPolicyConfig, "sb3_schema": SB3PolicyConfig,
@@ -271,7 +365,7 @@ GROUPS: dict[str, dict[str, type]] = {
 }
 COMMANDS: dict[str, type] = {"collect_schema": CollectConfig, "train_critic_schema": TrainCriticConfig,
                              "train_policy_schema": TrainPolicyConfig, "evaluate_schema": EvaluateConfig,
-                             "demo_schema": DemoConfig}
+                             "demo_schema": DemoConfig, "improve_schema": ImproveConfig}
 
 
 def register() -> None:

@@ -1,5 +1,6 @@
 """Behaviour cloning from a dataset folder, as ``rerank-train-policy`` does: fit a chunk policy to
-the dataset's episodes (all of them, or only the successful ones for filtered BC).
+the dataset's episodes (all of them, or only the successful ones for filtered BC), from scratch
+or fine-tuning a trained policy (``init``).
 
 Two kinds of training rows (``rows`` in ``configs/train_policy.yaml``):
 
@@ -13,11 +14,32 @@ Two kinds of training rows (``rows`` in ``configs/train_policy.yaml``):
   scripted lift policy counts its closing steps inside the chunk): a flow trained on the 500
   noise-0 lift demonstrations this way lifted before the gripper had closed and succeeded in 39%
   of unseen-variant episodes, against 95.5% trained on the decisions (docs/architecture.md).
+
+Which episodes are imitated, and how much each counts (``bc`` in the config, :class:`BCRule`), the
+improve step of expert iteration / ReST-style self-training (``rerank-improve``):
+
+* ``filter``: ``all``; ``success`` (filtered BC: the episodes that succeeded, the usual choice
+  with a binary success signal: it imitates exactly the behaviour that reached the goal and needs
+  no scale for the reward); ``top_fraction`` (the ``ceil(top_fraction * E)`` episodes of highest
+  discounted return, ties broken by the lower episode id: for returns without a success
+  threshold, and to keep only the fastest successes when most episodes succeed).
+* ``weighting``: ``none``, or ``exp_return``: reward-weighted regression, episode ``e`` weighted by
+  ``exp(beta * (R_e - max R))`` (normalised to mean 1 over the training rows; the loss is the
+  weighted mean over rows). ``R_e`` is the episode's discounted return, so with the sparse success
+  reward a success counts more the sooner it came and a failure by ``exp(-beta * max R)``;
+  ``beta`` sets how sharply. Episode returns rather than each decision's return-to-go: a
+  decision's return-to-go grows towards the end of any successful episode, which says when it
+  was taken, not how good its chunk was.
+
+Filter and weights are computed from the whole dataset's episodes (thresholds and ``max R`` are
+global), then applied to the training and held-out rows of the split.
 """
 
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -25,8 +47,11 @@ import torch
 from tensordict import TensorDict
 
 from rl import keys
-from rl.data.dataset import EpisodeDataset, split_table
+from rl.data.dataset import EpisodeDataset, open_datasets, split_table
 from rl.outputs import run_dir
+
+FILTERS = ("all", "success", "top_fraction")
+WEIGHTINGS = ("none", "exp_return")
 
 
 def step_windows(steps: TensorDict, chunk_len: int) -> TensorDict:
@@ -56,8 +81,95 @@ def training_rows(ds: EpisodeDataset, rows: str) -> TensorDict:
     raise ValueError(f"rows must be 'steps' or 'decisions', got {rows!r}")
 
 
+@dataclass(frozen=True)
+class BCRule:
+    """Which episodes behaviour cloning imitates and how much each counts (see the module docstring)."""
+
+    filter: str = "all"
+    top_fraction: float = 0.5
+    weighting: str = "none"
+    beta: float = 10.0
+
+    def __post_init__(self) -> None:
+        if self.filter not in FILTERS:
+            raise ValueError(f"bc.filter must be one of {list(FILTERS)}, got {self.filter!r}")
+        if self.weighting not in WEIGHTINGS:
+            raise ValueError(f"bc.weighting must be one of {list(WEIGHTINGS)}, got {self.weighting!r}")
+        if not 0.0 < float(self.top_fraction) <= 1.0:
+            raise ValueError(f"bc.top_fraction must be in (0, 1], got {self.top_fraction!r}")
+        if not float(self.beta) >= 0.0:
+            raise ValueError(f"bc.beta must be >= 0, got {self.beta!r}")
+
+    @classmethod
+    def from_config(cls, cfg: dict) -> "BCRule":
+        """The rule of a ``rerank-train-policy`` config: its ``bc`` section, with the older
+        ``success_only: true`` meaning ``bc.filter=success``."""
+        bc = dict(cfg.get("bc") or {})
+        if bool(cfg.get("success_only", False)):
+            if bc.get("filter", "all") not in ("all", "success"):
+                raise ValueError(f"success_only=true contradicts bc.filter={bc['filter']!r}; set only one of them")
+            bc["filter"] = "success"
+        return cls(**bc)
+
+
+@dataclass
+class EpisodeOutcomes:
+    """Per episode of a decision table: its id, success and discounted return (the return-to-go
+    of its first decision), ids ascending."""
+
+    episodes: torch.Tensor
+    success: torch.Tensor
+    returns: torch.Tensor
+
+    @classmethod
+    def of(cls, decisions: TensorDict) -> "EpisodeOutcomes":
+        ep = decisions.get(keys.EPISODE).reshape(-1)
+        ids, inv = torch.unique(ep, return_inverse=True)
+        t = decisions.get(keys.DECISION_T).reshape(-1)
+        first_t = torch.full((len(ids),), torch.iinfo(torch.int64).max).scatter_reduce(0, inv, t, "amin")
+        is_first = t == first_t[inv]
+        returns = torch.zeros(len(ids), dtype=torch.float64)
+        returns[inv[is_first]] = decisions.get(keys.RETURN_TO_GO).reshape(-1)[is_first].double()
+        success = torch.zeros(len(ids), dtype=torch.bool)
+        success[inv[decisions.get(keys.SUCCESS).reshape(-1)]] = True
+        return cls(ids, success, returns)
+
+    def selected(self, rule: BCRule) -> torch.Tensor:
+        """The ids of the episodes ``rule.filter`` keeps."""
+        if rule.filter == "all":
+            return self.episodes
+        if rule.filter == "success":
+            return self.episodes[self.success]
+        k = math.ceil(float(rule.top_fraction) * len(self.episodes))
+        order = sorted(range(len(self.episodes)), key=lambda i: (-float(self.returns[i]), int(self.episodes[i])))
+        return torch.sort(self.episodes[torch.tensor(order[:k], dtype=torch.long)]).values
+
+    def weights(self, rule: BCRule) -> torch.Tensor:
+        """Per episode (aligned with :attr:`episodes`): ``exp(beta * (R_e - max R))``, or ones."""
+        if rule.weighting == "none" or len(self.returns) == 0:
+            return torch.ones(len(self.episodes), dtype=torch.float64)
+        return torch.exp(float(rule.beta) * (self.returns - self.returns.max()))
+
+    def lookup(self, episodes: torch.Tensor) -> torch.Tensor:
+        """The position in :attr:`episodes` of each id of ``episodes`` (all must be present)."""
+        return torch.searchsorted(self.episodes, episodes.reshape(-1))
+
+
+def select_rows(rows: TensorDict, outcomes: EpisodeOutcomes, rule: BCRule) -> tuple[TensorDict, torch.Tensor | None]:
+    """The rows of the episodes ``rule`` keeps and their weights (``None`` when unweighted)."""
+    keep = torch.isin(rows.get(keys.EPISODE).reshape(-1), outcomes.selected(rule))
+    kept = rows[keep]
+    if rule.weighting == "none":
+        return kept, None
+    w = outcomes.weights(rule)[outcomes.lookup(kept.get(keys.EPISODE))]
+    return kept, w.float()
+
+
 def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
-    from rl.policies.flow import FlowConfig, train_flow
+    """Behaviour-clone (or, with ``init``, fine-tune) a flow policy on ``dataset`` (a folder, or a
+    list read as one :class:`~rl.data.dataset.UnionDataset`) under the ``bc`` rule; writes
+    ``policy.pt`` and ``metrics.json`` into the run folder."""
+    from rl.policies.flow import FlowChunkPolicy, FlowConfig, train_flow
 
     torch.set_num_threads(int(cfg.get("torch_threads", 2)))
     policy_cfg = dict(cfg["policy"])
@@ -67,20 +179,34 @@ def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
     policy_cfg.pop("checkpoint", None)
     policy_cfg["seed"] = int(cfg.get("seed", policy_cfg.get("seed", 0)))
     flow_cfg = FlowConfig.from_mapping(policy_cfg)
-    ds = EpisodeDataset.open(cfg["dataset"])
+    rule = BCRule.from_config(cfg)
+    init = None
+    if cfg.get("init"):
+        init_path = Path(cfg["init"]).expanduser()
+        if not init_path.is_file():
+            raise FileNotFoundError(f"no flow checkpoint to fine-tune at {init_path} (init=)")
+        init = FlowChunkPolicy.load(init_path)
+    ds = open_datasets(cfg["dataset"])
+    outcomes = EpisodeOutcomes.of(ds.decisions())
     split = split_table(training_rows(ds, str(cfg.get("rows", "decisions"))), by="episode",
                         val_fraction=float(cfg.get("val_fraction", 0.1)), seed=int(cfg.get("seed", 0)))
-    train, val = split.train, split.val
-    if bool(cfg.get("success_only", False)):  # filtered BC: imitate only the episodes that succeeded
-        train, val = train[train.get(keys.SUCCESS).reshape(-1)], val[val.get(keys.SUCCESS).reshape(-1)]
-        if train.shape[0] == 0:
-            raise ValueError(f"success_only=true but {cfg['dataset']} has no successful training episode")
+    (train, w_train), (val, w_val) = select_rows(split.train, outcomes, rule), select_rows(split.val, outcomes, rule)
+    if train.shape[0] == 0:
+        raise ValueError(f"bc.filter={rule.filter} keeps no training episode of {cfg['dataset']} "
+                         f"({int(outcomes.success.sum())} of {len(outcomes.episodes)} episodes succeeded)")
     out = run_dir(cfg)
     collected = ds.manifest.get("task_config") or {}  # the task's frame as collected, where it names one
     frame = {k: collected[k] for k in ("chunk_frame", "object_block") if collected.get(k)} or None
-    policy, metrics = train_flow(flow_cfg, train, val, progress=bool(cfg.get("progress", True)), task=ds.task, task_frame=frame)
+    policy, metrics = train_flow(flow_cfg, train, val, progress=bool(cfg.get("progress", True)), task=ds.task, task_frame=frame,
+                                 init=init, weights=w_train, val_weights=w_val if val.shape[0] else None)
     path = policy.save(out / "policy.pt")
-    metrics.update(dataset=str(ds.root), dataset_hash=ds.hash, command_config=cfg)
+    kept = outcomes.selected(rule)
+    metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, command_config=cfg,
+                   init=None if init is None else str(Path(cfg["init"]).expanduser().resolve()),
+                   bc={"filter": rule.filter, "top_fraction": rule.top_fraction, "weighting": rule.weighting, "beta": rule.beta,
+                       "episodes": len(outcomes.episodes), "episodes_kept": len(kept),
+                       "successes": int(outcomes.success.sum()), "rows_kept": int(train.shape[0] + val.shape[0]),
+                       "train_episodes": sorted(torch.unique(train.get(keys.EPISODE)).tolist())})
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
     print(f"flow policy: final val loss {metrics['val_loss'][-1] if metrics.get('val_loss') else float('nan'):.4f}")
     print(f"checkpoint: {path}")
