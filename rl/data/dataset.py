@@ -136,7 +136,8 @@ class EpisodeDataset:
 class UnionDataset(EpisodeDataset):
     """Several datasets of one task read as one: rows keep their dataset in ``"source"`` (its index)
     and get episode ids ``source * EPISODE_STRIDE + episode``, so whole-episode splits stay whole and
-    no two datasets' episodes collide. Task, gamma, chunk length and state layout must agree."""
+    no two datasets' episodes collide. Task, gamma, chunk length and state layout must agree; the
+    union's tables hold the columns all parts share (see :func:`_shared_columns`)."""
 
     EPISODE_STRIDE = 10**9
     MUST_AGREE = ("task", "gamma", "chunk_len", "replan_every", "state_layout")
@@ -162,7 +163,8 @@ class UnionDataset(EpisodeDataset):
             td.set(keys.EPISODE, td.get(keys.EPISODE) + i * self.EPISODE_STRIDE)
             td.set(keys.SOURCE, torch.full((td.shape[0],), i, dtype=torch.int64))
             tables.append(td)
-        return torch.cat(tables, 0)
+        shared = _shared_columns(tables)
+        return torch.cat([td.select(*shared) for td in tables], 0)
 
     def steps(self) -> TensorDict:
         if self._steps is None:
@@ -180,6 +182,17 @@ class UnionDataset(EpisodeDataset):
     @property
     def hash(self) -> str:
         return store.config_hash([p.hash for p in self.parts])
+
+
+def _shared_columns(tables: list[TensorDict]) -> list:
+    """The leaf columns every table has with one shape per row and one dtype. Others are dropped
+    from a union: a policy's own diagnostics (a reranked policy's ``"info"``, absent from another
+    policy's data or sized by its N) are not columns of the data all parts share."""
+    def columns(td: TensorDict) -> dict:
+        return {k: (tuple(td.get(k).shape[1:]), td.get(k).dtype) for k in td.keys(include_nested=True, leaves_only=True)}
+
+    first, *rest = [columns(td) for td in tables]
+    return [k for k, spec in first.items() if all(other.get(k) == spec for other in rest)]
 
 
 def open_datasets(paths) -> EpisodeDataset:

@@ -130,3 +130,23 @@ def test_a_union_refuses_datasets_of_different_tasks(reach_dataset, tmp_path):
              "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False})
     with pytest.raises(ValueError, match="cannot train one model: task: 'reach' vs 'lift_cube'"):
         open_datasets([reach_dataset.root, lift])
+
+
+def test_a_union_keeps_the_columns_its_parts_share(reach_dataset, tmp_path):
+    """A reranked policy's data has a per-decision ``"info"`` another policy's lacks: the union drops
+    it instead of refusing to concatenate, and keeps every shared column and row."""
+    from tensordict import TensorDict
+
+    from rl.data import store
+    from rl.data.dataset import open_datasets
+
+    extra = tmp_path / "with_info"
+    for shard in reach_dataset.shards:
+        dec = store.load_table(shard, "decisions").clone()
+        dec["info"] = TensorDict({"chosen_index": torch.zeros(dec.shape[0], dtype=torch.int64)}, [dec.shape[0]])
+        store.commit_shard(extra, shard.name, store.load_table(shard, "steps").clone(), dec, store.read_meta(shard))
+    (extra / store.MANIFEST).write_text(json.dumps(reach_dataset.manifest))
+    dec = open_datasets([reach_dataset.root, extra]).decisions()
+    assert dec.shape[0] == 2 * reach_dataset.decisions().shape[0] and "info" not in dec.keys()
+    assert set(reach_dataset.decisions().keys(True, True)) | {keys.SOURCE} == set(dec.keys(True, True))
+    assert "info" in open_datasets([extra, extra]).decisions().keys(), "a column every part has is kept"
