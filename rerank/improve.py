@@ -1,0 +1,378 @@
+"""``rerank-improve``: make the base as good as its reranked self, round after round.
+
+Expert iteration (Anthony et al. 2017) / ReST-style self-training (Gulcehre et al. 2023) with the
+reranker as the expert: reranking buys success with N samples per decision, and distilling the
+reranked policy's successful behaviour into the base keeps the gain at N = 1, so that the next
+round of reranking starts from a better base.
+
+Round 0 evaluates the initial base and base-reranked-by-the-critic (no training). Round ``k >= 1``:
+
+1. ``collect``: ``episodes_per_round`` episodes of reranked(base_{k-1}, critic_{k-1})-of-N on seen
+   variants (:func:`rl.data.collection.collect`, seed ``seed + 1000 k`` so that every round starts
+   from new states) -> ``round_k/data``;
+2. ``finetune``: base_{k-1} fine-tuned by filtered or return-weighted behaviour cloning
+   (:func:`rl.data.imitation.train_policy_from_config` with ``init``) -> ``round_k/policy/policy.pt``;
+3. ``critic``: the critic retrained on every rollout so far -> ``round_k/critic/critic.pt``;
+4. ``eval``: base_k and reranked(base_k, critic_k)-of-N on unseen variants, paired
+   (:func:`rerank.evaluate.evaluate`, the same ``eval.seed`` every round, so episode ``e`` starts
+   from the same state in every round and arm; the report checks the start digests against round 0's
+   and pairs McNemar's test by episode) -> ``round_k/eval``.
+
+Choices (``distil`` and ``critic_fit`` in ``configs/improve.yaml``):
+
+* **Filtered BC on the round's successful episodes** (``distil.filter=success``, ``data=round``):
+  the rows imitated are the chunks the reranker chose in episodes that reached the goal, the
+  improve step of expert iteration and ReST. With a binary success signal it needs no reward
+  scale; return weighting (``weighting=exp_return``) additionally prefers faster successes but adds
+  a temperature ``beta`` to tune, and ``top_fraction`` keeps only the best returns (see
+  :mod:`rl.data.imitation`). The base is *fine-tuned* from the previous round's weights (its
+  normalisers kept; fewer epochs and a lower lr than training from scratch) on the latest round's
+  data only: that data comes from the strongest reranked policy so far, earlier rounds' data is
+  already in the weights being fine-tuned, and replaying it every round would weight the weakest
+  policies' data most (``data=all`` replays every round's collection, for comparison).
+* **The critic is retrained from scratch**, with the initial critic's own config
+  (``critic_fit.overrides`` on top), on ``initial_data`` plus every round's collection read as one
+  :class:`~rl.data.dataset.UnionDataset` (each row keeps the index of its dataset, hence the policy
+  that produced it, in ``"source"``; ``critic.json`` maps sources to rounds and policies). An MC
+  critic trains in about a minute here, so retraining costs little, and it refits the return
+  normalisers and HL-Gauss support to the new return distribution (success rises from ~45% to
+  ~95% over the rounds) instead of inheriting the first round's; early stopping on held-out whole
+  episodes of all sources works as before. Its targets mix the returns of several policies'
+  continuations (the successive reranked bases), as any critic of replayed data does.
+
+The run folder::
+
+    RUN/improve_config.json     the config the run started with (a rerun must agree; rounds may grow)
+    RUN/events.jsonl            every stage start and finish: what a resumed run redid
+    RUN/round_0/{policy,critic,eval}/, init.json, eval.json
+    RUN/round_k/{data,policy,critic,eval}/, collect.json, finetune.json, critic.json, eval.json
+    RUN/improve_report.{json,md}, RUN/success_vs_round.png
+
+A stage is done when its ``<stage>.json`` exists: written atomically, last, after its outputs are
+complete. A rerun skips done stages; a killed ``collect`` resumes through the collector's own
+resume (whole episodes are kept), a killed ``eval`` through the evaluation's episode log, and a
+killed ``finetune`` or ``critic`` is trained again from its start (training is seeded: the same
+checkpoint comes out). ``seconds`` in a stage file is the wall time of the attempt that finished it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+from rl.cli import hydra_command
+from rl.data import store
+
+STAGES = ("collect", "finetune", "critic", "eval")
+#: config fields that change no result, so a rerun may change them and still resume the run
+FREE_FIELDS = ("rounds", "progress", "workers", "torch_threads", "out")
+COLLECT_SEED_STRIDE = 1000
+
+
+# ----------------------------------------------------------------------------- paths
+class RunFolder:
+    """Where round ``k``'s stages write, and their done markers."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def round(self, k: int) -> Path:
+        return self.root / f"round_{k}"
+
+    def data(self, k: int) -> Path:
+        return self.round(k) / "data"
+
+    def policy(self, k: int) -> Path:
+        return self.round(k) / "policy" / "policy.pt"
+
+    def critic(self, k: int) -> Path:
+        return self.round(k) / "critic" / "critic.pt"
+
+    def eval(self, k: int) -> Path:
+        return self.round(k) / "eval"
+
+    def marker(self, k: int, stage: str) -> Path:
+        return self.round(k) / f"{stage}.json"
+
+    def done(self, k: int, stage: str) -> dict | None:
+        path = self.marker(k, stage)
+        return json.loads(path.read_text()) if path.exists() else None
+
+    def log(self, event: str, k: int, stage: str, **extra: Any) -> None:
+        """Append a stage event to ``events.jsonl`` (flushed and synced: a kill loses none)."""
+        import os
+
+        line = json.dumps({"event": event, "round": k, "stage": stage, "time": time.time(), **extra})
+        with open(self.root / "events.jsonl", "a") as fh:
+            fh.write(line + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    def events(self) -> list[dict]:
+        path = self.root / "events.jsonl"
+        if not path.exists():
+            return []
+        out = []
+        for line in path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:  # a torn last line
+                pass
+        return out
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+# ----------------------------------------------------------------------------- checks
+def check_inputs(cfg: dict) -> dict:
+    """One-line errors for bad input before anything runs: a missing or wrong base or critic
+    checkpoint, one trained for another task, a missing initial dataset, out-of-range counts.
+    Returns ``{"chunk_len", "task"}`` of the base."""
+    from rl.critics import load as load_critic
+    from rl.data.dataset import EpisodeDataset
+    from rl.envs.gym_env import task_key
+    from rl.policies.flow import FlowChunkPolicy
+
+    task = task_key(cfg["task"])
+    for name in ("rounds", "episodes_per_round", "n"):
+        minimum = 0 if name == "rounds" else 1
+        if int(cfg[name]) < minimum:
+            raise ValueError(f"{name} must be >= {minimum}, got {cfg[name]}")
+    if int(cfg["eval"]["episodes"]) < 1:
+        raise ValueError(f"eval.episodes must be >= 1, got {cfg['eval']['episodes']}")
+    for what in ("base", "critic_path"):
+        if cfg.get(what) in (None, "", "???"):
+            raise ValueError(f"rerank-improve needs {what}=PATH (the round-0 {'flow policy.pt' if what == 'base' else 'critic.pt'})")
+        if not Path(cfg[what]).expanduser().is_file():
+            raise FileNotFoundError(f"no {what.replace('_path', '')} checkpoint at {cfg[what]}")
+    base = FlowChunkPolicy.load(Path(cfg["base"]).expanduser())
+    critic = load_critic(Path(cfg["critic_path"]).expanduser())
+    for what, key, obj in (("base", "base", base), ("critic", "critic_path", critic)):
+        trained_on = obj.layout.task
+        if trained_on != task:
+            raise ValueError(f"the {what} {cfg[key]} was trained on {trained_on!r}, not on task={task!r}; pass one trained on this task")
+    if base.layout.state_dim != critic.layout.state_dim or base.layout.chunk_len != critic.layout.chunk_len:
+        raise ValueError(f"base {cfg['base']} (state {base.layout.state_dim}, chunk {base.layout.chunk_len}) and critic "
+                         f"{cfg['critic_path']} (state {critic.layout.state_dim}, chunk {critic.layout.chunk_len}) do not fit together")
+    for path in cfg.get("initial_data") or []:
+        ds = EpisodeDataset.open(Path(path).expanduser())
+        if ds.task != task:
+            raise ValueError(f"initial_data {path} holds {ds.task!r} episodes, not {task!r}")
+    return {"task": task, "chunk_len": int(base.layout.chunk_len)}
+
+
+def identity(cfg: dict) -> dict:
+    """What a rerun must share with the run it continues: every field but :data:`FREE_FIELDS`,
+    input paths resolved, and the checkpoints' contents."""
+    ident = {k: v for k, v in cfg.items() if k not in FREE_FIELDS}
+    ident["base"] = str(Path(cfg["base"]).expanduser().resolve())
+    ident["critic_path"] = str(Path(cfg["critic_path"]).expanduser().resolve())
+    ident["initial_data"] = [str(Path(p).expanduser().resolve()) for p in cfg.get("initial_data") or []]
+    ident["base_sha256"], ident["critic_sha256"] = sha256(Path(ident["base"])), sha256(Path(ident["critic_path"]))
+    return ident
+
+
+def check_run_folder(run: RunFolder, cfg: dict) -> None:
+    """Write the run's config on its first start; refuse to continue a run started otherwise."""
+    path = run.root / "improve_config.json"
+    ident = identity(cfg)
+    if path.exists():
+        old = json.loads(path.read_text())["identity"]
+        diff = sorted(k for k in set(old) | set(ident) if old.get(k) != ident.get(k))
+        if diff:
+            raise ValueError(f"{run.root} holds an improvement run started with a different config "
+                             f"({', '.join(f'{k}: {old.get(k)!r} -> {ident.get(k)!r}' for k in diff[:4])}); choose another out=")
+        return
+    run.root.mkdir(parents=True, exist_ok=True)
+    store.write_json_atomic(path, {"identity": ident, "config": cfg})
+
+
+# ----------------------------------------------------------------------------- configs of the stages
+def flow_config(cfg: dict, checkpoint: Path) -> dict:
+    """The policy config of a flow base checkpoint, at the run's temperature."""
+    out = {"name": "flow", "checkpoint": str(checkpoint)}
+    if cfg.get("temperature") is not None:
+        out["temperature"] = float(cfg["temperature"])
+    return out
+
+
+def reranked_config(cfg: dict, base: Path, critic: Path, chunk_len: int) -> dict:
+    return {"name": "reranked", "_target_": "rerank.policy.build_reranked", "_recursive_": False,
+            "base": flow_config(cfg, base), "critic_path": str(critic), "n": int(cfg["n"]), "selector": cfg["selector"],
+            "chunk_len": chunk_len}
+
+
+def collect_config(cfg: dict, run: RunFolder, k: int, chunk_len: int) -> dict:
+    return {"task": cfg["task"], "policy": reranked_config(cfg, run.policy(k - 1), run.critic(k - 1), chunk_len),
+            "episodes": int(cfg["episodes_per_round"]), "workers": int(cfg["workers"]),
+            "envs_per_worker": int(cfg["collect"]["envs_per_worker"]), "align_decisions": True, "variant_set": "seen",
+            "out": str(run.data(k)), "seed": int(cfg["seed"]) + COLLECT_SEED_STRIDE * k, "gamma": float(cfg["gamma"]),
+            "replan_every": int(cfg["replan_every"]), "chunk_len": chunk_len,
+            "shard_episodes": int(cfg["collect"]["shard_episodes"]), "overwrite": False,
+            "progress": bool(cfg["progress"]), "torch_threads": 1,
+            # this process trains with several torch threads between collections: forked workers
+            # would inherit a used thread pool (rl.data.pool), so they are spawned
+            "worker_start": "spawn"}
+
+
+def finetune_config(cfg: dict, run: RunFolder, k: int) -> dict:
+    d = cfg["distil"]
+    data = [str(run.data(k))] if d["data"] == "round" else [str(run.data(j)) for j in range(1, k + 1)]
+    training = {f: d[f] for f in ("epochs", "lr", "batch_size", "weight_decay", "grad_clip", "ema", "device")}
+    return {"policy": {"name": "flow", **training}, "dataset": data[0] if len(data) == 1 else data,
+            "seed": int(cfg["seed"]) + k, "val_fraction": float(d["val_fraction"]),
+            "bc": {f: d[f] for f in ("filter", "top_fraction", "weighting", "beta")}, "success_only": False,
+            "init": str(run.policy(k - 1)), "rows": d["rows"], "progress": bool(cfg["progress"]),
+            "torch_threads": int(cfg["torch_threads"]), "out": str(run.policy(k).parent)}
+
+
+def critic_datasets(cfg: dict, run: RunFolder, k: int) -> list[tuple[str, int | None]]:
+    """``(dataset, round)`` of every rollout so far: the initial data (round ``None``), then rounds 1..k."""
+    initial = [(str(Path(p).expanduser().resolve()), None) for p in cfg.get("initial_data") or []]
+    return initial + [(str(run.data(j)), j) for j in range(1, k + 1)]
+
+
+def critic_config(cfg: dict, run: RunFolder, k: int) -> dict:
+    from rl.critics import load as load_critic
+
+    fit = cfg["critic_fit"]
+    critic_cfg = {**load_critic(run.critic(0)).cfg.to_dict(), **dict(fit.get("overrides") or {})}
+    if fit.get("device"):
+        critic_cfg["device"] = fit["device"]
+    return {"critic": critic_cfg, "dataset": [p for p, _ in critic_datasets(cfg, run, k)], "seed": int(cfg["seed"]) + k,
+            "split_by": fit["split_by"], "val_fraction": float(fit["val_fraction"]), "split_seed": 0, "logger": "none",
+            "progress": bool(cfg["progress"]), "torch_threads": int(cfg["torch_threads"]), "out": str(run.critic(k).parent)}
+
+
+def eval_config(cfg: dict, run: RunFolder, k: int) -> dict:
+    e = cfg["eval"]
+    return {"task": cfg["task"], "policy": flow_config(cfg, run.policy(k)), "critic_path": str(run.critic(k)),
+            "extra_critics": [], "variants": "unseen", "episodes": int(e["episodes"]), "n": [int(cfg["n"])],
+            "oracle_samples": int(e["oracle_samples"]), "random_arm": bool(e["random_arm"]), "mode_arm": False,
+            "mode_candidate_arm": False, "online_extra_critics": False, "modes": ["online"],
+            "branched": {"states": 0, "n": 2, "rollouts": 1}, "selector": cfg["selector"], "workers": int(cfg["workers"]),
+            "envs_per_worker": int(e["envs_per_worker"]), "replan_every": int(cfg["replan_every"]), "gamma": float(cfg["gamma"]),
+            "seed": int(e["seed"]), "out": str(run.eval(k)), "progress": bool(cfg["progress"]), "torch_threads": 1}
+
+
+# ----------------------------------------------------------------------------- the stages
+def stage_init(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+    """Round 0: the initial base and critic copied into the run folder (it stays self-contained)."""
+    for src, dst in ((cfg["base"], run.policy(0)), (cfg["critic_path"], run.critic(0))):
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(Path(src).expanduser(), dst.with_name(dst.name + ".tmp"))
+        dst.with_name(dst.name + ".tmp").replace(dst)
+    return {"base": str(Path(cfg["base"]).expanduser().resolve()), "critic": str(Path(cfg["critic_path"]).expanduser().resolve()),
+            "base_sha256": sha256(run.policy(0)), "critic_sha256": sha256(run.critic(0))}
+
+
+def stage_collect(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+    from rl.data.collection import collect
+    from rl.data.dataset import EpisodeDataset
+
+    ccfg = collect_config(cfg, run, k, info["chunk_len"])
+    collect(ccfg)
+    ds = EpisodeDataset.open(run.data(k))
+    if ds.num_episodes != int(cfg["episodes_per_round"]):
+        raise RuntimeError(f"{run.data(k)} holds {ds.num_episodes} of {cfg['episodes_per_round']} episodes; rerun to resume")
+    return {"dataset": str(run.data(k)), "episodes": ds.num_episodes, "success_rate": ds.success_rate(),
+            "seed": ccfg["seed"], "policy": ccfg["policy"]}
+
+
+def stage_finetune(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+    from rl.data.imitation import train_policy_from_config
+
+    fcfg = finetune_config(cfg, run, k)
+    path, metrics = train_policy_from_config(fcfg)
+    bc = {key: v for key, v in metrics["bc"].items() if key != "train_episodes"}
+    return {"policy": str(path), "init": fcfg["init"], "data": fcfg["dataset"], "bc": bc, "num_train": metrics["num_train"],
+            "num_val": metrics["num_val"], "initial_val_loss": metrics.get("initial_val_loss"),
+            "final_val_loss": (metrics.get("val_loss") or [None])[-1], "train_seconds": metrics.get("seconds")}
+
+
+def stage_critic(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+    from rl.critics.fit import train_critic_from_config
+    from rl.data.dataset import EpisodeDataset
+
+    ccfg = critic_config(cfg, run, k)
+    path, metrics = train_critic_from_config(ccfg)
+    sources = [{"source": i, "dataset": p, "round": r, "policy": EpisodeDataset.open(p).manifest.get("policy")}
+               for i, (p, r) in enumerate(critic_datasets(cfg, run, k))]
+    keep = ("val_spearman", "val_spearman_ceiling", "val_auroc", "val_r2", "epochs", "wall_time_s")
+    return {"critic": str(path), "sources": sources, "metrics": {key: metrics.get(key) for key in keep}}
+
+
+def stage_eval(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+    from rerank.evaluate import evaluate
+
+    out = evaluate(eval_config(cfg, run, k))
+    report = json.loads((Path(out) / "report.json").read_text())
+    arms = {(a["arm"], a["n"]): a for a in report["online"]["arms"]}
+    return {"report": str(Path(out) / "report.json"),
+            "base_success": arms.get(("base", 1), {}).get("success_rate"),
+            "reranked_success": arms.get(("reranked", int(cfg["n"])), {}).get("success_rate")}
+
+
+STAGE_FUNCTIONS = {"init": stage_init, "collect": stage_collect, "finetune": stage_finetune, "critic": stage_critic,
+                   "eval": stage_eval}
+
+
+def run_stage(cfg: dict, run: RunFolder, k: int, stage: str, info: dict) -> dict:
+    """Run ``stage`` of round ``k`` unless its marker says it is done; returns the marker."""
+    done = run.done(k, stage)
+    if done is not None:
+        return done
+    resumed = any(e["event"] == "start" and e["round"] == k and e["stage"] == stage for e in run.events())
+    print(f"[round {k}] {stage}{' (resumed)' if resumed else ''}")
+    run.log("start", k, stage)
+    run.round(k).mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    result = STAGE_FUNCTIONS[stage](cfg, run, k, info)
+    marker = {"stage": stage, "round": k, "seconds": time.perf_counter() - t0, "resumed": resumed,
+              "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), **result}
+    store.write_json_atomic(run.marker(k, stage), marker)  # last: the stage is done
+    run.log("done", k, stage, seconds=marker["seconds"])
+    return marker
+
+
+def run_improve(cfg: dict) -> Path:
+    """Run (or resume) the loop described by ``cfg`` (``configs/improve.yaml``); returns the run folder."""
+    from rerank.improve_report import write_improve_report
+
+    import torch
+
+    torch.set_num_threads(int(cfg.get("torch_threads", 2)))
+    info = check_inputs(cfg)
+    run = RunFolder(Path(cfg["out"]).expanduser().resolve())
+    check_run_folder(run, cfg)
+    for k in range(int(cfg["rounds"]) + 1):
+        for stage in (("init", "eval") if k == 0 else STAGES):
+            run_stage(cfg, run, k, stage, info)
+        write_improve_report(run.root, cfg)  # after every round: a long run can be read as it goes
+    report = json.loads((run.root / "improve_report.json").read_text())
+    for r in report["rounds"]:
+        print(f"round {r['round']}: base {fmt(r['base_success'])} {fmt_ci(r['base_ci'])}, reranked-of-{cfg['n']} "
+              f"{fmt(r['reranked_success'])} {fmt_ci(r['reranked_ci'])}, McNemar p vs round 0 {fmt(r['mcnemar_p_vs_round0'], '.2g')}")
+    print(f"report: {run.root / 'improve_report.md'}")
+    return run.root
+
+
+def fmt(x, spec: str = ".3f") -> str:
+    return "n/a" if x is None else format(x, spec)
+
+
+def fmt_ci(ci) -> str:
+    return "[n/a]" if not ci or ci[0] is None else f"[{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
+main = hydra_command("improve", run_improve, "rerank-improve")
+
+
+if __name__ == "__main__":
+    main()

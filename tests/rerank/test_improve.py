@@ -1,0 +1,309 @@
+"""``rerank-improve`` for real on reach: a tiny flow and critic trained on 20 scripted episodes,
+two rounds of collect -> fine-tune -> critic -> eval through the real command, the run folder and
+its report; a run killed (SIGKILL, a real subprocess) in a training stage and again in the middle
+of a collection continues from where it was killed and ends with the uninterrupted run's figures;
+filtered BC trains on exactly the rows its rule selects; bad inputs are one-line errors."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from rl import keys
+from rl.data import store
+from rl.data.collection import collect
+from rl.data.dataset import EpisodeDataset
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPTED = {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach", "noise": 1.0, "chunk_len": 16}
+ROUND_FIELDS = {"round", "base_success", "reranked_success", "base_ci", "reranked_ci", "mcnemar_p_vs_round0", "episodes"}
+VOLATILE = ("seconds", "run", "timing")  # wall times and the folder: the only fields two equal runs may differ in
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """Round 0: a tiny flow and a tiny MC critic, both trained on 20 scripted reach episodes."""
+    from rl.critics.fit import train_critic_from_config
+    from rl.data.imitation import train_policy_from_config
+
+    root = tmp_path_factory.mktemp("improve_inputs")
+    data = collect({"task": {"name": "reach", "shaped_reward": False}, "policy": SCRIPTED, "episodes": 20, "workers": 1,
+                    "envs_per_worker": 10, "variant_set": "seen", "out": str(root / "data"), "seed": 0, "gamma": 0.99,
+                    "replan_every": 8, "shard_episodes": 10, "progress": False})
+    flow, _ = train_policy_from_config({"policy": {"name": "flow", "hidden": 32, "blocks": 1, "epochs": 20, "lr": 3e-3,
+                                                   "batch_size": 64, "num_steps": 4, "device": "cpu"},
+                                        "dataset": str(data), "val_fraction": 0.2, "progress": False, "torch_threads": 1,
+                                        "out": str(root / "flow")})
+    critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 3, "ensemble_size": 2, "hidden_sizes": [32, 32]},
+                                          "dataset": str(data), "split_by": "episode", "val_fraction": 0.25, "logger": "none",
+                                          "progress": False, "torch_threads": 1, "out": str(root / "critic")})
+    return {"data": Path(data), "flow": Path(flow), "critic": Path(critic), "root": root}
+
+
+def _overrides(inputs: dict, out: Path, *extra: str) -> list[str]:
+    """The overrides of the tiny loop; ``extra`` ones replace those of the same key."""
+    # critic epochs=25: a critic stage long enough (about a second) for the kill test to land in it
+    words = ["task=reach", f"base={inputs['flow']}", f"critic_path={inputs['critic']}", f"initial_data=[{inputs['data']}]",
+             f"out={out}", "rounds=2", "episodes_per_round=8", "workers=1", "collect.envs_per_worker=2", "collect.shard_episodes=2",
+             "eval.episodes=4", "eval.envs_per_worker=4", "distil.epochs=3", "distil.batch_size=64",
+             "+critic_fit.overrides.epochs=25", "progress=false", "torch_threads=1"]
+    replaced = {w.split("=", 1)[0] for w in extra}
+    return [w for w in words if w.split("=", 1)[0] not in replaced] + list(extra)
+
+
+def _args(inputs: dict, out: Path, *extra: str) -> list[str]:
+    """The command line of the tiny loop (a real subprocess)."""
+    return [sys.executable, "-m", "rerank.improve", *_overrides(inputs, out, *extra), f"hydra.run.dir={out}_hydra"]
+
+
+def _in_process(inputs: dict, out: Path, *extra: str):
+    from rl.cli import compose
+    from rerank.improve import run_improve
+
+    return run_improve(compose("improve", _overrides(inputs, out, *extra)))
+
+
+def _run(args: list[str]) -> subprocess.CompletedProcess:
+    r = subprocess.run(args, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r
+
+
+def _events(out: Path) -> list[dict]:
+    path = out / "events.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def _starts(out: Path) -> dict[tuple[int, str], int]:
+    counts: dict[tuple[int, str], int] = {}
+    for e in _events(out):
+        if e["event"] == "start":
+            counts[(e["round"], e["stage"])] = counts.get((e["round"], e["stage"]), 0) + 1
+    return counts
+
+
+def _kill_when(args: list[str], ready, what: str, timeout: float = 240.0) -> None:
+    """Start the command, SIGKILL its whole process group as soon as ``ready()``; fail if it ends first."""
+    proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    t0 = time.time()
+    try:
+        while not ready():
+            if proc.poll() is not None:
+                pytest.fail(f"the run ended before {what}: {proc.stderr.read().decode()[-2000:]}")
+            if time.time() - t0 > timeout:
+                pytest.fail(f"{what} never came")
+            time.sleep(0.005)
+        os.killpg(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+
+
+def _stable(report: dict) -> dict:
+    return {**{k: v for k, v in report.items() if k not in VOLATILE},
+            "rounds": [{k: v for k, v in r.items() if k not in VOLATILE} for r in report["rounds"]]}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(inputs):
+    out = inputs["root"] / "run_a"
+    _run(_args(inputs, out))
+    return out
+
+
+def test_the_run_folder_and_its_report(uninterrupted):
+    out = uninterrupted
+    for k, stages in ((0, ("init", "eval")), (1, ("collect", "finetune", "critic", "eval")), (2, ("collect", "finetune", "critic", "eval"))):
+        for stage in stages:
+            assert (out / f"round_{k}" / f"{stage}.json").exists(), (k, stage)
+    for k in (0, 1, 2):
+        assert (out / f"round_{k}" / "policy" / "policy.pt").exists() and (out / f"round_{k}" / "critic" / "critic.pt").exists()
+        assert (out / f"round_{k}" / "eval" / "report.json").exists()
+    for k in (1, 2):
+        assert EpisodeDataset.open(out / f"round_{k}" / "data").num_episodes == 8
+    assert set(_starts(out).values()) == {1}, "an uninterrupted run started a stage twice"
+
+    report = json.loads((out / "improve_report.json").read_text())
+    assert [r["round"] for r in report["rounds"]] == [0, 1, 2]
+    for r in report["rounds"]:
+        assert ROUND_FIELDS <= set(r)
+        assert r["episodes"] == 4 and 0.0 <= r["base_success"] <= 1.0 and 0.0 <= r["reranked_success"] <= 1.0
+        for ci, rate in ((r["base_ci"], r["base_success"]), (r["reranked_ci"], r["reranked_success"])):
+            assert len(ci) == 2 and ci[0] <= rate <= ci[1]
+        assert r["paired_with_round0"] is True
+    assert report["rounds"][0]["mcnemar_p_vs_round0"] is None
+    assert all(isinstance(r["mcnemar_p_vs_round0"], float) and 0.0 < r["mcnemar_p_vs_round0"] <= 1.0 for r in report["rounds"][1:])
+    # the figures are the evaluation's own: its report's arms, on the same starts as round 0's
+    digests0 = json.loads((out / "round_0" / "eval" / "report.json").read_text())["online"]["start_digests"]
+    for r in report["rounds"]:
+        ev = json.loads((out / f"round_{r['round']}" / "eval" / "report.json").read_text())["online"]
+        arms = {(a["arm"], a["n"]): a for a in ev["arms"]}
+        assert r["base_success"] == arms[("base", 1)]["success_rate"] and r["reranked_success"] == arms[("reranked", 16)]["success_rate"]
+        assert r["base_ci"] == [arms[("base", 1)]["ci_low"], arms[("base", 1)]["ci_high"]]
+        assert ev["start_digests"] == digests0 and ev["pairing"]["paired"]
+    shares = report["timing"]["shares"]
+    assert math.isclose(sum(shares.values()), 1.0, rel_tol=1e-9) and len(report["timing"]["round_seconds"]) == 2
+    # every row of the critic's training data keeps the dataset, hence the policy, it came from
+    sources = json.loads((out / "round_2" / "critic.json").read_text())["sources"]
+    assert [s["round"] for s in sources] == [None, 1, 2] and sources[0]["policy"]["name"] == "scripted"
+    assert sources[1]["policy"]["name"] == "reranked" and sources[1]["policy"]["base"]["checkpoint"].endswith("round_0/policy/policy.pt")
+    assert sources[2]["policy"]["base"]["checkpoint"].endswith("round_1/policy/policy.pt")
+    tuned = json.loads((out / "round_2" / "finetune.json").read_text())
+    assert tuned["init"].endswith("round_1/policy/policy.pt") and tuned["data"].endswith("round_2/data")
+    md = (out / "improve_report.md").read_text()
+    assert "success_vs_round.png" in md and (out / "success_vs_round.png").stat().st_size > 1000
+
+
+def test_a_killed_run_continues_from_the_stage_where_it_was_killed(inputs, uninterrupted, tmp_path):
+    out = tmp_path / "run_b"
+    args = _args(inputs, out)
+    # 1. killed while the round-1 critic trains: everything before it stays done
+    _kill_when(args, lambda: _starts(out).get((1, "critic"), 0) == 1, "the round-1 critic stage")
+    assert not (out / "round_1" / "critic.json").exists(), "the kill came after the critic stage had finished"
+    before = {p: p.stat().st_mtime_ns for p in (out / "round_0" / "eval" / "report.json", out / "round_1" / "policy" / "policy.pt",
+                                                out / "round_1" / "collect.json")}
+    # 2. resumed, then killed in the middle of the round-2 collection, with some of its shards committed
+    shards = out / "round_2" / "data" / store.SHARDS
+    _kill_when(args, lambda: shards.exists() and len(store.committed_shards(out / "round_2" / "data")) >= 1, "a round-2 shard")
+    assert not (out / "round_2" / "collect.json").exists(), "the kill came after the collection had finished"
+    committed = {p.name for p in store.committed_shards(out / "round_2" / "data")}
+    assert 1 <= len(committed) < 4
+    # 3. resumed to the end
+    _run(args)
+    starts = _starts(out)
+    assert starts.pop((1, "critic")) == 2 and starts.pop((2, "collect")) == 2, "the killed stages were not rerun"
+    assert set(starts.values()) == {1}, f"a finished stage was redone: {starts}"
+    assert all(p.stat().st_mtime_ns == t for p, t in before.items()), "a finished stage's outputs were rewritten"
+    assert committed <= {p.name for p in store.committed_shards(out / "round_2" / "data")}, "committed episodes were collected again"
+    marker = json.loads((out / "round_2" / "collect.json").read_text())
+    assert marker["resumed"] and marker["episodes"] == 8
+    a = _stable(json.loads((uninterrupted / "improve_report.json").read_text()))
+    b = _stable(json.loads((out / "improve_report.json").read_text()))
+    # rounds 0 and 1 ran (or were retrained from their seeds) exactly as in the uninterrupted run;
+    # round 2's resumed collection ran its missing episodes in smaller batches, and a flow's batched
+    # forward pass rounds differently with the batch size (~1e-6), which a contact-rich episode can
+    # amplify: its figures are complete but need not be bit-equal
+    assert b["rounds"][:2] == a["rounds"][:2]
+    assert set(b["rounds"][2]) == set(a["rounds"][2]) and b["rounds"][2]["episodes"] == 4
+    assert sorted(EpisodeDataset.open(out / "round_2" / "data").episode_ids()) == list(range(8))
+
+
+def test_a_rerun_with_another_config_is_refused(inputs, uninterrupted):
+    with pytest.raises(ValueError, match=r"holds an improvement run started with a different config \(n: 16 -> 4\)"):
+        _in_process(inputs, uninterrupted, "n=4")
+
+
+# ----------------------------------------------------------------------------- filtered BC
+def _outcomes_from_shards(data: Path, gamma: float) -> dict[int, tuple[bool, float]]:
+    """Per episode, from the shard metadata and the step rewards (not from the code under test):
+    success and the discounted return."""
+    out = {}
+    steps = EpisodeDataset.open(data).steps()
+    for shard in store.committed_shards(data):
+        meta = store.read_meta(shard)
+        for e, s in zip(meta["episodes"], meta["success"]):
+            rows = steps[steps[keys.EPISODE] == e]
+            r = rows["next", "reward"].reshape(-1).double()
+            out[e] = (bool(s), float((r * gamma ** torch.arange(len(r), dtype=torch.float64)).sum()))
+    return out
+
+
+def _capture_training(monkeypatch) -> list[dict]:
+    """Record what train_policy_from_config hands the real trainer."""
+    import rl.policies.flow as flow
+
+    calls, real = [], flow.train_flow
+
+    def spy(cfg, train_td, val_td=None, **kw):
+        calls.append({"train": train_td, "val": val_td, **kw})
+        return real(cfg, train_td, val_td, **kw)
+
+    monkeypatch.setattr(flow, "train_flow", spy)
+    return calls
+
+
+def _finetune(inputs, data: Path, out: Path, **bc) -> dict:
+    from rl.data.imitation import train_policy_from_config
+
+    _, metrics = train_policy_from_config({"policy": {"name": "flow", "epochs": 1, "device": "cpu"}, "dataset": str(data),
+                                           "init": str(inputs["flow"]), "bc": bc, "val_fraction": 0.2, "progress": False,
+                                           "torch_threads": 1, "out": str(out)})
+    return metrics
+
+
+def test_filtered_bc_trains_on_exactly_the_rows_its_rule_selects(inputs, uninterrupted, tmp_path, monkeypatch):
+    data = uninterrupted / "round_1" / "data"  # reranked rollouts of the tiny flow: some succeeded, some did not
+    truth = _outcomes_from_shards(data, 0.99)
+    successes = {e for e, (s, _) in truth.items() if s}
+    assert 0 < len(successes) < len(truth), "the fixture's round needs both outcomes"
+    decisions = EpisodeDataset.open(data).decisions()
+    calls = _capture_training(monkeypatch)
+
+    def handed(call) -> tuple[set[int], int]:
+        rows = [call["train"]] + ([call["val"]] if call["val"] is not None and call["val"].shape[0] else [])
+        return {int(e) for td in rows for e in td[keys.EPISODE].tolist()}, sum(td.shape[0] for td in rows)
+
+    m = _finetune(inputs, data, tmp_path / "success", filter="success")
+    eps, n = handed(calls[-1])
+    assert eps == successes and n == int(torch.isin(decisions[keys.EPISODE], torch.tensor(sorted(successes))).sum())
+    assert calls[-1]["weights"] is None and calls[-1]["init"] is not None and m["bc"]["episodes_kept"] == len(successes)
+
+    ranked = sorted(truth, key=lambda e: (-truth[e][1], e))
+    top = set(ranked[: math.ceil(0.25 * len(truth))])
+    _finetune(inputs, data, tmp_path / "top", filter="top_fraction", top_fraction=0.25)
+    assert handed(calls[-1])[0] == top
+
+    _finetune(inputs, data, tmp_path / "weighted", filter="all", weighting="exp_return", beta=2.0)
+    call = calls[-1]
+    assert handed(call)[0] == set(truth)
+    w, ep = call["weights"], call["train"][keys.EPISODE]
+    best = max(r for _, r in truth.values())
+    want = torch.tensor([math.exp(2.0 * (truth[int(e)][1] - best)) for e in ep], dtype=torch.float64)
+    assert torch.allclose(w.double() / w.double().mean(), want / want.mean(), rtol=1e-5)
+
+
+def test_a_rule_that_selects_no_row_is_a_clear_error(inputs, tmp_path):
+    """A real dataset in which no episode succeeded: filtered BC refuses it in one line."""
+    src = EpisodeDataset.open(inputs["data"])
+    failed = tmp_path / "failed"
+    for shard in src.shards:
+        meta = store.read_meta(shard)
+        decisions = store.load_table(shard, "decisions").clone()
+        decisions[keys.SUCCESS] = torch.zeros_like(decisions[keys.SUCCESS])
+        store.commit_shard(failed, shard.name, store.load_table(shard, "steps").clone(), decisions,
+                           {**meta, "success": [False] * len(meta["episodes"])})
+    (failed / store.MANIFEST).write_text(json.dumps({**src.manifest, "success_rate": 0.0}))
+    with pytest.raises(ValueError, match=r"bc.filter=success keeps no training episode .*\(0 of 20 episodes succeeded\)"):
+        _finetune(inputs, failed, tmp_path / "out", filter="success")
+
+
+# ----------------------------------------------------------------------------- bad inputs
+def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
+    from rl.critics.fit import train_critic_from_config
+
+    lift = collect({"task": {"name": "lift_cube", "shaped_reward": False}, "policy": {**SCRIPTED, "task_name": "lift_cube"},
+                    "episodes": 2, "workers": 1, "envs_per_worker": 2, "variant_set": "seen", "out": str(tmp_path / "lift"),
+                    "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False})
+    lift_critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 1, "ensemble_size": 2, "hidden_sizes": [16]},
+                                               "dataset": str(lift), "val_fraction": 0.5, "logger": "none", "progress": False,
+                                               "torch_threads": 1, "out": str(tmp_path / "lift_critic")})
+    bad = tmp_path / "bad"
+    with pytest.raises(ValueError, match="the critic .* was trained on 'lift_cube', not on task='reach'"):
+        _in_process(inputs, bad, f"critic_path={lift_critic}")
+    with pytest.raises(ValueError, match="initial_data .* holds 'lift_cube' episodes, not 'reach'"):
+        _in_process(inputs, bad, f"initial_data=[{lift}]")
+    with pytest.raises(ValueError, match="episodes_per_round must be >= 1"):
+        _in_process(inputs, bad, "episodes_per_round=0")
+    assert not bad.exists(), "a refused run wrote into its folder"
+    # through the command: one line, exit status 2
+    r = subprocess.run(_args(inputs, bad, f"base={tmp_path / 'missing.pt'}"), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    last = [line for line in r.stderr.strip().splitlines() if line.strip()][-1]
+    assert r.returncode == 2 and last.startswith("rerank-improve: error: no base checkpoint at"), r.stderr[-2000:]
