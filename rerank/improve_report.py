@@ -9,7 +9,7 @@ rewritten at any time, also for a run still going).
                  "mcnemar_p_vs_round0", "episodes",
                  "base_mcnemar_p_vs_round0", "base_vs_round0_reranked_p", "base_vs_round0_reranked_difference",
                  "reranked_difference_vs_round0", "reranked_vs_base_p", "paired_with_round0",
-                 "collected_episodes", "collected_success", "distilled_episodes", "seconds": {...}}, ...],
+                 "collected_episodes", "collected_success", "distilled_episodes", "base_spread", "seconds": {...}}, ...],
      "timing": {"round_seconds", "mean_round_seconds", "shares": {"collection", "training", "evaluation"}}}
 
 ``episodes`` is the number of paired evaluation episodes behind a round's figures;
@@ -17,8 +17,8 @@ rewritten at any time, also for a run still going).
 reranked-of-N on the same starts (``base_mcnemar_p_vs_round0``: the bases; ``base_vs_round0_reranked_p``:
 this round's base against round 0's reranked-of-N, the target of distillation). Pairs are matched
 by episode id and counted only where both start digests agree; a round whose starts differ from
-round 0's gets ``paired_with_round0: false`` and ``null`` p-values. Rates are fractions; missing
-numbers are ``null``.
+round 0's gets ``paired_with_round0: false`` and ``null`` p-values. ``base_spread``: how diverse
+the round's base still is (:func:`base_spread`). Rates are fractions; missing numbers are ``null``.
 """
 
 from __future__ import annotations
@@ -71,6 +71,39 @@ def _rate(rows: dict[int, dict]) -> tuple[float | None, list]:
     return k / len(rows), [lo, hi]
 
 
+SPREAD_SAMPLES = 16
+
+
+def base_spread(run: Path, k: int) -> float | None:
+    """How diverse round ``k``'s base still is: the mean pairwise distance (metres, the six position
+    coordinates of the whole chunk, :func:`~rl.policies.flow.mean_pairwise_distance`) of
+    :data:`SPREAD_SAMPLES` chunks it samples at each of round 0's evaluation start states, averaged
+    over the states (the same states and noise seeds every round). Distillation sharpens the base
+    towards the chunks the critic picks; a spread falling towards zero means the next rounds'
+    reranking has little left to choose from. Cached in ``round_k/eval/base_spread.json``."""
+    cache = run / f"round_{k}" / "eval" / "base_spread.json"
+    if cache.exists():
+        return json.loads(cache.read_text())["base_spread"]
+    shards = store.committed_shards(run / "round_0" / "eval" / "base_decisions")
+    policy_path = run / f"round_{k}" / "policy" / "policy.pt"
+    if not shards or not policy_path.exists():
+        return None
+    import torch
+
+    from rl import keys
+    from rl.policies.flow import FlowChunkPolicy, mean_pairwise_distance
+    from rl.policies.noise import with_row_seeds
+
+    decisions = store.cat_tables([store.load_table(sh, "decisions") for sh in shards])
+    first = decisions[decisions[keys.DECISION_T] == 0]
+    first = first[torch.argsort(first[keys.EPISODE])].select(keys.OBS)
+    policy = FlowChunkPolicy.load(policy_path)
+    chunks = policy.sample(with_row_seeds(first, list(range(first.shape[0]))), SPREAD_SAMPLES)
+    spread = float(np.mean([mean_pairwise_distance(c) for c in chunks]))
+    store.write_json_atomic(cache, {"base_spread": spread, "states": int(first.shape[0]), "samples": SPREAD_SAMPLES})
+    return spread
+
+
 def _marker(run: Path, k: int, stage: str) -> dict | None:
     path = run / f"round_{k}" / f"{stage}.json"
     return json.loads(path.read_text()) if path.exists() else None
@@ -107,6 +140,7 @@ def summarise(run: Path, cfg: dict) -> dict:
         row["collected_episodes"] = collect["episodes"] if collect else None
         row["collected_success"] = collect["success_rate"] if collect else None
         row["distilled_episodes"] = finetune["bc"]["episodes_kept"] if finetune else None
+        row["base_spread"] = base_spread(run, k)
         seconds = {s: (m["seconds"] if (m := _marker(run, k, s)) else None) for s in ("collect", "finetune", "critic", "eval")}
         seconds["total"] = sum(v for v in seconds.values() if v is not None)
         row["seconds"] = seconds
@@ -195,14 +229,17 @@ def markdown(report: dict, plot: Path | None, cfg: dict) -> str:
     if plot is not None:
         lines += [f"![success vs round]({plot.name})", ""]
     header = ["round", "base (N=1)", f"reranked-of-{n}", "McNemar p reranked vs round 0", "p base vs round 0 base",
-              f"p base vs round-0 reranked-of-{n}", "collected (success)", "distilled episodes"]
+              f"p base vs round-0 reranked-of-{n}", "collected (success)", "distilled episodes", "base spread (m)"]
     lines += ["| " + " | ".join(header) + " |", "| " + " | ".join([":---"] + ["---:"] * (len(header) - 1)) + " |"]
     for r in report["rounds"]:
         coll = "n/a" if r["collected_episodes"] is None else f"{r['collected_episodes']} ({_pct(r['collected_success'])})"
         lines.append("| " + " | ".join([str(r["round"]), _pct(r["base_success"]) + _ci(r["base_ci"]),
                                          _pct(r["reranked_success"]) + _ci(r["reranked_ci"]), _p(r["mcnemar_p_vs_round0"]),
                                          _p(r.get("base_mcnemar_p_vs_round0")), _p(r.get("base_vs_round0_reranked_p")), coll,
-                                         "n/a" if r["distilled_episodes"] is None else str(r["distilled_episodes"])]) + " |")
+                                         "n/a" if r["distilled_episodes"] is None else str(r["distilled_episodes"]),
+                                         "n/a" if r.get("base_spread") is None else f"{r['base_spread']:.3f}"]) + " |")
+    lines += ["", f"Base spread: mean pairwise distance of {SPREAD_SAMPLES} chunks the round's base samples at each of round 0's "
+              "evaluation start states (both tools' positions over the whole chunk, flattened); falling towards 0 means reranking has less left to choose from."]
     unpaired = [r["round"] for r in report["rounds"] if not r.get("paired_with_round0", True)]
     if unpaired:
         lines += ["", f"**Rounds {unpaired} did not start from round 0's states: their comparisons with round 0 are not paired.**"]

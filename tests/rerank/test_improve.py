@@ -139,6 +139,7 @@ def test_the_run_folder_and_its_report(uninterrupted):
         for ci, rate in ((r["base_ci"], r["base_success"]), (r["reranked_ci"], r["reranked_success"])):
             assert len(ci) == 2 and ci[0] <= rate <= ci[1]
         assert r["paired_with_round0"] is True
+        assert isinstance(r["base_spread"], float) and r["base_spread"] > 0
     assert report["rounds"][0]["mcnemar_p_vs_round0"] is None
     assert all(isinstance(r["mcnemar_p_vs_round0"], float) and 0.0 < r["mcnemar_p_vs_round0"] <= 1.0 for r in report["rounds"][1:])
     # the figures are the evaluation's own: its report's arms, on the same starts as round 0's
