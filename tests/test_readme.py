@@ -23,11 +23,12 @@ def _commands() -> list[str]:
 
 def test_readme_lists_every_pipeline_command():
     names = {c.split()[0] for c in _commands()}
-    assert {"rerank-collect", "rerank-train-critic", "rerank-train-policy", "rerank-eval", "rerank-dik-check", "rerank-demo"} <= names
+    assert {"rerank-collect", "rerank-train-critic", "rerank-train-policy", "rerank-eval", "rerank-dik-check", "rerank-demo",
+            "rerank-improve"} <= names
 
 
 CONFIG_NAMES = {"rerank-collect": "collect", "rerank-train-critic": "train_critic", "rerank-eval": "evaluate",
-                "rerank-demo": "demo", "rerank-train-policy": "train_policy"}
+                "rerank-demo": "demo", "rerank-train-policy": "train_policy", "rerank-improve": "improve"}
 
 
 @pytest.mark.parametrize("line", [c for c in _commands() if not c.startswith("rerank-dik-check")])
