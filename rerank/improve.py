@@ -164,6 +164,15 @@ def check_inputs(cfg: dict) -> dict:
         ds = EpisodeDataset.open(Path(path).expanduser())
         if ds.task != task:
             raise ValueError(f"initial_data {path} holds {ds.task!r} episodes, not {task!r}")
+        # the evaluation's variants are never trained on; a mismatch would otherwise surface only in round 1's critic
+        if ds.manifest.get("variant_set") == "unseen":
+            raise ValueError(f"initial_data {path} was collected on unseen variants, which the evaluation holds out; "
+                             "pass data collected on seen variants")
+        for key, want in (("gamma", float(cfg["gamma"])), ("replan_every", int(cfg["replan_every"])),
+                          ("chunk_len", int(base.layout.chunk_len))):
+            if ds.manifest.get(key) is not None and ds.manifest[key] != want:
+                raise ValueError(f"initial_data {path} has {key}={ds.manifest[key]!r}, this run {key}={want!r}; "
+                                 "collect it with the run's settings")
     return {"task": task, "chunk_len": int(base.layout.chunk_len)}
 
 
@@ -291,6 +300,7 @@ def stage_finetune(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
     fcfg = finetune_config(cfg, run, k)
     path, metrics = train_policy_from_config(fcfg)
     bc = {key: v for key, v in metrics["bc"].items() if key != "train_episodes"}
+    bc["episodes_trained"] = len(metrics["bc"]["train_episodes"])  # kept by the rule, less the held-out ones
     return {"policy": str(path), "init": fcfg["init"], "data": fcfg["dataset"], "bc": bc, "num_train": metrics["num_train"],
             "num_val": metrics["num_val"], "initial_val_loss": metrics.get("initial_val_loss"),
             "final_val_loss": (metrics.get("val_loss") or [None])[-1], "train_seconds": metrics.get("seconds")}

@@ -139,7 +139,8 @@ def summarise(run: Path, cfg: dict) -> dict:
         collect, finetune = _marker(run, k, "collect"), _marker(run, k, "finetune")
         row["collected_episodes"] = collect["episodes"] if collect else None
         row["collected_success"] = collect["success_rate"] if collect else None
-        row["distilled_episodes"] = finetune["bc"]["episodes_kept"] if finetune else None
+        # the episodes trained on: kept by the BC rule, less the held-out ones (older runs: all kept)
+        row["distilled_episodes"] = finetune["bc"].get("episodes_trained", finetune["bc"]["episodes_kept"]) if finetune else None
         row["base_spread"] = base_spread(run, k)
         seconds = {s: (m["seconds"] if (m := _marker(run, k, s)) else None) for s in ("collect", "finetune", "critic", "eval")}
         seconds["total"] = sum(v for v in seconds.values() if v is not None)

@@ -61,3 +61,21 @@ def test_ci_runs_the_readme_test_command():
     ci = (ROOT / ".ci" / "run").read_text()
     assert first[1] in ci
     assert "pip install -e '.[dev]'" in first[0] and "pip install -e '.[dev]'" in ci
+
+
+def test_the_default_critic_config_is_the_one_behind_the_published_figures():
+    """`rerank-train-critic critic=mc dataset=DIR` with no overrides composes the critic of every
+    MC line in the README's measured-results commands: the figures come from the default."""
+    from rl.cli import compose
+
+    default = compose("train_critic", ["critic=mc", "dataset=x"])["critic"]
+    lines = [c for c in _commands() if c.startswith("rerank-train-critic") and "critic=mc" in c.split()]
+    assert lines, "the README has no rerank-train-critic critic=mc command"
+    for line in lines:
+        words = shlex.split(line)
+        overrides = [w for w in words[1:] if w != "-m"]
+        if "-m" in words:  # a sweep: its first job
+            overrides = [w.split(",")[0] if "=" in w else w for w in overrides]
+        assert not [w for w in overrides if w.startswith("critic.")], f"a README critic command overrides the default: {line}"
+        assert compose("train_critic", overrides)["critic"] == default, line
+    assert default["loss"] == "hl_gauss"

@@ -66,10 +66,12 @@ def step_windows(steps: TensorDict, chunk_len: int) -> TensorDict:
     last_rows = torch.where(is_last, torch.arange(n), torch.full((n,), n, dtype=torch.long))
     last = torch.flip(torch.cummin(torch.flip(last_rows, [0]), 0).values, [0])
     window = (torch.arange(n)[:, None] + torch.arange(chunk_len)[None, :]).minimum(last[:, None])  # [N, T]
-    succeeded = torch.zeros(int(ep.max()) + 1, dtype=torch.bool)
-    succeeded[ep[steps.get(("next", "success")).reshape(n)]] = True
+    # indexed by position among the episodes present: a union's ids are offset by 1e9 per dataset
+    _, slot = torch.unique(ep, return_inverse=True)
+    succeeded = torch.zeros(int(slot.max()) + 1, dtype=torch.bool)
+    succeeded[slot[steps.get(("next", "success")).reshape(n)]] = True
     return TensorDict({keys.OBS: steps.get(keys.OBS), keys.CHUNK: steps.get(keys.TARGET)[window], keys.EPISODE: ep,
-                       keys.VARIANT: steps.get(keys.VARIANT), keys.SUCCESS: succeeded[ep]}, batch_size=[n])
+                       keys.VARIANT: steps.get(keys.VARIANT), keys.SUCCESS: succeeded[slot]}, batch_size=[n])
 
 
 def training_rows(ds: EpisodeDataset, rows: str) -> TensorDict:

@@ -303,6 +303,13 @@ def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
         _in_process(inputs, bad, f"initial_data=[{lift}]")
     with pytest.raises(ValueError, match="episodes_per_round must be >= 1"):
         _in_process(inputs, bad, "episodes_per_round=0")
+    unseen = collect({"task": {"name": "reach", "shaped_reward": False}, "policy": SCRIPTED, "episodes": 2, "workers": 1,
+                      "envs_per_worker": 2, "variant_set": "unseen", "out": str(tmp_path / "unseen"), "seed": 0, "gamma": 0.99,
+                      "replan_every": 8, "shard_episodes": 2, "progress": False})
+    with pytest.raises(ValueError, match="initial_data .* was collected on unseen variants"):
+        _in_process(inputs, bad, f"initial_data=[{unseen}]")
+    with pytest.raises(ValueError, match="initial_data .* has gamma=0.99, this run gamma=0.9"):
+        _in_process(inputs, bad, "gamma=0.9")
     assert not bad.exists(), "a refused run wrote into its folder"
     # through the command: one line, exit status 2
     r = subprocess.run(_args(inputs, bad, f"base={tmp_path / 'missing.pt'}"), capture_output=True, text=True, timeout=300, cwd=ROOT)

@@ -37,9 +37,11 @@ from rl.policies.flow.policy import FlowChunkPolicy
 from rl.policies.layout import ObsLayout
 
 #: what a fine-tuned policy keeps of the policy it starts from: the network's shape, the chunk's
-#: frame (its normalisers are fitted in it) and how it samples; the other fields of the config
-#: (lr, epochs, batch_size, weight_decay, grad_clip, ema, seed, time_sampling, device) train it
-INHERITED_FIELDS = ("hidden", "blocks", "time_dim", "prediction", "chunk_frame", "object_block", "num_steps", "temperature")
+#: frame (its normalisers are fitted in it), how it samples, and the flow times it was trained on
+#: (another time distribution is another objective); the other fields of the config (lr, epochs,
+#: batch_size, weight_decay, grad_clip, ema, seed, device) train it
+INHERITED_FIELDS = ("hidden", "blocks", "time_dim", "prediction", "chunk_frame", "object_block", "num_steps", "temperature",
+                    "time_sampling")
 
 
 def sample_time(m: int, kind: str, generator: torch.Generator | None = None) -> torch.Tensor:
