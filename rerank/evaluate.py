@@ -50,7 +50,7 @@ from tensordict import TensorDict
 
 from rl import keys
 from rl.cli import hydra_command
-from rl.outputs import run_dir
+from rl.outputs import json_safe, run_dir
 from rl.data.rollout import episode_spec
 from rl.policies.loading import build_policy
 from rl.data import store
@@ -534,19 +534,6 @@ def check_compatible(cfg: dict, critics: dict, critic_paths: dict) -> None:
         if diffs:
             raise ValueError(f"{what} does not fit this evaluation of {name}: it was trained with " + ", ".join(diffs)
                              + "; pass one trained on this task's data")
-
-
-def json_safe(obj):
-    """``obj`` with every non-finite float replaced by ``None`` (strict JSON has no NaN)."""
-    if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
-    if isinstance(obj, (np.floating, np.integer)):
-        return json_safe(obj.item())
-    if isinstance(obj, dict):
-        return {str(k): json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_safe(v) for v in obj]
-    return obj
 
 
 def evaluate(cfg: dict) -> Path:

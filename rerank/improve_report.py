@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from rerank import metrics as M
-from rerank.evaluate import json_safe
 from rl.data import store
+from rl.outputs import json_safe
 
 
 def _episode_rows(eval_dir: Path) -> dict[str, dict[int, dict]]:

@@ -6,7 +6,8 @@ into the run folder and prints where they are.
 
 from __future__ import annotations
 
-import json
+import math
+
 import time
 from pathlib import Path
 
@@ -14,7 +15,7 @@ import torch
 
 from rl.critics.train import train_critic
 from rl.data.dataset import EpisodeDataset, open_datasets
-from rl.outputs import run_dir
+from rl.outputs import run_dir, write_json
 
 
 def _logger(kind: str, out: Path):
@@ -56,9 +57,13 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, split_by=by, val_episodes=split.val_episodes,
                    val_variants=split.val_variants, wall_time_s=time.time() - t0, config=cfg,
                    critic_config=critic.cfg.to_dict())
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
-    print(f"critic {critic_cfg['name']}: val spearman {metrics.get('val_spearman', float('nan')):.3f} "
-          f"(a perfect ordering: {metrics.get('val_spearman_ceiling', float('nan')):.3f}), auroc {metrics.get('val_auroc', float('nan')):.3f}, r2 {metrics.get('val_r2', float('nan')):.3f}")
+    write_json(out / "metrics.json", metrics)
+    def fmt(key: str) -> str:
+        value = metrics.get(key)
+        return "n/a" if value is None or not math.isfinite(value) else f"{value:.3f}"
+
+    print(f"critic {critic_cfg['name']}: val spearman {fmt('val_spearman')} (a perfect ordering: {fmt('val_spearman_ceiling')}), "
+          f"auroc {fmt('val_auroc')}, r2 {fmt('val_r2')}")
     print(f"checkpoint: {path}")
     return path, metrics
 

@@ -37,7 +37,6 @@ global), then applied to the training and held-out rows of the split.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,7 +47,7 @@ from tensordict import TensorDict
 
 from rl import keys
 from rl.data.dataset import EpisodeDataset, open_datasets, split_table
-from rl.outputs import run_dir
+from rl.outputs import run_dir, write_json
 
 FILTERS = ("all", "success", "top_fraction")
 WEIGHTINGS = ("none", "exp_return")
@@ -209,7 +208,7 @@ def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
                        "episodes": len(outcomes.episodes), "episodes_kept": len(kept),
                        "successes": int(outcomes.success.sum()), "rows_kept": int(train.shape[0] + val.shape[0]),
                        "train_episodes": sorted(torch.unique(train.get(keys.EPISODE)).tolist())})
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
+    write_json(out / "metrics.json", metrics)
     print(f"flow policy: final val loss {metrics['val_loss'][-1] if metrics.get('val_loss') else float('nan'):.4f}")
     print(f"checkpoint: {path}")
     return path, metrics
