@@ -24,7 +24,6 @@ the round's base still is (:func:`base_spread`). Rates are fractions; missing nu
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from rerank import metrics as M
+from rerank.report_tables import fmt_p
 from rl.data import store
 from rl.outputs import json_safe
 
@@ -173,12 +173,6 @@ def _ci(ci) -> str:
     return "" if not ci or ci[0] is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
 
 
-def _p(p) -> str:
-    if p is None or (isinstance(p, float) and math.isnan(p)):
-        return "n/a"
-    return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
-
-
 def _s(x) -> str:
     return "n/a" if x is None else f"{x:.0f}"
 
@@ -235,8 +229,8 @@ def markdown(report: dict, plot: Path | None, cfg: dict) -> str:
     for r in report["rounds"]:
         coll = "n/a" if r["collected_episodes"] is None else f"{r['collected_episodes']} ({_pct(r['collected_success'])})"
         lines.append("| " + " | ".join([str(r["round"]), _pct(r["base_success"]) + _ci(r["base_ci"]),
-                                         _pct(r["reranked_success"]) + _ci(r["reranked_ci"]), _p(r["mcnemar_p_vs_round0"]),
-                                         _p(r.get("base_mcnemar_p_vs_round0")), _p(r.get("base_vs_round0_reranked_p")), coll,
+                                         _pct(r["reranked_success"]) + _ci(r["reranked_ci"]), fmt_p(r["mcnemar_p_vs_round0"]),
+                                         fmt_p(r.get("base_mcnemar_p_vs_round0")), fmt_p(r.get("base_vs_round0_reranked_p")), coll,
                                          "n/a" if r["distilled_episodes"] is None else str(r["distilled_episodes"]),
                                          "n/a" if r.get("base_spread") is None else f"{r['base_spread']:.3f}"]) + " |")
     lines += ["", f"Base spread: mean pairwise distance of {SPREAD_SAMPLES} chunks the round's base samples at each of round 0's "

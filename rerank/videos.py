@@ -30,11 +30,15 @@ import torch
 from rl import keys
 from rl.data.rollout import EpisodeRecord, state_digest
 from rl.envs.registry import task_class
-from rl.envs.render import CAMERAS, EpisodeReplay, SceneRenderer, chunk_traces, score_colors
+from rl.envs.render import EpisodeReplay, SceneRenderer, chunk_traces, score_colors
+from rl.schemas import VideoConfig
 
 RECORDING_FORMAT = "chunk-rerank/recording"
 _MACRO = 16  # H.264 frames are coded in 16x16 blocks: frames are padded to multiples of it
 _GREEN, _RED, _FG, _BG = (120, 220, 120), (240, 110, 100), (235, 235, 235), (24, 24, 28)
+
+
+_DEFAULTS = VideoConfig()  # the defaults live once, in the config schema (configs/evaluate.yaml's video:)
 
 
 @dataclass(frozen=True)
@@ -43,15 +47,15 @@ class VideoSettings:
     playback ``fps``, a GIF at ``gif_scale`` of the MP4's size (every second video frame), shadows
     (costly in software), and whether candidate traces are drawn."""
 
-    width: int = 256
-    height: int = 256
-    stride: int = 2
-    cameras: tuple[str, ...] = CAMERAS
-    fps: float = 15.0
-    gif: bool = True
-    gif_scale: float = 0.5
-    shadows: bool = False
-    traces: bool = True
+    width: int = _DEFAULTS.width
+    height: int = _DEFAULTS.height
+    stride: int = _DEFAULTS.stride
+    cameras: tuple[str, ...] = tuple(c.value for c in _DEFAULTS.cameras)
+    fps: float = _DEFAULTS.fps
+    gif: bool = _DEFAULTS.gif
+    gif_scale: float = _DEFAULTS.gif_scale
+    shadows: bool = _DEFAULTS.shadows
+    traces: bool = _DEFAULTS.traces
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "VideoSettings":

@@ -29,6 +29,13 @@ ROUND_FIELDS = {"round", "base_success", "reranked_success", "base_ci", "reranke
 VOLATILE = ("seconds", "run", "timing")  # wall times and the folder: the only fields two equal runs may differ in
 
 
+def _collect_scripted(out: Path, task: str, *, episodes: int, envs: int, variant_set: str = "seen") -> Path:
+    """Scripted episodes of ``task`` (one worker, shards of ``envs`` episodes) collected into ``out``."""
+    return collect({"task": {"name": task, "shaped_reward": False}, "policy": {**SCRIPTED, "task_name": task},
+                    "episodes": episodes, "workers": 1, "envs_per_worker": envs, "variant_set": variant_set, "out": str(out),
+                    "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": envs, "progress": False})
+
+
 @pytest.fixture(scope="module")
 def inputs(tmp_path_factory):
     """Round 0: a tiny flow and a tiny MC critic, both trained on 20 scripted reach episodes."""
@@ -36,9 +43,7 @@ def inputs(tmp_path_factory):
     from rl.data.imitation import train_policy_from_config
 
     root = tmp_path_factory.mktemp("improve_inputs")
-    data = collect({"task": {"name": "reach", "shaped_reward": False}, "policy": SCRIPTED, "episodes": 20, "workers": 1,
-                    "envs_per_worker": 10, "variant_set": "seen", "out": str(root / "data"), "seed": 0, "gamma": 0.99,
-                    "replan_every": 8, "shard_episodes": 10, "progress": False})
+    data = _collect_scripted(root / "data", "reach", episodes=20, envs=10)
     flow, _ = train_policy_from_config({"policy": {"name": "flow", "hidden": 32, "blocks": 1, "epochs": 20, "lr": 3e-3,
                                                    "batch_size": 64, "num_steps": 4, "device": "cpu"},
                                         "dataset": str(data), "val_fraction": 0.2, "progress": False, "torch_threads": 1,
@@ -290,9 +295,7 @@ def test_a_rule_that_selects_no_row_is_a_clear_error(inputs, tmp_path):
 def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
     from rl.critics.fit import train_critic_from_config
 
-    lift = collect({"task": {"name": "lift_cube", "shaped_reward": False}, "policy": {**SCRIPTED, "task_name": "lift_cube"},
-                    "episodes": 2, "workers": 1, "envs_per_worker": 2, "variant_set": "seen", "out": str(tmp_path / "lift"),
-                    "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False})
+    lift = _collect_scripted(tmp_path / "lift", "lift_cube", episodes=2, envs=2)
     lift_critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 1, "ensemble_size": 2, "hidden_sizes": [16]},
                                                "dataset": str(lift), "val_fraction": 0.5, "logger": "none", "progress": False,
                                                "torch_threads": 1, "out": str(tmp_path / "lift_critic")})
@@ -303,9 +306,7 @@ def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
         _in_process(inputs, bad, f"initial_data=[{lift}]")
     with pytest.raises(ValueError, match="episodes_per_round must be >= 1"):
         _in_process(inputs, bad, "episodes_per_round=0")
-    unseen = collect({"task": {"name": "reach", "shaped_reward": False}, "policy": SCRIPTED, "episodes": 2, "workers": 1,
-                      "envs_per_worker": 2, "variant_set": "unseen", "out": str(tmp_path / "unseen"), "seed": 0, "gamma": 0.99,
-                      "replan_every": 8, "shard_episodes": 2, "progress": False})
+    unseen = _collect_scripted(tmp_path / "unseen", "reach", episodes=2, envs=2, variant_set="unseen")
     with pytest.raises(ValueError, match="initial_data .* was collected on unseen variants"):
         _in_process(inputs, bad, f"initial_data=[{unseen}]")
     with pytest.raises(ValueError, match="initial_data .* has gamma=0.99, this run gamma=0.9"):

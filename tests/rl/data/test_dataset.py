@@ -12,17 +12,20 @@ from rl.data.dataset import EpisodeDataset
 GAMMA = 0.9
 
 
+def _collect_scripted(out, task: str, *, episodes: int, envs: int, noise: float = 1.0, seed: int = 0,
+                      shaped: bool = True):
+    """A small scripted collection of ``task`` (seen variants, one worker, shards of 2 episodes) into ``out``."""
+    return collect({"task": {"name": task, "shaped_reward": shaped},
+                    "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": task,
+                               "noise": noise, "chunk_len": 16},
+                    "episodes": episodes, "workers": 1, "envs_per_worker": envs, "variant_set": "seen", "out": str(out),
+                    "seed": seed, "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False})
+
+
 @pytest.fixture(scope="module")
 def reach_dataset(tmp_path_factory):
     out = tmp_path_factory.mktemp("data") / "reach"
-    cfg = {
-        "task": {"name": "reach", "shaped_reward": True},  # dense rewards make the return check bite
-        "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
-                   "noise": 1.0, "chunk_len": 16},
-        "episodes": 6, "workers": 1, "envs_per_worker": 3, "variant_set": "seen", "out": str(out), "seed": 0,
-        "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False,
-    }
-    collect(cfg)
+    _collect_scripted(out, "reach", episodes=6, envs=3)  # shaped (dense) rewards make the return check bite
     return EpisodeDataset.open(out)
 
 
@@ -101,11 +104,7 @@ def test_a_union_of_datasets_keeps_every_rows_source_and_whole_episodes(reach_da
     from rl.data.dataset import UnionDataset, open_datasets
 
     other_out = tmp_path / "other"
-    collect({"task": {"name": "reach", "shaped_reward": True},
-             "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
-                        "noise": 0.5, "chunk_len": 16},
-             "episodes": 4, "workers": 1, "envs_per_worker": 4, "variant_set": "seen", "out": str(other_out), "seed": 1,
-             "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False})
+    _collect_scripted(other_out, "reach", episodes=4, envs=4, noise=0.5, seed=1)
     union = open_datasets([reach_dataset.root, other_out])
     assert isinstance(union, UnionDataset) and union.num_episodes == 10
     dec = union.decisions()
@@ -123,11 +122,7 @@ def test_a_union_refuses_datasets_of_different_tasks(reach_dataset, tmp_path):
     from rl.data.dataset import open_datasets
 
     lift = tmp_path / "lift"
-    collect({"task": {"name": "lift_cube", "shaped_reward": False},
-             "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
-                        "noise": 1.0, "chunk_len": 16},
-             "episodes": 2, "workers": 1, "envs_per_worker": 2, "variant_set": "seen", "out": str(lift), "seed": 0,
-             "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False})
+    _collect_scripted(lift, "lift_cube", episodes=2, envs=2, shaped=False)
     with pytest.raises(ValueError, match="cannot train one model: task: 'reach' vs 'lift_cube'"):
         open_datasets([reach_dataset.root, lift])
 
