@@ -136,7 +136,7 @@ def train_child(dataset: str, mode: str, out: str) -> None:
     from rl.data.dataset import EpisodeDataset
     from rl.data.table import decision_table
 
-    cfg = compose("train_critic", [f"dataset={dataset}", "critic=mc", "critic.epochs=1", "logger=none", "progress=false",
+    cfg = compose("train_critic", [f"dataset={dataset}", "critic=mc", "critic.epochs=1", "logger=none", "progress=false", "torch_threads=2",
                                    f"out={out}"])  # rerank-train-critic's default config, one epoch
     start = time.perf_counter()
     build_s = None

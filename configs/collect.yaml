@@ -31,8 +31,8 @@ replan_every: 8       # execute the first k steps of each T-step chunk, then dec
 shard_episodes: 32
 overwrite: false      # a different config in an existing folder is an error unless true
 progress: true
-torch_threads: 1
-# auto | fork | spawn. auto forks on Linux when torch_threads is 1: a spawned worker spends 3-4 s
+torch_threads: auto      # auto: the usable cores shared among the workers, at least 1 (rl/threads.py); or an integer
+# auto | fork | spawn. auto forks on Linux when each worker gets 1 torch thread: a spawned worker spends 3-4 s
 # importing torch and torchrl before its first step, a forked one starts at once.
 worker_start: auto
 # local: worker processes on this machine. ray: one Ray task per worker, on a Ray started here

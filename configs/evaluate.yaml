@@ -23,7 +23,8 @@ branched:
   n: 16                  # candidates per state
   rollouts: 4            # R rollouts per candidate, base policy continuing
   min_candidate_spread: 0.005  # a state is drawn only where a candidate's tool path strays this far from another's (m)
-selector: argmax
+selector: safe           # the reranked arms' selector: safe | argmax | softmax | lcb (rerank.select), or {name: lcb, kappa: 1.0}
+extra_selectors: []      # one more reranked-of-N arm per selector and online critic, e.g. '[argmax,lcb,softmax]' (arms reranked/<name>, reranked[<critic>]/<name>)
 # Episode videos: the first K paired episodes, base and reranked-of-N from the same start, as MP4,
 # GIF and a frame strip in videos/ (linked from report.html and report.md), the N candidates drawn
 # at each decision. Rendered after the episodes by replaying their recorded commands.
@@ -47,7 +48,7 @@ gamma: 0.99
 seed: 0
 out: null                # the Hydra run folder when null
 progress: true
-torch_threads: 1
+torch_threads: auto      # auto: the usable cores shared among the workers, at least 1 (rl/threads.py); or an integer
 
 hydra:
   run:

@@ -17,7 +17,7 @@ out: outputs/improve/${task.name}
 rounds: 3                 # improvement rounds after round 0 (raise it on a finished run to continue it)
 episodes_per_round: 1000  # reranked episodes collected per round (seen variants)
 n: 16                     # candidates per decision of the reranked policy (collection and evaluation)
-selector: argmax
+selector: safe         # safe | argmax | softmax | lcb (rerank.select), or {name: safe, kappa: 1.0}
 temperature: null         # the flow's sampling temperature; null: the checkpoint's
 seed: 0                   # round k collects with seed + 1000 k and fine-tunes and retrains with seed + k
 workers: 2
@@ -43,7 +43,7 @@ distil:                   # the base's fine-tuning (its architecture, frame and 
   val_fraction: 0.1
   device: auto
 critic_fit:               # the critic retrained from scratch with the initial critic's own config
-  overrides: {}           # fields over that config, e.g. {epochs: 30}
+  overrides: null         # critic fields over that config, e.g. critic_fit.overrides={epochs: 30} (checked against its schema)
   split_by: episode
   val_fraction: 0.2
   device: null
@@ -54,7 +54,7 @@ eval:                     # every round on the same unseen starts (paired with r
   random_arm: false
   seed: 0
 progress: true
-torch_threads: 2
+torch_threads: auto      # auto: half the usable cores, at least 1 (training; rl/threads.py); or an integer
 
 hydra:
   run:

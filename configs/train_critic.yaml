@@ -13,8 +13,10 @@ val_fraction: 0.2
 split_seed: 0
 logger: csv            # csv | tensorboard | wandb | none  (torchrl loggers)
 progress: true
-torch_threads: 2
+torch_threads: auto      # auto: half the usable cores, at least 1 (training; rl/threads.py); or an integer
 out: null              # write critic.pt and metrics.json here instead of the Hydra run folder
+# within_state.states=20 within_state.n=16 within_state.rollouts=2 (the defaults): the within-state ranking
+# estimate on held-out states after training (rl.critics.within_state; states=0 skips it), in metrics.json and the log
 
 hydra:
   run:

@@ -19,7 +19,7 @@ bc:                     # which episodes are imitated and how much each counts (
 init: null              # a flow policy.pt to fine-tune (its architecture, frame and normalisers) instead of a new one
 rows: decisions         # decisions: the chunks the data's policy sampled | steps: windows of executed targets at every step
 progress: true
-torch_threads: 2
+torch_threads: auto      # auto: half the usable cores, at least 1 (training; rl/threads.py); or an integer
 out: null
 
 hydra:

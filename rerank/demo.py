@@ -68,7 +68,7 @@ def _run_demo(cfg: dict) -> Path:
         evaluate({**common, "critic_path": str(ckpt), "extra_critics": [], "variants": "unseen",
                   "episodes": int(e["episodes"]), "n": list(e["n"]), "oracle_samples": int(e["oracle_samples"]),
                   "random_arm": True, "modes": list(e["modes"]), "branched": {"states": 20, "n": 8, "rollouts": 2},
-                  "selector": "argmax", "out": str(eval_dir), "torch_threads": 1})
+                  "selector": "safe", "out": str(eval_dir), "torch_threads": 1})
         report = json.loads((eval_dir / "report.json").read_text())
         arms = report.get("online", {}).get("arms", [])
         base = next((a for a in arms if a["arm"] == "base"), None)

@@ -12,9 +12,16 @@ run folder, and a rerun skips what is there):
   every arm against base the paired return difference with a 95% t-interval and McNemar's test
   on success, and ``headroom_captured = (reranked − base) / (oracle − base)``.
 
-  Randomness: an arm's policy draws per episode from ``noise_seed = mix(seed, digest(arm key))``
+  Randomness: an arm's policy draws per episode from ``noise_seed = mix(seed, digest(noise key))``
   (see :class:`~rl.data.rollout.RolloutRunner`), never from ``hash()``, so the same config gives
-  the same figures in any process, with any number of workers.
+  the same figures in any process, with any number of workers. Every arm that draws from the base
+  shares the base arm's noise key (:func:`noise_key`: common random numbers), so a reranker's
+  candidate 0 is the base's own draw and reranked-of-4's candidates are the first 4 of
+  reranked-of-16's; the oracle's replicates draw afresh. ``extra_selectors`` adds a reranked-of-N
+  arm per selector (``reranked/<selector>``, and ``reranked[<critic>]/<selector>`` for each online
+  extra critic); each reranked arm reports how often it executed candidate 0
+  (``chose_base_fraction``) and how often the safe selector overruled its critic
+  (``kept_base_fraction``).
 - **offline**: the critic's prediction for every executed chunk of the base arm's held-out
   episodes against the observed return-to-go (MSE, R², Spearman, Kendall, success AUROC,
   return calibration error, SoftOPC).
@@ -23,7 +30,9 @@ run folder, and a rerun skips what is there):
   each candidate rolled out R times by restoring the simulator (base policy continuing); the
   mean return is ground truth. States whose truth is constant are counted, not scored; top-1
   agreement, regret ratio and within-state Spearman are reported on the informative states with
-  bootstrap 95% intervals over states.
+  bootstrap 95% intervals over states (:mod:`rl.critics.within_state`, the estimate
+  ``rerank-train-critic`` also makes); a critic whose within-state ranking is not shown better
+  than random gets a one-line warning, printed and in ``report.json``'s ``warnings``.
 
 With ``videos=K`` the first K starts of the base arm and of reranked-of-``video.n`` are also
 recorded (their joint commands, and the reranked arm's N candidates and scores at every
@@ -57,11 +66,11 @@ from rl.policies.loading import build_policy
 from rl.data import store
 from rl.data.pool import run_workers
 from rl.data.ray_pool import backend_runtime, check_backend, run_ray_workers
+from rl.threads import config_threads, set_torch_threads
 from rl.data.rollout import EpisodeSpec, RolloutRunner
 from rl.envs.gym_env import env_options, is_gym_task, prepare_config, task_key
 from rl.envs.registry import task_from_config
-from rl.policies.features import POSITION_INDEX
-from rl.policies.noise import with_row_seeds
+from rl.critics import within_state as WS
 from rl.seeding import digest, mix
 from rerank import metrics as M
 from rerank.videos import VideoSettings, evaluation_videos, recording_from_episode, recording_path, save_recording
@@ -73,10 +82,10 @@ EVAL_SEED_OFFSET = 1_000_003  # evaluation starts never coincide with a collecti
 SPECIAL_CRITICS = ("random", "sb3_q")  # not files: a uniform scorer; the SB3 base's own Q networks
 
 
-def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None, include_mode: bool = False) -> dict:
+def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None, include_mode: bool = False, selector=None) -> dict:
     """The policy config of an arm: ``base``, ``mode`` (the base's deterministic chunk), ``random``
     (random-of-N) or ``reranked`` (by ``critic``, default the main one; ``include_mode``: the
-    base's mode joins the N candidates)."""
+    base's mode joins the N candidates; ``selector``: default the config's)."""
     base = dict(cfg["policy"])
     if arm == "base":
         return base
@@ -84,7 +93,17 @@ def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None, include_m
         return {**base, "deterministic": True}
     return {"name": "reranked", "_target_": "rerank.policy.build_reranked", "_recursive_": False, "base": base,
             "critic_path": "random" if arm == "random" else (critic or cfg["critic_path"]), "n": int(n),
-            "selector": cfg.get("selector", "argmax"), "chunk_len": base.get("chunk_len", 16), "include_mode": include_mode}
+            "selector": "argmax" if arm == "random" else (cfg["selector"] if selector is None else selector),
+            "chunk_len": base.get("chunk_len", 16), "include_mode": include_mode}
+
+
+def selector_label(selector) -> str:
+    """How an extra selector's arm is named: ``lcb``, or ``lcb(kappa=2.0)`` for a dict with settings."""
+    if isinstance(selector, str):
+        return selector
+    d = dict(selector)
+    name = d.pop("name")
+    return name + ("(" + ",".join(f"{k}={v}" for k, v in sorted(d.items())) + ")" if d else "")
 
 
 def arm_label(key: str) -> str:
@@ -110,15 +129,25 @@ def extra_critic_label(path: str) -> str:
     return path if path in SPECIAL_CRITICS else Path(path).parent.name
 
 
+def noise_key(key: str) -> str:
+    """The key a job's noise is drawn under. Every arm that draws from the base (the base, random-
+    and reranked-of-N at any N, with any critic or selector) shares the base arm's: common random
+    numbers, so at the same observation a reranker's candidate 0 is the base's own draw and
+    reranked-of-4's candidates are the first 4 of reranked-of-16's (:mod:`rerank.policy`); arm
+    differences are then not mixed with sampling noise. The oracle's replicates ``base#j`` and
+    the branched rollouts keep their own streams (they must be independent draws)."""
+    return "base#0" if "@" in key else key
+
+
 def arm_noise_seed(cfg: dict, key: str) -> int:
     """The noise seed of a job (an arm, an oracle replicate, the branched rollouts): a stable
-    function of the config's seed and the job's key, the same in every process and worker."""
-    return mix(int(cfg["seed"]), digest(key))
+    function of the config's seed and the job's :func:`noise_key`, the same in every process and worker."""
+    return mix(int(cfg["seed"]), digest(noise_key(key)))
 
 
 def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]]) -> Iterator[tuple[str, dict]]:
     """Run ``jobs`` = [(job key, policy config, [spec dicts])]; yield ``("episode", row)`` per finished episode."""
-    torch.set_num_threads(int(cfg.get("torch_threads", 1)))
+    set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))), log=False)  # evaluate() resolved auto
     from rl.envs.env import make_env
 
     for key, policy_cfg, specs in jobs:
@@ -147,6 +176,10 @@ def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]]) ->
                 info = rec.decisions[keys.DECISION_INFO]
                 out["fallbacks"] = int(info["fallback"].sum())
                 out["chosen_std_mean"] = float(info["chosen_std"].mean())
+                out["n_decisions"] = int(info.shape[0])
+                if "kept_base" in info.keys():  # the safe selector executed the base's own draw
+                    out["kept_base"] = int(info["kept_base"].sum())
+                out["chose_base"] = int((info["chosen_index"] == 0).sum())
             if rec.episode in record:
                 out["recording"] = recording_from_episode(rec, task_key(cfg["task"]), key, arm_label(key),
                                                           record[rec.episode])
@@ -258,11 +291,16 @@ def online(cfg: dict, out: Path, log: ResultLog) -> dict:
     for n in ns:
         for arm in ["reranked"] + (["random"] if cfg.get("random_arm", True) else []):
             add(f"{arm}@{n}", arm_policy(cfg, arm, n))
+        for sel in cfg.get("extra_selectors") or []:
+            add(f"reranked/{selector_label(sel)}@{n}", arm_policy(cfg, "reranked", n, selector=sel))
         if cfg.get("mode_candidate_arm", False):
             add(f"reranked+mode@{n}", arm_policy(cfg, "reranked", n, include_mode=True))
         if cfg.get("online_extra_critics", False):
             for path in cfg.get("extra_critics") or []:
-                add(f"reranked[{extra_critic_label(path)}]@{n}", arm_policy(cfg, "reranked", n, critic=path))
+                label = extra_critic_label(path)
+                add(f"reranked[{label}]@{n}", arm_policy(cfg, "reranked", n, critic=path))
+                for sel in cfg.get("extra_selectors") or []:  # every online critic under every selector
+                    add(f"reranked[{label}]/{selector_label(sel)}@{n}", arm_policy(cfg, "reranked", n, critic=path, selector=sel))
     for j in range(1, max(1, m)):
         add(f"base#{j}", arm_policy(cfg, "base", 1))
     dec_dir = out / "base_decisions"
@@ -295,6 +333,11 @@ def _arm_row(arm: str, n: int, recs: list[dict], has_success: bool) -> dict:
         k = sum(bool(r["success"]) for r in recs)
         lo, hi = M.wilson_interval(k, len(recs))
         row.update(success_rate=k / len(recs), ci_low=lo, ci_high=hi)
+    decided = sum(int(r.get("n_decisions", 0)) for r in recs)
+    if decided:  # a reranked arm: how often it executed the base's own draw (candidate 0)
+        row["chose_base_fraction"] = sum(int(r.get("chose_base", 0)) for r in recs) / decided
+        if any("kept_base" in r for r in recs):  # the safe selector overruled the critic's pick
+            row["kept_base_fraction"] = sum(int(r.get("kept_base", 0)) for r in recs) / decided
     return row
 
 
@@ -345,11 +388,12 @@ def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has
             diff = M.paired_difference([res[i]["return"] for i in common], [base[i]["return"] for i in common])
             cmp = {"arm": arm, "n": n, "episodes": len(common), "return_difference": diff["mean"],
                    "return_diff_ci_low": diff["ci_low"], "return_diff_ci_high": diff["ci_high"],
-                   "return_diff_p": diff["p_value"], "success_difference": None, "mcnemar_p": None}
+                   "return_diff_p": diff["p_value"], "success_difference": None, "mcnemar_p": None, "mcnemar_test": None}
             if has_success:
                 s = np.array([res[i]["success"] for i in common], bool)
                 b = np.array([base[i]["success"] for i in common], bool)
-                cmp.update(success_difference=float(s.mean() - b.mean()), mcnemar_p=M.mcnemar(b, s)["p_value"])
+                test = M.mcnemar(b, s)
+                cmp.update(success_difference=float(s.mean() - b.mean()), mcnemar_p=test["p_value"], mcnemar_test=test["method"])
                 if arm == "reranked":
                     mcnemar[str(n)] = cmp["mcnemar_p"]
                     if n in oracle_rates and oracle_rates[n] != b.mean():
@@ -357,7 +401,13 @@ def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has
             vs_base.append(cmp)
     return {"episodes": episodes, "has_success": has_success, "arms": arms, "vs_base": vs_base,
             "headroom_captured": headroom, "mcnemar_p": mcnemar, "oracle_samples": m, "pairing": _pairing(rows),
-            "start_digests": [base[i].get("start_digest") for i in have], "per_episode": _per_episode(by_key, ids)}
+            "start_digests": _start_digests(by_key, ids), "per_episode": _per_episode(by_key, ids)}
+
+
+def _start_digests(by_key: dict[str, dict[int, dict]], ids: list[int]) -> dict[str, list[str | None]]:
+    """Every online job's (arm's and oracle replicate's) start digest per episode id (``None``
+    where it has no row), so that a reader can check the pairing from report.json alone."""
+    return {key: [rows[i].get("start_digest") if i in rows else None for i in ids] for key, rows in sorted(by_key.items())}
 
 
 def _per_episode(by_key: dict[str, dict[int, dict]], ids: list[int]) -> list[dict]:
@@ -416,50 +466,9 @@ def offline(cfg: dict, out: Path, critics: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- branched
-def _informative_states(cfg: dict, decisions: TensorDict, m_states: int, n_cand: int) -> tuple[TensorDict, torch.Tensor, dict]:
-    """Up to ``m_states`` open decision states (the episode goes on after them) at which the base
-    policy's ``n_cand`` candidates differ: some candidate's tool path passes farther than
-    ``branched.min_candidate_spread`` (metres) from the first candidate's at some step (for chunks
-    that are not 16D poses, some entry differs by more). A learned policy's candidates after a
-    committed grasp differ by float noise and fractions of a millimetre, which no rollout tells
-    apart; the scripted policy's are identical there. Returns the states, their candidates and
-    how many states were examined.
-
-    States are visited in a seeded random order; at each, the candidates are drawn with a
-    per-state noise seed, so the selection is the same in every process.
-    """
-    open_rows = torch.nonzero(~decisions[keys.DONE_K]).flatten()
-    order = open_rows[torch.randperm(len(open_rows), generator=torch.Generator().manual_seed(int(cfg["seed"])))]
-    base = build_policy(dict(cfg["policy"]), seed=int(cfg["seed"]) + 17)
-    keep_rows, keep_cands, examined, close = [], [], 0, 0
-    for start in range(0, len(order), 256):
-        rows = order[start : start + 256]
-        states = decisions[rows]
-        seeds = [mix(int(cfg["seed"]), digest("branched candidates"), int(r)) for r in rows]
-        cands = base.sample(with_row_seeds(states.select(keys.OBS), seeds), n_cand)
-        gap = cands - cands[:, :1]
-        if gap.shape[-1] == keys.POSE_DIM:  # tool positions of both arms: [S, n, T, 2, 3]
-            spread = gap[..., list(POSITION_INDEX)].unflatten(-1, (2, 3)).norm(dim=-1).flatten(1).amax(1)
-        else:
-            spread = gap.abs().flatten(1).amax(1)
-        differs = spread > float(cfg["branched"].get("min_candidate_spread", 5e-3))
-        for j in range(len(rows)):
-            if len(keep_rows) == m_states:
-                break
-            examined += 1
-            if differs[j]:
-                keep_rows.append(int(rows[j]))
-                keep_cands.append(cands[j])
-            else:
-                close += 1
-        if len(keep_rows) == m_states:
-            break
-    pick = torch.tensor(keep_rows, dtype=torch.long)
-    cands = torch.stack(keep_cands) if keep_cands else torch.zeros(0, n_cand, 1, 1)
-    return decisions[pick], cands, {"examined_states": examined, "close_candidate_states": close}
-
-
 def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
+    """Branched truth on informative held-out states (:mod:`rl.critics.within_state`), rolled out
+    over the evaluation's workers; every critic's within-state figures and verdict."""
     bcfg = cfg["branched"]
     m_states, n_cand, reps = int(bcfg["states"]), int(bcfg["n"]), int(bcfg["rollouts"])
     shards = store.committed_shards(out / "base_decisions")
@@ -472,53 +481,38 @@ def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
     else:
         decisions = store.cat_tables([store.load_table(s, "decisions") for s in shards])
         order = torch.argsort(decisions[keys.EPISODE] * 10_000 + decisions[keys.DECISION_T])  # shard order is arrival order
-        states, cands, selection = _informative_states(cfg, decisions[order], m_states, n_cand)
+        base = build_policy(dict(cfg["policy"]), seed=int(cfg["seed"]) + 17)
+        states, cands, selection = WS.informative_states(base, decisions[order], m_states, n_cand, int(cfg["seed"]),
+                                                         float(bcfg.get("min_candidate_spread", 5e-3)))
         torch.save({"states": states, "candidates": cands, "selection": selection}, cand_path)
     m_states = states.shape[0]
     if m_states == 0:
         return {"states": 0, "n": n_cand, "rollouts": reps, **selection}
-    done = log.done("branch")
-    specs_by_job = []
-    for i in range(m_states):
-        st = states[i]
-        for c in range(n_cand):
-            for r in range(reps):
-                ep = (i * n_cand + c) * reps + r
-                if ep in done:
-                    continue
-                specs_by_job.append({"episode": ep, "variant": int(st[keys.VARIANT]), "seed": ep,
-                                     "state": st[keys.SIM_STATE].numpy(), "first_chunk": cands[i, c]})
-    run_jobs(cfg, [("branch", dict(cfg["policy"]), specs_by_job)], log.append, "branched rollouts")
-    truth = np.full((m_states, n_cand), np.nan)
-    sums = defaultdict(list)
-    for row in log.rows:
-        if row["key"] == "branch":
-            sums[row["episode"] // reps].append(row["return"])
-    for idx, vals in sums.items():
-        truth[idx // n_cand, idx % n_cand] = float(np.mean(vals))
+    specs = WS.branch_specs(states, cands, reps, skip=log.done("branch"))
+    run_jobs(cfg, [("branch", dict(cfg["policy"]), specs)], log.append, "branched rollouts")
+    truth = WS.truth_matrix({r["episode"]: r["return"] for r in log.rows if r["key"] == "branch"}, m_states, n_cand, reps)
     informative = truth.max(1) > truth.min(1)  # some candidate's truth differs from another's
     result = {"states": m_states, "n": n_cand, "rollouts": reps, **selection,
               "informative_states": int(informative.sum()), "constant_truth_states": int((~informative).sum())}
     per = {}
-    t_inf = truth[informative]
     for name, critic in critics.items():
-        pred = critic.score(states, cands)[0].numpy()
-        p_inf = pred[informative]
-        rr = {}
-        for key, fn in (("within_state_spearman", M.within_state_spearman), ("top1_agreement", M.top1_agreement),
-                        ("regret_ratio", M.regret_ratio)):
-            rr[key] = fn(p_inf, t_inf) if len(t_inf) else float("nan")
-            lo, hi = M.bootstrap_interval((p_inf, t_inf), fn, seed=int(cfg["seed"])) if len(t_inf) else (float("nan"),) * 2
-            rr[key + "_ci"] = [lo, hi]
-        if len(t_inf):
-            best = int(np.argmax(t_inf.max(1) - t_inf.min(1)))  # the widest spread: the clearest example
-            rr["example"] = {"pred": p_inf[best].tolist(), "truth": t_inf[best].tolist()}
-        per[name] = rr
+        per[name] = WS.ranking_figures(critic, states, cands, truth, seed=int(cfg["seed"]))
+        per[name]["better_than_random"] = WS.better_than_random(per[name])
+        per[name]["warning"] = WS.verdict(per[name], who=f"critic {name}")
     result["by_critic"] = per
     return result
 
 
 # ----------------------------------------------------------------------------- main
+def gated_line(name: str, critic) -> str:
+    """The line said of a critic whose saved within-state estimate is no better than random."""
+    ws = critic.within_state
+    rr = ws.get("regret_ratio_ci") or [float("nan")] * 2
+    return (f"WARNING: critic {name} was not better than random at ranking candidates at one state when trained "
+            f"(regret ratio {ws.get('regret_ratio', float('nan')):.2f} [{rr[0]:.2f}, {rr[1]:.2f}] on "
+            f"{ws.get('informative_states')} held-out states): the safe selector executes the base's own draw with it")
+
+
 def check_compatible(cfg: dict, critics: dict, critic_paths: dict) -> None:
     """Raise one line naming what differs when a critic or the base policy was trained on another
     task or layout than the evaluation runs (checked before any episode, not after a traceback)."""
@@ -543,7 +537,7 @@ def evaluate(cfg: dict) -> Path:
     from rl.critics import load as load_critic
     from rerank.report import write_report
 
-    torch.set_num_threads(int(cfg.get("torch_threads", 1)))
+    cfg = {**cfg, "torch_threads": set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))))}
     cfg = prepare_config(cfg)  # gym tasks: replan_every 1, no branched mode
     check_backend(cfg)
     out = run_dir(cfg)
@@ -568,6 +562,9 @@ def evaluate(cfg: dict) -> Path:
         key = f"{c.name}:{extra_critic_label(path)}" if name != "critic" else c.name
         critics[key], paths_by_name[key] = c, path
     check_compatible(cfg, critics, paths_by_name)
+    distrusted = [gated_line(name, c) for name, c in critics.items() if not WS.trusted(c)]
+    for line in distrusted:
+        print(line)
     modes = set(cfg.get("modes", ["online", "offline", "branched"]))
     if int(cfg.get("videos", 0) or 0) > 0:  # before any episode runs: the arms, the task and a GL backend
         if "online" not in modes:
@@ -584,6 +581,7 @@ def evaluate(cfg: dict) -> Path:
     report: dict = {"config": cfg, "hashes": {n: (p if p in SPECIAL_CRITICS else hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16])
                                               for n, p in critic_paths.items()}}
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
+    report["warnings"] = list(distrusted)
     with backend_runtime(cfg):  # Ray (backend=ray) started once for every pool of the evaluation
         t0 = time.time()
         report["online"] = online(cfg, out, log) if "online" in modes else {}
@@ -601,6 +599,7 @@ def evaluate(cfg: dict) -> Path:
                 by_critic = br.pop("by_critic", {})
                 report["branched"] = {**br, **by_critic.get(main_name, {})}
                 report["branched_by_critic"] = {k: {kk: vv for kk, vv in v.items() if kk != "example"} for k, v in by_critic.items()}
+                report["warnings"] += [v["warning"] for v in by_critic.values() if v.get("warning")]
     log.close()
     report["seconds"] = time.time() - t0
     report = json_safe(report)
@@ -649,6 +648,8 @@ def print_summary(report: dict, out: Path) -> None:
               f"{br['close_candidate_states']} examined states had candidates within min_candidate_spread): "
               + ", ".join(f"{k} {_f(br[k])} [{_f(br[k + '_ci'][0])}, {_f(br[k + '_ci'][1])}]"
                           for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
+    for line in report.get("warnings") or []:
+        print(line)
     print(f"report: {out / 'report.md'}")
 
 

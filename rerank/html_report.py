@@ -157,7 +157,7 @@ def render_html(report: Mapping[str, Any], plots: Sequence[Path] = ()) -> str:
     sections = [("online", "Online", bool(online.get("arms"))), ("videos", "Videos", bool(videos)),
                 ("episodes", "Episodes", bool(online.get("per_episode"))), ("offline", "Offline", bool(offline)),
                 ("branched", "Branched", bool(branched)), ("provenance", "Provenance", bool(report.get("hashes") or report.get("config")))]
-    body = []
+    body = [f'<p class="note"><strong>{_e(w)}</strong></p>' for w in report.get("warnings") or []]  # said first
     if online.get("arms"):
         body += ['<h2 id="online">Online evaluation</h2>', f'<p class="note">{_inline(online_meta(online))}</p>',
                  '<div class="row"><div class="tables">']

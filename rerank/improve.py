@@ -66,6 +66,7 @@ from typing import Any
 
 from rl.cli import hydra_command
 from rl.data import store
+from rl.threads import choose_threads, set_torch_threads
 
 STAGES = ("collect", "finetune", "critic", "eval")
 #: config fields that change no result, so a rerun may change them and still resume the run
@@ -153,6 +154,7 @@ def check_inputs(cfg: dict) -> dict:
             raise FileNotFoundError(f"no {what.replace('_path', '')} checkpoint at {cfg[what]}")
     base = FlowChunkPolicy.load(Path(cfg["base"]).expanduser())
     critic = load_critic(Path(cfg["critic_path"]).expanduser())
+    retrained_critic_config(critic.cfg.to_dict(), cfg["critic_fit"])  # a typo in critic_fit.overrides fails here, not in round 1
     for what, key, obj in (("base", "base", base), ("critic", "critic_path", critic)):
         trained_on = obj.layout.task
         if trained_on != task:
@@ -180,6 +182,8 @@ def identity(cfg: dict) -> dict:
     """What a rerun must share with the run it continues: every field but :data:`FREE_FIELDS`,
     input paths resolved, and the checkpoints' contents."""
     ident = {k: v for k, v in cfg.items() if k not in FREE_FIELDS}
+    if "critic_fit" in ident:  # no overrides: null now, {} in runs started before; the same run
+        ident["critic_fit"] = {**ident["critic_fit"], "overrides": critic_overrides(ident["critic_fit"])}
     ident["base"] = str(Path(cfg["base"]).expanduser().resolve())
     ident["critic_path"] = str(Path(cfg["critic_path"]).expanduser().resolve())
     ident["initial_data"] = [str(Path(p).expanduser().resolve()) for p in cfg.get("initial_data") or []]
@@ -238,7 +242,7 @@ def finetune_config(cfg: dict, run: RunFolder, k: int) -> dict:
             "seed": int(cfg["seed"]) + k, "val_fraction": float(d["val_fraction"]),
             "bc": {f: d[f] for f in ("filter", "top_fraction", "weighting", "beta")}, "success_only": False,
             "init": str(run.policy(k - 1)), "rows": d["rows"], "progress": bool(cfg["progress"]),
-            "torch_threads": int(cfg["torch_threads"]), "out": str(run.policy(k).parent)}
+            "torch_threads": cfg["torch_threads"], "out": str(run.policy(k).parent)}
 
 
 def critic_datasets(cfg: dict, run: RunFolder, k: int) -> list[tuple[str, int | None]]:
@@ -247,16 +251,41 @@ def critic_datasets(cfg: dict, run: RunFolder, k: int) -> list[tuple[str, int | 
     return initial + [(str(run.data(j)), j) for j in range(1, k + 1)]
 
 
+def critic_overrides(fit: dict) -> dict:
+    """``critic_fit.overrides`` as a dict (``None``: no overrides); anything but a mapping is an error."""
+    overrides = fit.get("overrides")
+    if overrides is None:
+        return {}
+    if not isinstance(overrides, dict):
+        raise ValueError(f"critic_fit.overrides must be a dict of critic fields, e.g. critic_fit.overrides={{epochs: 30}}, "
+                         f"got {overrides!r}")
+    return dict(overrides)
+
+
+def retrained_critic_config(initial: dict, fit: dict) -> dict:
+    """The config a round's critic retrains with: the round-0 critic's own config with
+    ``critic_fit.overrides`` (and ``critic_fit.device``) on top, validated against that critic's
+    schema, so an unknown or out-of-range field is a one-line ``ValueError`` naming the valid ones."""
+    from rl.critics.config import CriticConfig
+
+    critic_cfg = {**initial, **critic_overrides(fit)}
+    if fit.get("device"):
+        critic_cfg["device"] = fit["device"]
+    try:
+        CriticConfig.from_dict(critic_cfg)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"critic_fit.overrides {critic_overrides(fit)} do not fit the round-0 critic's config: {e}") from e
+    return critic_cfg
+
+
 def critic_config(cfg: dict, run: RunFolder, k: int) -> dict:
     from rl.critics import load as load_critic
 
     fit = cfg["critic_fit"]
-    critic_cfg = {**load_critic(run.critic(0)).cfg.to_dict(), **dict(fit.get("overrides") or {})}
-    if fit.get("device"):
-        critic_cfg["device"] = fit["device"]
+    critic_cfg = retrained_critic_config(load_critic(run.critic(0)).cfg.to_dict(), fit)
     return {"critic": critic_cfg, "dataset": [p for p, _ in critic_datasets(cfg, run, k)], "seed": int(cfg["seed"]) + k,
             "split_by": fit["split_by"], "val_fraction": float(fit["val_fraction"]), "split_seed": 0, "logger": "none",
-            "progress": bool(cfg["progress"]), "torch_threads": int(cfg["torch_threads"]), "out": str(run.critic(k).parent)}
+            "progress": bool(cfg["progress"]), "torch_threads": cfg["torch_threads"], "out": str(run.critic(k).parent)}
 
 
 def eval_config(cfg: dict, run: RunFolder, k: int) -> dict:
@@ -368,9 +397,9 @@ def run_improve(cfg: dict) -> Path:
 def _run_improve(cfg: dict) -> Path:
     from rerank.improve_report import write_improve_report
 
-    import torch
-
-    torch.set_num_threads(int(cfg.get("torch_threads", 2)))
+    # this process trains (its stages resolve torch_threads again, each at its own start); collection
+    # and evaluation stages run with 1 thread per worker
+    set_torch_threads(choose_threads(cfg.get("torch_threads", "auto"), training=True))
     info = check_inputs(cfg)
     run = RunFolder(Path(cfg["out"]).expanduser().resolve())
     check_run_folder(run, cfg)

@@ -1,7 +1,9 @@
 """Evaluation statistics: online success rates, paired comparisons, branched ranking metrics.
 
 The regression, ranking and calibration measures of value predictions live in :mod:`rl.metrics`
-(one implementation, shared with the critics' training loop) and are re-exported here, so
+(one implementation, shared with the critics' training loop), the branched within-state ranking
+measures in :mod:`rl.ranking` (shared with ``rerank-train-critic``'s estimate); both are
+re-exported here, so
 ``rerank.metrics`` is the one namespace an evaluation needs. The branched metrics take 2-D
 ``[M, N]`` arrays (M saved states, N candidate chunks each); the conventions on inputs are those
 of :mod:`rl.metrics`.
@@ -33,6 +35,7 @@ from rl.metrics import (  # noqa: F401  (re-exported: the offline measures)
     spearman,
     spearman_ceiling,
 )
+from rl.ranking import bootstrap_interval, regret_ratio, top1_agreement, within_state_spearman  # noqa: F401  (re-exported)
 
 __all__ = [
     "CalibrationCurve", "auroc", "bootstrap_interval", "calibration_curve", "ece", "headroom_captured", "kendall",
@@ -40,7 +43,8 @@ __all__ = [
     "soft_opc", "spearman", "spearman_ceiling", "top1_agreement", "wilson_interval", "within_state_spearman",
 ]
 
-# McNemar: below this many discordant pairs the exact binomial test is used, otherwise chi-square.
+# McNemar: below this many discordant pairs the exact binomial test is used, otherwise the
+# continuity-corrected chi-square (the usual threshold: there the chi-square approximation holds)
 MCNEMAR_EXACT_BELOW = 25
 
 
@@ -95,12 +99,15 @@ def mcnemar(a_success: ArrayLike, b_success: ArrayLike) -> dict[str, Any]:
     :math:`d = b_{01} + b_{10}`. Under H0 (equal success rates) :math:`b_{01} \sim
     \mathrm{Bin}(d, 1/2)`.
 
+    ``method`` names the test used (the evaluation report records it as ``mcnemar_test``):
+
     - :math:`d = 0`: no evidence either way, ``statistic = 0.0``, ``p_value = 1.0``
       (``method = "none"``).
-    - :math:`d < 25`: exact two-sided binomial test (``scipy.stats.binomtest``);
-      ``statistic = min(b01, b10)`` (``method = "exact"``).
+    - :math:`d < 25` (:data:`MCNEMAR_EXACT_BELOW`): the exact two-sided binomial test on the
+      discordant pairs (``scipy.stats.binomtest(b01, d, 1/2)``); ``statistic = min(b01, b10)``
+      (``method = "exact"``). With few discordant pairs the chi-square approximation is poor.
     - otherwise: chi-square with one degree of freedom and continuity correction,
-      :math:`\chi^2 = \max(0, |b_{01} - b_{10}| - 1)^2 / d` (``method = "chi2"``).
+      :math:`\chi^2 = \max(0, |b_{01} - b_{10}| - 1)^2 / d` (``method = "chi2_cc"``).
 
     Returns ``{"b01": int, "b10": int, "statistic": float, "p_value": float, "method": str}``.
     """
@@ -119,7 +126,7 @@ def mcnemar(a_success: ArrayLike, b_success: ArrayLike) -> dict[str, Any]:
     else:
         statistic = max(0.0, abs(b01 - b10) - 1.0) ** 2 / d
         p_value = float(stats.chi2.sf(statistic, df=1))
-        method = "chi2"
+        method = "chi2_cc"
     return {
         "b01": b01,
         "b10": b10,
@@ -154,76 +161,8 @@ def headroom_captured(reranked: float, base: float, oracle: float) -> float:
 
 
 # --------------------------------------------------------------------------------------------
-# branched rollouts: M saved states x N candidates, truth = mean return over R rollouts
+# paired returns (the branched within-state measures are rl.ranking's, re-exported above)
 # --------------------------------------------------------------------------------------------
-
-
-def _as_grid(pred: ArrayLike, truth: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-    p = as_float(pred, "pred", ndim=2)
-    t = as_float(truth, "truth", ndim=2)
-    same_length(p, t, "pred", "truth")
-    return p, t
-
-
-def within_state_spearman(pred: ArrayLike, truth: ArrayLike) -> float:
-    r"""Mean over states of the Spearman correlation between predicted and true candidate values.
-
-    ``pred`` and ``truth`` are ``[M, N]``: row m holds the N candidates of state m.
-
-    .. math:: \bar\rho = \frac{1}{|S|} \sum_{m \in S} \rho(\hat y_m, y_m)
-
-    where :math:`S` excludes states whose truth is constant (nothing to rank; e.g. every
-    candidate always fails). A state with constant ``pred`` but varying truth counts as
-    :math:`\rho = 0` (the critic expresses no preference), so a collapsed critic is not flattered
-    by skipping. ``nan`` if every state is skipped (including N = 1).
-    """
-    p, t = _as_grid(pred, truth)
-    rhos = []
-    for pm, tm in zip(p, t):
-        if is_constant(tm):
-            continue
-        rhos.append(0.0 if is_constant(pm) else float(stats.spearmanr(pm, tm).statistic))
-    if not rhos:
-        return math.nan
-    return float(np.mean(rhos))
-
-
-def _picked(p: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """True value of the critic's pick per state; ties in ``pred`` go to the lowest index."""
-    return t[np.arange(t.shape[0]), np.argmax(p, axis=1)]
-
-
-def top1_agreement(pred: ArrayLike, truth: ArrayLike) -> float:
-    r"""Fraction of states where the critic's pick is a best candidate by the truth.
-
-    .. math:: \frac1M \sum_m \left[ y_{m, \arg\max_n \hat y_{mn}} = \max_n y_{mn} \right]
-
-    Ties in the truth count as agreement (any tied best is a correct pick); ties in ``pred``
-    resolve to the lowest index, as :func:`numpy.argmax` and the reranker do.
-    """
-    p, t = _as_grid(pred, truth)
-    return float(np.mean(_picked(p, t) == t.max(axis=1)))
-
-
-def regret_ratio(pred: ArrayLike, truth: ArrayLike) -> float:
-    r"""Regret of the critic's pick, normalised by the expected regret of a uniform random pick.
-
-    .. math::
-        \frac{\frac1M \sum_m \left(\max_n y_{mn} - y_{m, \arg\max_n \hat y_{mn}}\right)}
-             {\frac1M \sum_m \left(\max_n y_{mn} - \frac1N \sum_n y_{mn}\right)}
-
-    0 is a perfect pick, 1 is no better than random, above 1 is worse than random. ``nan`` when
-    the denominator is 0 (every state's truth is constant, so no pick can matter). Ties in
-    ``pred`` resolve to the lowest index.
-    """
-    p, t = _as_grid(pred, truth)
-    best = t.max(axis=1)
-    constant = np.all(t == t[:, :1], axis=1)  # exact 0, not a rounding residue of the mean
-    random_regret = float(np.mean(np.where(constant, 0.0, best - t.mean(axis=1))))
-    if random_regret == 0.0:
-        return math.nan
-    return float(np.mean(best - _picked(p, t))) / random_regret
-
 
 
 def paired_difference(a: ArrayLike, b: ArrayLike, confidence: float = 0.95) -> dict[str, float]:
@@ -255,33 +194,6 @@ def mean_interval(x: ArrayLike, confidence: float = 0.95) -> tuple[float, float]
     v = as_float(x, "x")
     out = paired_difference(v, np.zeros_like(v), confidence)
     return out["ci_low"], out["ci_high"]
-
-
-def bootstrap_interval(values: ArrayLike, statistic, samples: int = 2000, confidence: float = 0.95,
-                       seed: int = 0) -> tuple[float, float]:
-    """Percentile bootstrap interval of ``statistic(rows)`` over rows of ``values`` resampled with
-    replacement (rows are states, so the interval is over which states were drawn).
-
-    ``values`` is an array whose first axis is resampled (or a tuple of such arrays, resampled
-    together); replicates where the statistic is ``nan`` are dropped. ``(nan, nan)`` when there
-    are no rows.
-    """
-    arrays = values if isinstance(values, tuple) else (values,)
-    arrays = tuple(np.asarray(a) for a in arrays)
-    m = len(arrays[0])
-    if m == 0:
-        return math.nan, math.nan
-    rng = np.random.default_rng(seed)
-    reps = []
-    for _ in range(samples):
-        idx = rng.integers(0, m, m)
-        v = statistic(*(a[idx] for a in arrays))
-        if not math.isnan(v):
-            reps.append(v)
-    if not reps:
-        return math.nan, math.nan
-    lo, hi = np.quantile(reps, [0.5 - confidence / 2, 0.5 + confidence / 2])
-    return float(lo), float(hi)
 
 
 def pass_at_n(successes: int, samples: int, n: int) -> float:

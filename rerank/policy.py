@@ -4,7 +4,15 @@ It is itself a :class:`~rl.policies.base.ChunkPolicy` (so it can be collected, e
 nested like any other) and a TensorDict module (``forward`` writes ``"chunk"`` and the first
 step as ``keys.POSE_ACTION``), and offers an SB3-style ``predict`` for gymnasium users.
 
-Safety: observations with NaN or the wrong layout raise; non-finite critic scores fall back to
+Candidates share their randomness across calls (common random numbers): when the observation
+carries per-row ``"noise_seed"`` ``s`` (every rollout does), candidate ``j`` is the base's draw
+from seed ``s`` for ``j = 0``, the very draw the base itself would execute from that observation,
+and from ``mix(s, 1, j)`` for ``j >= 1``. So reranked-of-4's candidates are the first 4 of
+reranked-of-16's, and candidate 0 is the base's own choice, which the ``safe`` selector falls back
+to (:mod:`rerank.select`).
+
+Safety: observations with NaN or the wrong layout raise; a base that returns the wrong shape,
+dtype or non-finite chunks raises, naming what was expected; non-finite critic scores fall back to
 the base policy's first sample for that row (counted in ``fallback_count``), so garbage scores
 never choose what the robot executes.
 """
@@ -17,12 +25,13 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from rl import keys
+from rl.critics.within_state import trusted
 from rl.policies.base import all_finite, require_observation
 from rl.policies.loading import as_chunk_policy
 from rl.policies.noise import RowNoise, derive, row_seeds, with_row_seeds
 from rl.seeding import mix
 from rerank.sampler import CandidateSampler
-from rerank.select import ArgmaxSelector, make_selector
+from rerank.select import ArgmaxSelector, SafeSelector, make_selector
 
 
 class RerankedPolicy(TensorDictModuleBase):
@@ -45,7 +54,7 @@ class RerankedPolicy(TensorDictModuleBase):
         #: put every candidate chunk ``[N, T, D]`` into ``last_decision_info["candidates"]`` (for
         #: episode videos, which draw them; off by default: it is N chunks per decision row)
         self.record_candidates = bool(record_candidates)
-        self.selector = selector if selector is not None else ArgmaxSelector()
+        self.selector = selector if selector is not None else SafeSelector()
         self.sampler = CandidateSampler(base, critic, proposal)
         self.chunk_len = base.chunk_len
         self.action_dim = base.action_dim
@@ -53,6 +62,9 @@ class RerankedPolicy(TensorDictModuleBase):
         self.fallback_count = 0
         self.last_decision_info: TensorDict | None = None
         self.state_dim = getattr(critic, "state_dim", None)
+        #: False for a critic its own within-state estimate showed no better than random: a gated
+        #: safe selector then executes candidate 0 (the base's draw) everywhere (rerank.select)
+        self.critic_trusted = trusted(critic)
 
     # ------------------------------------------------------------------ ChunkPolicy
     def reset(self, batch_size: int) -> None:
@@ -87,36 +99,86 @@ class RerankedPolicy(TensorDictModuleBase):
         seeds = row_seeds(obs)
         if seeds is not None and n > 1:
             seeds = [mix(s, j) for s in seeds for j in range(n)]
-        cand = self.sampler(with_row_seeds(flat, derive(seeds, 1)), self.n)  # [B*n, N, T, D]
+        cand = self._candidates(flat, seeds)  # [B*n, N, T, D]
         if self.include_mode:
-            cand = torch.cat([self.base.mode(flat).to(cand), cand], dim=1)
-        mean, std = self.critic.score(with_row_seeds(flat, derive(seeds, 3)), cand)
+            mode = self._checked(self.base.mode(flat), flat.shape[0], 1, "mode(obs)")
+            cand = torch.cat([mode.to(cand), cand], dim=1)
+        critic_obs = with_row_seeds(flat, derive(seeds, 3))
+        members = None
+        if getattr(self.selector, "uses_members", False) and callable(getattr(self.critic, "member_scores", None)):
+            members = self.critic.member_scores(critic_obs, cand)  # [K, B*n, N]
+            std, mean = torch.std_mean(members, 0, correction=0)  # what score() returns, from the same values
+        else:
+            mean, std = self.critic.score(critic_obs, cand)
         pick_noise = RowNoise(b * n, derive(seeds, 2), self.generator)
         if all_finite(mean + std):  # the usual case: every score finite (inf + -inf is NaN too)
-            idx = self.selector(mean, std, pick_noise)
+            idx, kept = self._decide(mean, std, pick_noise, members)
             bad = None
         else:
             bad = ~(torch.isfinite(mean).all(-1) & torch.isfinite(std).all(-1))
             safe_mean = torch.where(torch.isfinite(mean), mean, torch.full_like(mean, -torch.inf))
             safe_std = torch.nan_to_num(std, nan=0.0, posinf=0.0, neginf=0.0)
-            idx = self.selector(safe_mean, safe_std, pick_noise)
+            idx, kept = self._decide(safe_mean, safe_std, pick_noise, None)
             idx = torch.where(bad, torch.zeros_like(idx), idx)  # fallback: the base policy's first sample
+            kept = kept & ~bad
             self.fallback_count += int(bad.sum())
         chosen = cand[torch.arange(cand.shape[0]), idx] if cand.shape[0] > 1 else cand[0, idx]
         # per-output info only when one chunk is drawn per row; the TensorDict is built on first read
-        self._decision = (idx, mean, std, bad, cand if self.record_candidates else None) if n == 1 else None
+        self._decision = (idx, mean, std, bad, kept, cand if self.record_candidates else None) if n == 1 else None
         return chosen.reshape(b, n, *chosen.shape[1:])
+
+    def _decide(self, mean, std, noise, members) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(index, kept_base)`` of the selector (a plain callable selector never keeps the base)."""
+        if not self.critic_trusted and getattr(self.selector, "gate", False):
+            best = mean.argmax(-1)
+            return torch.zeros_like(best), best != 0
+        decide = getattr(self.selector, "decide", None)
+        if callable(decide):
+            return decide(mean, std, noise, members)
+        idx = self.selector(mean, std, noise)
+        return idx, torch.zeros_like(idx, dtype=torch.bool)
+
+    def _candidates(self, flat: TensorDictBase, seeds: list[int] | None) -> torch.Tensor:
+        """``self.n`` candidates per row ``[R, N, T, D]``, candidate ``j`` from its own stream (module doc)."""
+        rows = flat.shape[0]
+        if seeds is None:  # no per-row seeds: one batched draw from the base's own generator
+            cand = self.sampler(with_row_seeds(flat, None), self.n)
+            return self._checked(cand, rows, self.n, f"sample(obs, {self.n})")
+        # candidate 0 in the very call the base makes alone (same rows, same seeds), so that it equals
+        # the base's draw bit for bit, not only to a neural base's float rounding across batch sizes
+        first = self._checked(self.sampler(with_row_seeds(flat, seeds), 1), rows, 1, "sample(obs, 1)")
+        if self.n == 1:
+            return first
+        expanded = flat.unsqueeze(1).expand(rows, self.n - 1).reshape(rows * (self.n - 1))
+        cand_seeds = [mix(s, 1, j) for s in seeds for j in range(1, self.n)]
+        rest = self._checked(self.sampler(with_row_seeds(expanded, cand_seeds), 1), rows * (self.n - 1), 1, "sample(obs, 1)")
+        return torch.cat([first, rest.reshape(rows, self.n - 1, *rest.shape[2:])], dim=1)
+
+    def _checked(self, chunks, rows: int, n: int, call: str) -> torch.Tensor:
+        """The base's output if it is a finite float tensor ``[rows, n, chunk_len, action_dim]``, else a clear error."""
+        want = f"a finite float tensor [{rows}, {n}, {self.chunk_len}, {self.action_dim}] ([B, n, chunk_len, action_dim])"
+        who = f"base policy {type(self.base).__name__}.{call}"
+        if not isinstance(chunks, torch.Tensor):
+            raise TypeError(f"{who} returned {type(chunks).__name__}; expected {want}")
+        if not chunks.is_floating_point():
+            raise TypeError(f"{who} returned dtype {chunks.dtype}; expected {want}")
+        if tuple(chunks.shape) != (rows, n, self.chunk_len, self.action_dim):
+            raise ValueError(f"{who} returned shape {tuple(chunks.shape)}; expected {want}")
+        if not all_finite(chunks):
+            raise ValueError(f"{who} returned NaN or inf; expected {want}")
+        return chunks
 
     @property
     def last_decision_info(self) -> TensorDict | None:
         """The last :meth:`sample`'s per-row decision (``chosen_index``, ``chosen_mean``,
-        ``chosen_std``, ``candidate_mean``, ``candidate_std``, ``fallback``, and with
+        ``chosen_std``, ``candidate_mean``, ``candidate_std``, ``fallback``, ``kept_base`` (the
+        ``safe`` selector executed candidate 0 although the critic preferred another), and with
         ``record_candidates`` the ``candidates`` ``[N, T, D]`` themselves), or ``None`` when it
         drew more than one chunk per row (or nothing was sampled yet)."""
         if self._decision is None:
             return None
         if not isinstance(self._decision, TensorDict):
-            idx, mean, std, bad, cand = self._decision
+            idx, mean, std, bad, kept, cand = self._decision
             rows = torch.arange(mean.shape[0])
             info = TensorDict(
                 {
@@ -126,6 +188,7 @@ class RerankedPolicy(TensorDictModuleBase):
                     "candidate_mean": mean,
                     "candidate_std": std,
                     "fallback": torch.zeros(mean.shape[0], dtype=torch.bool, device=mean.device) if bad is None else bad,
+                    "kept_base": kept,
                 },
                 batch_size=[mean.shape[0]],
             )
@@ -163,7 +226,7 @@ class RerankedPolicy(TensorDictModuleBase):
         return (action[0] if single else action), None
 
 
-def build_reranked(base: dict, critic_path: str, n: int = 16, selector: dict | str = "argmax", proposal: str = "base",
+def build_reranked(base: dict, critic_path: str, n: int = 16, selector: dict | str = "safe", proposal: str = "base",
                    seed: int = 0, chunk_len: int | None = None, include_mode: bool = False, record_candidates: bool = False,
                    **_ignored) -> RerankedPolicy:
     """Hydra entry: a base policy config and a critic: a checkpoint path (a critic.pt, or an SB3

@@ -9,7 +9,10 @@ section (or a missing optional sub-key such as ``offline.scatter``) is skipped, 
                 "arms": [{"arm": "base|random|reranked|oracle", "n": int, "success_rate": float,
                           "ci_low": float, "ci_high": float, "mean_return": float,
                           "episodes": int}, ...],
+                "vs_base": [{"arm", "n", "return_difference", ..., "success_difference",
+                             "mcnemar_p": float, "mcnemar_test": "exact" | "chi2_cc" | "none"}, ...],
                 "headroom_captured": {"16": float, ...}, "mcnemar_p": {"16": float, ...},
+                "pairing": {"paired": bool, ...}, "start_digests": {job key: [digest per episode], ...},
                 "per_episode": [{"episode": int, "start_digest": str,
                                  "outcomes": {"base": {"success", "return", "steps"}, ...}}, ...]},
      "offline": {"mse", "r2", "spearman", "kendall", "auroc", "ece", "soft_opc": float,
@@ -399,6 +402,8 @@ def write_report(report: dict, out_dir: Path) -> list[Path]:
     p_rank = plot_ranking_example(branched, out_dir / "ranking_example.png") if branched else None
 
     lines = ["# chunk-rerank evaluation report", ""]
+    for warning in report.get("warnings") or []:  # a critic that does not rank at one state: said first
+        lines += [f"> **{warning}**", ""]
     if online:
         lines += _online_md(online, p_success)
     if offline:

@@ -151,8 +151,9 @@ def arms_table(online: Mapping[str, Any]) -> Table | None:
     return header, rows, "l" + "r" * (len(header) - 1)
 
 
-VS_BASE_NOTE = ("Return difference: mean over starts of (arm − base), 95% t-interval; McNemar p: exact or "
-                "chi-square test of success on the same starts.")
+VS_BASE_NOTE = ("Return difference: mean over starts of (arm − base), 95% t-interval; McNemar p: success on the same "
+                "starts, by the exact binomial test on the discordant starts when fewer than 25 differ (test: exact), "
+                "else chi-square with continuity correction (test: chi2_cc).")
 
 
 def vs_base_table(online: Mapping[str, Any]) -> Table | None:
@@ -166,9 +167,9 @@ def vs_base_table(online: Mapping[str, Any]) -> Table | None:
                f"[{fmt(c.get('return_diff_ci_low'), 3)}, {fmt(c.get('return_diff_ci_high'), 3)}]"]
         if has_success:
             diff = c.get("success_difference")
-            row += ["n/a" if is_missing(diff) else f"{100 * diff:+.1f}", fmt_p(c.get("mcnemar_p"))]
+            row += ["n/a" if is_missing(diff) else f"{100 * diff:+.1f}", fmt_p(c.get("mcnemar_p")), str(c.get("mcnemar_test") or "n/a")]
         rows.append(row)
-    header = ["Arm", "N", "Return − base", "95% CI"] + (["Success − base (points)", "McNemar p"] if has_success else [])
+    header = ["Arm", "N", "Return − base", "95% CI"] + (["Success − base (points)", "McNemar p", "test"] if has_success else [])
     return header, rows, "l" + "r" * (len(header) - 1)
 
 

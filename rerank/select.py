@@ -5,6 +5,26 @@
   inverting the CDF at one uniform ``u`` per row, ``i* = min{i : sum_{j<=i} p_j > u}``, with ``u``
   from a :class:`~rl.policies.noise.RowNoise` (per-row streams) or a ``torch.Generator``
 - ``lcb``:     i* = argmax_i (mean_i − kappa · std_i), pessimism under ensemble disagreement
+- ``safe``:    the critic's argmax only where it is confidently better than the base's own choice,
+  candidate 0 (the draw the base itself would execute, or its mode with ``include_mode``)::
+
+      a = argmax_i mean_i,   Δ = mean_a − mean_0,   σ_Δ = std_k(Q_k(a) − Q_k(0))
+      i* = a  if  Δ > kappa · σ_Δ + margin,  else 0
+
+  and, with ``gate`` (default), candidate 0 at every decision for a critic whose within-state
+  estimate (``rerank-train-critic``, saved in its checkpoint) showed it no better than a random
+  pick: an ensemble trained on too little data can agree with itself on which chunk is better
+  and still be wrong (Reacher, SAC, a critic on 400 episodes: argmax and the rule above both
+  lost 0.3 in return), and that estimate is the evidence the decisions themselves cannot give.
+
+  ``σ_Δ`` is the ensemble's disagreement about the *difference* (members' values ``Q_k``, when
+  the critic gives them); without members it is bounded by ``sqrt(std_a² + std_0²)`` (the
+  difference of two independent estimates; members that agree on a state's level only make the
+  true spread of the difference smaller, so the bound is the cautious side).
+
+Every selector has ``decide(mean, std, generator, members) -> (index, kept_base)``: ``kept_base``
+marks the rows where ``safe`` overruled the critic and executed candidate 0 (always ``False``
+for the others). ``__call__`` returns the index alone.
 """
 
 from __future__ import annotations
@@ -21,8 +41,20 @@ def _check(mean: torch.Tensor, std: torch.Tensor) -> None:
         raise ValueError(f"selector needs mean and std of equal shape [B, n]; got {tuple(mean.shape)} and {tuple(std.shape)}")
 
 
+class _Selector:
+    """What every selector shares: ``decide`` in terms of ``__call__`` (nothing is ever overruled)."""
+
+    #: whether ``decide`` reads the ensemble members' values (the policy computes them only then)
+    uses_members = False
+
+    def decide(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None,
+               members: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        idx = self(mean, std, generator)
+        return idx, torch.zeros_like(idx, dtype=torch.bool)
+
+
 @dataclass
-class ArgmaxSelector:
+class ArgmaxSelector(_Selector):
     name: str = "argmax"
 
     def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
@@ -31,7 +63,7 @@ class ArgmaxSelector:
 
 
 @dataclass
-class SoftmaxSelector:
+class SoftmaxSelector(_Selector):
     temperature: float = 0.1
     name: str = "softmax"
 
@@ -51,7 +83,7 @@ class SoftmaxSelector:
 
 
 @dataclass
-class LCBSelector:
+class LCBSelector(_Selector):
     kappa: float = 1.0
     name: str = "lcb"
 
@@ -60,7 +92,46 @@ class LCBSelector:
         return (mean - self.kappa * std).argmax(-1)
 
 
-SELECTORS = {"argmax": ArgmaxSelector, "softmax": SoftmaxSelector, "lcb": LCBSelector}
+@dataclass
+class SafeSelector(_Selector):
+    """Candidate 0 (the base's own choice) unless the critic's argmax beats it by more than the
+    ensemble's disagreement about the difference (module doc); ``margin`` is an extra absolute
+    advantage required, in return units."""
+
+    kappa: float = 1.0
+    margin: float = 0.0
+    #: execute candidate 0 everywhere for a critic whose saved within-state estimate showed it no
+    #: better than random (:func:`rl.critics.within_state.trusted`; the reranked policy applies it)
+    gate: bool = True
+    name: str = "safe"
+    uses_members = True
+
+    def __post_init__(self):
+        if self.kappa < 0 or self.margin < 0:
+            raise ValueError(f"safe selector needs kappa >= 0 and margin >= 0, got kappa={self.kappa}, margin={self.margin}")
+
+    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
+        return self.decide(mean, std, generator)[0]
+
+    def decide(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None,
+               members: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        _check(mean, std)
+        rows = torch.arange(mean.shape[0], device=mean.device)
+        best = mean.argmax(-1)
+        advantage = mean[rows, best] - mean[:, 0]
+        if members is not None:  # [K, B, n]: each member's own difference between the pick and candidate 0
+            if members.dim() != 3 or tuple(members.shape[1:]) != tuple(mean.shape):
+                raise ValueError(f"members must be [K, B, n] with [B, n] = {tuple(mean.shape)}, got {tuple(members.shape)}")
+            diff = members[:, rows, best] - members[:, :, 0]  # [K, B]
+            spread = diff.std(0, correction=0)
+        else:
+            spread = (std[rows, best].square() + std[:, 0].square()).sqrt()
+        take = (best != 0) & (advantage > self.kappa * spread + self.margin)
+        idx = torch.where(take, best, torch.zeros_like(best))
+        return idx, (best != 0) & ~take
+
+
+SELECTORS = {"argmax": ArgmaxSelector, "softmax": SoftmaxSelector, "lcb": LCBSelector, "safe": SafeSelector}
 
 
 def make_selector(name: str = "argmax", **kwargs):

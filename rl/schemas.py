@@ -19,6 +19,7 @@ from omegaconf import MISSING
 
 from rl.critics.config import CQLLatentConfig, MCConfig
 from rl.data.ray_pool import RayConfig
+from rl.critics.within_state import WithinStateConfig
 from rl.policies.features import ChunkFrame
 from rl.policies.flow.config import FlowConfig
 
@@ -173,7 +174,7 @@ class RerankedPolicyConfig:
     base: Any = field(default_factory=lambda: {"name": "scripted", "task_name": "${task.name}", "noise": 1.0, "chunk_len": 16})
     critic_path: str = MISSING
     n: int = 16
-    selector: Any = "argmax"
+    selector: Any = "safe"
     proposal: str = "base"
     include_mode: bool = False
     record_candidates: bool = False
@@ -197,7 +198,7 @@ class CollectConfig:
     shard_episodes: int = 32
     overwrite: bool = False
     progress: bool = True
-    torch_threads: int = 1
+    torch_threads: Any = "auto"  # auto | a positive integer (rl.threads.choose_threads)
     worker_start: WorkerStart = WorkerStart.auto
     backend: Backend = Backend.local
     ray: RayConfig = field(default_factory=RayConfig)
@@ -213,7 +214,9 @@ class TrainCriticConfig:
     split_seed: int = 0
     logger: Logger = Logger.csv
     progress: bool = True
-    torch_threads: int = 2
+    # the within-state ranking estimate on held-out states (rl.critics.within_state)
+    within_state: WithinStateConfig = field(default_factory=WithinStateConfig)
+    torch_threads: Any = "auto"  # auto | a positive integer (rl.threads.choose_threads)
     out: Optional[str] = None
 
 
@@ -238,7 +241,7 @@ class TrainPolicyConfig:
     init: Optional[str] = None
     rows: BCRows = BCRows.decisions
     progress: bool = True
-    torch_threads: int = 2
+    torch_threads: Any = "auto"  # auto | a positive integer (rl.threads.choose_threads)
     out: Optional[str] = None
 
 
@@ -288,7 +291,8 @@ class EvaluateConfig:
     online_extra_critics: bool = False
     modes: List[Mode] = field(default_factory=lambda: [Mode.online, Mode.offline, Mode.branched])
     branched: BranchedConfig = field(default_factory=BranchedConfig)
-    selector: Any = "argmax"
+    selector: Any = "safe"
+    extra_selectors: List[Any] = field(default_factory=list)  # more reranked-of-N arms, one per selector
     videos: int = 0
     video: VideoConfig = field(default_factory=VideoConfig)
     workers: int = 2
@@ -300,7 +304,7 @@ class EvaluateConfig:
     seed: int = 0
     out: Optional[str] = None
     progress: bool = True
-    torch_threads: int = 1
+    torch_threads: Any = "auto"  # auto | a positive integer (rl.threads.choose_threads)
 
 
 @dataclass
@@ -422,7 +426,13 @@ class ImproveDistilConfig(BCConfig):
 
 @dataclass
 class ImproveCriticConfig:
-    overrides: Dict[str, Any] = field(default_factory=dict)
+    """How each round's critic is retrained. ``overrides``: critic fields over the round-0 critic's
+    own config (``critic_fit.overrides={epochs: 30}``), checked against that critic's schema before
+    anything runs (:func:`rerank.improve.check_inputs`). Typed ``Any`` with ``None`` for "none":
+    Hydra merges a ``{...}`` override into an existing dict node, and a struct dict node (what a
+    ``Dict`` field with a ``{}`` default is) refuses every key it does not already hold."""
+
+    overrides: Any = None
     split_by: SplitBy = SplitBy.episode
     val_fraction: float = 0.2
     device: Optional[str] = None
@@ -447,7 +457,7 @@ class ImproveConfig:
     rounds: int = 3
     episodes_per_round: int = 1000
     n: int = 16
-    selector: Any = "argmax"
+    selector: Any = "safe"
     temperature: Optional[float] = None
     seed: int = 0
     workers: int = 2
@@ -460,7 +470,7 @@ class ImproveConfig:
     critic_fit: ImproveCriticConfig = field(default_factory=ImproveCriticConfig)
     eval: ImproveEvalConfig = field(default_factory=ImproveEvalConfig)
     progress: bool = True
-    torch_threads: int = 2
+    torch_threads: Any = "auto"  # auto | a positive integer (rl.threads.choose_threads)
 
 
 GROUPS: dict[str, dict[str, type]] = {

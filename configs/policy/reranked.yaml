@@ -13,7 +13,7 @@ base:
   chunk_len: 16
 critic_path: ???       # a critic.pt written by rerank-train-critic; an SB3 agent's .zip or sb3_q (the SB3 base's own Q nets)
 n: 16
-selector: argmax       # argmax | softmax | lcb, or {name: softmax, temperature: 0.1}
+selector: safe         # safe (the critic only where it is confidently better than the base's own draw) | argmax | softmax | lcb, or {name: lcb, kappa: 1.0}
 proposal: base         # base | prior (latent critic only)
 include_mode: false    # the base's deterministic chunk joins the n samples as a candidate
 record_candidates: false  # every candidate chunk in the decision info (what episode videos draw)

@@ -34,6 +34,10 @@ class Device(str, Enum):
     cuda = "cuda"
 
 
+#: what the MC critic's chunk head regresses (MCConfig.target)
+MC_TARGETS = ("return", "advantage")
+
+
 def _plain(value: Any) -> Any:
     """An enum member as its string value (what the code compares and the checkpoint stores)."""
     return value.value if isinstance(value, Enum) else value
@@ -156,6 +160,12 @@ class MCConfig(CriticConfig):
             back as a stopping set; training ends after ``patience`` epochs without a lower
             stopping-set loss and keeps the weights of the best epoch. ``stop_fraction=0`` trains
             all ``epochs`` and keeps the last weights.
+        target: ``"return"`` (each member regresses ``G``) or ``"advantage"``: a state baseline
+            ``V_k(s)`` (the ``loss`` head, on the observation alone) regresses ``G`` and the chunk
+            head regresses what the chunk adds at its state, ``G - V_k(s)`` (squared error, in
+            units of the returns' std); the critic's value is ``V_k(s) + A_k(s, c)``. Ranking
+            candidates at one state reads ``A`` alone, whose head no longer spends its capacity
+            on where the state is (:mod:`rl.critics.mc`).
     """
 
     name: str = "mc"
@@ -167,10 +177,12 @@ class MCConfig(CriticConfig):
     bootstrap: bool = True
     stop_fraction: float = 0.15
     patience: int = 8
+    target: str = "return"
 
     def validate(self) -> None:
         super().validate()
         _one_of("loss", self.loss, tuple(x.value for x in Loss))
+        _one_of("target", self.target, MC_TARGETS)
         _at_least(self, "ensemble_size", 1)
         _at_least(self, "num_bins", 2 if self.loss == "hl_gauss" else 1)
         for name in ("hl_gauss_sigma", "value_margin"):

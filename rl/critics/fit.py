@@ -22,9 +22,11 @@ import torch
 
 from rl import keys
 from rl.critics.train import train_critic_stream
+from rl.critics.within_state import WithinStateConfig, estimate, summary, verdict
 from rl.data.dataset import EpisodeDataset, open_datasets, split_mask
 from rl.data.table import column, decision_table
 from rl.outputs import run_dir, write_json
+from rl.threads import config_threads, set_torch_threads
 
 
 def _logger(kind: str, out: Path):
@@ -56,7 +58,7 @@ def choose_split_rows(table, by: str, val_fraction: float, seed: int) -> tuple[t
 
 
 def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
-    torch.set_num_threads(int(cfg.get("torch_threads", 2)))
+    set_torch_threads(config_threads(cfg, training=True))  # one training process
     ds = open_datasets(cfg["dataset"])  # a folder, or a list of folders trained on together
     by = split_by_for(ds, cfg.get("split_by", "episode"))
     val_fraction, split_seed = float(cfg.get("val_fraction", 0.2)), int(cfg.get("split_seed", 0))
@@ -78,6 +80,11 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     train_rows, val_rows, val_episodes, val_variants = choose_split_rows(table, by, val_fraction, split_seed)
     critic, metrics = train_critic_stream(critic_cfg, table, train_rows, val_rows, **common)
     path = critic.save(out / "critic.pt", dataset_hash=ds.hash)
+    ws = WithinStateConfig(**dict(cfg.get("within_state") or {"states": 0}))
+    if ws.states > 0:  # before deployment: does it order candidates at one state? (rl.critics.within_state)
+        metrics["within_state"] = estimate(critic, ds, val_episodes, ws, seed=int(cfg.get("seed", 0)))
+        critic.within_state = summary(metrics["within_state"])  # in the checkpoint: the safe selector reads it
+        path = critic.save(out / "critic.pt", dataset_hash=ds.hash)
     metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, split_by=by, val_episodes=val_episodes,
                    val_variants=val_variants, wall_time_s=time.time() - t0, config=cfg,
                    critic_config=critic.cfg.to_dict())
@@ -88,8 +95,27 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
 
     print(f"critic {critic_cfg['name']}: val spearman {fmt('val_spearman')} (a perfect ordering: {fmt('val_spearman_ceiling')}), "
           f"auroc {fmt('val_auroc')}, r2 {fmt('val_r2')}")
+    if "within_state" in metrics:
+        print(within_state_line(metrics["within_state"]))
+        warning = None if metrics["within_state"].get("skipped") else verdict(metrics["within_state"], who=f"critic {critic_cfg['name']}")
+        if warning:
+            print(warning)
     print(f"checkpoint: {path}")
     return path, metrics
+
+
+def within_state_line(ws: dict) -> str:
+    """One line of the within-state estimate for the training log."""
+    if ws.get("skipped"):
+        return f"within-state ranking: not measured ({ws['skipped']})"
+    if not ws.get("informative_states"):
+        return (f"within-state ranking: no informative state among {ws.get('states_branched', 0)} branched "
+                f"({ws.get('examined_states', 0)} examined)")
+    def f(k: str) -> str:
+        lo, hi = ws[k + "_ci"]
+        return f"{k} {ws[k]:.3f} [{lo:.3f}, {hi:.3f}]"
+    return (f"within-state ranking on {ws['informative_states']} held-out states ({ws['n']} candidates, "
+            f"{ws['rollouts']} rollouts each): " + ", ".join(f(k) for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
 
 
 

@@ -54,6 +54,9 @@ class OfflineCritic(nn.Module):
         self.cfg = cfg
         self.layout = layout
         self.dataset_hash = ""
+        #: the within-state estimate rerank-train-critic made on held-out states (rl.critics.within_state),
+        #: kept in the checkpoint: the safe selector executes the base for a critic shown no better than random
+        self.within_state: dict[str, Any] | None = None
         self.features = FeatureBuilder(
             layout, chunk_frame=cfg.chunk_frame, use_pose=cfg.use_pose, use_joints=cfg.use_joints,
             object_block=cfg.object_block,
@@ -154,6 +157,7 @@ class OfflineCritic(nn.Module):
             "normalization": normalization,
             "value_range": self.value_range(),
             "weights": weights,
+            "within_state": self.within_state,
         }
         return checkpoint.write(path, CHECKPOINT_KIND, CHECKPOINT_VERSION, body)
 
@@ -168,6 +172,7 @@ class OfflineCritic(nn.Module):
             state.update({f"{name}.{k}": v for k, v in stats.items()})
         critic.load_state_dict(state, strict=True)
         critic.dataset_hash = str(ckpt.get("dataset_hash", ""))
+        critic.within_state = ckpt.get("within_state")
         critic.eval()
         return critic
 

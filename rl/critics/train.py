@@ -330,13 +330,17 @@ def _stopping_split(td: TensorDictBase, fraction: float, seed: int) -> tuple[Ten
 class _TensorRows:
     """MC rows held in memory: critic inputs ``x [N, in]``, returns ``y [N]``, success ``[N]`` or ``None``."""
 
-    def __init__(self, x: torch.Tensor, y: torch.Tensor, success: torch.Tensor | None) -> None:
-        self.x, self.returns, self.success = x, y, success
+    def __init__(self, x: torch.Tensor, y: torch.Tensor, success: torch.Tensor | None, fold: torch.Tensor | None = None) -> None:
+        self.x, self.returns, self.success, self.fold = x, y, success, fold
         self.n = int(x.shape[0])
 
     @classmethod
     def of(cls, critic: MCCritic, td: TensorDictBase, device: torch.device) -> "_TensorRows":
-        return cls(critic.inputs(td).to(device), td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device), _success(td))
+        fold = _fold(td.get(keys.EPISODE)) if keys.EPISODE in td.keys() else None
+        return cls(critic.inputs(td).to(device), td.get(keys.RETURN_TO_GO).float().reshape(-1).to(device), _success(td), fold)
+
+    def fold_of(self, idx: torch.Tensor) -> torch.Tensor | None:
+        return None if self.fold is None else self.fold[idx.cpu()]
 
     def batch(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.x[idx], self.returns[idx]
@@ -358,6 +362,10 @@ class _StreamRows:
         self.n = int(rows.numel())
         self.returns = table_column(table, keys.RETURN_TO_GO, rows).float().reshape(-1).to(device)
         self.success = table_column(table, keys.SUCCESS, rows).reshape(-1) if keys.SUCCESS in table.keys() else None
+        self.fold = _fold(table_column(table, keys.EPISODE, rows)) if keys.EPISODE in table.keys() else None
+
+    def fold_of(self, idx: torch.Tensor) -> torch.Tensor | None:
+        return None if self.fold is None else self.fold[idx.cpu()]
 
     @torch.no_grad()
     def _inputs(self, rows: torch.Tensor) -> torch.Tensor:
@@ -374,6 +382,13 @@ class _StreamRows:
 _Rows = _TensorRows | _StreamRows
 
 
+def _fold(episodes: torch.Tensor) -> torch.Tensor:
+    """The cross-fitting fold of each row, ``episode % 2`` (whole episodes in one fold)."""
+    return (episodes.reshape(-1).long() % 2).cpu()
+#: the MC critic's trained modules in its state_dict (early stopping keeps their best epoch)
+_TRAINED_PREFIXES = ("ensemble.", "baseline.")
+
+
 def _train_mc(
     critic: MCCritic,
     cfg: MCConfig,
@@ -384,9 +399,24 @@ def _train_mc(
     loop: _Loop,
 ) -> None:
     critic.to(device)
-    params = list(critic.ensemble.parameters())
-    opt = _optimiser(params, cfg.lr, cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed)
+    if not critic.advantage:
+        _fit_mc_stage(critic, cfg, fit, stop, val, device, loop, gen, "mc")
+        return
+    # target=advantage: the baseline first, with its own early stopping (fit jointly, V memorises
+    # each training state's one observed return and leaves the chunk head nothing to explain),
+    # then the chunk head on the frozen baseline's residuals
+    for stage in ("baseline", "advantage"):
+        critic.stage = stage
+        _fit_mc_stage(critic, cfg, fit, stop, val, device, loop, gen, stage)
+    critic.stage = "all"
+
+
+def _fit_mc_stage(critic: MCCritic, cfg: MCConfig, fit: _Rows, stop: _Rows | None, val: _Rows | None,
+                  device: torch.device, loop: _Loop, gen: torch.Generator, phase: str) -> None:
+    """Epochs of minibatch steps on ``critic.parameters_to_train()``, early-stopped on ``stop``."""
+    params = critic.parameters_to_train()
+    opt = _optimiser(params, cfg.lr, cfg.weight_decay)
     k, n = critic.ensemble_size, fit.n
     best_loss, best_epoch, best_state = math.inf, 0, None
     for epoch in range(cfg.epochs):
@@ -397,25 +427,26 @@ def _train_mc(
             if cfg.bootstrap and k > 1:
                 weights = torch.poisson(torch.ones(k, idx.numel()), generator=gen).to(device)
             x, y = fit.batch(idx)
-            loss = critic.loss(x, y, weights)
+            loss = critic.loss(x, y, weights, fold=fit.fold_of(idx))
             _step(opt, loss, params, cfg.grad_clip_norm)
             total += float(loss.detach()) * idx.numel()
         loop.step_time += time.perf_counter() - start
         loop.samples += n
-        row: dict[str, Any] = {"phase": "mc", "epoch": epoch + 1, "train_loss": total / n}
+        row: dict[str, Any] = {"phase": phase, "epoch": epoch + 1, "train_loss": total / n}
         if stop is not None:
             stop_loss = _mean_loss(critic, cfg, stop)
             row["stop_loss"] = stop_loss
             if stop_loss < best_loss:
                 best_loss, best_epoch = stop_loss, epoch + 1
-                best_state = {name: t.detach().clone() for name, t in critic.ensemble.state_dict().items()}
+                best_state = {name: t.detach().clone() for name, t in critic.state_dict().items()
+                              if name.startswith(_TRAINED_PREFIXES)}
         if val is not None:
             row.update(_eval_mc(critic, cfg, val))
         loop.record(row)
         if stop is not None and epoch + 1 - best_epoch >= cfg.patience:
             break
     if best_state is not None:  # keep the epoch the stopping set liked best, not the last one
-        critic.ensemble.load_state_dict(best_state)
+        critic.load_state_dict(best_state, strict=False)
         loop.best_epoch = best_epoch
 
 
@@ -429,7 +460,8 @@ def _mean_loss(critic: MCCritic, cfg: MCConfig, rows: _Rows, preds: list[torch.T
         xb, yb = rows.part(start, min(rows.n, start + cfg.eval_batch_size))
         if preds is not None:
             preds.append(critic.member_values(xb).mean(0))
-        total += float(critic.loss(xb, yb)) * xb.shape[0]
+        fold = None if rows.fold is None else rows.fold[start : start + xb.shape[0]]
+        total += float(critic.loss(xb, yb, fold=fold)) * xb.shape[0]
     return total / max(rows.n, 1)
 
 

@@ -29,6 +29,7 @@ from rl.envs.gym_env import env_options, prepare_config, task_key
 from rl.envs.registry import task_class, task_from_config
 from rl.policies.loading import build_policy
 from rl.seeding import digest, mix
+from rl.threads import config_threads, set_torch_threads
 
 # manifest fields that must agree for a resume to continue an existing dataset
 IDENTITY_FIELDS = ("task", "variant_set", "policy", "gamma", "replan_every", "seed", "chunk_len")
@@ -46,7 +47,8 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, commit: str =
       the driver with a rename, so shard data never passes through the driver and a worker whose
       driver died (or a re-run's duplicate) publishes nothing.
     """
-    torch.set_num_threads(int(cfg.get("torch_threads", 1)))
+    # collect() resolved torch_threads for every worker (rl.threads); a direct call may still say auto
+    set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))), log=False)
     task = cfg["task"]
     env = make_env(task_key(task), num_envs=min(int(cfg["envs_per_worker"]), max(1, len(episodes))),
                    variant_set=cfg["variant_set"], shaped_reward=bool(task.get("shaped_reward", False)),
@@ -102,7 +104,8 @@ def worker_start_method(cfg: dict) -> str:
     if choice != "auto":
         return choice
     forkable = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
-    return "fork" if forkable and int(cfg.get("torch_threads", 1)) == 1 else "spawn"
+    one_thread = config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))).threads == 1
+    return "fork" if forkable and one_thread else "spawn"
 
 
 @dataclass
@@ -128,6 +131,18 @@ class Totals:
         return totals
 
 
+def task_has_success(task_cfg: dict) -> bool:
+    """Whether the task reports success (a gym env without ``is_success`` does not)."""
+    return bool(getattr(task_from_config(task_cfg), "has_success", True))
+
+
+def progress_postfix(has_success: bool, successes: int, finished: int, steps: int, seconds: float) -> dict[str, str]:
+    """The collection bar's figures: the success rate only where the task has a success signal
+    (a rate of 0.00 would read as a policy that always fails), and env steps per second."""
+    postfix = {"success": f"{successes / max(finished, 1):.2f}"} if has_success else {}
+    return {**postfix, "steps_s": f"{steps / max(seconds, 1e-9):.0f}"}
+
+
 def _manifest(cfg: dict, out: Path, totals: Totals | None = None) -> dict:
     """The manifest of ``out``; ``totals``: the committed shards' sums when the caller keeps them
     (the collector does), else read from every shard's ``meta.json``."""
@@ -135,7 +150,7 @@ def _manifest(cfg: dict, out: Path, totals: Totals | None = None) -> dict:
         totals = Totals.of(store.read_meta(s) for s in store.committed_shards(out))
     n = totals.episodes
     policy = {k: v for k, v in cfg["policy"].items()}
-    has_success = bool(getattr(task_from_config(cfg["task"]), "has_success", True))
+    has_success = task_has_success(cfg["task"])
     return {
         "schema_version": store.SCHEMA_VERSION,
         "package_version": package_version,
@@ -166,6 +181,7 @@ def collect(cfg: dict) -> Path:
     if cfg["variant_set"] not in ("seen", "unseen"):
         raise ValueError(f"variant_set must be 'seen' or 'unseen', got {cfg['variant_set']!r}")
     check_backend(cfg)
+    config_threads(cfg)  # a bad torch_threads fails before the dataset folder is touched
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / store.MANIFEST
     if manifest_path.exists():
@@ -190,6 +206,9 @@ def collect(cfg: dict) -> Path:
         return out
     workers = max(1, min(int(cfg["workers"]), len(todo)))
     parts = [todo[w::workers] for w in range(workers)]
+    threads = config_threads(cfg, processes=workers)  # chosen once here (not set: workers may yet fork from this process)
+    print(threads.describe())
+    cfg = {**cfg, "torch_threads": threads.threads}
     backend = str(cfg.get("backend", "local"))
     bar = None
     if cfg.get("progress", True):
@@ -197,6 +216,7 @@ def collect(cfg: dict) -> Path:
 
         bar = tqdm(total=int(cfg["episodes"]), initial=len(done), desc=f"collect {cfg['task']['name']}", unit="ep")
     t0, steps, successes, finished = time.time(), 0, 0, 0
+    has_success = task_has_success(cfg["task"])
 
     def progress(n: int, n_steps: int, n_success: int) -> None:
         nonlocal steps, successes, finished
@@ -205,7 +225,7 @@ def collect(cfg: dict) -> Path:
         finished += n
         if bar is not None:
             bar.update(n)
-            bar.set_postfix(success=f"{successes / finished:.2f}", steps_s=f"{steps / max(time.time() - t0, 1e-9):.0f}")
+            bar.set_postfix(progress_postfix(has_success, successes, finished, steps, time.time() - t0))
 
     def committed(meta: dict) -> None:
         totals.add(meta)  # the shard's meta.json, as committed

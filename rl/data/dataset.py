@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import warnings
+from collections.abc import Hashable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -148,7 +150,8 @@ class UnionDataset(EpisodeDataset):
     """Several datasets of one task read as one: rows keep their dataset in ``"source"`` (its index)
     and get episode ids ``source * EPISODE_STRIDE + episode``, so whole-episode splits stay whole and
     no two datasets' episodes collide. Task, gamma, chunk length and state layout must agree; the
-    union's tables hold the columns all parts share (see :func:`_shared_columns`)."""
+    union's tables hold the columns all parts share, and a :class:`UnionColumnsWarning` names the
+    columns dropped and the parts that lack them (see :func:`shared_columns`)."""
 
     EPISODE_STRIDE = 10**9
     MUST_AGREE = ("task", "gamma", "chunk_len", "replan_every", "state_layout")
@@ -174,7 +177,9 @@ class UnionDataset(EpisodeDataset):
             td.set(keys.EPISODE, td.get(keys.EPISODE) + i * self.EPISODE_STRIDE)
             td.set(keys.SOURCE, torch.full((td.shape[0],), i, dtype=torch.int64))
             tables.append(td)
-        shared = _shared_columns(tables)
+        shared, dropped = shared_columns([column_specs(td) for td in tables], [str(p.root) for p in self.parts])
+        if dropped:
+            warn_dropped(dropped, table)
         return torch.cat([td.select(*shared) for td in tables], 0)
 
     def steps(self) -> TensorDict:
@@ -195,15 +200,48 @@ class UnionDataset(EpisodeDataset):
         return store.config_hash([p.hash for p in self.parts])
 
 
-def _shared_columns(tables: list[TensorDict]) -> list:
-    """The leaf columns every table has with one shape per row and one dtype. Others are dropped
-    from a union: a policy's own diagnostics (a reranked policy's ``"info"``, absent from another
-    policy's data or sized by its N) are not columns of the data all parts share."""
-    def columns(td: TensorDict) -> dict:
-        return {k: (tuple(td.get(k).shape[1:]), td.get(k).dtype) for k in td.keys(include_nested=True, leaves_only=True)}
+class UnionColumnsWarning(UserWarning):
+    """A dataset union left out columns that not every part has alike."""
 
-    first, *rest = [columns(td) for td in tables]
-    return [k for k, spec in first.items() if all(other.get(k) == spec for other in rest)]
+
+def column_specs(td: TensorDict) -> dict[Hashable, tuple[tuple[int, ...], torch.dtype]]:
+    """Each leaf column of ``td``: its shape per row and dtype."""
+    return {k: (tuple(td.get(k).shape[1:]), td.get(k).dtype) for k in td.keys(include_nested=True, leaves_only=True)}
+
+
+def shared_columns(specs: Sequence[Mapping[Hashable, tuple]], names: Sequence[str]) -> tuple[list, dict[Hashable, str]]:
+    """``(shared, dropped)``: the columns every part (``specs[i]``, named ``names[i]``) has with
+    one row shape and dtype, in the first part's order, and each other column with why it is
+    left out ("missing from <parts>", or the parts' differing shapes). A policy's own
+    diagnostics (a reranked policy's ``"info"``, absent from another policy's data or sized by
+    its N) are the usual ones."""
+    first, *rest = specs
+    shared = [k for k, spec in first.items() if all(other.get(k) == spec for other in rest)]
+    every = list(dict.fromkeys(k for s in specs for k in s))
+    dropped = {}
+    for k in every:
+        if k in shared:
+            continue
+        missing = [n for s, n in zip(specs, names) if k not in s]
+        kinds = {s[k] for s in specs if k in s}
+        why = [f"missing from {', '.join(missing)}"] if missing else []
+        if len(kinds) > 1:
+            why.append("differs: " + "; ".join(f"{n} {tuple(s[k][0])} {str(s[k][1]).replace('torch.', '')}"
+                                               for s, n in zip(specs, names) if k in s))
+        dropped[k] = ", ".join(why)
+    return shared, dropped
+
+
+def column_name(key: Hashable) -> str:
+    """A column key as it reads in a message: ``info.chosen`` for a nested key."""
+    return ".".join(key) if isinstance(key, tuple) else str(key)
+
+
+def warn_dropped(dropped: Mapping[Hashable, str], table: str) -> None:
+    """Say which columns a union leaves out of its ``table`` table, and why (one warning)."""
+    what = "; ".join(f"{column_name(k)!r} ({why})" for k, why in dropped.items())
+    warnings.warn(f"the dataset union's {table} table leaves out the columns its parts do not share alike: {what}",
+                  UnionColumnsWarning, stacklevel=3)
 
 
 def open_datasets(paths) -> EpisodeDataset:

@@ -48,6 +48,7 @@ from tensordict import TensorDict
 from rl import keys
 from rl.data.dataset import EpisodeDataset, open_datasets, split_table
 from rl.outputs import run_dir, write_json
+from rl.threads import config_threads, set_torch_threads
 
 FILTERS = ("all", "success", "top_fraction")
 WEIGHTINGS = ("none", "exp_return")
@@ -172,7 +173,7 @@ def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
     ``policy.pt`` and ``metrics.json`` into the run folder."""
     from rl.policies.flow import FlowChunkPolicy, FlowConfig, train_flow
 
-    torch.set_num_threads(int(cfg.get("torch_threads", 2)))
+    set_torch_threads(config_threads(cfg, training=True))  # one training process
     policy_cfg = dict(cfg["policy"])
     name = policy_cfg.pop("name", "flow")
     if name != "flow":

@@ -73,7 +73,7 @@ class EpisodeRecord:
 
 
 def start_digest(env, slot: int) -> str:
-    """A digest of slot ``slot``'s current simulator state (a gym env: of its observation).
+    """A digest of slot ``slot``'s current simulator state (a gym env without one: of its observation).
 
     Two episodes started from the same state have the same digest; evaluation compares them
     across arms instead of assuming that equal seeds gave equal starts.
@@ -144,7 +144,7 @@ class RolloutRunner:
         self.policy = policy
         self.replan_every = int(replan_every)
         self.gamma = float(gamma)
-        # envs without simulator state (GymTaskEnv) record none
+        # envs without simulator state (a GymTaskEnv of a non-MuJoCo gym env) record none
         self.record_sim_state = record_sim_state and getattr(self.task_env, "supports_sim_state", True)
         if self.replan_every < 1:
             raise ValueError(f"replan_every must be >= 1, got {replan_every}")

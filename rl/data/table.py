@@ -46,6 +46,7 @@ from tensordict import MemoryMappedTensor, TensorDict, TensorDictBase
 
 from rl import keys
 from rl.data import store
+from rl.data.dataset import shared_columns, warn_dropped
 
 CACHE = "cache"
 CACHE_VERSION = 1
@@ -81,7 +82,7 @@ def decision_table(ds, columns: Sequence[Any] = TRAIN_COLUMNS, cache_root: str |
     segments = dataset_segments(ds)
     if not any(seg.shards for seg in segments):
         raise ValueError(f"{ds.root}: no committed shards, nothing to train on (collect episodes first)")
-    cols = table_columns(segments, columns)
+    cols = table_columns(segments, columns, _sources(ds))
     key = store.config_hash({"data": ds.hash, "columns": [list(_as_tuple(c)) for c in cols], "version": CACHE_VERSION})
     root = _cache_root(ds, cache_root)
     final = root / f"decisions-{key}"
@@ -258,14 +259,32 @@ def _spec(td: TensorDictBase) -> dict[tuple[str, ...], tuple[tuple[int, ...], to
     return {_as_tuple(k): (tuple(td.get(k).shape[1:]), td.get(k).dtype) for k in td.keys(include_nested=True, leaves_only=True)}
 
 
-def table_columns(segments: Sequence[Segment], wanted: Sequence[Any]) -> list[Any]:
+#: the columns every critic trains on: a union in which a part lacks one is refused, not trained without it
+CRITIC_NEEDS: tuple[Any, ...] = (keys.STATE, keys.CHUNK, keys.RETURN_TO_GO, keys.EPISODE)
+
+
+def table_columns(segments: Sequence[Segment], wanted: Sequence[Any], names: Sequence[str] | None = None) -> list[Any]:
     """The wanted columns every segment has with one row shape and dtype (as a union's
-    ``decisions()`` keeps), plus ``"source"`` for a union; read from each segment's first shard."""
-    specs = [_spec(store.load_table(seg.shards[0], "decisions")) for seg in segments if seg.shards]
-    first, *rest = specs
-    cols = [k for k in wanted if _as_tuple(k) in first and all(other.get(_as_tuple(k)) == first[_as_tuple(k)] for other in rest)]
-    if keys.EPISODE not in cols:
+    ``decisions()`` keeps), plus ``"source"`` for a union; read from each segment's first shard.
+    A wanted column some segments lack (or hold with another shape) is left out with a
+    :class:`~rl.data.dataset.UnionColumnsWarning` naming it and those segments (``names``); one
+    of :data:`CRITIC_NEEDS` is a ``ValueError`` instead."""
+    present = [seg for seg in segments if seg.shards]
+    specs = [_spec(store.load_table(seg.shards[0], "decisions")) for seg in present]
+    names = list(names) if names is not None else [f"part {seg.source if seg.source is not None else 0}" for seg in segments]
+    names = [n for seg, n in zip(segments, names) if seg.shards]
+    wanted_keys = {_as_tuple(k) for k in wanted}
+    shared, dropped = shared_columns([{k: v for k, v in s.items() if k in wanted_keys} for s in specs], names)
+    cols = [k for k in wanted if _as_tuple(k) in shared]
+    if keys.EPISODE not in cols and _as_tuple(keys.EPISODE) not in dropped:
         raise ValueError(f"the decision tables lack the {keys.EPISODE!r} column that whole-episode splits need")
+    needed = {k: why for k, why in dropped.items() if k in {_as_tuple(c) for c in CRITIC_NEEDS}}
+    if needed:
+        raise ValueError("these datasets cannot train one critic: "
+                         + "; ".join(f"column {'.'.join(k)!r} {why}" for k, why in needed.items())
+                         + "; train on datasets that all hold it")
+    if dropped:
+        warn_dropped(dropped, "decisions")
     if segments[0].source is not None:
         cols.append(keys.SOURCE)
     return cols

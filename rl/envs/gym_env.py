@@ -28,12 +28,19 @@ the same dataset layout, critics and rerankers. What differs from :class:`~rl.en
 * **Episode length** comes from the env's ``TimeLimit`` (``spec.max_episode_steps``) or the
   ``max_episode_steps`` argument (task config ``task.max_episode_steps``); an env with neither is
   an error, since a recorded episode must end.
-* **No simulator state.** :meth:`GymTaskEnv.get_state` / :meth:`~GymTaskEnv.set_state` raise
-  ``NotImplementedError``: branched evaluation needs a MuJoCo task (``rerank-eval modes=[online,offline]``).
+* **Simulator state** (MuJoCo envs only). For envs built on gymnasium's ``MujocoEnv`` (Reacher,
+  Hopper, Pusher, Ant, ...) :meth:`GymTaskEnv.get_state` returns a float64 vector that continues an
+  episode bit for bit after :meth:`~GymTaskEnv.set_state` (the ``TimeLimit`` step count, MuJoCo's
+  ``mjSTATE_INTEGRATION`` state, the body positions the env reads before its next step, and the
+  cached observation; :data:`STATE_LAYOUT`), so decision rows record ``sim_state``, start digests
+  hash the physics, and ``rerank-eval``'s branched mode runs. Other envs (Pendulum, ...) raise
+  ``NotImplementedError`` (evaluate them with ``modes=[online,offline]``); ``supports_sim_state``
+  says which.
 * **Replanning.** Every policy acting on a gym env emits one-step chunks, so ``replan_every`` is
   1: :func:`prepare_config` sets it (and ``chunk_len``) to 1 in ``rerank-collect`` /
   ``rerank-eval`` configs, whatever the command line says (and drops rerank-eval's ``branched``
-  mode); :class:`~rl.data.rollout.RolloutRunner` used directly raises for ``replan_every > chunk_len``.
+  mode for envs without simulator state); :class:`~rl.data.rollout.RolloutRunner` used directly
+  raises for ``replan_every > chunk_len``.
 
 Task names: the task config ``{name: gym, id: <gymnasium id>}`` (``configs/task/gym.yaml``) is
 the task ``"gym:<id>"`` everywhere else (manifests, ``rl.envs.registry.task_class``,
@@ -105,16 +112,90 @@ def env_options(task_cfg: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def prepare_config(cfg: dict) -> dict:
-    """A collect/evaluate config with ``replan_every = chunk_len = 1`` when its task is a gym env."""
+    """A collect/evaluate config with ``replan_every = chunk_len = 1`` when its task is a gym env
+    (and without rerank-eval's ``branched`` mode when that env has no simulator state)."""
     if not is_gym_task(str(cfg["task"]["name"])):
         return cfg
-    task_key(cfg["task"])  # a missing id: clear error now
+    gym_id = split_task_name(task_key(cfg["task"]))  # a missing id: clear error now
     out = {**cfg, "replan_every": 1, "chunk_len": 1}
     modes = cfg.get("modes")
-    if modes is not None and "branched" in modes:  # rerank-eval: its default modes include branched
-        print("gym task: skipping rerank-eval's branched mode (it restores simulator states, which gym envs do not expose)")
+    # rerank-eval: its default modes include branched, which restores simulator states
+    if modes is not None and "branched" in modes and not gym_supports_state(gym_id):
+        print(f"gym task {gym_id}: skipping rerank-eval's branched mode (it restores simulator states, "
+              "which only MuJoCo-backed gym envs expose)")
         out["modes"] = [m for m in modes if m != "branched"]
     return out
+
+
+def gym_supports_state(gym_id: str) -> bool:
+    """Whether envs of ``gym_id`` save and restore their simulator state (gymnasium ``MujocoEnv``s do)."""
+    return gym_task(str(gym_id)).has_sim_state
+
+
+# ----------------------------------------------------------------------------- simulator state
+#: MuJoCo's state spec saved by get_state: FULLPHYSICS plus controls, applied forces and the solver's
+#: warm start (without the warm start, contact-rich envs such as Hopper drift after a restore)
+MJ_STATE_SPEC_NAME = "mjSTATE_INTEGRATION"
+#: the parts of a GymTaskEnv simulator state vector, in order (sizes depend on the model)
+STATE_LAYOUT = (
+    ("elapsed_steps", "1: the TimeLimit wrapper's step count"),
+    ("physics", "mj_stateSize(model, mjSTATE_INTEGRATION): mj_getState"),
+    ("xpos", "3 * nbody: body positions of the last forward pass (Ant reads them before stepping)"),
+    ("xipos", "3 * nbody: body centres of mass of the last forward pass (Humanoid reads them before stepping)"),
+    ("observation", "S: the observation the last step or reset reported"),
+)
+
+
+def _mj_spec() -> int:
+    import mujoco
+
+    return int(getattr(mujoco.mjtState, MJ_STATE_SPEC_NAME))
+
+
+def _wrapper_chain(env: Any) -> list[Any]:
+    """A gymnasium env and every env it wraps (``.env`` links), outermost first."""
+    chain = [env]
+    while getattr(chain[-1], "env", None) is not None and len(chain) < 64:
+        chain.append(chain[-1].env)
+    return chain
+
+
+def _is_mujoco_env(env: Any) -> bool:
+    """Whether ``env`` (an unwrapped gymnasium env) is a gymnasium ``MujocoEnv`` with MuJoCo model and data."""
+    try:
+        import mujoco
+        from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+    except ImportError:  # gymnasium without its mujoco extra
+        return False
+    return (isinstance(env, MujocoEnv) and isinstance(getattr(env, "model", None), mujoco.MjModel)
+            and isinstance(getattr(env, "data", None), mujoco.MjData))
+
+
+class _MujocoSlot:
+    """What a saved state of one slot touches: the unwrapped ``MujocoEnv``, its ``TimeLimit``, its wrappers."""
+
+    def __init__(self, sim: Any, time_limit: Any, wrappers: list[Any]) -> None:
+        import mujoco
+
+        self.sim, self.time_limit, self.wrappers = sim, time_limit, wrappers
+        self.n_physics = int(mujoco.mj_stateSize(sim.model, _mj_spec()))
+        self.n_body = int(sim.model.nbody)
+
+    def size(self, obs_dim: int) -> int:
+        """The length of this slot's state vector (see :data:`STATE_LAYOUT`)."""
+        return 1 + self.n_physics + 6 * self.n_body + int(obs_dim)
+
+    @staticmethod
+    def of(slot: GymEnv) -> "_MujocoSlot | None":
+        """The MuJoCo parts of a torchrl ``GymEnv`` slot, or None if it is no ``MujocoEnv`` under a ``TimeLimit``."""
+        from gymnasium.wrappers import TimeLimit
+
+        chain = _wrapper_chain(slot._env)
+        limits = [w for w in chain if isinstance(w, TimeLimit)]
+        sim = chain[-1]
+        if not _is_mujoco_env(sim) or not limits:
+            return None
+        return _MujocoSlot(sim, limits[0], chain[:-1])
 
 
 # ----------------------------------------------------------------------------- the task description
@@ -150,6 +231,7 @@ class GymTask:
         probe = _make_slot(gym_id, max_episode_steps)
         try:
             inner = probe._env
+            has_sim_state = _is_mujoco_env(inner.unwrapped)
             obs_space, act_space = inner.observation_space, inner.action_space
             limit = max_episode_steps if max_episode_steps is not None else getattr(inner.spec, "max_episode_steps", None)
             reports_success = False
@@ -180,6 +262,8 @@ class GymTask:
         self.success_rule = "info" if reports_success else ("none" if success == "auto" else success)
         #: whether episodes of this task can succeed at all (evaluation reports success only then)
         self.has_success = self.success_rule != "none"
+        #: whether its envs save and restore simulator state (a gymnasium MujocoEnv): branched evaluation
+        self.has_sim_state = bool(has_sim_state)
 
     def state_dim(self) -> int:
         return self.state_layout[0][1]
@@ -234,8 +318,6 @@ class GymTaskEnv(EnvBase):
     """``num_envs`` torchrl ``GymEnv`` slots of one gymnasium id, stepped with ``"action"`` ``[B, A]``."""
 
     batch_locked = True
-    #: RolloutRunner: no simulator state to record in decision rows (see get_state)
-    supports_sim_state = False
 
     def __init__(self, gym_id: str, num_envs: int = 1, variant_set: str = "seen", seed: int = 0,
                  max_episode_steps: int | None = None, device: str = "cpu", success: str = "auto"):
@@ -274,6 +356,7 @@ class GymTaskEnv(EnvBase):
         self._flags = torch.zeros(b, 4, dtype=torch.bool)  # terminated, truncated, done, success of the last step
         self._ended = np.ones(b, dtype=bool)  # no episode running in the slot (never reset, or ended)
         self._rng = np.random.default_rng(seed)
+        self._mujoco = [_MujocoSlot.of(slot) for slot in self.slots]  # None: a slot without simulator state
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -285,14 +368,78 @@ class GymTaskEnv(EnvBase):
         return TensorDict({keys.OBS: TensorDict({"state": self._obs.clone()}, batch_size=self.batch_size)},
                           batch_size=self.batch_size)
 
+    @property
+    def supports_sim_state(self) -> bool:
+        """Whether every slot saves and restores its simulator state (MuJoCo envs): RolloutRunner then
+        records ``sim_state`` in decision rows and start digests hash it."""
+        return all(m is not None for m in self._mujoco)
+
+    def sim_state_size(self, i: int = 0) -> int:
+        """The length of slot ``i``'s state vector (:data:`STATE_LAYOUT`)."""
+        return self._mujoco_slot(i).size(self.task.state_dim())
+
+    def _mujoco_slot(self, i: int) -> _MujocoSlot:
+        if not 0 <= int(i) < self.num_envs:
+            raise IndexError(f"slot {i} out of range: this env has {self.num_envs} slots")
+        mj = self._mujoco[int(i)]
+        if mj is None:
+            raise NotImplementedError(
+                f"gym env {self.gym_id!r} is not MuJoCo-backed (no gymnasium MujocoEnv) and has no saved/restored "
+                "simulator state: branched evaluation (and any restore of a decision's sim_state) needs a MuJoCo "
+                "task; evaluate this env with modes=[online,offline]"
+            )
+        return mj
+
     def get_state(self, i: int) -> np.ndarray:
-        raise NotImplementedError(
-            f"gym env {self.gym_id!r} has no saved/restored simulator state: branched evaluation (and any "
-            "restore of a decision's sim_state) needs a MuJoCo task; evaluate gym envs with modes=[online,offline]"
-        )
+        """Slot ``i``'s simulator state: a float64 vector (:data:`STATE_LAYOUT`) from which
+        :meth:`set_state` continues the episode bit for bit (same observations, rewards, time limit)."""
+        import mujoco
+
+        mj = self._mujoco_slot(i)
+        elapsed = mj.time_limit._elapsed_steps
+        if elapsed is None:
+            raise RuntimeError(f"slot {i} of gym env {self.gym_id!r} was never reset: reset it before get_state")
+        model, data = mj.sim.model, mj.sim.data
+        physics = np.empty(mj.n_physics, dtype=np.float64)
+        mujoco.mj_getState(model, data, physics, _mj_spec())
+        return np.concatenate([np.array([float(elapsed)]), physics, data.xpos.ravel(), data.xipos.ravel(),
+                               self._obs[i].numpy().astype(np.float64)])
 
     def set_state(self, i: int, state: np.ndarray) -> None:
-        self.get_state(i)
+        """Restore slot ``i`` to a vector from :meth:`get_state` (of this gym id): physics, the time
+        limit's step count, the cached observation; the slot's episode is running again."""
+        import mujoco
+
+        mj = self._mujoco_slot(i)
+        state = np.asarray(state, dtype=np.float64)
+        want = mj.size(self.task.state_dim())
+        if state.ndim != 1 or state.size != want:
+            raise ValueError(f"a {self.gym_id} simulator state is a vector of {want} values, got shape {tuple(state.shape)}: "
+                             f"pass one that get_state of a {self.gym_id} env returned")
+        if not np.isfinite(state).all():
+            raise ValueError(f"the {self.gym_id} simulator state contains NaN or inf; pass one that get_state returned")
+        elapsed = state[0]
+        if elapsed < 0 or elapsed != np.floor(elapsed):
+            raise ValueError(f"the {self.gym_id} simulator state's first value (the elapsed step count) must be a "
+                             f"whole number >= 0, got {elapsed}")
+        n_body3 = 3 * mj.n_body
+        physics, rest = np.split(state[1:], [mj.n_physics])
+        xpos, xipos, obs = np.split(rest, [n_body3, 2 * n_body3])
+        model, data = mj.sim.model, mj.sim.data
+        mujoco.mj_setState(model, data, physics, _mj_spec())
+        mujoco.mj_forward(model, data)  # derived quantities at the restored state (contacts, sensors, ...)
+        mujoco.mj_rnePostConstraint(model, data)  # as after a step (cfrc_ext, which Ant observes)
+        # A step leaves the kinematics of its last substep's start, which some envs read before
+        # stepping again: put back the saved ones so the next reward is the one it would have been.
+        data.xpos[:] = xpos.reshape(mj.n_body, 3)
+        data.xipos[:] = xipos.reshape(mj.n_body, 3)
+        mj.time_limit._elapsed_steps = int(elapsed)
+        for wrapper in mj.wrappers:  # a restored state counts as a reset (OrderEnforcing)
+            if hasattr(wrapper, "_has_reset"):
+                wrapper._has_reset = True
+        self._obs[i] = torch.from_numpy(obs.astype(np.float32))
+        self._flags[i] = False
+        self._ended[i] = False
 
     def _state_of(self, td: TensorDictBase) -> torch.Tensor:
         return td.get("observation").reshape(-1).to(torch.float32)

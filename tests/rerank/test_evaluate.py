@@ -26,7 +26,23 @@ def test_online_summary_by_hand():
     assert out["headroom_captured"]["2"] == pytest.approx(2.0)
     # McNemar: base fails & reranked succeeds on starts 1, 2; no reverse pairs -> exact p = 2 * 0.5^2
     assert out["mcnemar_p"]["2"] == pytest.approx(0.5)
+    vs = {c["arm"]: c for c in out["vs_base"]}
+    assert vs["reranked"]["mcnemar_test"] == "exact" and vs["reranked"]["mcnemar_p"] == out["mcnemar_p"]["2"]
     assert arms[("base", 1)]["ci_low"] < 0.25 < arms[("base", 1)]["ci_high"]
+
+
+def test_every_jobs_start_digests_are_in_the_summary():
+    """One digest per episode for every arm and oracle replicate (null where a job lacks the
+    episode), so pairing can be checked from report.json alone; ``pairing`` still summarises it."""
+    rows = []
+    for key, digests in (("base#0", "abcd"), ("base#1", "abcd"), ("reranked@2", "abxd"), ("random@2", "ab")):
+        rows += [{"key": key, "episode": i, "success": False, "return": 0.0, "start_digest": d} for i, d in enumerate(digests)]
+    out = summarise_online(rows, episodes=4, ns=[2], m=2)
+    assert out["start_digests"] == {"base#0": list("abcd"), "base#1": list("abcd"), "random@2": ["a", "b", None, None],
+                                    "reranked@2": list("abxd")}
+    assert out["pairing"] == {"paired": False, "checked_episodes": 4, "jobs": 4, "mismatched_episodes": [2]}
+    unpaired = [e for e in range(4) if len({d[e] for d in out["start_digests"].values()} - {None}) > 1]
+    assert unpaired == out["pairing"]["mismatched_episodes"]
 
 
 def test_result_log_survives_a_torn_last_line(tmp_path):
@@ -91,8 +107,8 @@ def test_two_evaluations_with_one_config_give_identical_figures_and_paired_start
         if r["key"] != "branch":
             by_episode.setdefault(r["episode"], set()).add(r["start_digest"])
     assert all(len(d) == 1 for d in by_episode.values()) and len({d.pop() for d in by_episode.values()}) == 4
-    assert online["start_digests"] == [next(r["start_digest"] for r in rows if r["key"] == "base#0" and r["episode"] == e)
-                                       for e in range(4)]
+    assert online["start_digests"] == {k: [next(r["start_digest"] for r in rows if r["key"] == k and r["episode"] == e)
+                                           for e in range(4)] for k in keys_of}
     # returns are labelled, and every arm is compared with base on the same starts
     base = next(a for a in online["arms"] if a["arm"] == "base")
     assert {"mean_return", "mean_discounted_return", "return_ci_low", "return_ci_high"} <= set(base)
@@ -100,6 +116,24 @@ def test_two_evaluations_with_one_config_give_identical_figures_and_paired_start
     br = first["branched"]
     assert br["states"] <= 2 and br["informative_states"] + br["constant_truth_states"] == br["states"]
     assert br["examined_states"] >= br["states"] and "top1_agreement_ci" in br
+
+
+def test_a_safe_reranker_that_is_never_sure_replays_the_base_episode_for_episode(lift_critic, tmp_path):
+    """Common random numbers: every arm draws from the base arm's noise, and a reranker's candidate 0
+    is the base's own draw, so a safe selector that never trusts the critic (kappa huge) executes
+    exactly the base's episodes; an extra selector adds its own arm of the same N."""
+    report = _eval(lift_critic, tmp_path / "s", "selector={name:safe,kappa:1e9}", "extra_selectors=[argmax]",
+                   "modes=[online]", "oracle_samples=1")
+    rows = [json.loads(line) for line in (tmp_path / "s" / "episodes.jsonl").read_text().splitlines()]
+    by = {(r["key"], r["episode"]): r for r in rows}
+    for e in range(4):
+        base, safe = by[("base#0", e)], by[("reranked@2", e)]
+        assert (safe["return"], safe["steps"], safe["success"]) == (base["return"], base["steps"], base["success"])
+        assert safe["chose_base"] == safe["n_decisions"] > 0
+        assert ("reranked/argmax@2", e) in by
+    arms = {a["arm"]: a for a in report["online"]["arms"]}
+    assert arms["reranked"]["chose_base_fraction"] == 1.0 and 0.0 <= arms["reranked"]["kept_base_fraction"] <= 1.0
+    assert arms["reranked/argmax"]["chose_base_fraction"] < 1.0  # the critic's own picks, not all candidate 0
 
 
 def test_a_critic_for_another_task_is_refused_before_any_episode(lift_critic, tmp_path):

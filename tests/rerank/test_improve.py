@@ -56,11 +56,14 @@ def inputs(tmp_path_factory):
 
 def _overrides(inputs: dict, out: Path, *extra: str) -> list[str]:
     """The overrides of the tiny loop; ``extra`` ones replace those of the same key."""
-    # critic epochs=25: a critic stage long enough (about a second) for the kill test to land in it
+    # critic epochs=25: a critic stage long enough (about a second) for the kill test to land in it;
+    # selector=argmax, seed=4: the toy reach base succeeds in about 1 of 8 episodes, and filtered BC
+    # needs successes in a round's training split: with seeds 0-3 some round held at most one (a
+    # property of these 8 draws, not of the loop); the test of the loop, not of the selector
     words = ["task=reach", f"base={inputs['flow']}", f"critic_path={inputs['critic']}", f"initial_data=[{inputs['data']}]",
              f"out={out}", "rounds=2", "episodes_per_round=8", "workers=1", "collect.envs_per_worker=2", "collect.shard_episodes=2",
              "eval.episodes=4", "eval.envs_per_worker=4", "distil.epochs=3", "distil.batch_size=64",
-             "+critic_fit.overrides.epochs=25", "progress=false", "torch_threads=1"]
+             "critic_fit.overrides={epochs: 25}", "selector=argmax", "seed=4", "progress=false", "torch_threads=1"]
     replaced = {w.split("=", 1)[0] for w in extra}
     return [w for w in words if w.split("=", 1)[0] not in replaced] + list(extra)
 
@@ -154,7 +157,8 @@ def test_the_run_folder_and_its_report(uninterrupted):
         arms = {(a["arm"], a["n"]): a for a in ev["arms"]}
         assert r["base_success"] == arms[("base", 1)]["success_rate"] and r["reranked_success"] == arms[("reranked", 16)]["success_rate"]
         assert r["base_ci"] == [arms[("base", 1)]["ci_low"], arms[("base", 1)]["ci_high"]]
-        assert ev["start_digests"] == digests0 and ev["pairing"]["paired"]
+        assert set(ev["start_digests"]) == {"base#0", "reranked@16"} and ev["pairing"]["paired"]
+        assert all(d == digests0["base#0"] for d in ev["start_digests"].values()) and ev["start_digests"] == digests0
     shares = report["timing"]["shares"]
     assert math.isclose(sum(shares.values()), 1.0, rel_tol=1e-9) and len(report["timing"]["round_seconds"]) == 2
     # every row of the critic's training data keeps the dataset, hence the policy, it came from
@@ -292,6 +296,33 @@ def test_a_rule_that_selects_no_row_is_a_clear_error(inputs, tmp_path):
 
 
 # ----------------------------------------------------------------------------- bad inputs
+def test_critic_overrides_as_documented_compose_and_are_checked_against_the_critics_schema(tmp_path):
+    """``critic_fit.overrides={epochs: 2}`` (configs/improve.yaml's own example) composes; the
+    retrained config is the round-0 critic's with it on top; a typo or a bad value is a one-line error."""
+    from rl.cli import compose
+    from rl.critics.config import MCConfig
+    from rerank.improve import identity, retrained_critic_config
+
+    plain = compose("improve", ["base=b.pt", "critic_path=c.pt"])["critic_fit"]
+    assert plain["overrides"] is None
+    fit = compose("improve", ["base=b.pt", "critic_path=c.pt", "critic_fit.overrides={epochs: 2, hidden_sizes: [8]}"])["critic_fit"]
+    assert fit["overrides"] == {"epochs": 2, "hidden_sizes": [8]}
+    initial = MCConfig(epochs=40, lr=1e-3).to_dict()
+    got = retrained_critic_config(initial, fit)
+    assert got == {**initial, "epochs": 2, "hidden_sizes": [8]}
+    assert retrained_critic_config(initial, plain) == initial
+    for bad, message in (({"epoch": 2}, r"unknown mc critic field\(s\) \['epoch'\]; valid fields are"),
+                         ({"epochs": -1}, "epochs"), ([2], "must be a dict of critic fields")):
+        with pytest.raises(ValueError, match=message):
+            retrained_critic_config(initial, {**fit, "overrides": bad})
+    # a run started when "no overrides" was {} continues under null: the same identity
+    for name in ("b.pt", "c.pt"):
+        (tmp_path / name).write_bytes(b"checkpoint")
+    cfg = {"base": str(tmp_path / "b.pt"), "critic_path": str(tmp_path / "c.pt"), "critic_fit": plain}
+    assert identity(cfg) == identity({**cfg, "critic_fit": {**plain, "overrides": {}}})
+    assert identity(cfg) != identity({**cfg, "critic_fit": fit})
+
+
 def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
     from rl.critics.fit import train_critic_from_config
 
@@ -311,6 +342,8 @@ def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
         _in_process(inputs, bad, f"initial_data=[{unseen}]")
     with pytest.raises(ValueError, match="initial_data .* has gamma=0.99, this run gamma=0.9"):
         _in_process(inputs, bad, "gamma=0.9")
+    with pytest.raises(ValueError, match=r"critic_fit.overrides \{'epoch': 2\} do not fit .* unknown mc critic field\(s\) \['epoch'\]"):
+        _in_process(inputs, bad, "critic_fit.overrides={epoch: 2}")  # checked against the round-0 critic's schema, up front
     assert not bad.exists(), "a refused run wrote into its folder"
     # through the command: one line, exit status 2
     r = subprocess.run(_args(inputs, bad, f"base={tmp_path / 'missing.pt'}"), capture_output=True, text=True, timeout=300, cwd=ROOT)

@@ -108,19 +108,32 @@ def test_mcnemar_chi2_hand():
     # p = P(chi2_1 > 2.7) = P(|Z| > sqrt 2.7 = 1.6432) = erfc(sqrt(2.7 / 2)) = 0.100348
     r = M.mcnemar(*_paired(n11=40, n10=20, n01=10, n00=30))
     assert (r["b01"], r["b10"]) == (10, 20)
-    assert r["method"] == "chi2"
+    assert r["method"] == "chi2_cc"
     assert r["statistic"] == pytest.approx(2.7)
     assert r["p_value"] == pytest.approx(0.100348, abs=1e-6)
     assert r["p_value"] == pytest.approx(math.erfc(math.sqrt(2.7 / 2)))
     # |b01 - b10| = 1: correction floors the statistic at 0 -> p = 1
     r = M.mcnemar(*_paired(0, 13, 12, 0))
-    assert r["method"] == "chi2" and r["statistic"] == 0.0 and r["p_value"] == pytest.approx(1.0)
+    assert r["method"] == "chi2_cc" and r["statistic"] == 0.0 and r["p_value"] == pytest.approx(1.0)
+
+
+def test_mcnemar_exact_known_values():
+    # b01 = 1, b10 = 9, d = 10: p = 2 * (C(10,0) + C(10,1)) / 2^10 = 22 / 1024 = 0.021484375 exactly
+    r = M.mcnemar(*_paired(n11=4, n10=9, n01=1, n00=6))
+    assert (r["b01"], r["b10"], r["method"]) == (1, 9, "exact") and r["p_value"] == 0.021484375
+    # the chi-square would say otherwise on the same table: (|1 - 9| - 1)^2 / 10 = 4.9, p = 0.0269
+    assert math.erfc(math.sqrt(4.9 / 2)) == pytest.approx(0.026857, abs=1e-6) != r["p_value"]
+    # symmetric in the direction of the discordance; 24 pairs, 12 vs 12 -> p = 1 exactly
+    assert M.mcnemar(*_paired(0, 1, 9, 0))["p_value"] == 0.021484375
+    assert M.mcnemar(*_paired(0, 12, 12, 0))["p_value"] == 1.0
+    # b01 = 0, b10 = 24: p = 2 / 2^24
+    assert M.mcnemar(*_paired(0, 24, 0, 0))["p_value"] == 2.0 / 2**24
 
 
 def test_mcnemar_branch_boundary():
     # 24 discordant pairs -> exact, 25 -> chi-square
     assert M.mcnemar(*_paired(0, 12, 12, 0))["method"] == "exact"
-    assert M.mcnemar(*_paired(0, 13, 12, 0))["method"] == "chi2"
+    assert M.mcnemar(*_paired(0, 13, 12, 0))["method"] == "chi2_cc"
 
 
 def test_mcnemar_no_discordant():

@@ -161,13 +161,13 @@ class HugeScores:
 
 
 def test_finite_scores_never_fall_back_and_info_is_complete():
-    pol = RerankedPolicy(FixedCandidates(), HugeScores(), n=4)
+    pol = RerankedPolicy(FixedCandidates(), HugeScores(), n=4, selector=ArgmaxSelector())
     chunk = pol.sample(_obs(), 1)
     assert torch.all(chunk == 1.0) and pol.fallback_count == 0
     pol = RerankedPolicy(FixedCandidates(), PrefersValue(target=2.0), n=4)
     pol.sample(_obs(), 1)
     info = pol.last_decision_info
-    assert set(info.keys()) == {"chosen_index", "chosen_mean", "chosen_std", "candidate_mean", "candidate_std", "fallback"}
+    assert set(info.keys()) == {"chosen_index", "chosen_mean", "chosen_std", "candidate_mean", "candidate_std", "fallback", "kept_base"}
     assert info.batch_size == torch.Size([3]) and not info["fallback"].any()
     assert torch.equal(info["chosen_mean"], info["candidate_mean"][:, 2])
     pol.sample(_obs(), 2)
@@ -189,3 +189,105 @@ def test_reranked_rows_draw_from_their_own_noise_seeds():
         for i in range(4):
             assert torch.equal(policy.sample(obs[i : i + 1], 2)[0], whole[i])
         assert not torch.equal(whole[0, 0], whole[0, 1]), "the n reranked draws of a row must differ"
+
+
+# ----------------------------------------------------------------------------- common random numbers
+class RecordingCritic:
+    """Scores every candidate 0 and keeps the candidates it was shown."""
+
+    state_dim = None
+
+    def __init__(self):
+        self.seen = None
+
+    def score(self, obs, chunks):
+        self.seen = chunks.clone()
+        z = torch.zeros(chunks.shape[:2])
+        return z, z.clone()
+
+
+def _lift_obs(b=3, seed=5):
+    env = make_env("lift_cube", num_envs=b)
+    td = env.reset()
+    td.set(keys.NOISE_SEED, torch.arange(b, dtype=torch.int64) + seed)
+    return td
+
+
+@pytest.mark.parametrize("base_name", ["scripted", "flow"])
+def test_candidates_are_common_random_numbers_and_candidate_zero_is_the_base_draw(base_name, tmp_path):
+    obs = _lift_obs()
+    if base_name == "scripted":
+        base = make_scripted("lift_cube", noise=1.0, seed=0)
+    else:  # an untrained flow on the lift layout: its draws are what matters here, not their quality
+        from rl.policies.features import task_frame, with_task_frame
+        from rl.policies.flow import FlowChunkPolicy, FlowConfig
+        from rl.policies.layout import ObsLayout
+
+        rows = TensorDict({keys.OBS: obs[keys.OBS].clone(), keys.CHUNK: torch.zeros(3, 16, 16)}, [3])
+        from rl.critics.train import task_state_names
+
+        layout = ObsLayout.from_decisions(rows, task="lift_cube", state_names=task_state_names("lift_cube"))
+        base = FlowChunkPolicy(with_task_frame(FlowConfig(device="cpu"), task_frame("lift_cube")), layout).eval()
+    crit4, crit16 = RecordingCritic(), RecordingCritic()
+    RerankedPolicy(base, crit4, n=4).sample(obs, 1)
+    RerankedPolicy(base, crit16, n=16).sample(obs, 1)
+    # reranked-of-4's candidates are the first 4 of reranked-of-16's, row by row
+    assert torch.allclose(crit4.seen, crit16.seen[:, :4], atol=1e-6, rtol=0)
+    # candidate 0 is the draw the base itself executes from this observation
+    assert torch.equal(crit16.seen[:, 0], base.sample(obs, 1)[:, 0])  # bit for bit, also for a neural base
+    # and the other candidates are real draws, not copies of it
+    assert not torch.allclose(crit16.seen[:, 1], crit16.seen[:, 0])
+
+
+def test_the_safe_selector_records_when_it_kept_the_base():
+    pol = RerankedPolicy(FixedCandidates(), PrefersValue(target=3.0, std=torch.tensor(5.0)), n=4)
+    assert pol.selector.name == "safe"  # the default
+    chunk = pol.sample(_obs(), 1)
+    info = pol.last_decision_info
+    # the critic prefers candidate 3 by 9 in value but disagrees by sqrt(50) ~ 7.1 only: taken
+    assert (info["chosen_index"] == 3).all() and not info["kept_base"].any()
+    pol = RerankedPolicy(FixedCandidates(), PrefersValue(target=3.0, std=torch.tensor(10.0)), n=4)
+    chunk = pol.sample(_obs(), 1)
+    info = pol.last_decision_info
+    assert (info["chosen_index"] == 0).all() and info["kept_base"].all() and torch.all(chunk == 0.0)
+
+
+class BadBase:
+    chunk_len, action_dim = 4, 3
+
+    def __init__(self, out):
+        self.out = out
+
+    def reset(self, batch_size):
+        pass
+
+    def sample(self, obs, n):
+        return self.out(obs.batch_size[0], n)
+
+
+@pytest.mark.parametrize("out, error, match", [
+    (lambda b, n: None, TypeError, r"returned NoneType; expected a finite float tensor \[3, 2, 4, 3\]"),
+    (lambda b, n: torch.zeros(b, n, 4, 3, dtype=torch.int64), TypeError, "returned dtype torch.int64"),
+    (lambda b, n: torch.zeros(b, n, 5, 3), ValueError, r"returned shape \(3, 2, 5, 3\)"),
+    (lambda b, n: torch.full((b, n, 4, 3), float("nan")), ValueError, "returned NaN or inf"),
+])
+def test_a_base_that_returns_the_wrong_thing_is_named_with_what_was_expected(out, error, match):
+    pol = RerankedPolicy(BadBase(out), PrefersValue(target=0.0), n=2, selector=ArgmaxSelector())
+    with pytest.raises(error, match=match):
+        pol.sample(_obs(), 1)
+
+
+def test_a_critic_its_own_estimate_distrusts_is_gated_by_the_safe_selector_only():
+    critic = PrefersValue(target=3.0)  # certain (std 0): the safe rule alone would take candidate 3
+    critic.within_state = {"better_than_random": False, "regret_ratio": 1.4, "regret_ratio_ci": [0.8, 2.1]}
+    pol = RerankedPolicy(FixedCandidates(), critic, n=4)
+    chunk = pol.sample(_obs(), 1)
+    info = pol.last_decision_info
+    assert torch.all(chunk == 0.0) and (info["chosen_index"] == 0).all() and info["kept_base"].all()
+    # argmax is not gated; a critic never measured, or measured better than random, is trusted
+    assert torch.all(RerankedPolicy(FixedCandidates(), critic, n=4, selector=ArgmaxSelector()).sample(_obs(), 1) == 3.0)
+    for ws in (None, {"better_than_random": None}, {"better_than_random": True}):
+        critic.within_state = ws
+        assert torch.all(RerankedPolicy(FixedCandidates(), critic, n=4).sample(_obs(), 1) == 3.0)
+    critic.within_state = {"better_than_random": False}
+    assert torch.all(RerankedPolicy(FixedCandidates(), critic, n=4, selector=make_selector("safe", gate=False)).sample(_obs(), 1) == 3.0)

@@ -49,7 +49,7 @@ def synthetic_report(seed: int = 0) -> dict:
         vs_base.append({"arm": "reranked", "n": n, "episodes": episodes, "return_difference": diff["mean"],
                         "return_diff_ci_low": diff["ci_low"], "return_diff_ci_high": diff["ci_high"],
                         "return_diff_p": diff["p_value"], "success_difference": (rerank_k - base_k) / episodes,
-                        "mcnemar_p": mcnemar_p[str(n)]})
+                        "mcnemar_p": mcnemar_p[str(n)], "mcnemar_test": M.mcnemar(a, b)["method"]})
 
     observed = rng.normal(2.0, 1.0, 400)
     pred = observed + rng.normal(0.0, 0.5, 400)
@@ -120,7 +120,7 @@ def test_write_report_full(tmp_path):
         p = c["mcnemar_p"]
         shown = f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
         assert any(r[:2] == ["reranked", str(c["n"])] and r[4] == f"{100 * c['success_difference']:+.1f}" and r[5] == shown
-                   for r in rows)
+                   and r[6] == c["mcnemar_test"] == "chi2_cc" for r in rows)
     off = report["offline"]
     assert ["Success AUROC", f"{off['auroc']:.3f}"] in rows
     assert ["Decisions", "400"] in rows
@@ -179,3 +179,11 @@ def test_render_preview():
     except OSError as e:  # a read-only /tmp is no reason to fail the suite
         pytest.skip(f"cannot write the preview: {e}")
     assert len(paths) == 6
+
+
+def test_a_within_state_warning_heads_both_pages(tmp_path):
+    warning = "WARNING: critic mc does not rank candidates at one state better than random (regret ratio 1.43 [0.78, 2.07])"
+    write_report({"warnings": [warning]}, tmp_path)
+    md = (tmp_path / "report.md").read_text().splitlines()
+    assert md[2] == f"> **{warning}**"  # right under the title, before any table
+    assert warning in (tmp_path / "report.html").read_text()

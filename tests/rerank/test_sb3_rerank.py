@@ -6,6 +6,7 @@ in the RolloutRunner, in rerank-collect, and through ``predict`` in a plain gymn
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -231,3 +232,45 @@ def test_the_agents_own_q_networks_score_and_the_mode_joins_the_candidates(sac_z
     assert int(with_mode.last_decision_info["chosen_index"][0]) == 0  # the mode is candidate 0
     own = RerankedPolicy(agent, SB3QCritic(agent), n=8)
     assert own.sample(obs, 1).shape == (2, 1, 1, 1)
+
+
+# ----------------------------------------------------------------------------- branched evaluation of a MuJoCo gym env
+REACHER = "Reacher-v5"
+REACHER_STEPS = 20  # a shorter TimeLimit than Reacher's 50: a toy run
+
+
+def test_branched_evaluation_restores_mujoco_gym_states(tmp_path):
+    """SAC on Reacher-v5 -> collected episodes record sim_state -> MC critic -> rerank-eval with the
+    branched mode: its candidates are rolled out from restored Reacher states."""
+    from stable_baselines3 import SAC
+
+    from rl.cli import compose
+    from rerank.evaluate import evaluate
+
+    sac = SAC("MlpPolicy", REACHER, learning_starts=100, batch_size=64, seed=0, device="cpu", policy_kwargs={"net_arch": [16, 16]})
+    sac.learn(300)
+    sac.save(tmp_path / "sac.zip")
+    policy = {"name": "sb3", "path": str(tmp_path / "sac.zip")}
+    task = {"name": "gym", "id": REACHER, "max_episode_steps": REACHER_STEPS}
+    ds = EpisodeDataset.open(collect({**_collect_cfg(tmp_path / "data", policy, episodes=6), "task": task}))
+    dec = ds.decisions()
+    assert dec["sim_state"].shape[0] == 6 * REACHER_STEPS and dec["sim_state"].dtype == torch.float64
+    split = ds.split(by="episode", val_fraction=0.34)
+    cfg = {"name": "mc", "hidden_sizes": [16, 16], "ensemble_size": 2, "epochs": 2, "batch_size": 64, "device": "cpu"}
+    critic, _ = train_critic(cfg, split.train, split.val, progress=False, task=ds.task)
+    critic_path = critic.save(tmp_path / "critic" / "critic.pt", dataset_hash=ds.hash)
+
+    out = tmp_path / "eval"
+    cfg = compose("evaluate", overrides=[
+        "task=gym", f"task.id={REACHER}", f"task.max_episode_steps={REACHER_STEPS}", "policy=sb3", f"policy.path={tmp_path / 'sac.zip'}",
+        f"critic_path={critic_path}", "episodes=2", "n=[2]", "oracle_samples=1", "modes=[online,offline,branched]",
+        "branched.states=3", "branched.n=4", "branched.rollouts=1", "workers=1", "envs_per_worker=4", f"out={out}",
+        "progress=false"])
+    evaluate(cfg)
+    report = json.loads((out / "report.json").read_text())
+    assert report["online"]["pairing"]["paired"] and report["online"]["pairing"]["jobs"] == 3  # physics digests agree
+    br = report["branched"]
+    assert br["states"] == 3 and br["n"] == 4 and {"informative_states", "within_state_spearman"} <= set(br)
+    assert br["informative_states"] + br["constant_truth_states"] == 3 and br["examined_states"] >= 3
+    branch_rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert sum(r["key"] == "branch" for r in branch_rows) == 3 * 4

@@ -117,3 +117,54 @@ def test_gym_dataset_without_pose_trains_and_scores() -> None:
     assert metrics["val_spearman"] > 0.8
     mean, std = critic.score(td[:2], torch.zeros(2, 7, 2, 3))
     assert mean.shape == std.shape == (2, 7)
+
+
+@pytest.fixture(scope="module")
+def mc_advantage_run(smooth_split):
+    train, val = smooth_split
+    return train_critic(MCConfig(**MC_TEST_CONFIG, loss="hl_gauss", target="advantage"), train, val, progress=False,
+                        task="synthetic_reach")
+
+
+def _within_state(critic, val, n=12, seed=3):
+    """Mean within-state Spearman of ``critic`` on ``n`` random chunks at each of 64 validation
+    states, against the known smooth return."""
+    from rl.ranking import within_state_spearman
+    from tests.rl.synthetic_decisions import smooth_return
+
+    g = torch.Generator().manual_seed(seed)
+    states = val[:64]
+    base = states.get(keys.CHUNK)  # [64, T, D]
+    cands = base[:, None] + 0.15 * torch.randn(64, n, *base.shape[1:], generator=g) * (torch.arange(16) < 3).float()
+    cands[..., 7] = torch.rand(64, n, 1, generator=g)  # the gripper entry the return also reads
+    truth = torch.stack([smooth_return(states[keys.STATE], cands[:, j]) for j in range(n)], 1)
+    pred = critic.score(states, cands)[0]
+    return within_state_spearman(pred.numpy(), truth.numpy())
+
+
+def test_the_advantage_target_fits_the_return_and_ranks_at_one_state(mc_advantage_run, mc_hl_run, smooth_split, tmp_path):
+    critic, metrics = mc_advantage_run
+    _, val = smooth_split
+    assert critic.advantage and hasattr(critic, "baseline")
+    # the value is still the return: V(s) + A(s, c)
+    assert metrics["val_r2"] >= 0.85 and metrics["val_spearman"] >= 0.9
+    rho_adv, rho_ret = _within_state(critic, val), _within_state(mc_hl_run[0], val)
+    print(f"within-state Spearman: advantage {rho_adv:.3f}, return {rho_ret:.3f}")
+    # it orders candidates at one state (far above 0) about as well as the return target does
+    assert rho_adv >= 0.4 and rho_adv >= rho_ret - 0.1
+    # members: [K, B, n], whose mean and std are score()'s
+    chunks = val[:5].get(keys.CHUNK).unsqueeze(1).expand(5, 3, -1, -1)
+    members = critic.member_scores(val[:5], chunks)
+    std, mean = torch.std_mean(members, 0, correction=0)
+    got_mean, got_std = critic.score(val[:5], chunks)
+    assert members.shape == (5, 5, 3) and torch.allclose(mean, got_mean) and torch.allclose(std, got_std)
+    # the checkpoint keeps the baseline: the same scores after a round trip
+    from rl.critics import load
+
+    again = load(critic.save(tmp_path / "critic.pt"))
+    assert again.advantage and torch.equal(again.score(val[:5], chunks)[0], got_mean)
+
+
+def test_an_unknown_target_is_refused() -> None:
+    with pytest.raises(ValueError, match="target"):
+        MCConfig(target="q")

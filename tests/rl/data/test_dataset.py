@@ -1,13 +1,14 @@
 """Collect a small real dataset, then check its tables, returns and splits."""
 
 import json
+import warnings
 
 import pytest
 import torch
 
 from rl import keys
 from rl.data.collection import collect
-from rl.data.dataset import EpisodeDataset
+from rl.data.dataset import EpisodeDataset, UnionColumnsWarning
 
 GAMMA = 0.9
 
@@ -141,7 +142,37 @@ def test_a_union_keeps_the_columns_its_parts_share(reach_dataset, tmp_path):
         dec["info"] = TensorDict({"chosen_index": torch.zeros(dec.shape[0], dtype=torch.int64)}, [dec.shape[0]])
         store.commit_shard(extra, shard.name, store.load_table(shard, "steps").clone(), dec, store.read_meta(shard))
     (extra / store.MANIFEST).write_text(json.dumps(reach_dataset.manifest))
-    dec = open_datasets([reach_dataset.root, extra]).decisions()
+    with pytest.warns(UnionColumnsWarning, match=rf"decisions table leaves out .*'info.chosen_index' \(missing from {reach_dataset.root}\)$"):
+        dec = open_datasets([reach_dataset.root, extra]).decisions()
     assert dec.shape[0] == 2 * reach_dataset.decisions().shape[0] and "info" not in dec.keys()
     assert set(reach_dataset.decisions().keys(True, True)) | {keys.SOURCE} == set(dec.keys(True, True))
-    assert "info" in open_datasets([extra, extra]).decisions().keys(), "a column every part has is kept"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnionColumnsWarning)  # nothing left out, nothing said
+        assert "info" in open_datasets([extra, extra]).decisions().keys(), "a column every part has is kept"
+
+
+def _variant(reach_dataset, out, change) -> None:
+    """A copy of ``reach_dataset`` at ``out`` whose decision tables went through ``change``."""
+    from rl.data import store
+
+    for shard in reach_dataset.shards:
+        dec = change(store.load_table(shard, "decisions").clone())
+        store.commit_shard(out, shard.name, store.load_table(shard, "steps").clone(), dec, store.read_meta(shard))
+    (out / store.MANIFEST).write_text(json.dumps(reach_dataset.manifest))
+
+
+def test_a_critics_table_of_a_union_names_what_it_leaves_out_and_refuses_what_a_critic_needs(reach_dataset, tmp_path):
+    from rl.data.dataset import open_datasets
+    from rl.data.table import decision_table
+
+    no_pose, wide = tmp_path / "no_pose", tmp_path / "wide"
+    _variant(reach_dataset, no_pose, lambda d: d.exclude(keys.POSE, keys.NEXT_POSE))
+    _variant(reach_dataset, wide, lambda d: d.set(keys.RETURN_TO_GO, d[keys.RETURN_TO_GO].double()))
+    with pytest.warns(UnionColumnsWarning, match=rf"'observation.pose' \(missing from {no_pose.resolve()}\)"):
+        table = decision_table(open_datasets([reach_dataset.root, no_pose]), cache_root=tmp_path / "cache")
+    assert keys.POSE not in table.keys(True, True) and keys.STATE in table.keys(True, True)
+    with pytest.raises(ValueError, match=r"cannot train one critic: column 'return_to_go' differs: .* \(\) float32; .* \(\) float64"):
+        decision_table(open_datasets([reach_dataset.root, wide]), cache_root=tmp_path / "cache")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnionColumnsWarning)
+        decision_table(reach_dataset, cache_root=tmp_path / "cache")  # one dataset: nothing to say

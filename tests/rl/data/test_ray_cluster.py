@@ -4,7 +4,6 @@ SIGKILLed mid-collection and started again resumes into the uninterrupted local 
 tasks on both nodes."""
 
 import os
-import random
 import secrets
 import signal
 import socket
@@ -22,6 +21,7 @@ from rl.data.store import committed_shards, read_meta
 
 EPISODES = 24
 BIN = Path(sys.executable).parent
+HANG_GUARD_S = 900  # the longest a step here may take: far above a loaded machine's minutes, a hang guard only
 
 
 def _free_port() -> int:
@@ -58,7 +58,8 @@ def cluster():
     try:
         for args in (["--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp}"],
                      [f"--address=127.0.0.1:{port}"]):
-            r = subprocess.run([str(BIN / "ray"), "start", *args, *common], env=env, capture_output=True, text=True, timeout=120)
+            r = subprocess.run([str(BIN / "ray"), "start", *args, *common], env=env, capture_output=True, text=True,
+                               timeout=HANG_GUARD_S)
             assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         yield f"127.0.0.1:{port}", env
     finally:  # this cluster's processes only (not `ray stop`, which stops every Ray on the machine)
@@ -89,17 +90,23 @@ def test_a_driver_killed_on_a_two_node_cluster_resumes_into_the_local_dataset(cl
         "episodes": EPISODES, "workers": 1, "envs_per_worker": 3, "variant_set": "seen", "out": str(tmp_path / "local"),
         "seed": 3, "gamma": 0.99, "replan_every": 8, "shard_episodes": 5, "progress": False}))
     out = tmp_path / "cluster"
-    proc = subprocess.Popen(_collect_cmd(out, address), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
-                            start_new_session=True)
-    deadline = time.time() + 180
-    while time.time() < deadline and not committed_shards(out) and proc.poll() is None:
-        time.sleep(0.05)
-    time.sleep(random.Random(0).uniform(0.2, 1.0))
+    log = tmp_path / "driver.log"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen(_collect_cmd(out, address), env=env, stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+    # the kill lands on an observed event, the first shard committed on disk, never after a delay
+    deadline = time.monotonic() + HANG_GUARD_S
+    while not committed_shards(out):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+            pytest.fail(f"the driver committed no shard (exit {proc.poll()}, hang guard {HANG_GUARD_S} s): "
+                        + log.read_text()[-3000:])
+        time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     partial = EpisodeDataset.open(out)
     assert 0 < partial.num_episodes < EPISODES, f"the kill should land mid-run, {partial.num_episodes} episodes committed"
-    done = subprocess.run(_collect_cmd(out, address), env=env, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(_collect_cmd(out, address), env=env, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     resumed = EpisodeDataset.open(out)
     assert resumed.episode_ids() == list(range(EPISODES)) and resumed.manifest["episodes"] == EPISODES

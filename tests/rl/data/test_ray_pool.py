@@ -22,6 +22,7 @@ from rl.data.ray_pool import check_ray_config, materialise_files, ship_files
 from rl.data.store import committed_shards, read_meta
 
 EPISODES = 24
+HANG_GUARD_S = 900  # a kill test waits for its event this long at most: far above a loaded machine's minutes
 
 
 def _lift_cfg(out, workers: int, envs_per_worker: int, backend: str = "local", episodes: int = EPISODES) -> dict:
@@ -150,28 +151,60 @@ def _worker_pids(name: str) -> list[int]:
     return pids
 
 
+def _stop_if_running(pid: int, name: str) -> bool:
+    """SIGSTOP ``pid`` and keep it stopped if it is still running the Ray task ``name`` (a stopped
+    process cannot finish its task, so its title holds); else let it go on."""
+    try:
+        os.kill(pid, signal.SIGSTOP)
+        running = Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").startswith(f"ray::{name}")
+    except (ProcessLookupError, OSError):
+        return False
+    if not running:
+        os.kill(pid, signal.SIGCONT)
+    return running
+
+
 @pytest.mark.parametrize("shared_filesystem", [False, True], ids=["driver-commits", "workers-commit"])
 def test_a_ray_worker_killed_mid_collection_is_retried_into_an_exact_dataset(local_ray, reference, tmp_path, shared_filesystem):
+    """The kill lands on observed events, never after a delay: a shard committed on disk, and a
+    worker process seen running its collection task (stopped, checked, then killed). Should the
+    driver lag so far that one worker finishes before the first commit, the other is held stopped
+    until a shard is committed, so that a worker is killed mid-task whatever the machine's load."""
     from rl.data.collection import collect
 
     out = tmp_path / "killed"
+    task = "chunk_rerank_collection"
     killed: list[int] = []
+    finished = threading.Event()
 
     def kill_one_worker_after_the_first_commit() -> None:
-        deadline = time.time() + 120
-        while time.time() < deadline and not killed:
-            pids = _worker_pids("chunk_rerank_collection")
-            if pids and committed_shards(out):
-                os.kill(pids[0], signal.SIGKILL)
-                killed.append(pids[0])
+        deadline = time.monotonic() + HANG_GUARD_S  # a hang guard only
+        seen: set[int] = set()
+        held = None  # the last worker still running, stopped until a shard is committed
+        while not killed and not finished.is_set() and time.monotonic() < deadline:
+            running = _worker_pids(task)
+            seen.update(running)
+            if committed_shards(out):
+                victim = held if held is not None else next((p for p in running if _stop_if_running(p, task)), None)
+                if victim is not None:
+                    os.kill(victim, signal.SIGKILL)
+                    killed.append(victim)
+            elif held is None and len(seen) >= 2 and len(running) == 1 and _stop_if_running(running[0], task):
+                held = running[0]
             time.sleep(0.05)
+        if held is not None and not killed:  # the hang guard ran out: let the held worker go on
+            os.kill(held, signal.SIGCONT)
 
     killer = threading.Thread(target=kill_one_worker_after_the_first_commit, daemon=True)
     killer.start()
     cfg = _lift_cfg(out, workers=2, envs_per_worker=2, backend="ray")
-    collect({**cfg, "ray": {**cfg["ray"], "shared_filesystem": shared_filesystem}})
-    killer.join()
-    assert killed, "no Ray collection worker was found to kill"
+    try:
+        collect({**cfg, "ray": {**cfg["ray"], "shared_filesystem": shared_filesystem}})
+    finally:
+        finished.set()
+        killer.join()
+    assert killed, ("the collection finished before any worker was seen running after a commit: the driver "
+                    f"committed {len(committed_shards(out))} shards only after its workers were done")
     got = EpisodeDataset.open(out)
     assert got.episode_ids() == list(range(EPISODES)), "each episode exactly once"
     steps = got.steps()

@@ -12,9 +12,9 @@ from torchrl.envs.utils import check_env_specs
 
 from rl import keys
 from rl.data.returns import discounted_return_to_go
-from rl.data.rollout import EpisodeSpec, RolloutRunner
+from rl.data.rollout import EpisodeSpec, RolloutRunner, state_digest
 from rl.envs.env import make_env
-from rl.envs.gym_env import GymTaskEnv, prepare_config, task_key
+from rl.envs.gym_env import GymTaskEnv, gym_supports_state, prepare_config, task_key
 from rl.envs.registry import task_class
 
 GAMMA = 0.99
@@ -173,16 +173,150 @@ def test_replanning_is_one_step():
         RolloutRunner(env, UniformBox(-2.0, 2.0), replan_every=8)
     cfg = prepare_config({"task": {"name": "gym", "id": "Pendulum-v1"}, "replan_every": 8, "modes": ["online", "branched"]})
     assert cfg["replan_every"] == 1 and cfg["chunk_len"] == 1 and cfg["modes"] == ["online"]
+    # a MuJoCo env has simulator state: branched evaluation stays
+    cfg = prepare_config({"task": {"name": "gym", "id": "Reacher-v5"}, "replan_every": 8, "modes": ["online", "branched"]})
+    assert cfg["replan_every"] == 1 and cfg["chunk_len"] == 1 and cfg["modes"] == ["online", "branched"]
     same = {"task": {"name": "reach"}, "replan_every": 8}
     assert prepare_config(same) is same
 
 
 def test_no_simulator_state():
     env = GymTaskEnv("Pendulum-v1")
+    assert env.supports_sim_state is False and not gym_supports_state("Pendulum-v1")
     with pytest.raises(NotImplementedError, match="MuJoCo"):
         env.get_state(0)
     with pytest.raises(NotImplementedError, match="branched"):
         env.set_state(0, np.zeros(3))
+    records = []
+    RolloutRunner(make_env("gym:Pendulum-v1", num_envs=1, max_episode_steps=3), UniformBox(-2.0, 2.0), replan_every=1).run(
+        [EpisodeSpec(episode=0, variant=0, seed=0)], records.append)
+    assert "sim_state" not in records[0].decisions.keys() and len(records[0].start_digest) == 16  # of the observation
+
+
+# ----------------------------------------------------------------------------- MuJoCo simulator state
+def _random_actions(env, k: int, seed: int) -> list[torch.Tensor]:
+    """``k`` uniform actions [1, A] in the env's action Box."""
+    g = torch.Generator().manual_seed(seed)
+    return [env._low + (env._high - env._low) * torch.rand(1, env.task.action_dim, generator=g) for _ in range(k)]
+
+
+def _run(env, slot: int, actions: list[torch.Tensor]) -> list[tuple[torch.Tensor, ...]]:
+    """Step every slot with ``actions`` (the same action in all slots); slot ``slot``'s observations, rewards and flags."""
+    out = []
+    for a in actions:
+        nxt = _step(env, a.expand(env.num_envs, -1))
+        out.append(tuple(nxt[k][slot].clone() for k in (keys.STATE, "reward", "terminated", "truncated", "done")))
+    return out
+
+
+def _assert_same_run(a: list[tuple[torch.Tensor, ...]], b: list[tuple[torch.Tensor, ...]]) -> None:
+    assert len(a) == len(b)
+    for t, (x, y) in enumerate(zip(a, b)):
+        for name, u, v in zip(("observation", "reward", "terminated", "truncated", "done"), x, y):
+            assert torch.equal(u, v), f"step {t}: {name} differs after the restore ({u} vs {v})"
+
+
+@pytest.mark.parametrize("gym_id", ["Reacher-v5", "Hopper-v5"])
+def test_a_restored_mujoco_state_continues_bit_for_bit(gym_id):
+    env = make_env(f"gym:{gym_id}", num_envs=2)  # the path users take
+    assert env.supports_sim_state and gym_supports_state(gym_id)
+    env.reset(TensorDict({"reset_seed": torch.tensor([3, 4])}, [2]))
+    _run(env, 0, _random_actions(env, 12, seed=0))
+    saved = env.get_state(0)
+    assert saved.dtype == np.float64 and saved.shape == (env.sim_state_size(0),)
+    obs_then = env.observation()[keys.STATE][0].clone()
+    ahead = _random_actions(env, 25, seed=1)
+    truth = _run(env, 0, ahead)
+
+    env.set_state(1, saved)  # into the other slot
+    assert torch.equal(env.observation()[keys.STATE][1], obs_then)
+    sim = env.slots[1]._env.unwrapped  # the observation is the env's own, at the restored physics
+    assert torch.equal(torch.as_tensor(sim._get_obs(), dtype=torch.float32), obs_then)
+    assert np.array_equal(env.get_state(1), saved)
+    _assert_same_run(_run(env, 1, ahead), truth)
+
+    fresh = make_env(f"gym:{gym_id}", num_envs=1)  # into a freshly reset env built separately
+    fresh.reset(TensorDict({"reset_seed": torch.tensor([99])}, [1]))
+    fresh.set_state(0, saved)
+    _assert_same_run(_run(fresh, 0, ahead), truth)
+
+
+def test_a_restored_state_near_the_time_limit_truncates_at_the_same_step():
+    env = make_env("gym:Reacher-v5", num_envs=1)
+    limit = env.max_steps
+    env.reset(TensorDict({"reset_seed": torch.tensor([7])}, [1]))
+    _run(env, 0, _random_actions(env, limit - 4, seed=2))
+    saved = env.get_state(0)
+    assert saved[0] == limit - 4  # the TimeLimit's step count leads the vector
+    truth = _run(env, 0, _random_actions(env, 4, seed=3))
+    assert [bool(r[3]) for r in truth] == [False, False, False, True]
+    fresh = make_env("gym:Reacher-v5", num_envs=1)
+    fresh.reset(TensorDict({"reset_seed": torch.tensor([8])}, [1]))
+    fresh.set_state(0, saved)
+    _assert_same_run(_run(fresh, 0, _random_actions(env, 4, seed=3)), truth)
+
+
+def test_a_wrong_simulator_state_is_refused_with_a_clear_error():
+    env = make_env("gym:Reacher-v5", num_envs=1)
+    env.reset(TensorDict({"reset_seed": torch.tensor([0])}, [1]))
+    state = env.get_state(0)
+    n = env.sim_state_size(0)
+    with pytest.raises(ValueError, match=f"vector of {n} values, got shape \\({n - 1},\\)"):
+        env.set_state(0, state[:-1])
+    hopper = make_env("gym:Hopper-v5", num_envs=1)
+    hopper.reset(TensorDict({"reset_seed": torch.tensor([0])}, [1]))
+    with pytest.raises(ValueError, match="get_state of a Reacher-v5 env"):
+        env.set_state(0, hopper.get_state(0))
+    bad = state.copy()
+    bad[5] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        env.set_state(0, bad)
+    bad = state.copy()
+    bad[0] = 2.5
+    with pytest.raises(ValueError, match="elapsed step count"):
+        env.set_state(0, bad)
+    with pytest.raises(RuntimeError, match="never reset"):
+        make_env("gym:Reacher-v5", num_envs=1).get_state(0)
+
+
+class Constant:
+    """A chunk policy of length 1 that always acts ``value``."""
+
+    chunk_len = 1
+
+    def __init__(self, value: float, action_dim: int):
+        self.value, self.action_dim = value, action_dim
+
+    def reset(self, batch_size):
+        pass
+
+    def sample(self, obs, n):
+        return torch.full((obs.batch_size[0], n, 1, self.action_dim), self.value)
+
+
+def test_mujoco_rollouts_record_sim_state_that_branched_specs_resume_and_digest_the_physics():
+    env = make_env("gym:Reacher-v5", num_envs=2)
+    policy = Constant(0.3, env.task.action_dim)
+    records = []
+    specs = [EpisodeSpec(episode=e, variant=0, seed=s) for e, s in enumerate((5, 6, 5))]
+    RolloutRunner(env, policy, replan_every=1, gamma=GAMMA).run(specs, records.append)
+    by_ep = {r.episode: r for r in records}
+    dec = by_ep[0].decisions
+    assert dec["sim_state"].shape == (env.max_steps, env.sim_state_size(0)) and dec["sim_state"].dtype == torch.float64
+    # start digests hash the physics: the same reset seed gives the same digest, in a slot with another history too
+    assert by_ep[0].start_digest == by_ep[2].start_digest != by_ep[1].start_digest
+    assert by_ep[0].start_digest == state_digest(dec["sim_state"][0].numpy())
+    # an episode resumed from decision t's state (as branched evaluation runs it) repeats the rest exactly
+    t = 20
+    resumed = []
+    RolloutRunner(make_env("gym:Reacher-v5", num_envs=1), policy, replan_every=1, gamma=GAMMA).run(
+        [EpisodeSpec(episode=9, variant=0, seed=1, state=dec["sim_state"][t].numpy(), first_chunk=dec[keys.CHUNK][t])],
+        resumed.append)
+    steps, rest = by_ep[0].steps, resumed[0].steps
+    assert rest.shape[0] == env.max_steps - t and bool(rest["next", "truncated"][-1])
+    assert resumed[0].start_digest == state_digest(dec["sim_state"][t].numpy())
+    assert torch.equal(rest[keys.STATE], steps[keys.STATE][t:])
+    assert torch.equal(rest["next", "reward"], steps["next", "reward"][t:])
 
 
 def test_task_names_and_unknown_ids_give_clear_errors(tmp_path):

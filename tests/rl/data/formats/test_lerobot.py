@@ -261,9 +261,12 @@ def test_mistakes_get_one_line_errors(lift, tmp_path):
 
 def test_rerank_export_as_the_readme_spells_it(lift, tmp_path, assert_same_tables):
     """``rerank-export`` (``python -m rl.export``) from another folder; ``rerank-import`` runs as a
-    command in test_minari.py (each command start costs seconds of imports, so one each)."""
+    command in test_minari.py (each command start costs seconds of imports, so one each). Nearly
+    all of the command's time is that start (about 12 s of imports on an idle 2-core machine,
+    against 0.2 s of export), which a loaded machine stretches many-fold: the timeout is a hang
+    guard only."""
     cmd = [sys.executable, "-m", "rl.export", f"dataset={lift.root}", "format=lerobot", f"out={tmp_path / 'lerobot'}"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert f"lerobot dataset {tmp_path / 'lerobot'}: {lift.num_episodes} episodes" in r.stdout
     assert_same_tables(lift, _import(tmp_path / "lerobot", tmp_path / "back"))

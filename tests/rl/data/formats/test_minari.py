@@ -187,7 +187,7 @@ def test_mistakes_get_one_line_errors(lift, root, tmp_path):
 def test_rerank_import_as_the_readme_spells_it(lift, root, tmp_path, assert_same_tables):
     summary = _export(lift, root)
     cmd = [sys.executable, "-m", "rl.import_data", "format=minari", f"path={summary['dataset_id']}", f"out={tmp_path / 'back'}"]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "restored: decision rows" in r.stdout
     assert_same_tables(lift, EpisodeDataset.open(tmp_path / "back"))

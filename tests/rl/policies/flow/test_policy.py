@@ -14,6 +14,7 @@ from rl.cli import compose
 from rl.policies.base import ChunkPolicy
 from rl.policies.flow import FlowChunkPolicy, FlowConfig, mean_pairwise_distance, train_flow
 from rl.policies.loading import load
+from rl.policies.noise import RowNoise
 
 from .conftest import OFFSET, S, T, make_data
 
@@ -69,12 +70,37 @@ def test_relative_frame_returns_absolute_chunks_and_the_mode_is_deterministic(tr
     assert m1.shape == (1, 1, T, 16) and torch.equal(m1, m2)
 
 
+#: how far a flow row's draws may move with its batch-mates, its place in the batch or torch's thread
+#: count (metres, quaternion components): the matrix kernels sum in another order for another batch
+#: size, row position or thread split (measured: at most 2.7e-7 over batches of 1-5 observations and
+#: 1-2 threads; the README's Limits). The draws themselves (the noise) are exactly per row.
+FLOW_ROW_ATOL = 1e-5
+
+
 def test_per_row_noise_seeds_and_temperature(trained):
+    """Row ``i``'s draws depend on its noise seed and observation alone: the same with any
+    batch-mates (other seeds among them) and with 1 or 2 torch threads, within
+    :data:`FLOW_ROW_ATOL`, and far from another seed's draws (so the tolerance has teeth)."""
     policy, _, obs, _ = trained
-    two = obs.expand(2).clone()
-    two[keys.NOISE_SEED] = torch.tensor([5, 5])
-    out = policy.sample(two, 8)
-    assert torch.equal(out[0], out[1]), "the same seed and observation give the same draws"
+    one = obs.clone()
+    one[keys.NOISE_SEED] = torch.tensor([5])
+    alone = policy.sample(one, 8)[0]
+    before = torch.get_num_threads()
+    try:
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            for seeds in ([5, 5], [6, 5, 5], [5, 7, 8, 5, 9]):
+                batch = obs.expand(len(seeds)).clone()
+                batch[keys.NOISE_SEED] = torch.tensor(seeds)
+                out = policy.sample(batch, 8)
+                for i in (i for i, s in enumerate(seeds) if s == 5):
+                    torch.testing.assert_close(out[i], alone, rtol=0.0, atol=FLOW_ROW_ATOL,
+                                               msg=lambda m: f"row {i} of seeds {seeds}, {threads} threads: {m}")
+                assert (out[0] - out[1]).abs().max() > 1e-2 or seeds[0] == seeds[1]
+    finally:
+        torch.set_num_threads(before)
+    noise = torch.stack([RowNoise(1, [5]).randn(8, 4)[0], RowNoise(3, [6, 5, 5]).randn(8, 4)[2]])
+    assert torch.equal(noise[0], noise[1]), "the noise itself is exactly per row"
     wide = mean_pairwise_distance(policy.sample(obs, 64)[0])
     narrow = mean_pairwise_distance(policy.sample(obs, 64, temperature=0.2)[0])
     assert 0 < narrow < wide

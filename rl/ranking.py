@@ -1,0 +1,113 @@
+"""Within-state ranking measures: how well a critic orders the candidates of one state.
+
+Each takes 2-D ``[M, N]`` arrays (M saved states, N candidate chunks each): the critic's
+predictions and the ground truth (the mean return of the candidate's rollouts from that state).
+The conventions on inputs are those of :mod:`rl.metrics`. Used by ``rerank-train-critic``'s
+within-state estimate (:mod:`rl.critics.within_state`) and ``rerank-eval``'s branched mode
+(re-exported by :mod:`rerank.metrics`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy import stats
+
+from rl.metrics import ArrayLike, as_float, is_constant, same_length
+
+__all__ = ["bootstrap_interval", "regret_ratio", "top1_agreement", "within_state_spearman"]
+
+
+def _as_grid(pred: ArrayLike, truth: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    p = as_float(pred, "pred", ndim=2)
+    t = as_float(truth, "truth", ndim=2)
+    same_length(p, t, "pred", "truth")
+    return p, t
+
+
+def within_state_spearman(pred: ArrayLike, truth: ArrayLike) -> float:
+    r"""Mean over states of the Spearman correlation between predicted and true candidate values.
+
+    ``pred`` and ``truth`` are ``[M, N]``: row m holds the N candidates of state m.
+
+    .. math:: \bar\rho = \frac{1}{|S|} \sum_{m \in S} \rho(\hat y_m, y_m)
+
+    where :math:`S` excludes states whose truth is constant (nothing to rank; e.g. every
+    candidate always fails). A state with constant ``pred`` but varying truth counts as
+    :math:`\rho = 0` (the critic expresses no preference), so a collapsed critic is not flattered
+    by skipping. ``nan`` if every state is skipped (including N = 1).
+    """
+    p, t = _as_grid(pred, truth)
+    rhos = []
+    for pm, tm in zip(p, t):
+        if is_constant(tm):
+            continue
+        rhos.append(0.0 if is_constant(pm) else float(stats.spearmanr(pm, tm).statistic))
+    if not rhos:
+        return math.nan
+    return float(np.mean(rhos))
+
+
+def _picked(p: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """True value of the critic's pick per state; ties in ``pred`` go to the lowest index."""
+    return t[np.arange(t.shape[0]), np.argmax(p, axis=1)]
+
+
+def top1_agreement(pred: ArrayLike, truth: ArrayLike) -> float:
+    r"""Fraction of states where the critic's pick is a best candidate by the truth.
+
+    .. math:: \frac1M \sum_m \left[ y_{m, \arg\max_n \hat y_{mn}} = \max_n y_{mn} \right]
+
+    Ties in the truth count as agreement (any tied best is a correct pick); ties in ``pred``
+    resolve to the lowest index, as :func:`numpy.argmax` and the reranker do.
+    """
+    p, t = _as_grid(pred, truth)
+    return float(np.mean(_picked(p, t) == t.max(axis=1)))
+
+
+def regret_ratio(pred: ArrayLike, truth: ArrayLike) -> float:
+    r"""Regret of the critic's pick, normalised by the expected regret of a uniform random pick.
+
+    .. math::
+        \frac{\frac1M \sum_m \left(\max_n y_{mn} - y_{m, \arg\max_n \hat y_{mn}}\right)}
+             {\frac1M \sum_m \left(\max_n y_{mn} - \frac1N \sum_n y_{mn}\right)}
+
+    0 is a perfect pick, 1 is no better than random, above 1 is worse than random. ``nan`` when
+    the denominator is 0 (every state's truth is constant, so no pick can matter). Ties in
+    ``pred`` resolve to the lowest index.
+    """
+    p, t = _as_grid(pred, truth)
+    best = t.max(axis=1)
+    constant = np.all(t == t[:, :1], axis=1)  # exact 0, not a rounding residue of the mean
+    random_regret = float(np.mean(np.where(constant, 0.0, best - t.mean(axis=1))))
+    if random_regret == 0.0:
+        return math.nan
+    return float(np.mean(best - _picked(p, t))) / random_regret
+
+
+def bootstrap_interval(values: ArrayLike, statistic, samples: int = 2000, confidence: float = 0.95,
+                       seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of ``statistic(rows)`` over rows of ``values`` resampled with
+    replacement (rows are states, so the interval is over which states were drawn).
+
+    ``values`` is an array whose first axis is resampled (or a tuple of such arrays, resampled
+    together); replicates where the statistic is ``nan`` are dropped. ``(nan, nan)`` when there
+    are no rows.
+    """
+    arrays = values if isinstance(values, tuple) else (values,)
+    arrays = tuple(np.asarray(a) for a in arrays)
+    m = len(arrays[0])
+    if m == 0:
+        return math.nan, math.nan
+    rng = np.random.default_rng(seed)
+    reps = []
+    for _ in range(samples):
+        idx = rng.integers(0, m, m)
+        v = statistic(*(a[idx] for a in arrays))
+        if not math.isnan(v):
+            reps.append(v)
+    if not reps:
+        return math.nan, math.nan
+    lo, hi = np.quantile(reps, [0.5 - confidence / 2, 0.5 + confidence / 2])
+    return float(lo), float(hi)
