@@ -73,9 +73,10 @@ def main() -> None:
     print(f"[2] critic on {int(held_out.sum())} held-out decisions: Spearman {report['val_spearman']:.3f} "
           f"(ties allow at most {report['val_spearman_ceiling']:.3f}), success AUROC {report['val_auroc']:.3f}")
 
-    # 3. The reranked policy is itself a chunk policy: N candidates, the critic's argmax.
+    # 3. The reranked policy is itself a chunk policy: N candidates; the default safe selector
+    #    executes the critic's pick where it is confidently better than the base's own draw.
     reranked = RerankedPolicy(base, critic, n=args.n)
-    print(f"[3] reranked policy: {args.n} candidates per decision, the critic's argmax executed")
+    print(f"[3] reranked policy: {args.n} candidates per decision, the critic's pick where it beats the base's own draw")
 
     # 4. Paired evaluation on unseen variants: both arms start episode e from the same state
     #    (checked by the digest of the simulator state, not assumed), with independent noise.

@@ -64,6 +64,15 @@ def test_ci_runs_the_readme_test_command():
     assert install in first[0] and install in ci
 
 
+#: the README's critics that are variants on purpose (a small critic, the advantage target), by their out=
+DELIBERATE_VARIANTS = {
+    "runs/reacher_mc_small": ["critic.epochs=10"],
+    "runs/reacher_mc_adv": ["critic.target=advantage"],
+    "runs/reacher_mc_adv_small": ["critic.epochs=10", "critic.target=advantage"],
+    "runs/hopper_mc_small": ["critic.epochs=10"],
+}
+
+
 def test_the_default_critic_config_is_the_one_behind_the_published_figures():
     """`rerank-train-critic critic=mc dataset=DIR` with no overrides composes the critic of every
     MC line in the README's measured-results commands: the figures come from the default."""
@@ -77,6 +86,10 @@ def test_the_default_critic_config_is_the_one_behind_the_published_figures():
         overrides = [w for w in words[1:] if w != "-m"]
         if "-m" in words:  # a sweep: its first job
             overrides = [w.split(",")[0] if "=" in w else w for w in overrides]
+        out = next((w.split("=", 1)[1] for w in overrides if w.startswith("out=")), "")
+        if out in DELIBERATE_VARIANTS:  # a critic the README measures *as* a variant, with exactly these overrides
+            assert sorted(w for w in overrides if w.startswith("critic.")) == DELIBERATE_VARIANTS[out], line
+            continue
         assert not [w for w in overrides if w.startswith("critic.")], f"a README critic command overrides the default: {line}"
         assert compose("train_critic", overrides)["critic"] == default, line
     assert default["loss"] == "hl_gauss"
