@@ -145,12 +145,6 @@ class MCCritic(OfflineCritic):
             return self._head_values(out)
         return out[..., 0] * (0.0 if self.stage == "baseline" else self.return_norm.std)
 
-    def _baseline_of(self, x_obs: torch.Tensor, n: int) -> torch.Tensor | float:
-        """Each member's state baseline ``V_k(s)`` repeated for ``n`` candidates, ``[K, B*n]`` (0 without one)."""
-        if not self.advantage:
-            return 0.0
-        return self._state_values(x_obs).repeat_interleave(n, dim=1)
-
     def _state_values(self, x_obs: torch.Tensor) -> torch.Tensor:
         """``V_k(s) [K, N]``: member k's baseline, the mean of its two folds' (common to every candidate)."""
         folds = self._head_values(self.baseline(x_obs))  # [2K, N]
@@ -211,7 +205,8 @@ class MCCritic(OfflineCritic):
             # = member_values(cat([x_obs repeated n times, x_chunk])), the observation's share of
             # the first layer computed once per state
             values = self._chunk_values(self.ensemble.forward_grouped(x_obs, x_chunk))  # [K, B*n]
-            values = values + self._baseline_of(x_obs, n)
+            if self.advantage:  # V_k(s), common to the state's n candidates
+                values = values + self._state_values(x_obs).repeat_interleave(n, dim=1)
         return values.view(-1, b, n).to(out_device)
 
     def _return_loss(self, out: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
