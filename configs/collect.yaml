@@ -47,6 +47,7 @@ ray:
   resources_per_worker: {}
   max_retries: 3          # a worker whose process or node dies is re-run (its episodes are kept once)
   shared_filesystem: false  # collection: true when out= is the same folder on every node (workers write shards)
+  progress_every_s: 0.5   # collection's bar: a worker reports its finished episodes at most this often (0: every episode, a message each for the driver)
 
 hydra:
   run:

@@ -18,7 +18,7 @@ collect:
 train:
   critic: mc
   epochs: 50
-  overrides: {}           # critic fields over the critic config's (the task's frame and HL-Gauss by default)
+  overrides: null         # critic fields, e.g. train.overrides={hidden_sizes: [64, 64]}, over the critic config's (the task's frame and HL-Gauss by default)
 eval:
   episodes: 100           # unseen variants, paired
   n: [4, 16]

@@ -2,13 +2,18 @@
 
 Stages write into ``out/`` (``data/``, ``critic/``, ``eval/``) and each reads its inputs from
 the previous stage's files, so any stage can be rerun alone; finished stages are skipped
-unless ``force=true``.
+unless ``force=true``. The demo ends with the report's verdict (:func:`rerank.headline.verdict`)
+and the report's pages, each named once, ``report.html`` first.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import shutil
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 from rl.cli import hydra_command
@@ -16,6 +21,45 @@ from rl.critics.config import CriticConfig
 from rl.data.collection import collect
 from rl.critics.fit import train_critic_from_config
 from rl.data.ray_pool import backend_runtime
+
+
+class _DropLines(io.TextIOBase):
+    """A text stream that passes whole lines on to ``target`` except those starting with ``prefix``."""
+
+    def __init__(self, target, prefix: str):
+        self.target, self.prefix, self._part = target, prefix, ""
+
+    def fileno(self) -> int:  # what writes to the descriptor itself (a child process) is not filtered
+        return self.target.fileno()
+
+    def isatty(self) -> bool:
+        return self.target.isatty()
+
+    def write(self, text: str) -> int:
+        self._part += text
+        *lines, self._part = self._part.split("\n")
+        for line in lines:
+            if not line.startswith(self.prefix):
+                self.target.write(line + "\n")
+        return len(text)
+
+    def flush(self) -> None:
+        if self._part and not self._part.startswith(self.prefix):
+            self.target.write(self._part)
+        self._part = ""
+        self.target.flush()
+
+
+@contextlib.contextmanager
+def _without_report_lines() -> Iterator[None]:
+    """Stdout without ``report: ...`` lines: rerank-eval ends by naming its report.md, and the demo
+    names the report's pages itself, once each, after the verdict."""
+    stream = _DropLines(sys.stdout, "report: ")
+    try:
+        with contextlib.redirect_stdout(stream):
+            yield
+    finally:
+        stream.flush()
 
 
 def _critic_defaults(name: str) -> dict:
@@ -57,6 +101,8 @@ def _run_demo(cfg: dict) -> Path:
                                       "torch_threads": 1, "out": str(critic_dir)})
     if "eval" in stages:
         from rerank.evaluate import evaluate
+        from rerank.headline import verdict
+        from rerank.report import report_pages
 
         ckpt = critic_dir / "critic.pt"
         if not ckpt.exists():
@@ -65,18 +111,15 @@ def _run_demo(cfg: dict) -> Path:
             shutil.rmtree(eval_dir)
         e = cfg["eval"]
         print(f"[3/3] evaluate base vs reranked on {e['episodes']} paired unseen-variant starts -> {eval_dir}")
-        evaluate({**common, "critic_path": str(ckpt), "extra_critics": [], "variants": "unseen",
-                  "episodes": int(e["episodes"]), "n": list(e["n"]), "oracle_samples": int(e["oracle_samples"]),
-                  "random_arm": True, "modes": list(e["modes"]), "branched": {"states": 20, "n": 8, "rollouts": 2},
-                  "selector": "safe", "out": str(eval_dir), "torch_threads": 1})
+        with _without_report_lines():
+            evaluate({**common, "critic_path": str(ckpt), "extra_critics": [], "variants": "unseen",
+                      "episodes": int(e["episodes"]), "n": list(e["n"]), "oracle_samples": int(e["oracle_samples"]),
+                      "random_arm": True, "modes": list(e["modes"]), "branched": {"states": 20, "n": 8, "rollouts": 2},
+                      "selector": "safe", "out": str(eval_dir), "torch_threads": 1})
         report = json.loads((eval_dir / "report.json").read_text())
-        arms = report.get("online", {}).get("arms", [])
-        base = next((a for a in arms if a["arm"] == "base"), None)
-        best = max((a for a in arms if a["arm"] == "reranked"), key=lambda a: a["n"], default=None)
-        if base and best:
-            verdict = "above" if best["success_rate"] > base["success_rate"] else "NOT above"
-            print(f"\nreranked-of-{best['n']} success {best['success_rate']:.2f} vs base {base['success_rate']:.2f}: {verdict} base")
-        print(f"report: {eval_dir / 'report.md'}")
+        print(f"\n{verdict(report).text}")
+        for page in report_pages(eval_dir):
+            print(f"report: {page}")
     return out
 
 

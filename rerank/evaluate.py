@@ -1,7 +1,9 @@
 """``rerank-eval``: does the critic predict returns, rank candidates, and raise success?
 
 Three parts, each resumable (results are appended per finished episode to JSONL files in the
-run folder, and a rerun skips what is there):
+run folder, and a rerun skips what is there; Ctrl-C or SIGTERM keeps every finished episode's
+row, the workers' last ones included, in whole lines, says so in one line and exits with status
+130, see :mod:`rl.interrupts`):
 
 - **online**: ``episodes`` paired start states on the chosen variant set. Arms: base (N=1),
   random-of-N, reranked-of-N, and (for tasks with a success signal) the best-of-N oracle, whose
@@ -58,7 +60,7 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
-from rl import keys
+from rl import interrupts, keys
 from rl.cli import hydra_command
 from rl.outputs import json_safe, run_dir
 from rl.data.rollout import episode_spec
@@ -66,6 +68,7 @@ from rl.policies.loading import build_policy
 from rl.data import store
 from rl.data.pool import run_workers
 from rl.data.ray_pool import backend_runtime, check_backend, run_ray_workers
+from rl.interrupts import Interrupted
 from rl.threads import config_threads, set_torch_threads
 from rl.data.rollout import EpisodeSpec, RolloutRunner
 from rl.envs.gym_env import env_options, is_gym_task, prepare_config, task_key
@@ -201,6 +204,16 @@ def run_jobs(cfg: dict, jobs: list[tuple[str, dict, list[dict]]], on_result, pro
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc=progress_desc, unit="ep")
+    try:
+        _run_shares(cfg, shares, on_result, bar)
+    finally:  # an interrupt too: the bar's line ends before the command says what it kept
+        if bar is not None:
+            bar.close()
+
+
+def _run_shares(cfg: dict, shares: list[list], on_result, bar) -> None:
+    """Run one worker per share (:func:`run_jobs`), every episode's row to ``on_result`` once."""
+    workers = len(shares)
     reported: set[tuple[str, int]] = set()
 
     def handle(kind: str, payload: dict) -> None:
@@ -215,13 +228,12 @@ def run_jobs(cfg: dict, jobs: list[tuple[str, dict, list[dict]]], on_result, pro
         run_ray_workers(_worker, [(cfg, w, shares[w]) for w in range(workers)], handle, "evaluation", cfg.get("ray"))
     else:
         run_workers(_worker, [(cfg, w, shares[w]) for w in range(workers)], handle, "evaluation")
-    if bar is not None:
-        bar.close()
 
 
 # ----------------------------------------------------------------------------- persistence
 class ResultLog:
-    """Append-only JSONL of finished episodes; a torn last line (a kill mid-write) is ignored."""
+    """Append-only JSONL of finished episodes; a torn last line (a kill mid-write) is ignored, and
+    an interrupt (:mod:`rl.interrupts`) waits for the line being written."""
 
     def __init__(self, path: Path):
         self.path = path
@@ -240,10 +252,12 @@ class ResultLog:
         return {r["episode"] for r in self.rows if r["key"] == key}
 
     def append(self, row: dict) -> None:
-        self.rows.append(row)
-        self._fh.write(json.dumps(row) + "\n")
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
+        line = json.dumps(row) + "\n"
+        with interrupts.deferred():
+            self._fh.write(line)
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self.rows.append(row)
 
     def close(self) -> None:
         self._fh.close()
@@ -582,24 +596,15 @@ def evaluate(cfg: dict) -> Path:
                                               for n, p in critic_paths.items()}}
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
     report["warnings"] = list(distrusted)
-    with backend_runtime(cfg):  # Ray (backend=ray) started once for every pool of the evaluation
-        t0 = time.time()
-        report["online"] = online(cfg, out, log) if "online" in modes else {}
-        report["online"]["variants"] = cfg["variants"]
-        if int(cfg.get("videos", 0) or 0) > 0 and "online" in modes:
-            report["videos"] = evaluation_videos(out, video_arms(cfg), min(int(cfg["videos"]), int(cfg["episodes"])),
-                                                 VideoSettings.from_config(cfg.get("video")), labels=[arm_label(k) for k in video_arms(cfg)])
-        if "offline" in modes:
-            off = offline(cfg, out, critics)
-            report["offline"] = off.get(main_name, {})
-            report["offline_by_critic"] = {k: {kk: vv for kk, vv in v.items() if kk not in ("scatter", "calibration")} for k, v in off.items()}
-        if "branched" in modes:
-            br = branched(cfg, out, critics, log)
-            if br:
-                by_critic = br.pop("by_critic", {})
-                report["branched"] = {**br, **by_critic.get(main_name, {})}
-                report["branched_by_critic"] = {k: {kk: vv for kk, vv in v.items() if kk != "example"} for k, v in by_critic.items()}
-                report["warnings"] += [v["warning"] for v in by_critic.values() if v.get("warning")]
+    # SIGINT, SIGTERM: every finished episode stays in episodes.jsonl (a rerun skips it), one line, status 130
+    with interrupts.handled():
+        try:
+            with backend_runtime(cfg):  # Ray (backend=ray) started once for every pool of the evaluation
+                t0 = time.time()
+                run_modes(cfg, out, modes, critics, log, report)
+        except Interrupted:
+            log.close()
+            interrupts.exit_interrupted(interrupted_line(cfg, out, log))
     log.close()
     report["seconds"] = time.time() - t0
     report = json_safe(report)
@@ -607,6 +612,34 @@ def evaluate(cfg: dict) -> Path:
     write_report(report, out)
     print_summary(report, out)
     return out
+
+
+def run_modes(cfg: dict, out: Path, modes: set[str], critics: dict, log: ResultLog, report: dict) -> None:
+    """The evaluation's parts (online, its videos, offline, branched), each into ``report``."""
+    main_name = next(iter(critics))
+    report["online"] = online(cfg, out, log) if "online" in modes else {}
+    report["online"]["variants"] = cfg["variants"]
+    if int(cfg.get("videos", 0) or 0) > 0 and "online" in modes:
+        report["videos"] = evaluation_videos(out, video_arms(cfg), min(int(cfg["videos"]), int(cfg["episodes"])),
+                                             VideoSettings.from_config(cfg.get("video")), labels=[arm_label(k) for k in video_arms(cfg)])
+    if "offline" in modes:
+        off = offline(cfg, out, critics)
+        report["offline"] = off.get(main_name, {})
+        report["offline_by_critic"] = {k: {kk: vv for kk, vv in v.items() if kk not in ("scatter", "calibration")} for k, v in off.items()}
+    if "branched" in modes:
+        br = branched(cfg, out, critics, log)
+        if br:
+            by_critic = br.pop("by_critic", {})
+            report["branched"] = {**br, **by_critic.get(main_name, {})}
+            report["branched_by_critic"] = {k: {kk: vv for kk, vv in v.items() if kk != "example"} for k, v in by_critic.items()}
+            report["warnings"] += [v["warning"] for v in by_critic.values() if v.get("warning")]
+
+
+def interrupted_line(cfg: dict, out: Path, log: ResultLog) -> str:
+    """What an interrupted evaluation says: the episodes kept and how to resume (a run folder
+    Hydra named, ``out`` unset, is a new one on every run: the rerun names it)."""
+    again = "rerun the same command to resume" if cfg.get("out") else f"rerun it with out={out} to resume"
+    return f"rerank-eval: interrupted: {len(log.rows)} finished episodes kept in {log.path}; {again}"
 
 
 def _f(x, fmt: str = ".3f") -> str:
@@ -650,7 +683,12 @@ def print_summary(report: dict, out: Path) -> None:
                           for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
     for line in report.get("warnings") or []:
         print(line)
-    print(f"report: {out / 'report.md'}")
+    from rerank.headline import verdict
+    from rerank.report import report_pages
+
+    print(verdict(report).text)
+    for page in report_pages(out):  # report.html first
+        print(f"report: {page}")
 
 
 main = hydra_command("evaluate", evaluate, "rerank-eval")

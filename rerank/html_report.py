@@ -1,11 +1,16 @@
 """``report.html``: the evaluation report as one static page (no server, no script, no network).
 
 Written next to ``report.md`` from the same report dict (:func:`rerank.report.write_report` calls
-:func:`write_html`), with the same tables (the cells come from :mod:`rerank.report_tables`), the plots,
+:func:`write_html`). It opens with the headline (:mod:`rerank.headline`: the verdict in words, the
+base, the best reranked arm, the oracle, the headroom captured and the paired p-value, each figure a
+``<div class="fig" data-key=... data-value=...>`` holding the raw number, beside the success-vs-N
+plot), then the same tables (the cells come from :mod:`rerank.report_tables`), the plots,
 the episode videos (``<video>`` of the MP4, its GIF as the fallback, the mid-episode frame as the
-poster, the frame strip) and one row per evaluated start: its episode, its start-state digest,
-each arm's outcome, and a link to its video where one was rendered. Every link is relative, so
-the run folder can be moved, zipped or served as it is and the page opens from ``file://``.
+poster, the frame strip; under each player its footer, the start digest and the score colour
+scale, where the player's controls do not cover it) and one row per evaluated start: its episode,
+its start-state digest, each arm's outcome, and a link to its video where one was rendered. Every
+link is relative, so the run folder can be moved, zipped or served as it is and the page opens
+from ``file://``.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from rerank.headline import ALPHA, headline, headline_cells
 from rerank.report_tables import (BRANCHED_NOTE, VS_BASE_NOTE, Table, arms_table, branched_table, headroom_line, offline_table,
                            online_meta, video_caption, vs_base_table)
 
@@ -43,6 +49,19 @@ figure.video video { border: 1px solid #bbb; background: black; display: block; 
 figure.strip { margin: 6px 0 14px 0; } figure.strip img { max-width: 100%; border: 1px solid #bbb; display: block; }
 figcaption { font-size: 14px; margin-top: 4px; }
 details pre { background: white; border: 1px solid #ddd; padding: 8px; font-size: 12px; overflow-x: auto; }
+section.headline { display: flex; flex-wrap: wrap; gap: 12px 28px; align-items: flex-start; margin: 18px 0 6px 0; }
+section.headline > div.summary { flex: 1 1 460px; max-width: 620px; }
+p.verdict { font-size: 19px; line-height: 1.4; margin: 0 0 14px 0; padding: 12px 16px; border-left: 6px solid #888; background: white; }
+p.verdict.gain { border-color: #137333; } p.verdict.none { border-color: #6b6f76; }
+p.verdict.warning { border-color: #c26401; background: #fff6e8; } p.verdict.loss { border-color: #b3261e; background: #fdeceb; }
+div.figs { display: grid; grid-template-columns: repeat(auto-fill, minmax(180px, 1fr)); gap: 10px; }
+div.fig { background: white; border: 1px solid #d6d6d0; padding: 8px 12px; }
+div.fig .k { font-size: 13px; color: #55585e; } div.fig .v { font-size: 26px; font-weight: 650; font-variant-numeric: tabular-nums; }
+div.fig .d { font-size: 12px; color: #55585e; }
+img.headline-plot { width: 600px; max-width: 100%; border: 1px solid #ddd; background: white; }
+div.video-footer { font-size: 13px; color: #33363b; margin-top: 4px; line-height: 1.5; }
+span.scale { display: inline-block; width: 120px; height: 10px; vertical-align: middle; border: 1px solid #999;
+  background: linear-gradient(to right, #a50026, #f46d43, #fee08b, #d9ef8b, #66bd63, #006837); }
 """
 
 
@@ -86,12 +105,44 @@ def _subtitle(report: Mapping[str, Any]) -> str:
     return ", ".join(parts)
 
 
+def _headline(report: Mapping[str, Any], plots: Sequence[Path]) -> list[str]:
+    """The page's opening: the verdict, the headline figures and the success-vs-N plot beside them;
+    nothing without an online base arm."""
+    h = headline(report)
+    if h is None:
+        return []
+    figs = []
+    for c in headline_cells(h):
+        raw = "" if c.raw is None else f' data-value="{_e(repr(float(c.raw)))}"'
+        figs.append(f'<div class="fig" data-key="{_e(c.key)}"{raw}><div class="k">{_e(c.label)}</div>'
+                    f'<div class="v">{_e(c.value)}</div><div class="d">{_e(c.detail)}</div></div>')
+    out = ['<section class="headline" id="headline"><div class="summary">',
+           f'<p class="verdict {_e(h.verdict.level)}" data-level="{_e(h.verdict.level)}">{_e(h.verdict.text)}</p>',
+           '<div class="figs">', *figs, "</div>",
+           f'<p class="note">Significant: paired p &lt; {ALPHA:g} against the base on the same starts (every arm in the '
+           'tables below).</p></div>']
+    plot = next((p for p in plots if p.name == "success_vs_n.png"), None)
+    if plot is not None:
+        out.append(f'<div><img class="headline-plot" src="{_e(plot.name)}" alt="success rate vs N"></div>')
+    return out + ["</section>"]
+
+
+def _video_footer(v: Mapping[str, Any]) -> str:
+    """The footer the frames of a report's video leave out: its start digest and what the colours mean."""
+    if not v.get("footer"):
+        return ""
+    scale = ('critic score: low <span class="scale"></span> high, thick = chosen' if v.get("scores", True)
+             else "white path: the chunk being executed")
+    return f'<div class="video-footer">{_e(v["footer"])}<br>{scale}</div>'
+
+
 def _videos(videos: Sequence[Mapping[str, Any]]) -> list[str]:
     out = ['<h2 id="videos">Episode videos</h2>',
            '<p class="note">Base and reranked from the same start (digest checked), replayed from their recorded joint '
            "commands. At each decision of the reranked arm its N candidate tool paths are drawn into the scene coloured "
            "by the critic's score (red low, green high), the chosen one thicker; the base shows the chunk it executes, "
-           "white. Top: the task camera (the policy frame); below: the overview camera.</p>"]
+           "white. Top: the task camera (the policy frame), zoomed on the workspace; below: the overview camera; each "
+           "view is labelled with its camera. Under each player: the start digest and the colour scale.</p>"]
     out.append('<div class="row">')
     for v in videos:
         cap = video_caption(v)
@@ -100,9 +151,10 @@ def _videos(videos: Sequence[Mapping[str, Any]]) -> list[str]:
         poster = f' poster="{_e(v["poster"])}"' if v.get("poster") else ""
         fallback = f'<img src="{_e(v["gif"])}" alt="{_e(cap)}">' if v.get("gif") else _e(cap)
         links = [f'<a href="{_e(v["mp4"])}">MP4</a>'] + ([f'<a href="{_e(v["gif"])}">GIF</a>'] if v.get("gif") else [])
-        out += [f'<figure class="video" id="video-{int(v["episode"])}">',
+        style = f' style="max-width: {w}px"' if w else ""
+        out += [f'<figure class="video" id="video-{int(v["episode"])}"{style}>',
                 f'<video controls muted loop preload="metadata"{width}{poster}><source src="{_e(v["mp4"])}" type="video/mp4">'
-                f"{fallback}</video>",
+                f"{fallback}</video>", _video_footer(v),
                 f"<figcaption>{_e(cap)} ({' · '.join(links)})</figcaption></figure>"]
     out.append("</div>")
     for v in videos:  # the frame strips, full width: the decisions and the outcome at a glance
@@ -154,10 +206,12 @@ def render_html(report: Mapping[str, Any], plots: Sequence[Path] = ()) -> str:
     """The page for ``report`` (sections it lacks are left out); ``plots``: the PNGs written beside it."""
     online, offline, branched = report.get("online") or {}, report.get("offline") or {}, report.get("branched") or {}
     videos = report.get("videos") or []
-    sections = [("online", "Online", bool(online.get("arms"))), ("videos", "Videos", bool(videos)),
+    sections = [("headline", "Headline", headline(report) is not None), ("online", "Online", bool(online.get("arms"))),
+                ("videos", "Videos", bool(videos)),
                 ("episodes", "Episodes", bool(online.get("per_episode"))), ("offline", "Offline", bool(offline)),
                 ("branched", "Branched", bool(branched)), ("provenance", "Provenance", bool(report.get("hashes") or report.get("config")))]
-    body = [f'<p class="note"><strong>{_e(w)}</strong></p>' for w in report.get("warnings") or []]  # said first
+    opening = _headline(report, plots)
+    body = opening + [f'<p class="note"><strong>{_e(w)}</strong></p>' for w in report.get("warnings") or []]  # said first
     if online.get("arms"):
         body += ['<h2 id="online">Online evaluation</h2>', f'<p class="note">{_inline(online_meta(online))}</p>',
                  '<div class="row"><div class="tables">']
@@ -168,7 +222,7 @@ def render_html(report: Mapping[str, Any], plots: Sequence[Path] = ()) -> str:
         head = headroom_line(online)
         if head:
             body += [f"<p>{_inline(head)}</p>"]
-        body += ["</div>"] + _plots(plots, ["success_vs_n.png"]) + ["</div>"]
+        body += ["</div>"] + ([] if opening else _plots(plots, ["success_vs_n.png"])) + ["</div>"]  # else in the headline
     body += _videos(videos) if videos else []
     body += _episodes(online, videos)
     if offline:

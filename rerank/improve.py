@@ -191,16 +191,33 @@ def identity(cfg: dict) -> dict:
     return ident
 
 
+_UNSET = "(unset)"
+
+
+def _dotted(d: dict, prefix: str = "") -> dict:
+    """``{"collect": {"episodes": 8}}`` -> ``{"collect.episodes": 8}``: a refusal names the leaf
+    that changed, not two whole dicts."""
+    out: dict = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v:
+            out.update(_dotted(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def check_run_folder(run: RunFolder, cfg: dict) -> None:
     """Write the run's config on its first start; refuse to continue a run started otherwise."""
     path = run.root / "improve_config.json"
     ident = identity(cfg)
     if path.exists():
-        old = json.loads(path.read_text())["identity"]
-        diff = sorted(k for k in set(old) | set(ident) if old.get(k) != ident.get(k))
+        old, new = _dotted(json.loads(path.read_text())["identity"]), _dotted(ident)
+        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         if diff:
-            raise ValueError(f"{run.root} holds an improvement run started with a different config "
-                             f"({', '.join(f'{k}: {old.get(k)!r} -> {ident.get(k)!r}' for k in diff[:4])}); choose another out=")
+            more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
+            raise ValueError(f"{run.root} holds an improvement run started with a different config: "
+                             f"{', '.join(f'{k} {old.get(k, _UNSET)!r} -> {new.get(k, _UNSET)!r}' for k in diff[:4])}{more}; "
+                             "rerun with its settings, or choose another out=")
         return
     run.root.mkdir(parents=True, exist_ok=True)
     store.write_json_atomic(path, {"identity": ident, "config": cfg})

@@ -4,9 +4,9 @@ No policy and no critic run: each episode starts from its recorded start (the fi
 saved simulator state where the dataset has one, else ``reset(variant, seed)`` with the seed the
 collection derived for it, :func:`rl.data.rollout.episode_spec`) and is stepped with its recorded
 joint commands, which retraces it exactly; the replay is checked against the recorded first
-observation and outcome. Each episode becomes ``episode_<id>.mp4`` (and ``.gif``, a frame strip
-and a poster frame) in ``out`` (default ``<dataset>/videos``), the executed chunk drawn at each
-decision (:mod:`rerank.videos`).
+observation and outcome. Each episode becomes ``episode_00003.mp4`` (and ``.gif``, a frame strip
+and a poster frame; :func:`rerank.videos.video_name`, as ``rerank-eval``'s) in ``out`` (default
+``<dataset>/videos``), the executed chunk drawn at each decision (:mod:`rerank.videos`).
 
     rerank-render dataset=data/lift_scripted 'episodes=[0,1,2]'
 """
@@ -20,7 +20,7 @@ from rl.cli import hydra_command
 from rl.data.dataset import EpisodeDataset
 from rl.data.rollout import episode_spec
 from rl.envs.gym_env import is_gym_task
-from rerank.videos import RECORDING_FORMAT, VideoSettings, paired_video
+from rerank.videos import RECORDING_FORMAT, VideoSettings, paired_video, video_name
 
 
 def dataset_recording(ds: EpisodeDataset, episode: int) -> dict:
@@ -65,7 +65,7 @@ def render_dataset(cfg: dict) -> list[dict]:
     out = Path(cfg["out"]).expanduser().resolve() if cfg.get("out") else ds.root.resolve() / "videos"
     done = []
     for e in episodes:
-        info = paired_video([dataset_recording(ds, e)], settings, out, f"episode_{e:05d}")
+        info = paired_video([dataset_recording(ds, e)], settings, out, video_name(e))
         done.append({"episode": e, **info})
         print(f"episode {e}: {out / info['mp4']} ({info['frames']} frames, {info['width']}x{info['height']})")
     return done

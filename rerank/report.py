@@ -26,6 +26,8 @@ section (or a missing optional sub-key such as ``offline.scatter``) is skipped, 
                  "arms": [{"label", "success", "return", "steps"}, ...],
                  "mp4", "gif", "strip", "poster": paths relative to the report's folder}, ...]}
 
+Both pages open with the headline (:mod:`rerank.headline`): the base, the best reranked arm, the
+oracle and headroom captured, the paired p-value and a verdict in words computed from them.
 Rates (``success_rate``, ``ci_low``, ``ci_high``) are fractions in [0, 1]; the report shows them
 as percentages. ``nan`` / ``None`` values print as "n/a". Plots are drawn on
 :class:`matplotlib.figure.Figure` objects with the Agg canvas, so writing a report neither
@@ -46,11 +48,15 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FixedLocator, NullLocator, PercentFormatter
 
 from rerank import metrics
+from rerank.headline import headline, headline_cells
 from rerank.html_report import write_html
 from rerank.report_tables import (ARM_ORDER, BRANCHED_NOTE, VS_BASE_NOTE, sorted_arms, fmt, is_missing, arms_table, branched_table,
                                   headroom_line, offline_table, online_meta, video_caption, vs_base_table)
 
-__all__ = ["write_report", "ARM_ORDER"]
+__all__ = ["write_report", "report_pages", "ARM_ORDER", "REPORT_PAGES"]
+
+#: the report's pages in the order a person is pointed to them: the page to open first
+REPORT_PAGES = ("report.html", "report.md")
 
 _ARM_STYLE = {
     "base": {"color": "0.35", "marker": "s"},
@@ -128,64 +134,79 @@ def _rate_bounds(arm: Mapping[str, Any]) -> tuple[float, float, float]:
     return rate, lo, hi
 
 
+_LABELS = {"random": "random-of-N (uniform pick)", "reranked": "reranked-of-N (critic's pick)",
+           "oracle": "oracle (best of N base draws)"}
+_FONT = {"title": 15, "label": 13, "tick": 12, "legend": 12, "note": 11}
+
+
+def _arm_series(rows: Sequence[Mapping[str, Any]], offset: float) -> tuple[np.ndarray, ...]:
+    """x (N, nudged by ``offset``), rate and its interval bounds of one arm's rows."""
+    x = np.array([int(a["n"]) for a in rows], dtype=float) * offset
+    bounds = np.array([_rate_bounds(a) for a in rows])
+    return x, bounds[:, 0], bounds[:, 1], bounds[:, 2]
+
+
 def plot_success_vs_n(online: Mapping[str, Any], path: Path) -> Path | None:
-    """Success rate against N (log2 axis), Wilson intervals as error bars, base as a band."""
+    """Success rate against N (log2 axis) on a full 0-100% axis: every arm with its 95% Wilson
+    interval as error bars, the base (N = 1) as a horizontal reference line with its interval as a
+    band, the reranked rates written at their points, the legend below the axes (off the data)."""
     arms = [a for a in sorted_arms(online) if not is_missing(a.get("success_rate"))]
     if not arms:
         return None
     base = [a for a in arms if a["arm"] == "base"]
     others = [a for a in arms if a["arm"] != "base"]
     ns = sorted({int(a["n"]) for a in others}) or [1]
-    x_lo, x_hi = min(ns) / 1.4, max(ns) * 1.4
+    x_lo, x_hi = min(ns) / 1.5, max(ns) * 1.5
 
-    fig = _new_figure()
+    fig = Figure(figsize=(9.0, 6.4), dpi=_DPI, layout="constrained")  # constrained: room for the legend outside
+    FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    lows, highs = [], []
     if base:
         rate, lo, hi = _rate_bounds(base[0])  # protocol: one base arm, N = 1
         style = _ARM_STYLE["base"]
-        ax.axhspan(lo, hi, color=style["color"], alpha=0.15, lw=0, label="base 95% CI")
-        ax.axhline(rate, color=style["color"], ls="--", lw=1.5, label=f"base (N=1): {rate:.1%}")
-        lows.append(lo)
-        highs.append(hi)
+        ax.axhspan(lo, hi, color=style["color"], alpha=0.12, lw=0, label="base 95% CI")
+        ax.axhline(rate, color=style["color"], ls="--", lw=2.0, label=f"base (N=1): {rate:.1%}")
+        ax.annotate(f"base {rate:.1%}", (x_hi, rate), xytext=(-4, 4), textcoords="offset points", ha="right",
+                    va="bottom", fontsize=_FONT["note"], color=style["color"])
 
     names = [n for n in ARM_ORDER if n != "base"]
     names += sorted({a["arm"] for a in others} - set(names))
     present = [n for n in names if any(a["arm"] == n for a in others)]
     # small multiplicative offsets so overlapping intervals at one N stay distinguishable
-    offsets = {n: 2 ** (0.06 * (i - (len(present) - 1) / 2)) for i, n in enumerate(present)}
+    offsets = {n: 2 ** (0.07 * (i - (len(present) - 1) / 2)) for i, n in enumerate(present)}
     for name in present:
-        rows = [a for a in others if a["arm"] == name]
-        x = np.array([int(a["n"]) for a in rows], dtype=float) * offsets[name]
-        bounds = np.array([_rate_bounds(a) for a in rows])
-        y, lo, hi = bounds[:, 0], bounds[:, 1], bounds[:, 2]
+        x, y, lo, hi = _arm_series([a for a in others if a["arm"] == name], offsets[name])
         style = _ARM_STYLE.get(name, {"marker": "D"})
-        ax.errorbar(
-            x, y, yerr=np.vstack([y - lo, hi - y]), label=name, capsize=4, lw=1.8, ms=6, **style
-        )
-        lows.extend(lo)
-        highs.extend(hi)
+        ax.errorbar(x, y, yerr=np.vstack([y - lo, hi - y]), label=_LABELS.get(name, name), capsize=5, lw=2.2, ms=8,
+                    elinewidth=1.6, **style)
+        if name == "reranked":  # the arm the report is about: its rates readable without the axis
+            for xi, yi in zip(x, y):
+                ax.annotate(f"{yi:.0%}", (xi, yi), xytext=(7, -4), textcoords="offset points", ha="left", va="top",
+                            fontsize=_FONT["note"], color=style["color"], fontweight="bold")
 
     ax.set_xscale("log", base=2)
     ax.set_xlim(x_lo, x_hi)
     ax.xaxis.set_major_locator(FixedLocator(ns))
     ax.xaxis.set_minor_locator(NullLocator())
     ax.set_xticklabels([str(n) for n in ns])
-    pad = 0.05
-    ax.set_ylim(max(-0.02, min(lows) - pad), min(1.02, max(highs) + pad))
+    ax.set_ylim(-0.02, 1.04)  # the whole scale: a gain is read against 0-100%, not a zoomed window
     ax.yaxis.set_major_formatter(PercentFormatter(1.0))
-    ax.set_xlabel("N (candidate chunks per decision, log₂ scale)")
-    ax.set_ylabel("Success rate (95% Wilson CI)")
+    ax.tick_params(labelsize=_FONT["tick"])
+    ax.set_xlabel("N (candidate chunks per decision, log₂ scale)", fontsize=_FONT["label"])
+    ax.set_ylabel("Success rate (error bars: 95% Wilson CI)", fontsize=_FONT["label"])
     title = "Success rate vs N"
     details = [f"{online['variants']} variants" if online.get("variants") else None,
                f"{online['episodes']} episodes per arm" if online.get("episodes") else None]
     details = [d for d in details if d]
     if details:
         title += " (" + ", ".join(details) + ")"
-    ax.set_title(title)
+    ax.set_title(title, fontsize=_FONT["title"])
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
-    return _save(fig, path)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(labels)), fontsize=_FONT["legend"],
+               frameon=False)
+    fig.savefig(path, dpi=_DPI)  # constrained layout: no tight_layout
+    return path
 
 
 def _lim_with_margin(*arrays: np.ndarray) -> tuple[float, float]:
@@ -357,6 +378,16 @@ def _videos_md(videos: Sequence[Mapping[str, Any]]) -> list[str]:
     return lines
 
 
+def _headline_md(report: Mapping[str, Any]) -> list[str]:
+    """The verdict and the headline's figures (one table row), or nothing without an online base arm."""
+    h = headline(report)
+    if h is None:
+        return []
+    cells = headline_cells(h)
+    row = [f"**{c.value}**" + (f" · {c.detail}" if c.detail else "") for c in cells]
+    return [f"**Verdict:** {h.verdict.text}", ""] + _md_table([c.label for c in cells], [row], "r" * len(cells)) + [""]
+
+
 def _provenance_md(report: Mapping[str, Any]) -> list[str]:
     lines: list[str] = []
     hashes = _section(report, "hashes")
@@ -374,6 +405,11 @@ def _provenance_md(report: Mapping[str, Any]) -> list[str]:
 # --------------------------------------------------------------------------------------------
 # entry point
 # --------------------------------------------------------------------------------------------
+
+
+def report_pages(out_dir: Path) -> list[Path]:
+    """The report pages written in ``out_dir``, ``report.html`` first (what a command's last lines name)."""
+    return [Path(out_dir) / name for name in REPORT_PAGES if (Path(out_dir) / name).exists()]
 
 
 def write_report(report: dict, out_dir: Path) -> list[Path]:
@@ -401,7 +437,7 @@ def write_report(report: dict, out_dir: Path) -> list[Path]:
     p_calib = plot_calibration(offline, out_dir / "calibration.png") if offline else None
     p_rank = plot_ranking_example(branched, out_dir / "ranking_example.png") if branched else None
 
-    lines = ["# chunk-rerank evaluation report", ""]
+    lines = ["# chunk-rerank evaluation report", ""] + _headline_md(report)
     for warning in report.get("warnings") or []:  # a critic that does not rank at one state: said first
         lines += [f"> **{warning}**", ""]
     if online:

@@ -9,10 +9,15 @@ reached the recorded outcome, so a video can never show another episode than the
 
 :func:`paired_video` puts several recordings of one start side by side (base and reranked in
 ``rerank-eval ... videos=K``; one recording in ``rerank-render``): one column per arm, one row
-per camera, a label bar per arm (arm, episode, outcome, step) and a footer with the shared start
-digest and the score colour scale. At each decision of an arm that recorded candidates, the N
-candidates' tool paths are drawn into the scene coloured by the critic's score (red low, green
-high) and the chosen one thicker; an arm without candidates shows the chunk it executes, white.
+per camera, each view labelled with its camera's name, a label bar per arm (arm, episode, outcome,
+step) and a footer with the shared start digest and the score colour scale. The task camera's view
+is a window of its image on the workspace (:data:`rl.envs.render.TASK_VIEW`: the same viewpoint and
+projection, closer). In ``rerank-eval``'s videos the footer is left out of the frames and shown by
+report.html under the player instead, where the player's controls do not cover it. Every file of
+one episode is named by :func:`video_name` (``episode_00003.mp4``, ...), by both commands. At
+each decision of an arm that recorded candidates, the N candidates' tool paths are drawn into the
+scene coloured by the critic's score (red low, green high) and the chosen one thicker; an arm
+without candidates shows the chunk it executes, white.
 """
 
 from __future__ import annotations
@@ -30,7 +35,8 @@ import torch
 from rl import keys
 from rl.data.rollout import EpisodeRecord, state_digest
 from rl.envs.registry import task_class
-from rl.envs.render import EpisodeReplay, SceneRenderer, chunk_traces, score_colors
+from rl.envs.render import TASK_VIEW, EpisodeReplay, SceneRenderer, ViewCrop, chunk_traces, score_colors
+from rl.robot.model import CAMERA_NAME
 from rl.schemas import VideoConfig
 
 RECORDING_FORMAT = "chunk-rerank/recording"
@@ -39,13 +45,25 @@ _GREEN, _RED, _FG, _BG = (120, 220, 120), (240, 110, 100), (235, 235, 235), (24,
 
 
 _DEFAULTS = VideoConfig()  # the defaults live once, in the config schema (configs/evaluate.yaml's video:)
+#: what each view is labelled with in the frames; the task camera is the pose contract's frame
+CAMERA_LABELS = {CAMERA_NAME: f"{CAMERA_NAME}: task camera", "overview": "overview camera"}
+
+
+def video_name(episode: int) -> str:
+    """The stem of one episode's files (``episode_00003`` -> ``.mp4``, ``.gif``, ``_strip.png``, ``_poster.png``):
+    five digits, as the episode recordings (:func:`recording_path`), for ``rerank-eval`` and ``rerank-render`` alike."""
+    if int(episode) < 0:
+        raise ValueError(f"an episode id is not negative, got {episode}")
+    return f"episode_{int(episode):05d}"
 
 
 @dataclass(frozen=True)
 class VideoSettings:
     """How episodes are rendered: frame size per camera, every ``stride``-th control step, cameras,
     playback ``fps``, a GIF at ``gif_scale`` of the MP4's size (every second video frame), shadows
-    (costly in software), and whether candidate traces are drawn."""
+    (costly in software), whether candidate traces are drawn, and the window of the task camera's
+    image shown (``task_view``; ``None``: its whole image). ``task_view`` is not a config field
+    (``VideoConfig``): configs get the default."""
 
     width: int = _DEFAULTS.width
     height: int = _DEFAULTS.height
@@ -56,6 +74,16 @@ class VideoSettings:
     gif_scale: float = _DEFAULTS.gif_scale
     shadows: bool = _DEFAULTS.shadows
     traces: bool = _DEFAULTS.traces
+    task_view: ViewCrop | None = TASK_VIEW
+
+    def crops(self) -> dict[str, ViewCrop]:
+        """The renderer's view crops: the task camera's window, where it is rendered."""
+        return {CAMERA_NAME: self.task_view} if self.task_view is not None and CAMERA_NAME in self.cameras else {}
+
+    def camera_label(self, camera: str) -> str:
+        """The text drawn on ``camera``'s view."""
+        label = CAMERA_LABELS.get(camera, camera)
+        return label + (" (zoomed)" if camera in self.crops() else "")
 
     @classmethod
     def from_config(cls, cfg: dict | None) -> "VideoSettings":
@@ -147,7 +175,8 @@ def render_recording(recording: dict, settings: VideoSettings) -> list[tuple[int
     if first is not None and not np.array_equal(sim.state().astype(np.float32), np.asarray(first, dtype=np.float32)):
         raise ValueError(f"replay of {where} does not start from the recorded first observation "
                          "(the dataset's seed or variant does not give its start)")
-    with SceneRenderer(sim.model, settings.width, settings.height, settings.cameras, shadows=settings.shadows) as r:
+    with SceneRenderer(sim.model, settings.width, settings.height, settings.cameras, shadows=settings.shadows,
+                       crops=settings.crops()) as r:
         traces = _traces_at(recording, sim.model) if settings.traces else None
         frames = list(replay.frames(r, settings.stride, traces))
     if recording.get("start_digest") and state_digest(replay.start_state) != recording["start_digest"]:
@@ -212,6 +241,25 @@ def _legend(width: int, size: int, text: str, scale: bool = True) -> np.ndarray:
     return np.asarray(img)
 
 
+def label_view(frame: np.ndarray, text: str, size: int) -> np.ndarray:
+    """``frame`` with ``text`` (a camera's name) in its top-left corner, light on a dark box, so a
+    view says which camera it is; the frame itself is not changed."""
+    from PIL import Image, ImageDraw
+
+    img = Image.fromarray(frame)
+    draw = ImageDraw.Draw(img, "RGBA")
+    pad = max(1, size // 4)
+    left, top, right, bottom = draw.textbbox((pad + 2, pad + 1), text, font=_font(size))
+    draw.rectangle((0, 0, right + pad + 1, bottom + pad), fill=(*_BG, 190))  # translucent: the scene stays visible
+    draw.text((pad + 2, pad + 1), text, fill=_FG, font=_font(size))
+    return np.asarray(img)
+
+
+def _views(frames: dict[str, np.ndarray], settings: VideoSettings, size: int) -> list[np.ndarray]:
+    """One recording's views at one step, top to bottom in ``settings.cameras``' order, each labelled."""
+    return [label_view(frames[c], settings.camera_label(c), size) for c in settings.cameras]
+
+
 def _pad(frame: np.ndarray, multiple: int = _MACRO) -> np.ndarray:
     h, w = frame.shape[:2]
     return np.pad(frame, ((0, -h % multiple), (0, -w % multiple), (0, 0)))
@@ -222,8 +270,9 @@ def _outcome(rec: dict) -> tuple[str, tuple[int, int, int]]:
 
 
 def compose_frame(recordings: Sequence[dict], frames: Sequence[dict[str, np.ndarray]], steps: Sequence[int],
-                  settings: VideoSettings, footer: str) -> np.ndarray:
-    """One video frame: per recording a column (label bar, then one frame per camera), a footer below."""
+                  settings: VideoSettings, footer: str | None) -> np.ndarray:
+    """One video frame: per recording a column (label bar, then one labelled view per camera), and
+    ``footer`` (the start digest and the score colour scale) below, unless it is ``None``."""
     size = _font_size(settings.width)
     cols = []
     for rec, fr, t in zip(recordings, frames, steps):
@@ -231,9 +280,16 @@ def compose_frame(recordings: Sequence[dict], frames: Sequence[dict[str, np.ndar
         n = int(rec["steps"])
         step = f"step {t}/{n}" + ("  (ended)" if t >= n else "")
         head = _text_panel(settings.width, [(rec["label"], _FG), (f"episode {rec['episode']}: {word}", color), (step, _FG)], size)
-        cols.append(np.concatenate([head] + [fr[c] for c in settings.cameras], axis=0))
+        cols.append(np.concatenate([head] + _views(fr, settings, _view_font_size(settings.width)), axis=0))
     body = np.concatenate(cols, axis=1)
+    if footer is None:
+        return _pad(body)
     return _pad(np.concatenate([body, _legend(body.shape[1], size, footer, _has_scores(recordings))], axis=0))
+
+
+def _view_font_size(width: int) -> int:
+    """The camera label's font: a little smaller than the label bars', it sits on the picture."""
+    return max(8, round(0.85 * _font_size(width)))
 
 
 def _has_scores(recordings: Sequence[dict]) -> bool:
@@ -304,15 +360,20 @@ def frame_strip(recordings: Sequence[dict], rendered: Sequence[list], settings: 
             shown, fr = max(((s, f) for s, f in frames if s <= t), key=lambda x: x[0])
             head = _text_panel(settings.width, [(f"{rec['label']}, step {shown}" + (" (ended)" if shown < t else ""), _FG),
                                                 (f"episode {rec['episode']}: {word}", color)], size)
-            cells.append(np.pad(np.concatenate([head, fr[camera]], axis=0), ((0, 0), (0, 2), (0, 0))))
+            view = label_view(fr[camera], settings.camera_label(camera), _view_font_size(settings.width))
+            cells.append(np.pad(np.concatenate([head, view], axis=0), ((0, 0), (0, 2), (0, 0))))
         rows.append(np.pad(np.concatenate(cells, axis=1), ((0, 2), (0, 0), (0, 0))))
     strip = np.concatenate(rows, axis=0)
     return np.concatenate([strip, _legend(strip.shape[1], size, _footer(recordings), _has_scores(recordings))], axis=0)
 
 
-def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: Path, name: str) -> dict:
+def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: Path, name: str,
+                 footer_in_frame: bool = True) -> dict:
     """Render ``recordings`` (episodes of one start) side by side into ``out_dir/name.mp4`` (and
-    ``name.gif``, ``name_strip.png``); returns their file names and the frame count and size."""
+    ``name.gif``, ``name_strip.png``, ``name_poster.png``); returns their file names, the frame count
+    and size, the ``footer`` text and whether candidates were scored (``scores``: the colour scale
+    applies). Without ``footer_in_frame`` the video's frames end at the last camera row (a page
+    shows the footer under its player); the frame strip keeps its footer either way."""
     from PIL import Image
 
     out_dir = Path(out_dir)
@@ -323,7 +384,8 @@ def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: P
     video = []
     for i in range(length):
         picked = [r[min(i, len(r) - 1)] for r in rendered]  # an arm that ended holds its last frame
-        video.append(compose_frame(recordings, [f for _, f in picked], [t for t, _ in picked], settings, footer))
+        video.append(compose_frame(recordings, [f for _, f in picked], [t for t, _ in picked], settings,
+                                   footer if footer_in_frame else None))
     files = {"mp4": write_mp4(video, out_dir / f"{name}.mp4", settings.fps).name}
     if settings.gif:
         files["gif"] = write_gif(video, out_dir / f"{name}.gif", settings.fps, settings.gif_scale).name
@@ -332,15 +394,17 @@ def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: P
     poster = out_dir / f"{name}_poster.png"
     Image.fromarray(video[0]).save(poster)  # the first decision: every candidate drawn, the outcomes in the labels
     files.update(strip=f"{name}_strip.png", poster=poster.name)
-    return {**files, "frames": len(video), "width": int(video[0].shape[1]), "height": int(video[0].shape[0])}
+    return {**files, "frames": len(video), "width": int(video[0].shape[1]), "height": int(video[0].shape[0]),
+            "footer": footer, "scores": _has_scores(recordings)}
 
 
 def evaluation_videos(out: Path, keys_shown: Sequence[str], count: int, settings: VideoSettings,
                       labels: Sequence[str] | None = None) -> list[dict]:
     """Render the first ``count`` recorded episodes of an evaluation in ``out`` (their recordings in
     ``out/videos/recordings``, one per job key) side by side into ``out/videos``; one dict per
-    episode for the report: the episode, its start digest, each arm's outcome and the files
-    (paths relative to ``out``)."""
+    episode for the report: the episode, its start digest, each arm's outcome, the files (paths
+    relative to ``out``) and the footer text, which report.html shows under the player (the
+    frames leave it out: a player's controls would cover it there)."""
     folder = Path(out) / "videos"
     items = []
     for e in range(count):
@@ -351,11 +415,12 @@ def evaluation_videos(out: Path, keys_shown: Sequence[str], count: int, settings
         recs = [load_recording(p) for p in paths]
         for rec, label in zip(recs, labels or [r["label"] for r in recs]):
             rec["label"] = label
-        info = paired_video(recs, settings, folder, f"episode_{e:04d}")
+        info = paired_video(recs, settings, folder, video_name(e), footer_in_frame=False)
         files = {k: f"videos/{info[k]}" for k in ("mp4", "gif", "strip", "poster") if k in info}
         items.append({"episode": e, "start_digest": recs[0]["start_digest"],
                       "same_start": len({r["start_digest"] for r in recs}) == 1,
                       "arms": [{"key": r["key"], "label": r["label"], "success": bool(r["success"]), "return": float(r["return"]),
                                 "steps": int(r["steps"])} for r in recs],
-                      **files, "frames": info["frames"], "width": info["width"], "height": info["height"]})
+                      **files, "frames": info["frames"], "width": info["width"], "height": info["height"],
+                      "footer": info["footer"], "scores": info["scores"]})
     return items

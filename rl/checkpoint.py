@@ -12,6 +12,7 @@ leaves a torn checkpoint); :func:`read` checks the kind and version and says wha
 from __future__ import annotations
 
 import os
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -39,10 +40,26 @@ def read(path: str | os.PathLike[str], kind: str, version: int, map_location: st
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # a torn file, a pickle with code in it, not a torch file at all
-        raise ValueError(f"{path!r} is not a readable torch checkpoint: {e}") from e
+        raise unreadable(path, kind, e) from e
     found = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
     if found != PREFIX + kind:
         raise ValueError(f"{path!r} is not a {kind} checkpoint (format {found!r}, expected {PREFIX + kind!r})")
     if ckpt.get("format_version") != version:
         raise ValueError(f"{path!r} is {kind} checkpoint version {ckpt.get('format_version')!r}; this code reads version {version}")
     return ckpt
+
+
+def unreadable(path: str, kind: str, error: Exception) -> ValueError:
+    """The one-line error for a checkpoint ``torch.load`` could not read.
+
+    :func:`write` saves through ``torch.save``, a zip archive, so a file that is no whole zip
+    archive (a copy cut short, a disk that filled up, an interrupted download) is truncated or
+    corrupt: torch says so in several lines (``PytorchStreamReader failed reading zip archive``,
+    ``[Errno 22] Invalid argument``, ``EOFError``), which say neither which file nor what to do."""
+    what = f"{kind.replace('_', ' ')} checkpoint {path}"
+    if not zipfile.is_zipfile(path) or isinstance(error, (EOFError, OSError, zipfile.BadZipFile)) \
+            or "PytorchStreamReader" in str(error):
+        return ValueError(f"{what} is truncated or corrupt ({os.path.getsize(path)} bytes): retrain it or copy it again")
+    first = next((line.strip() for line in str(error).splitlines() if "Unsupported global" in line), None)
+    reason = first or (str(error).strip().splitlines() or [type(error).__name__])[0]
+    return ValueError(f"{what} is not a readable torch checkpoint: {reason}")

@@ -2,13 +2,13 @@
 
     rerank-import format=lerobot path=data/lift_scripted_lerobot out=data/lift_from_lerobot
 
-(The module is not called ``import`` because that is a Python keyword.)
+(The module is not called ``import`` because that is a Python keyword.) The importer is imported
+only once the config has been composed and checked (:func:`rl.cli.hydra_command`).
 """
 
 from rl.cli import hydra_command
-from rl.data.formats import import_dataset
 
-main = hydra_command("import", import_dataset, "rerank-import")
+main = hydra_command("import", "rl.data.formats:import_dataset", "rerank-import")
 
 if __name__ == "__main__":
     main()

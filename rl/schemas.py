@@ -7,6 +7,11 @@ key and value against these dataclasses: an unknown key or a value outside a cho
 choices in the message. The YAML files hold each command's settings; these dataclasses hold the
 types, the choices and the defaults the YAML does not override. The critics' schemas are their
 own config dataclasses (:mod:`rl.critics.config`).
+
+What types cannot say, :func:`check` checks on the composed config: no key the schema lacks
+(``+key=`` adds one otherwise) and no size below its bound (:data:`AT_LEAST`: ``episodes=0``).
+This module imports only torch-free modules, so that a command answers ``--help`` or a config
+error without loading the stack (:mod:`rl.cli`).
 """
 
 from __future__ import annotations
@@ -17,11 +22,11 @@ from typing import Any, Dict, List, Optional
 
 from omegaconf import MISSING
 
-from rl.critics.config import CQLLatentConfig, MCConfig
+# only torch-free modules: composing and checking a config must not load the stack (rl.cli)
+from rl.critics.config import CQLLatentConfig, MCConfig, WithinStateConfig
 from rl.data.ray_pool import RayConfig
-from rl.critics.within_state import WithinStateConfig
-from rl.policies.features import ChunkFrame
 from rl.policies.flow.config import FlowConfig
+from rl.policies.frames import ChunkFrame
 
 
 class VariantSet(str, Enum):
@@ -371,7 +376,8 @@ class DemoCollectConfig:
 class DemoTrainConfig:
     critic: str = "mc"
     epochs: int = 50
-    overrides: Dict[str, Any] = field(default_factory=dict)
+    # Any, not Dict: a typed empty dict is a struct node, so train.overrides={epochs: 5} was refused
+    overrides: Any = None
 
 
 @dataclass
@@ -473,6 +479,98 @@ class ImproveConfig:
     torch_threads: Any = "auto"  # auto | a positive integer (rl.threads.choose_threads)
 
 
+# ----------------------------------------------------------------------------- bounds
+#: The least value of each integer size, by schema class (a subclass inherits its bases' bounds;
+#: a list's every item is checked; ``None`` passes: an optional size left unset). :func:`check`
+#: applies them when a command composes its config, so ``episodes=0`` or ``n=[0]`` fails before
+#: any work instead of writing an empty dataset or failing after the base episodes ran. Where 0
+#: means "none" or "off" the bound is 0 (``rounds``: round 0 only; ``videos``; ``within_state.states``
+#: and ``branched.states``: no within-state estimate). A ranking of candidates needs two of them.
+#: The critics' and the flow policy's own fields are checked by their config classes' ``validate``.
+AT_LEAST: dict[type, dict[str, int]] = {
+    GymTaskConfig: {"max_episode_steps": 1},
+    ScriptedPolicyConfig: {"chunk_len": 1},
+    RerankedPolicyConfig: {"n": 1, "chunk_len": 1},
+    RayConfig: {"num_cpus": 1, "memory_per_worker_mb": 1, "max_retries": 0},
+    WithinStateConfig: {"states": 0, "n": 2, "rollouts": 1, "envs": 1},
+    CollectConfig: {"episodes": 1, "workers": 1, "envs_per_worker": 1, "replan_every": 1, "shard_episodes": 1},
+    BranchedConfig: {"states": 0, "n": 2, "rollouts": 1},
+    VideoConfig: {"n": 1, "width": 1, "height": 1, "stride": 1},
+    EvaluateConfig: {"episodes": 1, "n": 1, "oracle_samples": 1, "videos": 0, "workers": 1, "envs_per_worker": 1,
+                     "replan_every": 1},
+    LeRobotExportConfig: {"fps": 1, "chunks_size": 1},
+    ImportConfig: {"chunk_len": 1, "replan_every": 1, "shard_episodes": 1},
+    RenderConfig: {"episodes": 0},  # episode indices
+    DemoCollectConfig: {"episodes": 1},
+    DemoTrainConfig: {"epochs": 0},
+    DemoEvalConfig: {"episodes": 1, "n": 1, "oracle_samples": 1},
+    DemoConfig: {"workers": 1, "envs_per_worker": 1},
+    ImproveCollectConfig: {"envs_per_worker": 1, "shard_episodes": 1},
+    ImproveDistilConfig: {"epochs": 1, "batch_size": 1},  # the flow's own bounds (FlowConfig.validate)
+    ImproveEvalConfig: {"episodes": 1, "envs_per_worker": 1, "oracle_samples": 1},
+    ImproveConfig: {"rounds": 0, "episodes_per_round": 1, "n": 1, "workers": 1, "replan_every": 1},
+}
+
+
+def bounds_of(schema: type) -> dict[str, int]:
+    """The :data:`AT_LEAST` bounds of ``schema``, its bases' included (the subclass's win)."""
+    out: dict[str, int] = {}
+    for cls in reversed(schema.__mro__):
+        out.update(AT_LEAST.get(cls, {}))
+    return out
+
+
+def check(cfg: Any, prefix: str = "") -> None:
+    """Check a composed config (an OmegaConf ``DictConfig``) for what its types cannot say; a
+    ``ValueError`` names the first problem.
+
+    * a key its schema does not know: Hydra's ``+key=value`` adds one even to a structured
+      config (it opens the node for the addition), so ``+episods=10`` would otherwise run with
+      the default ``episodes``; it is refused like the typo ``episods=10``, with a close match.
+      Nodes that are plain dicts (``ray.resources_per_worker``, ``train.overrides``) take any key.
+    * a size below its bound (:data:`AT_LEAST`): ``episodes must be >= 1, got 0``.
+    """
+    from dataclasses import fields, is_dataclass
+
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+
+    schema = OmegaConf.get_type(cfg)
+    if isinstance(schema, type) and is_dataclass(schema):
+        known = [f.name for f in fields(schema)]
+        present = set(cfg.keys())  # (`in` is False for a mandatory ??? value; keys() holds it)
+        for key in cfg.keys():
+            if key not in known:
+                raise ValueError(unknown_key(str(key), known, prefix))
+        for name in known:  # ~key deletes one: the command would fail on it later, in the middle of its work
+            if name not in present:
+                raise ValueError(f"{prefix}{name} cannot be removed (~{prefix}{name}): the command reads it; set it instead")
+        for name, low in bounds_of(schema).items():
+            if OmegaConf.is_missing(cfg, name) or cfg[name] is None:
+                continue
+            value = cfg[name]
+            items = list(enumerate(value)) if isinstance(value, ListConfig) else [(None, value)]
+            for i, item in items:
+                if isinstance(item, int) and not isinstance(item, bool) and item < low:
+                    where = f"{prefix}{name}" + (f"[{i}]" if i is not None else "")
+                    raise ValueError(f"{where} must be >= {low}, got {item}")
+    for key in cfg.keys():
+        if not OmegaConf.is_missing(cfg, key) and isinstance(cfg[key], DictConfig):
+            check(cfg[key], f"{prefix}{key}.")
+
+
+def unknown_key(key: str, known: list[str], prefix: str = "") -> str:
+    """The one-line message for a key ``prefix + key`` its node does not hold: a close match, else the valid keys."""
+    from rl.suggest import did_you_mean
+
+    hint = did_you_mean(key, known, prefix)
+    if hint:
+        return f"unknown key '{prefix}{key}': {hint}"
+    if not known:  # a plain dict left empty (train.overrides: {}): a key is added to it with +
+        return f"unknown key '{prefix}{key}': {prefix.rstrip('.') or 'the config'} holds no keys; add one with '+{prefix}{key}=...'"
+    where = f" of {prefix.rstrip('.')}" if prefix else ""
+    return f"unknown key '{prefix}{key}'; the valid keys{where} are {', '.join(sorted(known))}"
+
+
 GROUPS: dict[str, dict[str, type]] = {
     "task": {"robot_schema": RobotTaskConfig, "gym_schema": GymTaskConfig},
     "policy": {"scripted_schema": ScriptedPolicyConfig, "flow_schema": FlowPolicyConfig, "sb3_schema": SB3PolicyConfig,
@@ -486,9 +584,33 @@ COMMANDS: dict[str, type] = {"collect_schema": CollectConfig, "train_critic_sche
                              "improve_schema": ImproveConfig}
 
 
+def is_schema_option(name: str) -> bool:
+    """Whether ``name`` is one of these schemas' entries in a config group (``task/robot_schema``):
+    an implementation detail of the defaults lists, never an option to offer a user."""
+    return name.endswith("_schema")
+
+
+def _check_bounds_table() -> None:
+    """Every bound names a field of its schema (a renamed field must not drop its check silently)."""
+    from dataclasses import fields
+
+    for schema, bounds in AT_LEAST.items():
+        missing = sorted(set(bounds) - {f.name for f in fields(schema)})
+        if missing:
+            raise RuntimeError(f"rl.schemas.AT_LEAST names {missing}, which {schema.__name__} has no field for")
+
+
+_registered = False
+
+
 def register() -> None:
-    """Store every schema in Hydra's ConfigStore (idempotent)."""
+    """Store every schema in Hydra's ConfigStore (idempotent: the second call does nothing)."""
+    global _registered
+    if _registered:  # a module of several commands (rerank.commands) registers once
+        return
     from hydra.core.config_store import ConfigStore
+
+    _check_bounds_table()
 
     cs = ConfigStore.instance()
     for group, nodes in GROUPS.items():
@@ -496,3 +618,4 @@ def register() -> None:
             cs.store(group=group, name=name, node=node)
     for name, node in COMMANDS.items():
         cs.store(name=name, node=node)
+    _registered = True

@@ -4,15 +4,14 @@
     rerank-train-policy policy=flow dataset=data/lift_scripted
 
 The work is done by :func:`rl.critics.fit.train_critic_from_config` and
-:func:`rl.data.imitation.train_policy_from_config`.
+:func:`rl.data.imitation.train_policy_from_config`, each imported only once the config has been
+composed and checked (:func:`rl.cli.hydra_command`).
 """
 
 from rl.cli import hydra_command
-from rl.critics.fit import train_critic_from_config
-from rl.data.imitation import train_policy_from_config
 
-train_critic_main = hydra_command("train_critic", train_critic_from_config, "rerank-train-critic")
-train_policy_main = hydra_command("train_policy", train_policy_from_config, "rerank-train-policy")
+train_critic_main = hydra_command("train_critic", "rl.critics.fit:train_critic_from_config", "rerank-train-critic")
+train_policy_main = hydra_command("train_policy", "rl.data.imitation:train_policy_from_config", "rerank-train-policy")
 
 if __name__ == "__main__":  # python -m rl.train is rerank-train-critic; rerank-train-policy has no module form
     train_critic_main()

@@ -13,20 +13,37 @@ with :func:`load`.
 
 from __future__ import annotations
 
+import importlib
 import os
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
-from rl import checkpoint
-from rl.critics.base import Critic
-from rl.critics.config import CQLLatentConfig, CriticConfig, MCConfig
-from rl.policies.layout import ObsLayout
-from rl.critics.latent import LatentPlanCritic
-from rl.critics.mc import MCCritic
-from rl.critics.offline import CHECKPOINT_KIND, CHECKPOINT_VERSION, OfflineCritic
-from rl.critics.train import CRITIC_CLASSES, build_critic, train_critic
+    from rl.critics.base import Critic
+    from rl.critics.config import CQLLatentConfig, CriticConfig, MCConfig
+    from rl.critics.latent import LatentPlanCritic
+    from rl.critics.mc import MCCritic
+    from rl.critics.offline import OfflineCritic
+    from rl.critics.train import build_critic, train_critic
+    from rl.policies.layout import ObsLayout
+
+# Every name but load() loads on first use (PEP 562): the config schemas import the torch-free
+# rl.critics.config, which must not pull torch and the networks in through this package.
+_LAZY = {
+    "Critic": "rl.critics.base", "CQLLatentConfig": "rl.critics.config", "CriticConfig": "rl.critics.config",
+    "MCConfig": "rl.critics.config", "LatentPlanCritic": "rl.critics.latent", "MCCritic": "rl.critics.mc",
+    "OfflineCritic": "rl.critics.offline", "CHECKPOINT_KIND": "rl.critics.offline",
+    "CHECKPOINT_VERSION": "rl.critics.offline", "CRITIC_CLASSES": "rl.critics.train",
+    "build_critic": "rl.critics.train", "train_critic": "rl.critics.train", "ObsLayout": "rl.policies.layout",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def load(
@@ -42,6 +59,11 @@ def load(
     ``{"task": "lift_cube", "state_dim": 30, "chunk_len": 16}``) is compared with the saved layout;
     a ``ValueError`` names every field that differs, saved vs expected.
     """
+    from rl import checkpoint
+    from rl.critics.offline import CHECKPOINT_KIND, CHECKPOINT_VERSION
+    from rl.critics.train import CRITIC_CLASSES
+    from rl.policies.layout import ObsLayout
+
     if os.fspath(path).lower().endswith(".zip"):  # an SB3 agent: its own Q networks (rl.critics.sb3_q)
         from rl.critics.sb3_q import SB3QCritic
 

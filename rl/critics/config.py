@@ -3,7 +3,10 @@
 ``configs/critic/mc.yaml`` and ``configs/critic/cql_latent.yaml`` select these dataclasses as their
 schemas (registered by :mod:`rl.schemas`), so an unknown key or an out-of-range choice
 (``critic.loss=hl_guass``) fails when the command composes its config, naming the valid choices.
-Each config holds only its own variant's fields.
+Each config holds only its own variant's fields. :class:`WithinStateConfig` is the budget of the
+within-state ranking estimate that ``rerank-train-critic`` runs after training. This module
+imports nothing heavy (no torch): the command schemas import it to check a config in a fraction
+of a second.
 
 ``chunk_frame`` and ``object_block`` default to ``None``: the task's own setting (``chunk_frame``
 and ``object_block`` in ``configs/task/<task>.yaml``), resolved by :func:`with_task_frame` when
@@ -18,7 +21,7 @@ from dataclasses import asdict, dataclass, field, fields
 from enum import Enum
 from typing import Any, ClassVar, Optional
 
-from rl.policies.features import ChunkFrame
+from rl.policies.frames import ChunkFrame
 
 
 class Loss(str, Enum):
@@ -234,6 +237,27 @@ class CQLLatentConfig(CriticConfig):
 
 
 VARIANTS: dict[str, type[CriticConfig]] = {"mc": MCConfig, "cql_latent": CQLLatentConfig}
+
+
+@dataclass
+class WithinStateConfig:
+    """The budget of the within-state estimate (:mod:`rl.critics.within_state`, which re-exports it;
+    it lives here, torch-free, because the training command's schema holds it).
+
+    Attributes:
+        states: held-out decision states branched (M); 0 skips the estimate.
+        n: candidates per state (N), drawn from the data's own base policy.
+        rollouts: rollouts per candidate (R); the truth is their mean return.
+        min_candidate_spread: a state is drawn only where some candidate's tool path strays this
+            far (metres; for non-pose chunks, any entry by this much) from the first candidate's.
+        envs: simulations stepped together.
+    """
+
+    states: int = 20
+    n: int = 16
+    rollouts: int = 2
+    min_candidate_spread: float = 5e-3
+    envs: int = 64
 
 
 def _one_of(field_name: str, value: Any, allowed: tuple[str, ...], optional: bool = False) -> None:

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -30,6 +29,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from rl import keys
+from rl.critics.config import WithinStateConfig  # its torch-free home: the schemas import it
 from rl.data import store
 from rl.data.dataset import EpisodeDataset, UnionDataset
 from rl.policies.features import POSITION_INDEX
@@ -40,26 +40,6 @@ from rl.seeding import digest, mix
 #: the figures reported per critic, each with a ``<name>_ci`` bootstrap interval
 FIGURES = (("within_state_spearman", within_state_spearman), ("top1_agreement", top1_agreement),
            ("regret_ratio", regret_ratio))
-
-
-@dataclass
-class WithinStateConfig:
-    """The budget of the within-state estimate.
-
-    Attributes:
-        states: held-out decision states branched (M); 0 skips the estimate.
-        n: candidates per state (N), drawn from the data's own base policy.
-        rollouts: rollouts per candidate (R); the truth is their mean return.
-        min_candidate_spread: a state is drawn only where some candidate's tool path strays this
-            far (metres; for non-pose chunks, any entry by this much) from the first candidate's.
-        envs: simulations stepped together.
-    """
-
-    states: int = 20
-    n: int = 16
-    rollouts: int = 2
-    min_candidate_spread: float = 5e-3
-    envs: int = 64
 
 
 # ----------------------------------------------------------------------------- states

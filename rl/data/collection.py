@@ -5,28 +5,37 @@ whole episodes as shards (see :mod:`rl.data.store`). Our own pool rather than to
 multi-process collectors: those yield fixed-size frame batches, our commit unit is an episode.
 Episode ``e`` always gets the same variant and seed (derived from ``seed`` and ``e``), so a
 resumed collection runs exactly the missing episodes.
+
+Ctrl-C or SIGTERM (:mod:`rl.interrupts`): every worker commits the episodes it finished that are
+in no shard yet as one last, shorter shard, and the command prints one line (what was kept,
+``rerun the same command to resume``) and exits with status 130, no traceback. The rerun collects
+exactly the other episodes and the dataset is the uninterrupted one (episodes are read in id
+order, whatever shards they landed in).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import time
 import uuid
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
 from rl import __version__ as package_version
+from rl import interrupts
 from rl.data import store
 from rl.data.pool import Message, run_workers
-from rl.data.ray_pool import check_backend, current_node, run_ray_workers
+from rl.data.ray_pool import backend_runtime, check_backend, check_ray_config, current_node, run_ray_workers
 from rl.data.rollout import EpisodeRecord, RolloutRunner, episode_spec
 from rl.envs.env import make_env
 from rl.envs.gym_env import env_options, prepare_config, task_key
 from rl.envs.registry import task_class, task_from_config
+from rl.interrupts import Interrupted
 from rl.policies.loading import build_policy
 from rl.seeding import digest, mix
 from rl.threads import config_threads, set_torch_threads
@@ -35,17 +44,25 @@ from rl.threads import config_threads, set_torch_threads
 IDENTITY_FIELDS = ("task", "variant_set", "policy", "gamma", "replan_every", "seed", "chunk_len")
 
 
-def _worker(cfg: dict, worker: int, episodes: list[int], out: str, commit: str = "here") -> Iterator[Message]:
-    """Collect ``episodes``, yielding ``("episode", summary)`` per episode and one message per shard
-    of ``shard_episodes`` whole episodes. ``commit``: who writes the shards.
+def _worker(cfg: dict, worker: int, episodes: list[int], out: str, commit: str = "here",
+            report_every: float | None = None) -> Iterator[Message]:
+    """Collect ``episodes``, yielding progress and one message per shard of ``shard_episodes``
+    whole episodes. ``commit``: who writes the shards.
 
-    - ``here`` (the local backend): committed to ``out`` here, then ``("shard", meta)``.
+    - ``here`` (the local backend): committed to ``out`` here, then ``("shard", meta)``; and
+      ``("episode", summary)`` per finished episode, for the progress bar.
     - ``driver`` (Ray, default): ``("shard_data", (steps, decisions, meta))`` for the driver to
       commit, since the worker's machine may not see ``out``.
     - ``shared`` (Ray, ``ray.shared_filesystem``: ``out`` is the same folder on every node):
       written here under a temporary name, ``("shard_staged", (path, meta))``, and published by
       the driver with a rename, so shard data never passes through the driver and a worker whose
       driver died (or a re-run's duplicate) publishes nothing.
+
+    On Ray, ``report_every`` (seconds; ``None``: no bar to feed) batches the bar's
+    ``("episodes", report)`` messages (:class:`EpisodeReports`). Interrupted (:mod:`rl.interrupts`)
+    while committing ``here``, the finished episodes not yet in a shard are committed as a last,
+    shorter shard: a resumed run collects exactly the others, and episode ``e`` records the same
+    in any shard, so the dataset is the uninterrupted one.
     """
     # collect() resolved torch_threads for every worker (rl.threads); a direct call may still say auto
     set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))), log=False)
@@ -60,31 +77,79 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, commit: str =
                            align_decisions=bool(cfg.get("align_decisions", True)),
                            noise_seed=mix(int(cfg["seed"]), digest("collect")))
     buffer: list[EpisodeRecord] = []
+    reports = EpisodeReports(report_every) if commit != "here" and report_every is not None else None
 
     def shard() -> Message:
         steps = torch.cat([r.steps for r in buffer])
         decisions = torch.cat([r.decisions for r in buffer])
         meta = {"episodes": [r.episode for r in buffer], "success": [bool(r.success) for r in buffer],
                 "start_digests": [r.start_digest for r in buffer], "steps": int(steps.shape[0]), "worker": worker}
-        buffer.clear()
         if commit != "here":
             meta["node"] = current_node()
-        if commit == "driver":
-            return "shard_data", (steps, decisions, meta)
-        if commit == "shared":
-            return "shard_staged", (str(store.stage_shard(Path(out), "staged", steps, decisions, meta)), meta)
-        store.commit_shard(Path(out), shard_name(worker, meta["episodes"][0]), steps, decisions, meta)
-        return "shard", meta
+        # the commit and the buffer's clearing as one: an interrupt finds each episode either
+        # committed or still in the buffer, never both
+        with interrupts.deferred():
+            if commit == "driver":
+                msg: Message = ("shard_data", (steps, decisions, meta))
+            elif commit == "shared":
+                msg = ("shard_staged", (str(store.stage_shard(Path(out), "staged", steps, decisions, meta)), meta))
+            else:
+                store.commit_shard(Path(out), shard_name(worker, meta["episodes"][0]), steps, decisions, meta)
+                msg = ("shard", meta)
+            buffer.clear()
+        return msg
 
     specs = [episode_spec(task_key(task), cfg["variant_set"], int(cfg["seed"]), e) for e in episodes]
-    for rec in runner.episodes(specs):
-        buffer.append(rec)
-        if commit == "here":  # (on Ray the shard message carries its episodes' outcomes: a Ray object per episode costs the driver ~1 ms)
-            yield "episode", {"success": rec.success, "steps": int(rec.steps.shape[0])}
-        if len(buffer) >= int(cfg["shard_episodes"]):
+    try:
+        for rec in runner.episodes(specs):
+            buffer.append(rec)
+            if commit == "here":
+                yield "episode", {"success": rec.success, "steps": int(rec.steps.shape[0])}
+            elif reports is not None:
+                reports.add(rec)
+                if reports.due():
+                    yield reports.take()
+            if len(buffer) >= int(cfg["shard_episodes"]):
+                if reports is not None and reports.episodes:  # the bar before the shard, whatever the interval
+                    yield reports.take()
+                yield shard()
+        if reports is not None and reports.episodes:
+            yield reports.take()
+        if buffer:
             yield shard()
-    if buffer:
-        yield shard()
+    except Interrupted:
+        if commit == "here" and buffer:  # (a Ray worker is not interrupted: the driver cancels it)
+            shard()
+        raise
+
+
+@dataclass
+class EpisodeReports:
+    """A Ray worker's finished episodes not yet reported to the driver's progress bar, sent as one
+    ``("episodes", {"episodes", "steps", "success"})`` message at most every ``every`` seconds
+    (and before each shard): one message per episode would add a Ray message per episode to the
+    driver, whose CPU time per episode is what bounds a large collection (docs/scaling.md), and the
+    shard messages alone move the bar only per shard. The episode ids let the driver count a
+    re-run task's replays once."""
+
+    every: float
+    episodes: list[int] = field(default_factory=list)
+    steps: list[int] = field(default_factory=list)
+    success: list[bool] = field(default_factory=list)
+    last: float = field(default_factory=time.monotonic)
+
+    def add(self, rec: EpisodeRecord) -> None:
+        self.episodes.append(int(rec.episode))
+        self.steps.append(int(rec.steps.shape[0]))
+        self.success.append(bool(rec.success))
+
+    def due(self) -> bool:
+        return bool(self.episodes) and time.monotonic() - self.last >= self.every
+
+    def take(self) -> Message:
+        report = {"episodes": self.episodes, "steps": self.steps, "success": self.success}
+        self.episodes, self.steps, self.success, self.last = [], [], [], time.monotonic()
+        return "episodes", report
 
 
 def shard_name(worker: int, first_episode: int) -> str:
@@ -204,67 +269,12 @@ def collect(cfg: dict) -> Path:
     if not todo:
         print(f"{out}: all {cfg['episodes']} episodes already collected")
         return out
-    workers = max(1, min(int(cfg["workers"]), len(todo)))
-    parts = [todo[w::workers] for w in range(workers)]
-    threads = config_threads(cfg, processes=workers)  # chosen once here (not set: workers may yet fork from this process)
-    print(threads.describe())
-    cfg = {**cfg, "torch_threads": threads.threads}
-    backend = str(cfg.get("backend", "local"))
-    bar = None
-    if cfg.get("progress", True):
-        from tqdm import tqdm
-
-        bar = tqdm(total=int(cfg["episodes"]), initial=len(done), desc=f"collect {cfg['task']['name']}", unit="ep")
-    t0, steps, successes, finished = time.time(), 0, 0, 0
-    has_success = task_has_success(cfg["task"])
-
-    def progress(n: int, n_steps: int, n_success: int) -> None:
-        nonlocal steps, successes, finished
-        steps += n_steps
-        successes += n_success
-        finished += n
-        if bar is not None:
-            bar.update(n)
-            bar.set_postfix(progress_postfix(has_success, successes, finished, steps, time.time() - t0))
-
-    def committed(meta: dict) -> None:
-        totals.add(meta)  # the shard's meta.json, as committed
-        done.update(meta["episodes"])
-        store.write_json_atomic(manifest_path, _manifest(cfg, out, totals))
-        if backend == "ray":
-            progress(len(meta["episodes"]), int(meta["steps"]), sum(meta["success"]))
-
-    def handle(kind: str, payload) -> None:
-        if kind == "episode":
-            progress(1, payload["steps"], int(payload["success"]))
-        elif kind == "shard":
-            committed(payload)
-        elif kind in ("shard_data", "shard_staged"):  # the Ray backend: the driver commits (or publishes) every shard
-            meta = payload[-1]
-            seen = done.intersection(meta["episodes"])
-            if seen:  # a re-run task's replay of a shard already committed: each episode once
-                if seen != set(meta["episodes"]):
-                    raise RuntimeError(f"a shard repeats episodes {sorted(seen)} already committed but not all of its "
-                                       f"{len(meta['episodes'])}; the dataset at {out} is unchanged, rerun to resume")
-                if kind == "shard_staged":
-                    shutil.rmtree(payload[0], ignore_errors=True)
-                return
-            name = shard_name(int(meta["worker"]), meta["episodes"][0])
-            if kind == "shard_staged":
-                store.publish_shard(out, Path(payload[0]), name)
-            else:
-                store.commit_shard(out, name, payload[0], payload[1], meta)
-            committed(meta)
-
-    if backend == "ray":
-        commit = "shared" if (cfg.get("ray") or {}).get("shared_filesystem") else "driver"
-        run_ray_workers(_worker, [(cfg, w, parts[w], str(out), commit) for w in range(workers)], handle, "collection",
-                        cfg.get("ray"))
-    else:
-        run_workers(_worker, [(cfg, w, parts[w], str(out)) for w in range(workers)], handle, "collection",
-                    start_method=worker_start_method(cfg))
-    if bar is not None:
-        bar.close()
+    t0 = time.time()
+    with interrupts.handled():  # SIGINT, SIGTERM: the finished episodes committed, one line, status 130 (rl.interrupts)
+        try:
+            _gather(cfg, out, todo, done, totals)
+        except Interrupted:
+            interrupts.exit_interrupted(_keep_interrupted(cfg, out))
     store.clean_partial_shards(out)  # every writer has finished: what a killed one left half-written goes
     manifest = _manifest(cfg, out)  # from disk: exactly what was committed
     manifest["collect_seconds"] = time.time() - t0
@@ -273,3 +283,90 @@ def collect(cfg: dict) -> Path:
     outcome = f"success rate {rate:.3f}" if rate is not None else "no success signal"
     print(f"dataset {out}: {manifest['episodes']} episodes, {outcome}, {manifest['env_steps']} env steps")
     return out
+
+
+def _gather(cfg: dict, out: Path, todo: list[int], done: set[int], totals: Totals) -> None:
+    """Collect the episodes ``todo`` into ``out`` (``done``: those committed, ``totals``: their
+    sums; both kept up to date), on the config's backend, with the progress bar."""
+    manifest_path = out / store.MANIFEST
+    workers = max(1, min(int(cfg["workers"]), len(todo)))
+    parts = [todo[w::workers] for w in range(workers)]
+    threads = config_threads(cfg, processes=workers)  # chosen once here (not set: workers may yet fork from this process)
+    print(threads.describe())
+    cfg = {**cfg, "torch_threads": threads.threads}
+    backend = str(cfg.get("backend", "local"))
+    has_success = task_has_success(cfg["task"])
+    reported: set[int] = set()  # Ray: episodes the bar counted (a re-run task reports its episodes again)
+    # Ray starts before the bar, so that its start-up lines print above it, not into it
+    with backend_runtime(cfg), _progress_bar(cfg, len(done)) as bar:
+        t0, steps, successes, finished = time.time(), 0, 0, 0
+
+        def progress(n: int, n_steps: int, n_success: int) -> None:
+            nonlocal steps, successes, finished
+            steps += n_steps
+            successes += n_success
+            finished += n
+            if bar is not None:
+                bar.update(n)
+                bar.set_postfix(progress_postfix(has_success, successes, finished, steps, time.time() - t0))
+
+        def committed(meta: dict) -> None:
+            totals.add(meta)  # the shard's meta.json, as committed
+            done.update(meta["episodes"])
+            store.write_json_atomic(manifest_path, _manifest(cfg, out, totals))
+
+        def handle(kind: str, payload) -> None:
+            if kind == "episode":
+                progress(1, payload["steps"], int(payload["success"]))
+            elif kind == "episodes":  # Ray: a worker's report of its finished episodes
+                new = [i for i, e in enumerate(payload["episodes"]) if e not in reported]
+                reported.update(payload["episodes"][i] for i in new)
+                if new:
+                    progress(len(new), sum(payload["steps"][i] for i in new), sum(bool(payload["success"][i]) for i in new))
+            elif kind == "shard":
+                committed(payload)
+            elif kind in ("shard_data", "shard_staged"):  # the Ray backend: the driver commits (or publishes) every shard
+                meta = payload[-1]
+                seen = done.intersection(meta["episodes"])
+                if seen:  # a re-run task's replay of a shard already committed: each episode once
+                    if seen != set(meta["episodes"]):
+                        raise RuntimeError(f"a shard repeats episodes {sorted(seen)} already committed but not all of its "
+                                           f"{len(meta['episodes'])}; the dataset at {out} is unchanged, rerun to resume")
+                    if kind == "shard_staged":
+                        shutil.rmtree(payload[0], ignore_errors=True)
+                    return
+                name = shard_name(int(meta["worker"]), meta["episodes"][0])
+                if kind == "shard_staged":
+                    store.publish_shard(out, Path(payload[0]), name)
+                else:
+                    store.commit_shard(out, name, payload[0], payload[1], meta)
+                committed(meta)
+
+        if backend == "ray":
+            commit = "shared" if (cfg.get("ray") or {}).get("shared_filesystem") else "driver"
+            every = float(check_ray_config(cfg.get("ray"))["progress_every_s"]) if bar is not None else None
+            run_ray_workers(_worker, [(cfg, w, parts[w], str(out), commit, every) for w in range(workers)], handle,
+                            "collection", cfg.get("ray"))
+        else:
+            run_workers(_worker, [(cfg, w, parts[w], str(out)) for w in range(workers)], handle, "collection",
+                        start_method=worker_start_method(cfg))
+
+
+def _progress_bar(cfg: dict, initial: int):
+    """The collection's bar (a context: closed however the block ends), or ``None`` without ``progress``."""
+    if not cfg.get("progress", True):
+        return contextlib.nullcontext(None)
+    from tqdm import tqdm
+
+    return tqdm(total=int(cfg["episodes"]), initial=initial, desc=f"collect {cfg['task']['name']}", unit="ep")
+
+
+def _keep_interrupted(cfg: dict, out: Path) -> str:
+    """After an interrupt, once every worker has committed what it finished: the manifest from the
+    shards on disk, and the line that says what was kept."""
+    store.clean_partial_shards(out)
+    metas = [store.read_meta(s) for s in store.committed_shards(out)]
+    totals = Totals.of(metas)
+    store.write_json_atomic(out / store.MANIFEST, _manifest(cfg, out, totals))
+    return (f"rerank-collect: interrupted: {totals.episodes} of {cfg['episodes']} episodes kept in {out} "
+            f"({len(metas)} shard{'' if len(metas) == 1 else 's'}); rerun the same command to resume")

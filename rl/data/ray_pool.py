@@ -21,6 +21,12 @@ episode ``e`` is a pure function of the config and ``e`` (:mod:`rl.seeding`), it
 results, and the caller drops what it has already committed (the collector checks by episode id),
 so the dataset ends with each episode exactly once.
 
+Progress and interrupts: a collection worker reports its finished episodes to the driver's bar
+at most every ``ray.progress_every_s`` seconds (:class:`rl.data.collection.EpisodeReports`), so
+that the bar moves per episode without a message per episode. Ray's driver sets its own SIGTERM
+handler in ``ray.init``; :func:`ray_runtime` puts a command's interrupt handling
+(:mod:`rl.interrupts`) back, and an interrupted driver cancels its tasks, keeping what it handled.
+
 ``ray.address``: ``null`` starts a Ray runtime on this machine for the command's duration (with
 ``ray.num_cpus`` CPUs, default all); ``auto`` joins the cluster this node belongs to (``ray start``
 was run here); ``HOST:PORT`` joins the cluster whose head listens there. A runtime that is
@@ -38,7 +44,9 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Dict, Optional
 
+from rl import interrupts
 from rl.data.pool import Message, WorkerTarget
+from rl.interrupts import Interrupted
 
 FILE_KEYS = ("critic_path", "checkpoint", "path")  # config keys whose values are files a worker reads
 INSTALL_HINT = "backend=ray needs Ray: pip install -e '.[ray]' (or pip install 'ray[default]==2.60.0')"
@@ -64,6 +72,7 @@ class RayConfig:
     resources_per_worker: Dict[str, float] = field(default_factory=dict)  # custom resources, e.g. {sim: 1}
     max_retries: int = 3  # a worker whose process or node dies is re-run this many times
     shared_filesystem: bool = False  # collection: workers write shards to `out` (same path on every node), the driver publishes them
+    progress_every_s: float = 0.5  # collection with progress: a worker reports its finished episodes at most this often (0: each one)
 
 
 def check_ray_config(ray_cfg: Mapping[str, Any] | None) -> dict:
@@ -76,8 +85,9 @@ def check_ray_config(ray_cfg: Mapping[str, Any] | None) -> dict:
     address = cfg["address"]
     if address is not None and address != "auto" and not (isinstance(address, str) and ":" in address):
         raise ValueError(f"ray.address must be null (start a local Ray), 'auto' (join this node's cluster) or 'HOST:PORT', got {address!r}")
-    if float(cfg["cpus_per_worker"]) < 0 or int(cfg["max_retries"]) < 0:
-        raise ValueError(f"ray.cpus_per_worker and ray.max_retries must be >= 0, got {cfg['cpus_per_worker']} and {cfg['max_retries']}")
+    if float(cfg["cpus_per_worker"]) < 0 or int(cfg["max_retries"]) < 0 or float(cfg["progress_every_s"]) < 0:
+        raise ValueError(f"ray.cpus_per_worker, ray.max_retries and ray.progress_every_s must be >= 0, got "
+                         f"{cfg['cpus_per_worker']}, {cfg['max_retries']} and {cfg['progress_every_s']}")
     if cfg["num_cpus"] is not None and address is not None:
         raise ValueError("ray.num_cpus sizes a Ray started here (address: null); a cluster's CPUs are set by `ray start --num-cpus`")
     return cfg
@@ -107,6 +117,7 @@ def ray_runtime(ray_cfg: Mapping[str, Any] | None) -> Iterator[Any]:
     if cfg["address"] is None and cfg["num_cpus"] is not None:
         kwargs["num_cpus"] = int(cfg["num_cpus"])
     ray.init(**kwargs)
+    interrupts.install()  # ray.init sets its own SIGTERM handler (exit 15); a command's interrupt handling stays
     try:
         yield ray
     finally:
@@ -201,21 +212,32 @@ def run_ray_workers(target: WorkerTarget, worker_args: list[tuple], handle: Call
         remote = ray.remote(_task).options(**options)
         files: dict[str, ShippedFile] = {}
         pending = [remote.remote(target, ship_files(args, ray.put, files)) for args in worker_args]
-        while pending:
-            ready, _ = ray.wait(pending, num_returns=1, timeout=5.0)
-            for gen in ready:
-                try:
-                    kind, payload = ray.get(next(gen))
-                except StopIteration:
-                    pending.remove(gen)
-                    continue
-                except ray.exceptions.RayTaskError:  # the worker's own exception: no retry, as locally
-                    _cancel(ray, pending)
-                    raise
-                except ray.exceptions.RayError as e:  # the worker process or its node died past the retries
-                    _cancel(ray, pending)
-                    raise RuntimeError(f"a Ray {what} task failed after {cfg['max_retries']} retries ({type(e).__name__}: "
-                                       f"{str(e).splitlines()[0] if str(e) else ''}); finished episodes are kept, rerun to resume") from e
+        try:
+            _stream(ray, pending, handle, what, int(cfg["max_retries"]))
+        except Interrupted:  # what was handled is kept; what the tasks hold is not collected
+            _cancel(ray, pending)
+            raise
+
+
+def _stream(ray, pending: list, handle: Callable[[str, Any], None], what: str, max_retries: int) -> None:
+    """Hand the messages of the task generators ``pending`` to ``handle`` as they arrive, each
+    whole (:func:`rl.interrupts.deferred`), until every task has ended; ``pending`` shrinks as they do."""
+    while pending:
+        ready, _ = ray.wait(pending, num_returns=1, timeout=5.0)
+        for gen in ready:
+            try:
+                kind, payload = ray.get(next(gen))
+            except StopIteration:
+                pending.remove(gen)
+                continue
+            except ray.exceptions.RayTaskError:  # the worker's own exception: no retry, as locally
+                _cancel(ray, pending)
+                raise
+            except ray.exceptions.RayError as e:  # the worker process or its node died past the retries
+                _cancel(ray, pending)
+                raise RuntimeError(f"a Ray {what} task failed after {max_retries} retries ({type(e).__name__}: "
+                                   f"{str(e).splitlines()[0] if str(e) else ''}); finished episodes are kept, rerun to resume") from e
+            with interrupts.deferred():
                 handle(kind, payload)
 
 

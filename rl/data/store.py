@@ -25,6 +25,8 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
+from rl import interrupts
+
 SCHEMA_VERSION = 1
 SHARDS = "shards"
 MANIFEST = "manifest.json"
@@ -32,13 +34,16 @@ MANIFEST = "manifest.json"
 
 def write_json_atomic(path: Path, obj) -> None:
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str))
-    os.replace(tmp, path)
+    with interrupts.deferred():  # an interrupted command leaves no stray temporary file
+        tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str))
+        os.replace(tmp, path)
 
 
 def commit_shard(root: Path, name: str, steps: TensorDict, decisions: TensorDict, meta: dict) -> Path:
-    """Write one shard of whole episodes and publish it with an atomic rename."""
-    return publish_shard(root, stage_shard(root, name, steps, decisions, meta), name)
+    """Write one shard of whole episodes and publish it with an atomic rename (an interrupt,
+    :mod:`rl.interrupts`, waits for the rename: an interrupted command keeps the shard it was writing)."""
+    with interrupts.deferred():
+        return publish_shard(root, stage_shard(root, name, steps, decisions, meta), name)
 
 
 def stage_shard(root: Path, name: str, steps: TensorDict, decisions: TensorDict, meta: dict) -> Path:

@@ -9,7 +9,10 @@ buffer) for a task model and renders the current state of a :class:`~rl.envs.sim
 - ``"overview"``, a free camera in front of and above the arms (:data:`OVERVIEW`),
 
 at any size (the offscreen buffer is raised on the renderer's own copy of the model when a
-larger frame is asked for). Paths such as a chunk's end-effector positions are added to the
+larger frame is asked for). A camera can be given a :class:`ViewCrop`: the frame is then a window
+of that camera's image (the same viewpoint and projection, the frustum narrowed), so a video can
+show the task camera's workspace closer without another camera (:data:`TASK_VIEW`). Paths such as
+a chunk's end-effector positions are added to the
 scene as lines or capsules (:class:`Trace`), so the camera projects and occludes them like the
 robot itself: a trace point lands on the pixel its world position projects to. Candidates are
 lines a few pixels wide and the chosen one a capsule: a capsule is a lit solid of hundreds of
@@ -26,7 +29,7 @@ from __future__ import annotations
 
 import copy
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -46,6 +49,25 @@ CAMERAS = ("top", "overview")
 #: looking down at the workspace in front of both bases
 OVERVIEW = {"lookat": (-0.05, -0.21, 0.03), "distance": 0.68, "azimuth": -100.0, "elevation": -40.0}
 _MAX_GEOM = 10_000
+
+
+@dataclass(frozen=True)
+class ViewCrop:
+    """A window of a camera's image: centred on the world point ``centre`` and ``width`` metres
+    across at that point's depth (its height follows the frame's aspect ratio)."""
+
+    centre: tuple[float, float, float]
+    width: float
+
+    def __post_init__(self) -> None:
+        if len(self.centre) != 3 or not self.width > 0:
+            raise ValueError(f"a view crop needs a 3D centre and a positive width, got {self}")
+
+
+#: what the videos show of the task camera: the table from its near edge (the arms' bases) to just
+#: beyond their reach, the cube region and the cloth in it, 0.56 m across at table height; the full
+#: view is 1.15 m across, mostly bare table and the void beyond the table's edges
+TASK_VIEW = ViewCrop(centre=(0.0, -0.16, 0.0), width=0.56)
 
 
 class RendererUnavailable(SetupError):
@@ -116,10 +138,13 @@ class SceneRenderer:
     """Frames of one task model's states from ``cameras`` (``"top"``, ``"overview"``), ``width`` x ``height``."""
 
     def __init__(self, model: mujoco.MjModel, width: int = 128, height: int = 128, cameras: Sequence[str] = CAMERAS,
-                 shadows: bool = False):
+                 shadows: bool = False, crops: Mapping[str, ViewCrop] | None = None):
         unknown = [c for c in cameras if c not in CAMERAS]
         if unknown or not cameras:
             raise ValueError(f"cameras must be some of {list(CAMERAS)}, got {list(cameras)}")
+        self.crops = dict(crops or {})
+        if set(self.crops) - set(CAMERAS):
+            raise ValueError(f"crops are keyed by camera, some of {list(CAMERAS)}, got {sorted(self.crops)}")
         self.model, self.width, self.height, self.cameras = model, int(width), int(height), tuple(cameras)
         self._renderer = open_renderer(model, self.width, self.height)
         self._cams = {"top": CAMERA_NAME, "overview": overview_camera()}
@@ -131,6 +156,8 @@ class SceneRenderer:
             raise ValueError(f"camera must be one of {list(CAMERAS)}, got {camera!r}")
         r = self._renderer
         r.update_scene(data, camera=self._cams[camera])
+        if camera in self.crops:
+            crop_scene_camera(r.scene, self.crops[camera], self.width / self.height)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
         add_traces(r.scene, traces)
         return r.render().copy()
@@ -147,6 +174,26 @@ class SceneRenderer:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def crop_scene_camera(scene: mujoco.MjvScene, crop: ViewCrop, aspect: float) -> None:
+    """Narrow the frustum of ``scene``'s camera (as :meth:`mujoco.Renderer.update_scene` set it) to
+    ``crop``: an off-axis window of the same projection, so every point lands where it would in a
+    larger frame of the whole view, cut out (``aspect`` = frame width / height)."""
+    for cam in (scene.camera[0], scene.camera[1]):  # the two eyes; a mono frame renders their average
+        fwd, up = np.asarray(cam.forward, float), np.asarray(cam.up, float)
+        right = np.cross(fwd, up)
+        d = np.asarray(crop.centre, float) - np.asarray(cam.pos, float)
+        depth = float(d @ fwd)
+        if depth <= cam.frustum_near:
+            raise ValueError(f"the crop centre {crop.centre} is not in front of the camera")
+        scale = cam.frustum_near / depth  # metres at the crop's depth -> the near plane, where the frustum lives
+        half_w = 0.5 * crop.width * scale
+        half_h = half_w / aspect
+        centre_y = float(d @ up) * scale
+        cam.frustum_center = float(d @ right) * scale
+        cam.frustum_width = half_w  # a half-width despite the name (0 = from the viewport's aspect)
+        cam.frustum_bottom, cam.frustum_top = centre_y - half_h, centre_y + half_h
 
 
 def add_traces(scene: mujoco.MjvScene, traces: Sequence[Trace]) -> int:

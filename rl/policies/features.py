@@ -39,7 +39,6 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import replace
-from enum import Enum
 from typing import Any
 
 import torch
@@ -50,14 +49,7 @@ from rl import keys
 from rl.policies.base import all_finite, require_observation
 from rl.policies.layout import ObsLayout
 from rl.normalize import RunningNormalizer
-
-class ChunkFrame(str, Enum):
-    """The frame of a chunk's positions: as stored, minus the current tool positions, or minus an
-    object's position (see the module docstring)."""
-
-    absolute = "absolute"
-    relative = "relative"
-    object = "object"
+from rl.policies.frames import ChunkFrame  # noqa: F401  (re-exported; it lives torch-free, for the config schemas)
 
 
 #: an observation group: ``td["observation"]`` or a dict with "state" (and "pose", "joints")

@@ -191,3 +191,43 @@ def test_eval_videos_show_the_paired_episodes_the_tables_count(lift_critic, tmp_
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert recording.exists() and len((out / "episodes.jsonl").read_text().splitlines()) == 4
     assert json.loads((out / "report.json").read_text())["videos"][0]["arms"] == video["arms"]
+
+
+# ----------------------------------------------------------------------------- interrupts
+def test_an_interrupted_evaluation_keeps_its_finished_episodes_says_one_line_and_a_rerun_completes(lift_critic, tmp_path):
+    """Ctrl-C (SIGINT to the command's group, workers included) once episodes.jsonl holds 3 rows:
+    status 130, one line naming the rows kept, a log of whole lines only, and the same command run
+    again adds exactly the missing episodes and writes the report."""
+    import signal
+
+    from tests.interrupting import HANG_GUARD_S, said, signal_when, start
+
+    out = tmp_path / "e"
+    log = out / "episodes.jsonl"
+    cmd = [sys.executable, "-m", "rerank.evaluate", "task=lift_cube", f"critic_path={lift_critic}", "episodes=6", "n=[2]",
+           "oracle_samples=2", "modes=[online]", "workers=2", "envs_per_worker=2", f"out={out}", "progress=true",
+           f"hydra.run.dir={out}_hydra"]
+    jobs = 4  # base, reranked-of-2, random-of-2, the oracle's second base replicate
+    seen: list[int] = []
+
+    def three_rows() -> bool:
+        seen[:] = [log.read_text().count("\n") if log.exists() else 0]
+        return seen[0] >= 3
+
+    proc = start(cmd, tmp_path / "stdout")
+    stderr = signal_when(proc, three_rows, signal.SIGINT, group=True)
+    assert proc.returncode == 130, stderr[-3000:]
+    text = log.read_text()
+    assert text.endswith("\n"), "no partial line"
+    kept = [json.loads(line) for line in text.splitlines()]
+    lines = said(stderr, "online episodes")
+    assert lines == [f"rerank-eval: interrupted: {len(kept)} finished episodes kept in {log}; rerun the same command to resume"], lines
+    assert seen[0] <= len(kept) < 6 * jobs and not (out / "report.json").exists()
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    rows = [json.loads(line) for line in log.read_text().splitlines()]
+    assert rows[: len(kept)] == kept, "the rerun appends to the kept rows"
+    assert sorted((r["key"], r["episode"]) for r in rows) == sorted((k, e) for k in ("base#0", "base#1", "random@2", "reranked@2")
+                                                                   for e in range(6)), "each episode exactly once"
+    report = json.loads((out / "report.json").read_text())
+    assert {a["arm"]: a["episodes"] for a in report["online"]["arms"]} == {"base": 6, "oracle": 6, "random": 6, "reranked": 6}

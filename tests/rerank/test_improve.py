@@ -207,8 +207,26 @@ def test_a_killed_run_continues_from_the_stage_where_it_was_killed(inputs, unint
 
 
 def test_a_rerun_with_another_config_is_refused(inputs, uninterrupted):
-    with pytest.raises(ValueError, match=r"holds an improvement run started with a different config \(n: 16 -> 4\)"):
+    with pytest.raises(ValueError, match=r"holds an improvement run started with a different config: n 16 -> 4; rerun with its settings"):
         _in_process(inputs, uninterrupted, "n=4")
+
+
+def test_a_refused_config_names_the_nested_leaves_that_changed(tmp_path):
+    from rerank.improve import RunFolder, check_run_folder
+
+    (tmp_path / "policy.pt").write_bytes(b"base")
+    (tmp_path / "critic.pt").write_bytes(b"critic")
+    cfg = {"base": str(tmp_path / "policy.pt"), "critic_path": str(tmp_path / "critic.pt"), "n": 16,
+           "collect": {"envs_per_worker": 8, "shard_episodes": 32}}
+    run = RunFolder(tmp_path / "improve")
+    check_run_folder(run, cfg)  # the first start writes the run's identity
+    check_run_folder(run, cfg)  # the same config continues
+    changed = {**cfg, "collect": {"envs_per_worker": 4, "shard_episodes": 32}, "rounds_extra": 1}
+    with pytest.raises(ValueError) as e:
+        check_run_folder(run, changed)
+    message = str(e.value)
+    assert "collect.envs_per_worker 8 -> 4" in message and "rounds_extra '(unset)' -> 1" in message, message
+    assert "{" not in message and "shard_episodes" not in message, message
 
 
 # ----------------------------------------------------------------------------- filtered BC

@@ -12,6 +12,7 @@ import pytest
 from rl import keys
 from rl.data import EpisodeDataset
 from rerank.render import dataset_recording
+from rerank.videos import video_name
 
 
 @pytest.fixture(scope="module")
@@ -36,12 +37,13 @@ def test_rerank_render_replays_dataset_episodes_into_videos(dataset, tmp_path):
     steps = EpisodeDataset.open(dataset).steps()
     for e in (0, 1):
         n = int((steps[keys.EPISODE] == e).sum())
-        with iio.get_reader(out / f"episode_{e:05d}.mp4") as reader:
+        name = video_name(e)  # episode_00000: the name rerank-eval's videos have too
+        with iio.get_reader(out / f"{name}.mp4") as reader:
             frames = [f for f in reader]
         assert len(frames) == len(set(range(0, n + 1, 10)) | {n})
         assert frames[0].shape[1] == 64 and frames[0].shape[0] % 16 == 0
-        assert (out / f"episode_{e:05d}.gif").exists() and (out / f"episode_{e:05d}_strip.png").exists()
-        assert f"episode {e}: {out / f'episode_{e:05d}.mp4'}" in r.stdout
+        assert name == f"episode_{e:05d}" and (out / f"{name}.gif").exists() and (out / f"{name}_strip.png").exists()
+        assert f"episode {e}: {out / f'{name}.mp4'}" in r.stdout
 
 
 def test_a_dataset_recording_starts_from_the_saved_state_and_names_missing_episodes(dataset):

@@ -1,5 +1,8 @@
 """rerank.videos: recorded episodes replayed into labelled side-by-side MP4s (decoded back here),
-GIFs and frame strips; replays that do not retrace their recording are refused."""
+GIFs and frame strips, every view labelled with its camera; rerank-eval's videos leave their footer
+to the page; one file name for an episode's files; replays that do not retrace their recording are refused."""
+
+from pathlib import Path
 
 import imageio.v2 as iio
 import numpy as np
@@ -12,8 +15,8 @@ from rl.envs.env import make_env
 from rl.policies.scripted import make_scripted
 from rerank.policy import RerankedPolicy
 from rerank.random_critic import RandomCritic
-from rerank.videos import (VideoSettings, load_recording, paired_video, recording_from_episode, recording_path, render_recording,
-                           save_recording, write_mp4)
+from rerank.videos import (VideoSettings, compose_frame, evaluation_videos, label_view, load_recording, paired_video,
+                           recording_from_episode, recording_path, render_recording, save_recording, video_name, write_mp4)
 
 
 def test_a_written_mp4_decodes_to_its_frames_and_size(tmp_path):
@@ -60,7 +63,8 @@ def test_recordings_hold_what_a_replay_and_its_traces_need(paired_recordings, tm
 
 def test_a_paired_video_is_labelled_side_by_side_with_the_candidates_drawn(paired_recordings, tmp_path):
     s = VideoSettings(width=64, height=64, stride=8, cameras=("top", "overview"), gif_scale=0.5)
-    info = paired_video(paired_recordings, s, tmp_path, "episode_0000")
+    info = paired_video(paired_recordings, s, tmp_path, video_name(0))
+    assert info["mp4"] == "episode_00000.mp4" and info["footer"].startswith("same start in every arm: state ") and info["scores"]
     longest = max(int(r["steps"]) for r in paired_recordings)
     expected = len(set(range(0, longest + 1, 8)) | {longest})
     with iio.get_reader(tmp_path / info["mp4"]) as reader:
@@ -107,3 +111,42 @@ def test_the_footer_fits_any_width():
     for width in (40, 66, 128, 300, 1200):  # a strip of one cell is as narrow as one frame
         panel = _legend(width, 9, "same start in every arm: state 0123abcd (digests match)")
         assert panel.shape[1] == width and panel.shape[2] == 3
+
+
+def test_one_name_for_an_episodes_files():
+    assert video_name(0) == "episode_00000" and video_name(123) == "episode_00123"
+    assert recording_path(Path("r"), "base#0", 123).name.startswith("e00123_"), "as many digits as the recordings"
+    with pytest.raises(ValueError, match="not negative"):
+        video_name(-1)
+
+
+def test_each_view_is_labelled_with_its_camera_name():
+    s = VideoSettings(width=128, height=96, cameras=("top", "overview"))
+    assert s.camera_label("top") == "top: task camera (zoomed)" and s.camera_label("overview") == "overview camera"
+    assert VideoSettings(task_view=None).camera_label("top") == "top: task camera"
+    grey = {c: np.full((96, 128, 3), 128, np.uint8) for c in s.cameras}
+    rec = {"label": "base", "episode": 0, "success": True, "steps": 10, "candidates": None}
+    frame = compose_frame([rec], [grey], [0], s, footer=None)
+    end = max(i for i in range(frame.shape[0]) if (frame[i] == 128).any()) + 1  # below: black padding to 16 rows
+    head = end - 2 * 96  # the label bar above the views
+    for k, cam in enumerate(s.cameras):
+        view = frame[head + 96 * k : head + 96 * (k + 1)].astype(int)
+        corner, rest = view[:14, :90], view[30:, :]
+        assert (corner.sum(-1) > 450).sum() > 15, f"{cam}: no light text in the corner"  # brighter than the grey picture
+        assert (corner.sum(-1) < 300).sum() > 100, f"{cam}: no dark box behind the text"
+        assert (rest == 128).all(), f"{cam}: the label spills over the picture"
+    alone = label_view(grey["top"], "top: task camera", 12)
+    assert alone.shape == grey["top"].shape and (grey["top"] == 128).all(), "the frame itself is not changed"
+
+
+def test_evaluation_videos_are_named_as_rerank_render_and_leave_the_footer_to_the_page(paired_recordings, tmp_path):
+    for rec in paired_recordings:
+        save_recording(recording_path(tmp_path / "videos" / "recordings", rec["key"], 0), rec)
+    s = VideoSettings(width=64, height=64, stride=40, cameras=("top", "overview"), gif=False)
+    (item,) = evaluation_videos(tmp_path, [r["key"] for r in paired_recordings], 1, s)
+    assert item["mp4"] == f"videos/{video_name(0)}.mp4" and (tmp_path / item["mp4"]).exists()
+    assert item["poster"] == f"videos/{video_name(0)}_poster.png" and item["strip"] == f"videos/{video_name(0)}_strip.png"
+    assert item["footer"] == f"same start in every arm: state {item['start_digest'][:8]} (digests match)" and item["scores"]
+    with_footer = paired_video(paired_recordings, s, tmp_path / "own", "x")
+    assert item["width"] == with_footer["width"] and item["height"] < with_footer["height"], "the frames leave the footer out"
+    assert Image.open(tmp_path / item["strip"]).size[1] > 2 * 64, "the strip keeps its footer"

@@ -6,11 +6,13 @@ import subprocess
 import sys
 import time
 
+import pytest
 import torch
 
 from rl import keys
 from rl.data.dataset import EpisodeDataset
 from rl.data.store import committed_shards
+from tests.interrupting import HANG_GUARD_S, SIGNAL_IDS, SIGNALS, bar_count, said, signal_on_stderr, start
 
 
 def _lift_cfg(out, episodes, workers, envs_per_worker, seed=5):
@@ -160,3 +162,58 @@ def test_an_unknown_worker_start_method_is_named(tmp_path):
 
     with pytest.raises(ValueError, match="start_method 'thread'.*choose one of"):
         collect(_two_worker_cfg(tmp_path / "x", "thread"))
+
+
+# ----------------------------------------------------------------------------- interrupts (SIGINT, SIGTERM)
+REACH_EPISODES = 40
+
+
+def _reach_cfg(out, workers: int, envs_per_worker: int) -> dict:
+    return {"task": {"name": "reach", "shaped_reward": False},
+            "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
+                       "noise": 1.0, "chunk_len": 16},
+            "episodes": REACH_EPISODES, "workers": workers, "envs_per_worker": envs_per_worker, "variant_set": "seen",
+            "out": str(out), "seed": 7, "gamma": 0.99, "replan_every": 8, "shard_episodes": 5, "progress": False}
+
+
+def _reach_cmd(out) -> list[str]:
+    """rerank-collect as a person runs it, bar and all; shards of 5 while the bar counts single episodes."""
+    return [sys.executable, "-m", "rl.collect", "task=reach", f"episodes={REACH_EPISODES}", "workers=2", "envs_per_worker=2",
+            "shard_episodes=5", "seed=7", f"out={out}", "progress=true", f"hydra.run.dir={out}_hydra"]
+
+
+@pytest.fixture(scope="module")
+def reach_reference(tmp_path_factory):
+    """The uninterrupted dataset, in-process, with another worker count and batch size."""
+    from rl.data.collection import collect
+
+    return EpisodeDataset.open(collect(_reach_cfg(tmp_path_factory.mktemp("reach") / "reference", workers=1, envs_per_worker=3)))
+
+
+@pytest.mark.parametrize("sig, group", SIGNALS, ids=SIGNAL_IDS)
+def test_an_interrupted_collection_keeps_every_finished_episode_says_one_line_and_resumes_exactly(reach_reference, tmp_path,
+                                                                                                 sig, group):
+    """Signalled once its bar has counted 6 episodes (the event), the command exits with 130 and
+    one line: every episode the bar counted is in the dataset, those in no full shard yet too,
+    and the same command run again completes the uninterrupted dataset."""
+    out = tmp_path / "d"
+    proc = start(_reach_cmd(out), tmp_path / "stdout")
+    at_signal, stderr = signal_on_stderr(proc, lambda text: bar_count(text, REACH_EPISODES) >= 6, sig, group)
+    assert proc.returncode == 130, stderr[-3000:]
+    lines = said(stderr, "collect reach")
+    assert len(lines) == 1 and "Traceback" not in stderr, lines
+    kept = EpisodeDataset.open(out)
+    assert lines[0] == (f"rerank-collect: interrupted: {kept.num_episodes} of {REACH_EPISODES} episodes kept in {out} "
+                        f"({len(kept.shards)} shards); rerun the same command to resume")
+    assert bar_count(at_signal, REACH_EPISODES) <= kept.num_episodes < REACH_EPISODES
+    assert kept.manifest["episodes"] == kept.num_episodes, "the manifest counts the shards on disk"
+    assert not [p for p in (out / "shards").iterdir() if p.name.startswith(".")], "no half-written shard left"
+    steps = kept.steps()
+    for ep in kept.episode_ids():  # every kept episode is whole
+        rows = steps[steps[keys.EPISODE] == ep]
+        assert bool(rows["next", "done"][-1]) and rows[keys.STEP].tolist() == list(range(rows.shape[0]))
+    again = subprocess.run(_reach_cmd(out), capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
+    resumed = EpisodeDataset.open(out)
+    assert resumed.episode_ids() == list(range(REACH_EPISODES)) and resumed.manifest["episodes"] == REACH_EPISODES
+    _assert_same_tables(resumed, reach_reference)

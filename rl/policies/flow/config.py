@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any, Optional
 
-from rl.policies.features import ChunkFrame
+from rl.policies.frames import ChunkFrame
 
 
 class Prediction(str, Enum):

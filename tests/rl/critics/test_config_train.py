@@ -40,9 +40,9 @@ def test_the_mc_default_is_the_best_known_critic_and_takes_the_tasks_frame() -> 
 def test_bad_critic_settings_fail_when_the_config_is_composed() -> None:
     with pytest.raises(Exception, match=r"Invalid value 'hl_guass', expected one of \[mse, hl_gauss\]"):
         compose("train_critic", ["critic=mc", "dataset=unused", "critic.loss=hl_guass"])
-    with pytest.raises(Exception, match="Key 'ensemble' not in 'MCConfig'"):
+    with pytest.raises(ValueError, match=r"^unknown key 'critic.ensemble': did you mean 'critic.ensemble_size'\?$"):
         compose("train_critic", ["critic=mc", "dataset=unused", "critic.ensemble=3"])
-    with pytest.raises(Exception, match="Key 'ensemble_size' not in 'CQLLatentConfig'"):
+    with pytest.raises(ValueError, match=r"^unknown key 'critic.ensemble_size'; the valid keys of critic are batch_size, "):
         compose("train_critic", ["critic=cql_latent", "dataset=unused", "critic.ensemble_size=3"])
 
 

@@ -215,6 +215,39 @@ def test_a_ray_worker_killed_mid_collection_is_retried_into_an_exact_dataset(loc
     assert not [p for p in (out / "shards").iterdir() if p.name.startswith(".")], "no half-written shard left"
 
 
+@pytest.mark.parametrize("every, per", [(0.0, "episode"), (1e9, "shard")], ids=["each-episode", "interval-past-the-run"])
+def test_the_ray_bar_counts_episodes_as_workers_finish_them_not_only_per_shard(local_ray, tmp_path, monkeypatch, every, per):
+    """``ray.progress_every_s: 0``: the bar moves by one for every episode, as on the local backend;
+    an interval longer than the run: a worker reports before each of its shards, so the bar moves
+    once per shard. Either way it counts each episode once."""
+    import tqdm
+
+    from rl.data.collection import collect
+
+    updates: list[int] = []
+
+    class RecordingBar(tqdm.tqdm):
+        def update(self, n=1):
+            updates.append(int(n))
+            return super().update(n)
+
+    monkeypatch.setattr(tqdm, "tqdm", RecordingBar)  # the collector imports its bar when it draws one
+    episodes, shard_episodes = 12, 4
+    cfg = {"task": {"name": "reach", "shaped_reward": False},
+           "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
+                      "noise": 1.0, "chunk_len": 16},
+           "episodes": episodes, "workers": 2, "envs_per_worker": 2, "variant_set": "seen", "out": str(tmp_path / "d"),
+           "seed": 3, "gamma": 0.99, "replan_every": 8, "shard_episodes": shard_episodes, "progress": True,
+           "backend": "ray", "ray": {"progress_every_s": every}}
+    out = collect(cfg)
+    shards = [len(read_meta(s)["episodes"]) for s in committed_shards(out)]
+    assert sum(updates) == episodes == sum(shards)
+    if per == "episode":
+        assert updates == [1] * episodes
+    else:
+        assert sorted(updates) == sorted(shards) and len(shards) > 2
+
+
 # ----------------------------------------------------------------------------- rerank-eval backend=ray
 def test_rerank_eval_backend_ray_reports_the_local_figures(local_ray, reference, tmp_path):
     from rl.critics.fit import train_critic_from_config

@@ -13,7 +13,7 @@ from rl import keys
 from rl.data.rollout import RolloutRunner, episode_spec
 from rl.envs.env import PoseToJoint, TaskEnv
 from rl.envs.lift_cube import LiftCubeSim
-from rl.envs.render import EpisodeReplay, SceneRenderer, chunk_traces, chunk_world_positions, score_colors
+from rl.envs.render import TASK_VIEW, EpisodeReplay, SceneRenderer, ViewCrop, chunk_traces, chunk_world_positions, score_colors
 from rl.policies.scripted import make_scripted
 from rl.robot.model import CAMERA_NAME
 from rl.robot.pose import camera_frame
@@ -144,3 +144,50 @@ def test_a_replayed_recorded_episode_renders_the_frames_of_its_live_run():
             sorted(set(range(0, rec.steps.shape[0] + 1, 7)) | {rec.steps.shape[0]})
     with pytest.raises(ValueError, match="joint commands"):
         EpisodeReplay(LiftCubeSim(), rec.steps[keys.ACTION][:, :6], rec.variant, spec.seed)
+
+
+def _unproject(model, data, u: float, v: float, depth: float, width: int, height: int) -> np.ndarray:
+    """The world point at ``depth`` in front of the task camera that lands on pixel (u, v) (``_project``'s inverse)."""
+    cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)
+    f = (height / 2) / np.tan(np.radians(model.cam_fovy[cam]) / 2)
+    local = np.array([(u - width / 2) / f * depth, -(v - height / 2) / f * depth, -depth])
+    return data.cam_xpos[cam] + data.cam_xmat[cam].reshape(3, 3) @ local
+
+
+def test_a_view_crop_is_a_window_of_the_same_camera_image():
+    """A cropped task view is the task camera's own picture, cut out: the window of a frame twice as
+    large (same viewpoint and projection), pixel for pixel, off the image's centre too."""
+    sim = _sim(0)
+    big, small = 256, 128
+    with SceneRenderer(sim.model, big, big, cameras=("top",)) as r:
+        whole = r.render(sim.data, "top").astype(int)
+    # the window: columns 40..168, rows 112..240 of the large frame (a zoom of 2 on a 128-pixel frame)
+    col0, row0, depth = 40, 112, 1.0
+    centre = _unproject(sim.model, sim.data, col0 + small / 2, row0 + small / 2, depth, big, big)
+    edge = _unproject(sim.model, sim.data, col0, row0 + small / 2, depth, big, big)
+    crop = ViewCrop(centre=tuple(centre), width=2 * float(np.linalg.norm(centre - edge)))
+    with SceneRenderer(sim.model, small, small, crops={"top": crop}) as r, SceneRenderer(sim.model, small, small) as plain:
+        zoomed = r.render(sim.data, "top").astype(int)
+        assert np.array_equal(r.render(sim.data, "overview"), plain.render(sim.data, "overview")), \
+            "a crop of one camera leaves the others alone"
+    window = whole[row0 : row0 + small, col0 : col0 + small]
+    assert zoomed.shape == window.shape
+    assert np.abs(zoomed - window).mean() < 1.0, "the crop is not that window of the camera's picture"
+    assert np.abs(zoomed - whole[::2, ::2]).mean() > 5, "the crop shows the whole view"
+
+
+def test_the_videos_task_view_holds_the_workspace_and_bad_crops_are_refused():
+    # the cube region and both arms' bases lie inside the window at table height
+    for world in ([-0.21, -0.22, 0.0], [-0.11, -0.14, 0.0], [-0.16, -0.32, 0.0], [0.16, -0.32, 0.0]):
+        rel = np.asarray(world) - np.asarray(TASK_VIEW.centre)
+        assert np.all(np.abs(rel[:2]) < TASK_VIEW.width / 2), world
+    sim = _sim(0)
+    with SceneRenderer(sim.model, 96, 96, cameras=("top",), crops={"top": TASK_VIEW}) as r:
+        assert r.render(sim.data, "top").std() > 10
+    with pytest.raises(ValueError, match="positive width"):
+        ViewCrop(centre=(0.0, 0.0, 0.0), width=0.0)
+    with pytest.raises(ValueError, match="keyed by camera"):
+        SceneRenderer(sim.model, 96, 96, crops={"side": TASK_VIEW})
+    behind = ViewCrop(centre=(0.0, 0.05, 2.0), width=0.5)  # above the camera, which looks down
+    with SceneRenderer(sim.model, 32, 32, cameras=("top",), crops={"top": behind}) as r, pytest.raises(ValueError, match="in front"):
+        r.render(sim.data, "top")
