@@ -109,10 +109,16 @@ def deferred() -> Iterator[None]:
     _state.deferring += 1
     try:
         yield
+    except BaseException:
+        if _state.deferring == 1:  # the section's own error goes on; the signal that waited goes with it
+            _state.pending = None
+        raise
     finally:
         _state.deferring -= 1
     if not _state.deferring and _state.pending is not None and not _state.fired:
         signum, _state.pending = _state.pending, None
+        if not _state.installed:  # outside handled() no interrupt was asked for: nothing to raise
+            return
         _state.fired = True
         raise Interrupted(signum)
 

@@ -37,3 +37,5 @@ def test_an_error_inside_a_deferred_section_wins_over_the_signal_that_waited():
             with interrupts.deferred():
                 signal.raise_signal(signal.SIGTERM)
                 raise ValueError("the section's own error")
+    with interrupts.deferred():  # later, outside any command: the signal that waited is gone with the error
+        pass
