@@ -23,7 +23,8 @@ branched:
   n: 16                  # candidates per state
   rollouts: 4            # R rollouts per candidate, base policy continuing
   min_candidate_spread: 0.005  # a state is drawn only where a candidate's tool path strays this far from another's (m)
-selector: safe           # the reranked arms' selector: safe | argmax | softmax | lcb (rerank.select), or {name: lcb, kappa: 1.0}
+  common_noise: false    # true: a state's candidates meet the same continuation noise in their r-th rollout (common random numbers)
+selector: safe           # the reranked arms' selector: safe | argmax | softmax | lcb (rerank.select), or {name: lcb, kappa: 1.0}; safe: {name: safe, kappa: 1.0, mode_kappa: 4.0, margin: 0.0, gate: true}
 extra_selectors: []      # one more reranked-of-N arm per selector and online critic, e.g. '[argmax,lcb,softmax]' (arms reranked/<name>, reranked[<critic>]/<name>)
 # Episode videos: the first K paired episodes, base and reranked-of-N from the same start, as MP4,
 # GIF and a frame strip in videos/ (linked from report.html and report.md), the N candidates drawn

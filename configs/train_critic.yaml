@@ -16,7 +16,8 @@ progress: true
 torch_threads: auto      # auto: half the usable cores, at least 1 (training; rl/threads.py); or an integer
 out: null              # write critic.pt and metrics.json here instead of the Hydra run folder
 # within_state.states=20 within_state.n=16 within_state.rollouts=2 (the defaults): the within-state ranking
-# estimate on held-out states after training (rl.critics.within_state; states=0 skips it), in metrics.json and the log
+# estimate on held-out states after training (rl.critics.within_state; states=0 skips it), in metrics.json and the log;
+# within_state.common_noise=true: a state's candidates meet the same continuation noise (common random numbers)
 
 hydra:
   run:

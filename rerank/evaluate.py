@@ -502,11 +502,12 @@ def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
     m_states = states.shape[0]
     if m_states == 0:
         return {"states": 0, "n": n_cand, "rollouts": reps, **selection}
-    specs = WS.branch_specs(states, cands, reps, skip=log.done("branch"))
+    common = bool(bcfg.get("common_noise", False))
+    specs = WS.branch_specs(states, cands, reps, skip=log.done("branch"), common_noise=common)
     run_jobs(cfg, [("branch", dict(cfg["policy"]), specs)], log.append, "branched rollouts")
     truth = WS.truth_matrix({r["episode"]: r["return"] for r in log.rows if r["key"] == "branch"}, m_states, n_cand, reps)
     informative = truth.max(1) > truth.min(1)  # some candidate's truth differs from another's
-    result = {"states": m_states, "n": n_cand, "rollouts": reps, **selection,
+    result = {"states": m_states, "n": n_cand, "rollouts": reps, "common_noise": common, **selection,
               "informative_states": int(informative.sum()), "constant_truth_states": int((~informative).sum())}
     per = {}
     for name, critic in critics.items():
@@ -677,7 +678,8 @@ def print_summary(report: dict, out: Path) -> None:
         print("offline: " + ", ".join(f"{k} {_f(off[k])}" for k in ("mse", "r2", "spearman", "kendall", "auroc", "ece", "soft_opc") if k in off))
     br = report.get("branched") or {}
     if br and "top1_agreement" in br:
-        print(f"branched ({br['informative_states']} informative of {br['states']} states; "
+        print(f"branched ({br['informative_states']} informative of {br['states']} states"
+              f"{', common noise' if br.get('common_noise') else ''}; "
               f"{br['close_candidate_states']} examined states had candidates within min_candidate_spread): "
               + ", ".join(f"{k} {_f(br[k])} [{_f(br[k + '_ci'][0])}, {_f(br[k + '_ci'][1])}]"
                           for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))

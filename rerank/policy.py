@@ -132,6 +132,8 @@ class RerankedPolicy(TensorDictModuleBase):
         if not self.critic_trusted and getattr(self.selector, "gate", False):
             best = mean.argmax(-1)
             return torch.zeros_like(best), best != 0
+        if isinstance(self.selector, SafeSelector):
+            return self.selector.decide(mean, std, noise, members, base_is_mode=self.include_mode)
         decide = getattr(self.selector, "decide", None)
         if callable(decide):
             return decide(mean, std, noise, members)

@@ -38,6 +38,7 @@ BRANCHED_ROWS = (
     ("close_candidate_states", "Examined states whose candidates all stay within min_candidate_spread"),
     ("n", "Candidates per state (N)"),
     ("rollouts", "Rollouts per candidate (R)"),
+    ("common_noise", "Candidates share continuation noise (common random numbers)"),
 )
 
 

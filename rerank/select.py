@@ -11,6 +11,13 @@
       a = argmax_i mean_i,   Δ = mean_a − mean_0,   σ_Δ = std_k(Q_k(a) − Q_k(0))
       i* = a  if  Δ > kappa · σ_Δ + margin,  else 0
 
+  with ``mode_kappa`` in place of ``kappa`` where candidate 0 is the base's mode: the mode is the
+  base's own best guess, not one of its draws, and the argmax of N noisy scores beats it by the
+  largest of N errors (Reacher, SAC, the default critic, with the mode among 16 samples: at
+  ``kappa`` 1 the critic overruled the mode at 75% of decisions and lost 0.23 [0.06, 0.40] in
+  return against the mode alone; at 4 it kept the mode at 87% and gained +0.05 [−0.03, +0.12];
+  +0.04 [−0.03, +0.11] on 100 other starts)
+
   and, with ``gate`` (default), candidate 0 at every decision for a critic whose within-state
   estimate (``rerank-train-critic``, saved in its checkpoint) showed it no better than a random
   pick: an ensemble trained on too little data can agree with itself on which chunk is better
@@ -100,6 +107,8 @@ class SafeSelector(_Selector):
 
     kappa: float = 1.0
     margin: float = 0.0
+    #: the kappa where candidate 0 is the base's mode (``include_mode``), not one of its draws
+    mode_kappa: float = 4.0
     #: execute candidate 0 everywhere for a critic whose saved within-state estimate showed it no
     #: better than random (:func:`rl.critics.within_state.trusted`; the reranked policy applies it)
     gate: bool = True
@@ -107,15 +116,18 @@ class SafeSelector(_Selector):
     uses_members = True
 
     def __post_init__(self):
-        if self.kappa < 0 or self.margin < 0:
-            raise ValueError(f"safe selector needs kappa >= 0 and margin >= 0, got kappa={self.kappa}, margin={self.margin}")
+        if self.kappa < 0 or self.margin < 0 or self.mode_kappa < 0:
+            raise ValueError(f"safe selector needs kappa, mode_kappa and margin >= 0, got kappa={self.kappa}, "
+                             f"mode_kappa={self.mode_kappa}, margin={self.margin}")
 
     def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
         return self.decide(mean, std, generator)[0]
 
     def decide(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None,
-               members: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+               members: torch.Tensor | None = None, base_is_mode: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """``base_is_mode``: candidate 0 is the base's mode, so ``mode_kappa`` applies."""
         _check(mean, std)
+        kappa = self.mode_kappa if base_is_mode else self.kappa
         rows = torch.arange(mean.shape[0], device=mean.device)
         best = mean.argmax(-1)
         advantage = mean[rows, best] - mean[:, 0]
@@ -126,7 +138,7 @@ class SafeSelector(_Selector):
             spread = diff.std(0, correction=0)
         else:
             spread = (std[rows, best].square() + std[:, 0].square()).sqrt()
-        take = (best != 0) & (advantage > self.kappa * spread + self.margin)
+        take = (best != 0) & (advantage > kappa * spread + self.margin)
         idx = torch.where(take, best, torch.zeros_like(best))
         return idx, (best != 0) & ~take
 

@@ -16,7 +16,7 @@ from scipy import stats
 
 from rl.metrics import ArrayLike, as_float, is_constant, same_length
 
-__all__ = ["bootstrap_interval", "regret_ratio", "top1_agreement", "within_state_spearman"]
+__all__ = ["bootstrap_interval", "ranking_intervals", "regret_ratio", "top1_agreement", "within_state_spearman"]
 
 
 def _as_grid(pred: ArrayLike, truth: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -111,3 +111,33 @@ def bootstrap_interval(values: ArrayLike, statistic, samples: int = 2000, confid
         return math.nan, math.nan
     lo, hi = np.quantile(reps, [0.5 - confidence / 2, 0.5 + confidence / 2])
     return float(lo), float(hi)
+
+
+def ranking_intervals(pred: ArrayLike, truth: ArrayLike, samples: int = 2000, confidence: float = 0.95,
+                      seed: int = 0) -> dict[str, tuple[float, float]]:
+    """The percentile bootstrap intervals of :func:`within_state_spearman`, :func:`top1_agreement`
+    and :func:`regret_ratio` over states: the resamples :func:`bootstrap_interval` draws with the
+    same seed, computed from per-state terms (each state's Spearman, hit, regret and a random
+    pick's regret are computed once; a resample averages them) instead of re-ranking every
+    resampled state, which took a minute for 30 states. Keys are the three function names."""
+    p, t = _as_grid(pred, truth)
+    m = p.shape[0]
+    constant = np.all(t == t[:, :1], axis=1)
+    rho = np.array([math.nan if c else (0.0 if is_constant(pm) else float(stats.spearmanr(pm, tm).statistic))
+                    for pm, tm, c in zip(p, t, constant)])
+    best, picked = t.max(axis=1), _picked(p, t)
+    hit = (picked == best).astype(float)
+    regret, random_regret = best - picked, np.where(constant, 0.0, best - t.mean(axis=1))
+    idx = np.random.default_rng(seed).integers(0, m, (samples, m))  # the same draws as bootstrap_interval's loop
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho_s = rho[idx]
+        counted = (~np.isnan(rho_s)).sum(1)
+        reps = {"within_state_spearman": np.where(counted > 0, np.nansum(rho_s, 1) / np.maximum(counted, 1), math.nan),
+                "top1_agreement": hit[idx].mean(1)}
+        den = random_regret[idx].mean(1)
+        reps["regret_ratio"] = np.where(den == 0.0, math.nan, regret[idx].mean(1) / np.where(den == 0.0, 1.0, den))
+    out = {}
+    for key, r in reps.items():
+        r = r[~np.isnan(r)]
+        out[key] = (math.nan, math.nan) if not len(r) else tuple(float(x) for x in np.quantile(r, [0.5 - confidence / 2, 0.5 + confidence / 2]))
+    return out

@@ -256,6 +256,7 @@ class BranchedConfig:
     n: int = 16
     rollouts: int = 4
     min_candidate_spread: float = 5e-3
+    common_noise: bool = False
 
 
 class Camera(str, Enum):

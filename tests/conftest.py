@@ -23,3 +23,12 @@ def _one_torch_thread():
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
     yield
+
+
+def pytest_collection_modifyitems(config, items):
+    """Under ``--dist loadgroup`` (pytest-xdist, the suite's default) a test file's tests run on one
+    worker, so its module fixtures (a collection, a trained critic) are built once; tests marked
+    ``xdist_group`` share their group's worker (every Ray test: ``ray``)."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))

@@ -70,6 +70,7 @@ DELIBERATE_VARIANTS = {
     "runs/reacher_mc_adv": ["critic.target=advantage"],
     "runs/reacher_mc_adv_small": ["critic.epochs=10", "critic.target=advantage"],
     "runs/hopper_mc_small": ["critic.epochs=10"],
+    "runs/hopper_mc_adv": ["critic.target=advantage"],
     "runs/hopper_mc_adv_small": ["critic.epochs=10", "critic.target=advantage"],
 }
 

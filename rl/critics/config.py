@@ -251,6 +251,9 @@ class WithinStateConfig:
         min_candidate_spread: a state is drawn only where some candidate's tool path strays this
             far (metres; for non-pose chunks, any entry by this much) from the first candidate's.
         envs: simulations stepped together.
+        common_noise: the candidates of one state meet the same continuation noise in their
+            ``r``-th rollout (common random numbers), so the truth's differences between candidates
+            carry the candidates' effect and little of the base's own sampling noise.
     """
 
     states: int = 20
@@ -258,6 +261,7 @@ class WithinStateConfig:
     rollouts: int = 2
     min_candidate_spread: float = 5e-3
     envs: int = 64
+    common_noise: bool = False
 
 
 def _one_of(field_name: str, value: Any, allowed: tuple[str, ...], optional: bool = False) -> None:

@@ -114,8 +114,9 @@ def within_state_line(ws: dict) -> str:
     def f(k: str) -> str:
         lo, hi = ws[k + "_ci"]
         return f"{k} {ws[k]:.3f} [{lo:.3f}, {hi:.3f}]"
+    noise = ", common noise" if ws.get("common_noise") else ""
     return (f"within-state ranking on {ws['informative_states']} held-out states ({ws['n']} candidates, "
-            f"{ws['rollouts']} rollouts each): " + ", ".join(f(k) for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
+            f"{ws['rollouts']} rollouts each{noise}): " + ", ".join(f(k) for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
 
 
 

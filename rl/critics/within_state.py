@@ -34,7 +34,7 @@ from rl.data import store
 from rl.data.dataset import EpisodeDataset, UnionDataset
 from rl.policies.features import POSITION_INDEX
 from rl.policies.noise import with_row_seeds
-from rl.ranking import bootstrap_interval, regret_ratio, top1_agreement, within_state_spearman
+from rl.ranking import ranking_intervals, regret_ratio, top1_agreement, within_state_spearman
 from rl.seeding import digest, mix
 
 #: the figures reported per critic, each with a ``<name>_ci`` bootstrap interval
@@ -84,9 +84,15 @@ def informative_states(policy, decisions: TensorDictBase, m_states: int, n_cand:
     return decisions[pick], cands, {"examined_states": examined, "close_candidate_states": close}
 
 
-def branch_specs(states: TensorDictBase, cands: torch.Tensor, rollouts: int, skip: Iterable[int] = ()) -> list[dict]:
+def branch_specs(states: TensorDictBase, cands: torch.Tensor, rollouts: int, skip: Iterable[int] = (),
+                 common_noise: bool = False) -> list[dict]:
     """The episode specs of the branched rollouts: episode ``(i * n + c) * R + r`` starts from
-    state ``i``'s saved simulator state and executes candidate ``c`` first (``skip``: done ids)."""
+    state ``i``'s saved simulator state and executes candidate ``c`` first (``skip``: done ids).
+
+    With ``common_noise`` the ``r``-th rollout of every candidate of state ``i`` draws the base's
+    continuation noise from one key, ``i * R + r``: for a difference of two candidates' truths
+    ``Var(y_a - y_b) = Var(y_a) + Var(y_b) - 2 Cov(y_a, y_b)``, and the shared noise makes the
+    covariance large wherever the continuation's randomness, not the first chunk, spreads returns."""
     done, n = set(skip), cands.shape[1]
     specs = []
     for i in range(states.shape[0]):
@@ -94,9 +100,12 @@ def branch_specs(states: TensorDictBase, cands: torch.Tensor, rollouts: int, ski
         for c in range(n):
             for r in range(rollouts):
                 ep = (i * n + c) * rollouts + r
-                if ep not in done:
-                    specs.append({"episode": ep, "variant": int(st[keys.VARIANT]), "seed": ep,
-                                  "state": st[keys.SIM_STATE].numpy(), "first_chunk": cands[i, c]})
+                if ep in done:
+                    continue
+                shared = i * rollouts + r
+                specs.append({"episode": ep, "variant": int(st[keys.VARIANT]), "seed": shared if common_noise else ep,
+                              "state": st[keys.SIM_STATE].numpy(), "first_chunk": cands[i, c],
+                              **({"noise_key": shared} if common_noise else {})})
     return specs
 
 
@@ -119,9 +128,10 @@ def ranking_figures(critic, states: TensorDictBase, cands: torch.Tensor, truth: 
     pred = critic.score(states, cands)[0].numpy()
     p_inf, t_inf = pred[informative], truth[informative]
     out: dict[str, Any] = {"informative_states": int(informative.sum())}
+    intervals = ranking_intervals(p_inf, t_inf, seed=int(seed)) if len(t_inf) else {}
     for key, fn in FIGURES:
         out[key] = fn(p_inf, t_inf) if len(t_inf) else math.nan
-        out[key + "_ci"] = list(bootstrap_interval((p_inf, t_inf), fn, seed=int(seed))) if len(t_inf) else [math.nan, math.nan]
+        out[key + "_ci"] = list(intervals[key]) if len(t_inf) else [math.nan, math.nan]
     if len(t_inf):
         best = int(np.argmax(t_inf.max(1) - t_inf.min(1)))
         out["example"] = {"pred": p_inf[best].tolist(), "truth": t_inf[best].tolist()}
@@ -129,21 +139,29 @@ def ranking_figures(critic, states: TensorDictBase, cands: torch.Tensor, truth: 
 
 
 def better_than_random(figures: Mapping[str, Any]) -> bool | None:
-    """Whether the within-state ranking is shown better than a random pick: the regret ratio's
-    interval lies below 1 and the within-state Spearman's above 0. ``None`` without informative states."""
+    """Whether the within-state ranking is shown better than random: the within-state Spearman's
+    interval lies above 0 (the critic orders a state's candidates better than chance) and the
+    critic's pick did not do worse than a uniform random pick (regret ratio below 1). ``None``
+    without informative states.
+
+    The Spearman is the test, the regret ratio a guard: the ratio ``sum(max - pick) / sum(max -
+    mean)`` rests on one pick per state and its interval stays wide long after the ordering is
+    clear (Reacher, 40 states: Spearman 0.26 [0.16, 0.35], ratio 0.81 [0.62, 1.05], a critic whose
+    argmax lifts the return significantly online); a ratio at or above 1 still flags a critic that
+    orders the bulk of the candidates and picks badly at the top."""
     if not figures or not figures.get("informative_states"):
         return None
-    rr_hi = (figures.get("regret_ratio_ci") or [math.nan, math.nan])[1]
+    rr = figures.get("regret_ratio")
     rho_lo = (figures.get("within_state_spearman_ci") or [math.nan, math.nan])[0]
-    if rr_hi is None or rho_lo is None or math.isnan(rr_hi) or math.isnan(rho_lo):
+    if rr is None or rho_lo is None or math.isnan(rr) or math.isnan(rho_lo):
         return None
-    return bool(rr_hi < 1.0 and rho_lo > 0.0)
+    return bool(rho_lo > 0.0 and rr < 1.0)
 
 
 def summary(figures: Mapping[str, Any]) -> dict[str, Any]:
     """What a checkpoint keeps of an estimate: the budget, the three figures with their intervals
     and ``better_than_random`` (``None``: not measured)."""
-    keep = ("states", "n", "rollouts", "informative_states", "skipped")
+    keep = ("states", "n", "rollouts", "common_noise", "informative_states", "skipped")
     out = {k: figures[k] for k in keep if k in figures}
     for key, _ in FIGURES:
         if key in figures:
@@ -154,9 +172,15 @@ def summary(figures: Mapping[str, Any]) -> dict[str, Any]:
 
 def trusted(critic) -> bool:
     """False only for a critic whose saved within-state estimate showed it *not* better than random
-    (a critic never measured, or measured without an informative state, is not distrusted)."""
+    (a critic never measured, or measured without an informative state, is not distrusted). The
+    rule is applied to the saved figures, so a checkpoint written under an earlier rule is judged
+    by this one."""
     ws = getattr(critic, "within_state", None)
-    return not (isinstance(ws, Mapping) and ws.get("better_than_random") is False)
+    if not isinstance(ws, Mapping):
+        return True
+    measured = "regret_ratio" in ws and "within_state_spearman_ci" in ws
+    ok = better_than_random(ws) if measured else ws.get("better_than_random")
+    return ok is not False
 
 
 def verdict(figures: Mapping[str, Any], who: str = "critic") -> str | None:
@@ -207,7 +231,7 @@ def estimate(critic, ds: EpisodeDataset, val_episodes: Iterable[int], cfg: Withi
     from rl.policies.loading import build_policy
 
     m = ds.manifest
-    budget = {"states": cfg.states, "n": cfg.n, "rollouts": cfg.rollouts}
+    budget = {"states": cfg.states, "n": cfg.n, "rollouts": cfg.rollouts, "common_noise": bool(cfg.common_noise)}
     if isinstance(ds, UnionDataset):  # each part has its own base policy: no one policy continues the rollouts
         return {**budget, "skipped": "a union of datasets (each with its own policy): estimate it on one dataset"}
     decisions = held_out_decisions(ds, val_episodes, max(cfg.states, 50), seed)
@@ -218,7 +242,7 @@ def estimate(critic, ds: EpisodeDataset, val_episodes: Iterable[int], cfg: Withi
     out: dict[str, Any] = {**budget, **selection, "states_branched": int(states.shape[0])}
     if states.shape[0] == 0:
         return {**out, "informative_states": 0}
-    specs = branch_specs(states, cands, cfg.rollouts)
+    specs = branch_specs(states, cands, cfg.rollouts, common_noise=cfg.common_noise)
     task_cfg = m.get("task_config") or {"name": ds.task}
     env = make_env(task_key(task_cfg), num_envs=min(cfg.envs, len(specs)), variant_set=m.get("variant_set", "seen"),
                    shaped_reward=bool(task_cfg.get("shaped_reward", False)), **env_options(task_cfg))

@@ -42,6 +42,14 @@ class EpisodeSpec:
     seed: int
     state: np.ndarray | None = None
     first_chunk: torch.Tensor | None = None  # [T, D]: execute this chunk at the first decision
+    #: keys the policy's noise in place of ``episode`` (``None``: the episode id). Branched
+    #: rollouts of one state give it one value per replicate for all candidates, so candidates
+    #: meet the same continuation noise (common random numbers).
+    noise_key: int | None = None
+
+
+def _noise_id(spec: EpisodeSpec) -> int:
+    return spec.episode if spec.noise_key is None else int(spec.noise_key)
 
 
 def episode_spec(task: str, variant_set: str, seed: int, episode: int) -> EpisodeSpec:
@@ -129,8 +137,8 @@ class RolloutRunner:
     Every reset asks for the spec's seed and variant and checks the env's echo of them
     (:func:`rl.envs.specs.check_start_echo`): an env that ignored the request raises before a
     step is taken. At each decision the observation handed to the policy carries
-    ``"noise_seed"`` = ``mix(noise_seed, episode, seed, t)`` per row (:mod:`rl.policies.noise`),
-    so an episode's draws depend on its spec and ``noise_seed`` alone, not on the batch it ran in:
+    ``"noise_seed"`` = ``mix(noise_seed, episode, seed, t)`` per row (:mod:`rl.policies.noise`;
+    a spec's ``noise_key``, where set, in place of ``episode``), so an episode's draws depend on its spec and ``noise_seed`` alone, not on the batch it ran in:
     resumed collections, other worker counts and other backends record the same episodes.
     ``noise_seed=None`` leaves the policy to its own generator.
     """
@@ -229,7 +237,7 @@ class RolloutRunner:
                 if self.noise_seed is not None:
                     sub = sub.copy()
                     sub.set(keys.NOISE_SEED, torch.tensor(
-                        [mix(self.noise_seed, slot_spec[i].episode, slot_spec[i].seed, int(slot_t[i])) for i in deciding],
+                        [mix(self.noise_seed, _noise_id(slot_spec[i]), slot_spec[i].seed, int(slot_t[i])) for i in deciding],
                         dtype=torch.int64))
                 new = self.policy.sample(sub, 1)[:, 0]
                 info = getattr(self.policy, "last_decision_info", None)

@@ -57,13 +57,15 @@ def inputs(tmp_path_factory):
 def _overrides(inputs: dict, out: Path, *extra: str) -> list[str]:
     """The overrides of the tiny loop; ``extra`` ones replace those of the same key."""
     # critic epochs=25: a critic stage long enough (about a second) for the kill test to land in it;
-    # selector=argmax, seed=4: the toy reach base succeeds in about 1 of 8 episodes, and filtered BC
-    # needs successes in a round's training split: with seeds 0-3 some round held at most one (a
-    # property of these 8 draws, not of the loop); the test of the loop, not of the selector
+    # distil.filter=top_fraction: the toy reach base succeeds in about 1 of 8 episodes, and
+    # distil.filter=success refuses a round whose training split holds none, which depends on the
+    # float rounding of the machine that trained the tiny flow (it held none on one machine and
+    # one on another); the top half by return is never empty. A test of the loop, not of the
+    # filter (filtered BC has its own test below); selector=argmax: not of the selector either
     words = ["task=reach", f"base={inputs['flow']}", f"critic_path={inputs['critic']}", f"initial_data=[{inputs['data']}]",
              f"out={out}", "rounds=2", "episodes_per_round=8", "workers=1", "collect.envs_per_worker=2", "collect.shard_episodes=2",
              "eval.episodes=4", "eval.envs_per_worker=4", "distil.epochs=3", "distil.batch_size=64",
-             "critic_fit.overrides={epochs: 25}", "selector=argmax", "seed=4", "progress=false", "torch_threads=1"]
+             "critic_fit.overrides={epochs: 25}", "distil.filter=top_fraction", "selector=argmax", "seed=4", "progress=false", "torch_threads=1"]
     replaced = {w.split("=", 1)[0] for w in extra}
     return [w for w in words if w.split("=", 1)[0] not in replaced] + list(extra)
 

@@ -230,6 +230,20 @@ def test_the_agents_own_q_networks_score_and_the_mode_joins_the_candidates(sac_z
     picked = with_mode.sample(obs, 1)
     assert torch.equal(picked[:, 0], agent.mode(obs)[:, 0]) and with_mode.last_decision_info["candidate_mean"].shape == (2, 5)
     assert int(with_mode.last_decision_info["chosen_index"][0]) == 0  # the mode is candidate 0
+
+    class PreferLast:  # the last candidate better by 2, each score +- 0.7: 1.4 disagreements about the difference
+        def score(self, o, c):
+            mean = torch.zeros(c.shape[:2])
+            mean[:, -1] = 2.0
+            return mean, torch.full(c.shape[:2], 0.7)
+
+    # safe overrules a draw at kappa 1, and the mode only past mode_kappa (4) disagreements
+    drawn = RerankedPolicy(agent, PreferLast(), n=4)
+    drawn.sample(obs, 1)
+    assert drawn.last_decision_info["chosen_index"].tolist() == [3, 3]
+    moded = RerankedPolicy(agent, PreferLast(), n=4, include_mode=True)
+    moded.sample(obs, 1)
+    assert moded.last_decision_info["chosen_index"].tolist() == [0, 0] and moded.last_decision_info["kept_base"].all()
     own = RerankedPolicy(agent, SB3QCritic(agent), n=8)
     assert own.sample(obs, 1).shape == (2, 1, 1, 1)
 

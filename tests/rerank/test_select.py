@@ -41,6 +41,17 @@ def test_safe_margin_and_kappa_zero_is_argmax_when_better():
     assert idx.tolist() == [0] and kept.tolist() == [False]
 
 
+def test_overruling_the_bases_mode_takes_mode_kappa_disagreements():
+    # the pick beats candidate 0 by 2 of the members' disagreements about the difference
+    members = torch.tensor([[[0.0, 1.0]], [[0.0, 3.0]]])  # [K=2, B=1, n=2]: difference 2 +- 1
+    std, mean = torch.std_mean(members, 0, correction=0)
+    sel = SafeSelector()
+    assert sel.decide(mean, std, members=members)[0].tolist() == [1]  # a draw: kappa 1
+    idx, kept = sel.decide(mean, std, members=members, base_is_mode=True)  # the mode: mode_kappa 4
+    assert idx.tolist() == [0] and kept.tolist() == [True]
+    assert SafeSelector(mode_kappa=1.5).decide(mean, std, members=members, base_is_mode=True)[0].tolist() == [1]
+
+
 def test_safe_equals_argmax_with_a_certain_critic():
     g = torch.Generator().manual_seed(0)
     mean = torch.randn(64, 16, generator=g)
@@ -51,8 +62,10 @@ def test_safe_equals_argmax_with_a_certain_critic():
 
 
 def test_bad_settings_and_names_are_refused():
-    with pytest.raises(ValueError, match="kappa >= 0"):
+    with pytest.raises(ValueError, match="kappa, mode_kappa and margin >= 0"):
         SafeSelector(kappa=-1.0)
+    with pytest.raises(ValueError, match="mode_kappa=-2.0"):
+        SafeSelector(mode_kappa=-2.0)
     with pytest.raises(ValueError, match="unknown selector 'best'"):
         make_selector("best")
     with pytest.raises(ValueError, match=r"members must be \[K, B, n\]"):

@@ -19,6 +19,9 @@ import torch
 from rl.data.dataset import EpisodeDataset
 from rl.data.store import committed_shards, read_meta
 
+#: one xdist worker runs every Ray test in turn: two Ray runtimes at once would share the machine's ports and CPUs
+pytestmark = pytest.mark.xdist_group("ray")
+
 EPISODES = 24
 BIN = Path(sys.executable).parent
 HANG_GUARD_S = 900  # the longest a step here may take: far above a loaded machine's minutes, a hang guard only

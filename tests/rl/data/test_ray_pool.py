@@ -21,6 +21,9 @@ from rl.data.dataset import EpisodeDataset
 from rl.data.ray_pool import check_ray_config, materialise_files, ship_files
 from rl.data.store import committed_shards, read_meta
 
+#: one xdist worker runs every Ray test in turn: two Ray runtimes at once would share the machine's ports and CPUs
+pytestmark = pytest.mark.xdist_group("ray")
+
 EPISODES = 24
 HANG_GUARD_S = 900  # a kill test waits for its event this long at most: far above a loaded machine's minutes
 
