@@ -597,6 +597,9 @@ def evaluate(cfg: dict) -> Path:
                                               for n, p in critic_paths.items()}}
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
     report["warnings"] = list(distrusted)
+    # which critics the gate turned off, by name (the verdict reads this, not the warning's wording)
+    report["gated_critics"] = [name for name, c in critics.items() if not WS.trusted(c)]
+    report["main_critic"] = main_name
     # SIGINT, SIGTERM: every finished episode stays in episodes.jsonl (a rerun skips it), one line, status 130
     with interrupts.handled():
         try:

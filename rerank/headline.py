@@ -170,16 +170,26 @@ def _standing(row: Mapping[str, Any], cmp: Mapping[str, Any], base: Mapping[str,
 
 
 def _gated(report: Mapping[str, Any], reranked: Sequence[Mapping[str, Any]]) -> str | None:
-    """The warning when the critic was gated off as untrusted: said by rerank-eval's warning line, or
-    shown by the numbers (every reranked arm executed the base's own draw at every decision)."""
-    said = any(GATE_MARK in str(w) for w in report.get("warnings") or [])
+    """The warning when a critic was gated off as untrusted: named in ``report["gated_critics"]``
+    (a report from before that field: said by rerank-eval's warning line), or shown by the numbers
+    (every reranked arm executed the base's own draw at every decision). Where only extra critics
+    were gated, the warning names them and leaves the main critic's arms out of it."""
+    names = report.get("gated_critics")
+    if names is None:  # an older report: the warning line says it of the critic
+        names = [None] if any(GATE_MARK in str(w) for w in report.get("warnings") or []) else []
     fractions = [r.get("chose_base_fraction") for r in reranked]
     always_base = bool(fractions) and all(not is_missing(f) and float(f) >= 1.0 for f in fractions)
-    if said:
+    main = report.get("main_critic")
+    if names and (None in names or main is None or main in names):
         how = " at every decision" if always_base else ""
         return ("Warning: the critic was gated off as untrusted (its ranking at one state was no better than random): "
                 f"the reranked arms executed the base's own draw{how}.")
-    if always_base:  # no gate line, but the numbers show the same: the safe selector never trusted the critic's pick
+    if names:
+        listed = ", ".join(str(n) for n in names)
+        return (f"Warning: {'critic' if len(names) == 1 else 'critics'} {listed} {'was' if len(names) == 1 else 'were'} "
+                "gated off as untrusted (ranking at one state no better than random): "
+                f"{'its' if len(names) == 1 else 'their'} safe arms executed the base's own draw.")
+    if always_base:  # no gate, but the numbers show the same: the safe selector never trusted the critic's pick
         return ("Warning: every reranked arm executed the base's own draw at every decision (the critic gated off as "
                 "untrusted, or never confident enough for the safe selector): reranking changed nothing.")
     return None

@@ -4,7 +4,8 @@ The report dict is produced by the evaluation driver; every section is optional 
 section (or a missing optional sub-key such as ``offline.scatter``) is skipped, both in
 ``report.md`` and in the plots::
 
-    {"config": {...}, "hashes": {...},
+    {"config": {...}, "hashes": {...}, "warnings": [str, ...],
+     "gated_critics": [critic name, ...], "main_critic": str,
      "online": {"variants": str, "episodes": int,
                 "arms": [{"arm": "base|random|reranked|oracle", "n": int, "success_rate": float,
                           "ci_low": float, "ci_high": float, "mean_return": float,
@@ -20,7 +21,7 @@ section (or a missing optional sub-key such as ``offline.scatter``) is skipped, 
                  "scatter": {"pred": [...], "observed": [...]},
                  "calibration": {"centres", "predicted", "observed", "counts": [...]}},
      "branched": {"within_state_spearman", "top1_agreement", "regret_ratio": float,
-                  "states", "n", "rollouts": int,
+                  "states", "n", "rollouts": int, "common_noise": bool,
                   "example": {"pred": [...], "truth": [...]}},
      "videos": [{"episode": int, "start_digest": str, "same_start": bool,
                  "arms": [{"label", "success", "return", "steps"}, ...],

@@ -112,6 +112,22 @@ def test_a_critic_gated_off_as_untrusted_is_a_warning(how):
         assert "below the headline" not in v.text, "the gate line is said once, not also as 'read the warnings'"
 
 
+def test_gated_extra_critics_are_named_and_the_main_critics_gain_is_not_called_gated():
+    gate = (f"WARNING: critic mc:small was not better than random at ranking candidates at one state when trained "
+            f"(regret ratio 1.05 [0.73, 1.33] on 20 held-out states): the safe selector {GATE_MARK} with it")
+    report = _success_report(base_k=40, reranked_k=85, warnings=[gate])
+    report.update(gated_critics=["mc:small"], main_critic="mc")
+    v = verdict(report)
+    assert v.text.startswith("Warning: critic mc:small was gated off as untrusted")
+    assert "the critic was gated off" not in v.text and "Reranking of 4 raised success from 40.0% to 85.0%" in v.text
+    # the main critic gated: said of the critic, as before
+    report.update(gated_critics=["mc"])
+    assert verdict(report).text.startswith("Warning: the critic was gated off as untrusted")
+    # no critic gated, though a warning line is there (a field, not the wording, decides)
+    report.update(gated_critics=[])
+    assert "gated off" not in verdict(report).text
+
+
 def test_other_warnings_and_unpaired_starts_are_said():
     report = _success_report(base_k=40, reranked_k=85, warnings=["WARNING: critic mc does not rank candidates ..."])
     report["online"]["pairing"] = {"paired": False, "mismatched_episodes": [3]}
