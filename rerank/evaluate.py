@@ -577,7 +577,8 @@ def evaluate(cfg: dict) -> Path:
         key = f"{c.name}:{extra_critic_label(path)}" if name != "critic" else c.name
         critics[key], paths_by_name[key] = c, path
     check_compatible(cfg, critics, paths_by_name)
-    distrusted = [gated_line(name, c) for name, c in critics.items() if not WS.trusted(c)]
+    gated = [name for name, c in critics.items() if not WS.trusted(c)]
+    distrusted = [gated_line(name, critics[name]) for name in gated]
     for line in distrusted:
         print(line)
     modes = set(cfg.get("modes", ["online", "offline", "branched"]))
@@ -598,7 +599,7 @@ def evaluate(cfg: dict) -> Path:
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
     report["warnings"] = list(distrusted)
     # which critics the gate turned off, by name (the verdict reads this, not the warning's wording)
-    report["gated_critics"] = [name for name, c in critics.items() if not WS.trusted(c)]
+    report["gated_critics"] = gated
     report["main_critic"] = main_name
     # SIGINT, SIGTERM: every finished episode stays in episodes.jsonl (a rerun skips it), one line, status 130
     with interrupts.handled():

@@ -175,12 +175,13 @@ def _gated(report: Mapping[str, Any], reranked: Sequence[Mapping[str, Any]]) -> 
     (every reranked arm executed the base's own draw at every decision). Where only extra critics
     were gated, the warning names them and leaves the main critic's arms out of it."""
     names = report.get("gated_critics")
-    if names is None:  # an older report: the warning line says it of the critic
-        names = [None] if any(GATE_MARK in str(w) for w in report.get("warnings") or []) else []
+    if names is None:  # an older report: the warning line says it, of the critic
+        names, main_gated = [], any(GATE_MARK in str(w) for w in report.get("warnings") or [])
+    else:
+        main_gated = report.get("main_critic") in names
     fractions = [r.get("chose_base_fraction") for r in reranked]
     always_base = bool(fractions) and all(not is_missing(f) and float(f) >= 1.0 for f in fractions)
-    main = report.get("main_critic")
-    if names and (None in names or main is None or main in names):
+    if main_gated:
         how = " at every decision" if always_base else ""
         return ("Warning: the critic was gated off as untrusted (its ranking at one state was no better than random): "
                 f"the reranked arms executed the base's own draw{how}.")

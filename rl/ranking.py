@@ -38,15 +38,24 @@ def within_state_spearman(pred: ArrayLike, truth: ArrayLike) -> float:
     :math:`\rho = 0` (the critic expresses no preference), so a collapsed critic is not flattered
     by skipping. ``nan`` if every state is skipped (including N = 1).
     """
-    p, t = _as_grid(pred, truth)
-    rhos = []
-    for pm, tm in zip(p, t):
-        if is_constant(tm):
-            continue
-        rhos.append(0.0 if is_constant(pm) else float(stats.spearmanr(pm, tm).statistic))
-    if not rhos:
+    rhos = _state_spearmans(*_as_grid(pred, truth))
+    rhos = rhos[~np.isnan(rhos)]
+    if not len(rhos):
         return math.nan
     return float(np.mean(rhos))
+
+
+def _state_spearmans(p: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``[M]``: each state's Spearman of ``pred`` against ``truth``; ``nan`` where the truth is
+    constant (skipped), 0 where only ``pred`` is (no preference)."""
+    return np.array([math.nan if is_constant(tm) else (0.0 if is_constant(pm) else float(stats.spearmanr(pm, tm).statistic))
+                     for pm, tm in zip(p, t)])
+
+
+def _random_regret(t: np.ndarray) -> np.ndarray:
+    """``[M]``: a uniform random pick's expected regret per state (exactly 0 where the truth is constant)."""
+    constant = np.all(t == t[:, :1], axis=1)  # exact 0, not a rounding residue of the mean
+    return np.where(constant, 0.0, t.max(axis=1) - t.mean(axis=1))
 
 
 def _picked(p: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -78,12 +87,10 @@ def regret_ratio(pred: ArrayLike, truth: ArrayLike) -> float:
     ``pred`` resolve to the lowest index.
     """
     p, t = _as_grid(pred, truth)
-    best = t.max(axis=1)
-    constant = np.all(t == t[:, :1], axis=1)  # exact 0, not a rounding residue of the mean
-    random_regret = float(np.mean(np.where(constant, 0.0, best - t.mean(axis=1))))
+    random_regret = float(np.mean(_random_regret(t)))
     if random_regret == 0.0:
         return math.nan
-    return float(np.mean(best - _picked(p, t))) / random_regret
+    return float(np.mean(t.max(axis=1) - _picked(p, t))) / random_regret
 
 
 def bootstrap_interval(values: ArrayLike, statistic, samples: int = 2000, confidence: float = 0.95,
@@ -122,12 +129,10 @@ def ranking_intervals(pred: ArrayLike, truth: ArrayLike, samples: int = 2000, co
     resampled state, which took a minute for 30 states. Keys are the three function names."""
     p, t = _as_grid(pred, truth)
     m = p.shape[0]
-    constant = np.all(t == t[:, :1], axis=1)
-    rho = np.array([math.nan if c else (0.0 if is_constant(pm) else float(stats.spearmanr(pm, tm).statistic))
-                    for pm, tm, c in zip(p, t, constant)])
+    rho = _state_spearmans(p, t)
     best, picked = t.max(axis=1), _picked(p, t)
     hit = (picked == best).astype(float)
-    regret, random_regret = best - picked, np.where(constant, 0.0, best - t.mean(axis=1))
+    regret, random_regret = best - picked, _random_regret(t)
     idx = np.random.default_rng(seed).integers(0, m, (samples, m))  # the same draws as bootstrap_interval's loop
     with np.errstate(invalid="ignore", divide="ignore"):
         rho_s = rho[idx]

@@ -45,8 +45,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     from rl.critics import load
-    from rl.critics.fit import within_state_line
-    from rl.critics.within_state import WithinStateConfig, estimate, summary, verdict
+    from rl.critics.fit import print_within_state
+    from rl.critics.within_state import WithinStateConfig, estimate, summary
     from rl.data.dataset import EpisodeDataset
     from rl.outputs import write_json
 
@@ -58,10 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     seed = int(args.seed if args.seed is not None else (metrics.get("config") or {}).get("seed", 0))
     cfg = WithinStateConfig(states=args.states, n=args.n, rollouts=args.rollouts, common_noise=args.common_noise)
     ws = estimate(critic, ds, metrics["val_episodes"], cfg, seed=seed)
-    print(within_state_line(ws))
-    warning = None if ws.get("skipped") else verdict(ws, who=f"critic {critic.name}")
-    if warning:
-        print(warning)
+    print_within_state(ws, who=f"critic {critic.name}")
     print(json.dumps({k: v for k, v in ws.items() if k != "example"}))
     if args.write:
         critic.within_state = summary(ws)

@@ -96,12 +96,17 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     print(f"critic {critic_cfg['name']}: val spearman {fmt('val_spearman')} (a perfect ordering: {fmt('val_spearman_ceiling')}), "
           f"auroc {fmt('val_auroc')}, r2 {fmt('val_r2')}")
     if "within_state" in metrics:
-        print(within_state_line(metrics["within_state"]))
-        warning = None if metrics["within_state"].get("skipped") else verdict(metrics["within_state"], who=f"critic {critic_cfg['name']}")
-        if warning:
-            print(warning)
+        print_within_state(metrics["within_state"], who=f"critic {critic_cfg['name']}")
     print(f"checkpoint: {path}")
     return path, metrics
+
+
+def print_within_state(ws: dict, who: str) -> None:
+    """The estimate's line, and its warning where it does not show the critic better than random."""
+    print(within_state_line(ws))
+    warning = None if ws.get("skipped") else verdict(ws, who=who)
+    if warning:
+        print(warning)
 
 
 def within_state_line(ws: dict) -> str:

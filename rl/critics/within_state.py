@@ -178,9 +178,8 @@ def trusted(critic) -> bool:
     ws = getattr(critic, "within_state", None)
     if not isinstance(ws, Mapping):
         return True
-    measured = "regret_ratio" in ws and "within_state_spearman_ci" in ws
-    ok = better_than_random(ws) if measured else ws.get("better_than_random")
-    return ok is not False
+    ok = better_than_random(ws)
+    return (ws.get("better_than_random") if ok is None else ok) is not False
 
 
 def verdict(figures: Mapping[str, Any], who: str = "critic") -> str | None:
