@@ -29,6 +29,13 @@
 Goals: 1 worker >= 85% of raw replayed physics on lift_cube (issue #16; 70% before, issue #3);
 2 workers >= 1.7x one worker. Timings are wall-clock; on a shared machine, say what else was running.
 
+``--task metaworld:assembly-v3`` (any Meta-World task; issue #25) measures a Meta-World collection
+instead: raw ``mj_step`` of the same model (the scene after a reset) against ``rerank-collect`` with
+the noisy scripted expert (chunks of 8, noise 0.4), 1 worker, physics steps/s = env steps x
+``frame_skip`` / wall. The expert writes its chunks by running itself on a private simulator
+(:mod:`rl.policies.lookahead`), so ``all_physics`` adds its private steps: a base that simulates
+as much as it acts halves the rate at which episodes are recorded.
+
 ``--backend ray`` (issue #16) measures the Ray backend instead: one local worker, then one and two
 Ray workers on a Ray of 2 CPUs started here (see :func:`ray_scaling`); goal: two Ray workers >= 1.7x
 one local worker, and Ray's overhead per episode against the local backend.
@@ -233,6 +240,57 @@ def ray_scaling(task: str, episodes: int, envs_per_worker: int) -> dict:
     }
 
 
+def metaworld_throughput(task: str, episodes: int, envs_per_worker: int) -> dict:
+    """The Meta-World comparison of the module doc: raw ``mj_step`` against the collector."""
+    from rl.envs import metaworld as mw
+    from rl.envs.gym_names import split_task_name
+
+    task_id = split_task_name(task)
+    env = mw.make_env(task_id)
+    env.reset()
+    n, t = 0, time.perf_counter()
+    while time.perf_counter() - t < 3.0:
+        mujoco.mj_step(env.model, env.data, nstep=200)
+        n += 200
+    raw = n / (time.perf_counter() - t)
+    # Meta-World's own loop: its env.step (5 substeps, sites, observation, reward) and its expert, nothing recorded
+    expert = mw.expert(task_id)
+    obs, _ = env.reset()
+    n, t = 0, time.perf_counter()
+    while time.perf_counter() - t < 3.0:
+        obs, _, _, truncated, _ = env.step(expert.get_action(obs))
+        n += 1
+        if truncated or env.curr_path_length >= 200:
+            obs, _ = env.reset()
+    loop = n * int(env.frame_skip) / (time.perf_counter() - t)
+    chunk_len = 8
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = compose("collect", ["task=metaworld", f"task.id={task_id}", "task.max_episode_steps=200", "policy=scripted",
+                                  "policy.noise=0.4", f"policy.chunk_len={chunk_len}", f"replan_every={chunk_len}",
+                                  f"episodes={episodes}", "workers=1", f"envs_per_worker={envs_per_worker}",
+                                  f"out={tmp}/data", "progress=false"])
+        t0 = time.perf_counter()
+        with contextlib.redirect_stdout(sys.stderr):
+            collect(cfg)
+        wall = time.perf_counter() - t0
+        ds = EpisodeDataset.open(f"{tmp}/data")
+        env_steps = int(ds.manifest["env_steps"])
+        # each chunk's private run steps T - 1 times (its last action is not simulated ahead;
+        # episodes of 200 steps never reach Meta-World's 500, where the private run stops early)
+        private = int(ds.decisions().shape[0]) * (chunk_len - 1)
+    skip = int(env.frame_skip)
+    collector = env_steps * skip / wall
+    return {"task": task, "raw_physics_steps_per_s": raw, "metaworld_loop_physics_steps_per_s": loop,
+            "metaworld_loop_fraction_of_raw": loop / raw, "frame_skip": skip, "episodes": episodes,
+            "env_steps": env_steps, "wall_s": wall, "collector_env_physics_steps_per_s": collector,
+            "private_expert_steps": private,
+            "collector_all_physics_steps_per_s": (env_steps + private) * skip / wall,
+            "env_physics_fraction_of_raw": collector / raw,
+            "all_physics_fraction_of_raw": (env_steps + private) * skip / wall / raw,
+            "all_physics_fraction_of_metaworld_loop": (env_steps + private) * skip / wall / loop,
+            "cpu_count": os.cpu_count(), "load_average_1min_at_end": os.getloadavg()[0]}
+
+
 def main() -> None:
     defaults = compose("collect")  # what rerank-collect runs with
     ap = argparse.ArgumentParser()
@@ -242,12 +300,18 @@ def main() -> None:
     ap.add_argument("--collector-task", default="lift_cube")
     ap.add_argument("--every", type=float, default=4.0, help="seconds of collection between reference bursts")
     ap.add_argument("--burst", type=float, default=0.4, help="seconds of each reference (replayed, then resting) per burst")
+    ap.add_argument("--task", default=None, help="metaworld:<task>: the Meta-World comparison (module doc)")
     ap.add_argument("--backend", choices=["local", "ray"], default="local",
                     help="local: the raw-physics comparison; ray: one local worker against one and two Ray workers")
     args = ap.parse_args()
     episodes = args.episodes if args.episodes is not None else 8 * args.envs_per_worker
     torch.set_num_threads(1)
     task = args.collector_task
+    if args.task is not None:
+        if not args.task.startswith("metaworld:"):
+            raise SystemExit(f"--task takes a Meta-World task (metaworld:assembly-v3), got {args.task!r}")
+        print(json.dumps(metaworld_throughput(args.task, args.episodes or 32, min(args.envs_per_worker, 16)), indent=2))
+        return
     if args.backend == "ray":
         print(json.dumps(ray_scaling(task, episodes, args.envs_per_worker), indent=2))
         return

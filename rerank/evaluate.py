@@ -71,7 +71,8 @@ from rl.data.ray_pool import backend_runtime, check_backend, run_ray_workers
 from rl.interrupts import Interrupted
 from rl.threads import config_threads, set_torch_threads
 from rl.data.rollout import EpisodeSpec, RolloutRunner
-from rl.envs.gym_env import env_options, is_gym_task, prepare_config, task_key
+from rl.envs.gym_names import env_options, is_gym_task, task_key
+from rl.envs.gym_task import prepare_config, task_supports_state
 from rl.envs.registry import task_from_config
 from rl.critics import within_state as WS
 from rl.seeding import digest, mix
@@ -585,8 +586,9 @@ def evaluate(cfg: dict) -> Path:
     if int(cfg.get("videos", 0) or 0) > 0:  # before any episode runs: the arms, the task and a GL backend
         if "online" not in modes:
             raise ValueError("videos=K shows online episodes: add online to modes")
-        if is_gym_task(task_key(cfg["task"])):
-            raise ValueError("videos=K renders MuJoCo tasks of rl.envs; a gymnasium task renders through gymnasium's render_mode")
+        if is_gym_task(task_key(cfg["task"])) and not task_supports_state(task_key(cfg["task"])):
+            raise ValueError(f"videos=K replays episodes in their simulator; {task_key(cfg['task'])} is not MuJoCo-backed "
+                             "and has none to replay (videos need a robot task, a MuJoCo gym env or Meta-World)")
         video_arms(cfg)
         VideoSettings.from_config(cfg.get("video"))
         from rl.envs.render import check_renderer

@@ -137,7 +137,7 @@ def check_inputs(cfg: dict) -> dict:
     Returns ``{"chunk_len", "task"}`` of the base."""
     from rl.critics import load as load_critic
     from rl.data.dataset import EpisodeDataset
-    from rl.envs.gym_env import task_key
+    from rl.envs.gym_names import task_key
     from rl.policies.flow import FlowChunkPolicy
 
     task = task_key(cfg["task"])

@@ -58,6 +58,7 @@ class RerankedPolicy(TensorDictModuleBase):
         self.sampler = CandidateSampler(base, critic, proposal)
         self.chunk_len = base.chunk_len
         self.action_dim = base.action_dim
+        self.reads_sim_state = bool(getattr(base, "reads_sim_state", False))  # the runner then adds "sim_state"
         self.generator = torch.Generator().manual_seed(seed)
         self.fallback_count = 0
         self.last_decision_info: TensorDict | None = None

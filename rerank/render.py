@@ -19,7 +19,8 @@ from rl import keys
 from rl.cli import hydra_command
 from rl.data.dataset import EpisodeDataset
 from rl.data.rollout import episode_spec
-from rl.envs.gym_env import is_gym_task
+from rl.envs.gym_names import is_gym_task
+from rl.envs.gym_task import task_supports_state
 from rerank.videos import RECORDING_FORMAT, VideoSettings, paired_video, video_name
 
 
@@ -55,8 +56,9 @@ def render_dataset(cfg: dict) -> list[dict]:
     from rl.envs.render import check_renderer
 
     ds = EpisodeDataset.open(Path(cfg["dataset"]).expanduser())
-    if is_gym_task(ds.task):
-        raise ValueError(f"rerank-render replays MuJoCo tasks of rl.envs; {ds.task} is a gymnasium task")
+    if is_gym_task(ds.task) and not task_supports_state(ds.task):
+        raise ValueError(f"rerank-render replays episodes in their simulator; {ds.task} is not MuJoCo-backed and has "
+                         "none to replay (a robot task, a MuJoCo gym env or Meta-World)")
     settings = VideoSettings.from_config(cfg.get("video"))
     episodes = [int(e) for e in cfg["episodes"]]
     if not episodes:

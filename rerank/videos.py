@@ -34,7 +34,8 @@ import torch
 
 from rl import keys
 from rl.data.rollout import EpisodeRecord, state_digest
-from rl.envs.registry import task_class
+from rl.envs.gym_names import is_gym_task
+from rl.envs.registry import replay_sim
 from rl.envs.render import TASK_VIEW, EpisodeReplay, SceneRenderer, ViewCrop, chunk_traces, score_colors
 from rl.robot.model import CAMERA_NAME
 from rl.schemas import VideoConfig
@@ -142,7 +143,7 @@ def load_recording(path: Path) -> dict:
 def _traces_at(recording: dict, model):
     """``t -> traces`` of the decision in force at step ``t`` (the last one made at or before it)."""
     dec_t = recording["decision_t"].numpy()
-    if len(dec_t) == 0:
+    if len(dec_t) == 0 or recording["chunks"].shape[-1] != keys.POSE_DIM:  # a gym env's actions have no tool path
         return lambda t: []
     cands, scores, chosen = recording["candidates"], recording["scores"], recording["chosen"]
     poses = recording["decision_pose"]
@@ -165,7 +166,7 @@ def render_recording(recording: dict, settings: VideoSettings) -> list[tuple[int
     """Replay ``recording`` and render it: ``[(t, {camera: frame})]`` at every ``stride``-th step and
     the last. Raises when the replay does not start from the recorded start state or does not
     reach the recorded outcome."""
-    sim = task_class(recording["task"])()
+    sim = replay_sim(recording["task"])
     state = recording.get("state")
     replay = EpisodeReplay(sim, recording["actions"], recording["variant"], recording["seed"],
                            None if state is None else np.asarray(state))
@@ -255,8 +256,14 @@ def label_view(frame: np.ndarray, text: str, size: int) -> np.ndarray:
     return np.asarray(img)
 
 
-def _views(frames: dict[str, np.ndarray], settings: VideoSettings, size: int) -> list[np.ndarray]:
+#: what a gym-family task's views are labelled with (rl.envs.render: its own top camera or a free one)
+GYM_CAMERA_LABELS = {"top": "top view", "overview": "overview camera"}
+
+
+def _views(frames: dict[str, np.ndarray], settings: VideoSettings, size: int, task: str = "") -> list[np.ndarray]:
     """One recording's views at one step, top to bottom in ``settings.cameras``' order, each labelled."""
+    if is_gym_task(task):  # no task camera, no zoomed window (rl.envs.render._model_cameras)
+        return [label_view(frames[c], GYM_CAMERA_LABELS.get(c, c), size) for c in settings.cameras]
     return [label_view(frames[c], settings.camera_label(c), size) for c in settings.cameras]
 
 
@@ -280,7 +287,8 @@ def compose_frame(recordings: Sequence[dict], frames: Sequence[dict[str, np.ndar
         n = int(rec["steps"])
         step = f"step {t}/{n}" + ("  (ended)" if t >= n else "")
         head = _text_panel(settings.width, [(rec["label"], _FG), (f"episode {rec['episode']}: {word}", color), (step, _FG)], size)
-        cols.append(np.concatenate([head] + _views(fr, settings, _view_font_size(settings.width)), axis=0))
+        cols.append(np.concatenate([head] + _views(fr, settings, _view_font_size(settings.width), rec.get("task", "")),
+                                   axis=0))
     body = np.concatenate(cols, axis=1)
     if footer is None:
         return _pad(body)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any, Dict, List, Optional
+from typing import Any, List, Optional
 
 from omegaconf import MISSING
 
@@ -143,12 +143,27 @@ class GymTaskConfig:
 
 
 @dataclass
+class MetaWorldTaskConfig:
+    """A Meta-World v3 task (``configs/task/metaworld.yaml``, :mod:`rl.envs.metaworld`): seen goals are
+    MT1's training goals, unseen goals a second set drawn as ML1 draws its test goals."""
+
+    name: str = "metaworld"
+    id: str = MISSING
+    max_episode_steps: Optional[int] = None  # null: Meta-World's 500
+    terminate_on_success: bool = True
+    shaped_reward: bool = False
+
+
+@dataclass
 class ScriptedPolicyConfig:
     name: str = "scripted"
     _target_: str = "rl.policies.scripted.make_scripted"
     task_name: str = "${task.name}"
     noise: float = 1.0
     chunk_len: int = 16
+    # Meta-World's experts (rl.policies.lookahead): the task id, and how many steps a noise draw is held
+    task_id: Optional[str] = "${oc.select:task.id,null}"
+    noise_hold: int = 1
 
 
 @dataclass
@@ -490,7 +505,8 @@ class ImproveConfig:
 #: The critics' and the flow policy's own fields are checked by their config classes' ``validate``.
 AT_LEAST: dict[type, dict[str, int]] = {
     GymTaskConfig: {"max_episode_steps": 1},
-    ScriptedPolicyConfig: {"chunk_len": 1},
+    MetaWorldTaskConfig: {"max_episode_steps": 1},
+    ScriptedPolicyConfig: {"chunk_len": 1, "noise_hold": 1},
     RerankedPolicyConfig: {"n": 1, "chunk_len": 1},
     RayConfig: {"num_cpus": 1, "memory_per_worker_mb": 1, "max_retries": 0},
     WithinStateConfig: {"states": 0, "n": 2, "rollouts": 1, "envs": 1},
@@ -573,7 +589,7 @@ def unknown_key(key: str, known: list[str], prefix: str = "") -> str:
 
 
 GROUPS: dict[str, dict[str, type]] = {
-    "task": {"robot_schema": RobotTaskConfig, "gym_schema": GymTaskConfig},
+    "task": {"robot_schema": RobotTaskConfig, "gym_schema": GymTaskConfig, "metaworld_schema": MetaWorldTaskConfig},
     "policy": {"scripted_schema": ScriptedPolicyConfig, "flow_schema": FlowPolicyConfig, "sb3_schema": SB3PolicyConfig,
                "reranked_schema": RerankedPolicyConfig},
     "critic": {"mc_schema": MCConfig, "cql_latent_schema": CQLLatentConfig},

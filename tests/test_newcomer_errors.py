@@ -110,7 +110,7 @@ def test_plus_still_adds_to_a_plain_dict_node():
 def test_a_misspelt_task_names_the_tasks_and_the_closest(tmp_path):
     code, err = _cli("rl.collect", "task=lift_cub", f"hydra.run.dir={tmp_path}/h")
     assert (code, err) == (2, ["rerank-collect: error: unknown task 'lift_cub'; the task options are "
-                               "fold_towel, gym, lift_cube, reach: did you mean 'lift_cube'?"])
+                               "fold_towel, gym, lift_cube, metaworld, reach: did you mean 'lift_cube'?"])
     assert "_schema" not in err[0], "the schemas' internal entries are no options"
 
 
@@ -145,7 +145,7 @@ def test_the_front_door_stays_light(tmp_path):
     assert (r.returncode, r.stdout.strip()) == (0, "[]"), r.stderr
     r = subprocess.run([sys.executable, "-m", "rl.collect", "--help"], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "rerank-collect is powered by Hydra" in r.stdout and "task: fold_towel, gym, lift_cube, reach" in r.stdout
+    assert "rerank-collect is powered by Hydra" in r.stdout and "task: fold_towel, gym, lift_cube, metaworld, reach" in r.stdout
     assert "episodes: 200" in r.stdout and "_schema" not in r.stdout
     r = subprocess.run([sys.executable, "-m", "rl.collect", "--cfg", "job", "episodes=3"], capture_output=True, text=True,
                        timeout=120, cwd=tmp_path)

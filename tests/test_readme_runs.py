@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent  # the console scripts installed beside this interpreter
 
 #: sections run, in the README's order
-RUN = ("The demo", "The pipeline", "See it", "An SB3 agent", "Data in and out: LeRobot v3.0 and Minari")
+RUN = ("The demo", "The pipeline", "See it", "Meta-World", "An SB3 agent", "Data in and out: LeRobot v3.0 and Minari")
 #: sections not run, and why
 NOT_RUN = {
     "Install": "CI runs it (.ci/run) and this test runs inside what it installed",
@@ -44,6 +44,7 @@ TOY = {
     "workers=2": "workers=1", "envs_per_worker=16": "envs_per_worker=4", "envs_per_worker=10": "envs_per_worker=2",
     "n=[4,16]": "n=[2]", "n=[16]": "n=[2]", "policy.n=16": "policy.n=2", "seed=0,1,2": "seed=0", "20000": "200",
     "30000": "300", "videos=2": "videos=1", "episodes=[0,1,2]": "episodes=[0]", "episodes=8": "episodes=2",
+    "task.max_episode_steps=200": "task.max_episode_steps=60",
 }
 _VIDEO = ["video.width=64", "video.height=64", "video.stride=10"]
 #: further overrides per command (key=value; replaces the command's own value of that key)
@@ -109,5 +110,6 @@ def test_the_readme_runs_top_to_bottom_at_toy_sizes(tmp_path):
     for out in ("data/lift_scripted/manifest.json", "runs/lift_mc/critic.pt", "runs/lift_flow/policy.pt",
                 "runs/eval_pipeline/report.html", "runs/eval_pipeline_flow/report.json", "data/lift_reranked/manifest.json",
                 "runs/eval_videos/report.html", "runs/reacher_mc/critic.pt", "runs/eval_reacher_howto/report.json",
-                "data/lift_from_minari/manifest.json", "outputs/demo/eval/report.html"):
+                "data/lift_from_minari/manifest.json", "outputs/demo/eval/report.html", "runs/eval_assembly/report.html",
+                "runs/eval_assembly/videos/episode_00000.mp4", "runs/eval_assembly_flow/report.json"):
         assert (tmp_path / out).exists(), f"the README's commands did not write {out}"

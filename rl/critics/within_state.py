@@ -32,6 +32,7 @@ from rl import keys
 from rl.critics.config import WithinStateConfig  # its torch-free home: the schemas import it
 from rl.data import store
 from rl.data.dataset import EpisodeDataset, UnionDataset
+from rl.policies.base import policy_input
 from rl.policies.features import POSITION_INDEX
 from rl.policies.noise import with_row_seeds
 from rl.ranking import ranking_intervals, regret_ratio, top1_agreement, within_state_spearman
@@ -66,7 +67,7 @@ def informative_states(policy, decisions: TensorDictBase, m_states: int, n_cand:
         rows = order[start : start + 256]
         states = decisions[rows]
         seeds = [mix(int(seed), digest("branched candidates"), int(r)) for r in rows]
-        cands = policy.sample(with_row_seeds(states.select(keys.OBS), seeds), n_cand)
+        cands = policy.sample(with_row_seeds(policy_input(states, policy), seeds), n_cand)
         differs = candidate_spread(cands) > float(min_spread)
         for j in range(len(rows)):
             if len(keep_rows) == m_states:
@@ -226,7 +227,7 @@ def estimate(critic, ds: EpisodeDataset, val_episodes: Iterable[int], cfg: Withi
     selection counts and ``"skipped"`` (a reason) where the data cannot be branched."""
     from rl.data.rollout import EpisodeSpec, RolloutRunner
     from rl.envs.env import make_env
-    from rl.envs.gym_env import env_options, task_key
+    from rl.envs.gym_names import env_options, task_key
     from rl.policies.loading import build_policy
 
     m = ds.manifest

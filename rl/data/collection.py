@@ -33,7 +33,8 @@ from rl.data.pool import Message, run_workers
 from rl.data.ray_pool import backend_runtime, check_backend, check_ray_config, current_node, run_ray_workers
 from rl.data.rollout import EpisodeRecord, RolloutRunner, episode_spec
 from rl.envs.env import make_env
-from rl.envs.gym_env import env_options, prepare_config, task_key
+from rl.envs.gym_names import env_options, task_key
+from rl.envs.gym_task import prepare_config
 from rl.envs.registry import task_class, task_from_config
 from rl.interrupts import Interrupted
 from rl.policies.loading import build_policy
@@ -226,7 +227,7 @@ def _manifest(cfg: dict, out: Path, totals: Totals | None = None) -> dict:
         "state_layout": [list(x) for x in task_class(task_key(cfg["task"])).state_layout],
         "policy": policy,
         "gamma": float(cfg["gamma"]),
-        "chunk_len": int(cfg.get("chunk_len") or cfg["policy"].get("chunk_len") or 16),
+        "chunk_len": int(cfg["chunk_len"]),  # the built policy's (collect() reads it off the policy)
         "replan_every": int(cfg["replan_every"]),
         "seed": int(cfg["seed"]),
         "episodes_requested": int(cfg["episodes"]),
@@ -241,8 +242,10 @@ def _manifest(cfg: dict, out: Path, totals: Totals | None = None) -> dict:
 def collect(cfg: dict) -> Path:
     """Run (or resume) a collection described by a plain config dict; returns the dataset path."""
     out = Path(cfg["out"]).expanduser().resolve()
-    cfg = prepare_config(cfg)  # gym tasks: chunk length 1, so replan_every = 1
+    cfg = prepare_config(cfg)  # gym tasks: an SB3 base replans every step
     task_class(task_key(cfg["task"]))  # unknown task (or gym id): clear error before any process starts
+    # the chunk length is the built policy's, never guessed from its config (a bad policy config fails here too)
+    cfg = {**cfg, "chunk_len": int(build_policy(cfg["policy"], seed=int(cfg["seed"])).chunk_len)}
     if cfg["variant_set"] not in ("seen", "unseen"):
         raise ValueError(f"variant_set must be 'seen' or 'unseen', got {cfg['variant_set']!r}")
     check_backend(cfg)

@@ -156,6 +156,10 @@ class RolloutRunner:
         self.record_sim_state = record_sim_state and getattr(self.task_env, "supports_sim_state", True)
         if self.replan_every < 1:
             raise ValueError(f"replan_every must be >= 1, got {replan_every}")
+        #: the policy reads each deciding slot's simulator state ("sim_state") from its observation
+        self.policy_reads_state = bool(getattr(policy, "reads_sim_state", False))
+        if self.policy_reads_state and not getattr(self.task_env, "supports_sim_state", True):
+            raise ValueError(f"{type(policy).__name__} plans from the simulator state, which this env does not expose")
         if self.replan_every > policy.chunk_len:
             raise ValueError(f"replan_every={replan_every} exceeds the policy's chunk length {policy.chunk_len}")
         self.env_steps = 0
@@ -234,6 +238,12 @@ class RolloutRunner:
             deciding = [i for i in active if chunk_pos[i] >= self.replan_every]
             if deciding:
                 sub = obs[deciding] if len(deciding) < b else obs
+                states = None
+                if self.record_sim_state or self.policy_reads_state:
+                    states = {i: torch.as_tensor(tenv.get_state(i)) for i in deciding}
+                if self.policy_reads_state:  # a policy that plans from the simulator (rl.policies.lookahead)
+                    sub = sub.copy()
+                    sub.set(keys.SIM_STATE, torch.stack([states[i] for i in deciding]))
                 if self.noise_seed is not None:
                     sub = sub.copy()
                     sub.set(keys.NOISE_SEED, torch.tensor(
@@ -255,7 +265,7 @@ class RolloutRunner:
                     if info is not None:
                         row[keys.DECISION_INFO] = info[j]
                     if self.record_sim_state:
-                        row[keys.SIM_STATE] = torch.as_tensor(tenv.get_state(i))
+                        row[keys.SIM_STATE] = states[i]
                     slot_decisions[i].append(row)
             idx = torch.as_tensor(chunk_pos.clip(0, chunk.shape[1] - 1))
             target = chunk[torch.arange(b), idx]

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from rl.envs.fold_towel import FoldTowelSim
-from rl.envs.gym_env import env_options, gym_task, is_gym_task, split_task_name
+from rl.envs.gym_names import env_options, family_of, is_gym_task, split_task_name
+from rl.envs.gym_task import gym_task
 from rl.envs.lift_cube import LiftCubeSim
 from rl.envs.reach import ReachSim
 from rl.envs.sim import TaskSim
@@ -18,13 +19,29 @@ def task_from_config(task_cfg) -> type[TaskSim]:
     if is_gym_task(name):
         opts = env_options(task_cfg)
         return gym_task(split_task_name(name, task_cfg.get("id")), opts.get("max_episode_steps"),  # type: ignore[return-value]
-                        opts.get("success", "auto"))
+                        opts.get("success", "auto"), family_of(name), opts.get("terminate_on_success"),
+                        _family_reward(task_cfg))
     return task_class(name)
 
 
 def task_class(name: str) -> type[TaskSim]:
-    if is_gym_task(name):  # any gymnasium id, as rl.envs.gym_env.GymTask
-        return gym_task(split_task_name(name))  # type: ignore[return-value]
+    if is_gym_task(name):  # any gymnasium id or Meta-World task, as rl.envs.gym_env.GymTask
+        return gym_task(split_task_name(name), family=family_of(name))  # type: ignore[return-value]
     if name not in TASKS:
-        raise ValueError(f"unknown task {name!r}; valid tasks: {sorted(TASKS)} (or 'gym:<gymnasium id>')")
+        raise ValueError(f"unknown task {name!r}; valid tasks: {sorted(TASKS)} (or 'gym:<gymnasium id>', 'metaworld:<task>')")
     return TASKS[name]
+
+
+def _family_reward(task_cfg) -> bool | None:
+    """Meta-World's ``shaped_reward`` (false: the success reward); gym envs keep their own (None)."""
+    return bool(task_cfg.get("shaped_reward") or False) if family_of(str(task_cfg["name"])) == "metaworld" else None
+
+
+def replay_sim(task: str):
+    """A simulator of ``task`` that an episode replay steps and a renderer draws: a robot task's
+    :class:`~rl.envs.sim.TaskSim`, or one slot of a MuJoCo-backed gym-family env."""
+    if is_gym_task(task):
+        from rl.envs.gym_env import GymReplaySim
+
+        return GymReplaySim(task)
+    return task_class(task)()

@@ -97,6 +97,7 @@ def open_renderer(model: mujoco.MjModel, width: int, height: int, max_geom: int 
     try:
         return mujoco.Renderer(model, height=height, width=width, max_geom=max_geom)
     except Exception as e:  # ImportError, mujoco.FatalError, OpenGL's NullFunctionError, ...: no GL backend
+        _let_failed_renderer_close(e)
         reason = " ".join(str(e).split())[:160]
         backend = gl_backend()
         hint = ""
@@ -105,6 +106,17 @@ def open_renderer(model: mujoco.MjModel, width: int, height: int, max_geom: int 
                     "(importing rl first does that)")
         raise RendererUnavailable(f"no OpenGL backend loads for MuJoCo rendering (MUJOCO_GL={backend!r}: "
                                   f"{type(e).__name__}: {reason}){hint}; install {GL_PACKAGES}") from e
+
+
+def _let_failed_renderer_close(e: BaseException) -> None:
+    """MuJoCo 3's ``Renderer`` whose ``__init__`` failed cannot be closed (its ``__del__`` reads a
+    context it never set, and prints a traceback at exit): give it one, so it closes quietly."""
+    tb = e.__traceback__
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get("self")
+        if isinstance(obj, mujoco.Renderer) and not hasattr(obj, "_mjr_context"):
+            obj._mjr_context = None
+        tb = tb.tb_next
 
 
 def check_renderer() -> str:
@@ -134,6 +146,35 @@ def overview_camera() -> mujoco.MjvCamera:
     return cam
 
 
+def _is_robot_model(model: mujoco.MjModel) -> bool:
+    """Whether ``model`` is one of this package's robot scenes (it has the pose contract's camera)."""
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME) >= 0
+
+
+#: Meta-World's overview: a free camera facing the robot across the table (its own "corner"
+#: cameras render upside down, so they are not used)
+METAWORLD_OVERVIEW = {"lookat": (0.0, 0.65, 0.15), "distance": 1.1, "azimuth": 180.0, "elevation": -25.0}
+
+
+def _free_camera(lookat, distance: float, azimuth: float, elevation: float) -> mujoco.MjvCamera:
+    cam = mujoco.MjvCamera()
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = lookat
+    cam.distance, cam.azimuth, cam.elevation = float(distance), float(azimuth), float(elevation)
+    return cam
+
+
+def _model_cameras(model: mujoco.MjModel) -> dict:
+    """``"top"`` and ``"overview"`` of another model (a gymnasium MuJoCo env, Meta-World): Meta-World's
+    ``topview`` camera and :data:`METAWORLD_OVERVIEW`; for other models free cameras on the model's
+    centre, from above and from the front-side."""
+    names = {model.camera(i).name for i in range(model.ncam)}
+    if "topview" in names:  # Meta-World
+        return {"top": "topview", "overview": _free_camera(**METAWORLD_OVERVIEW)}
+    centre, extent = model.stat.center.copy(), float(model.stat.extent)
+    return {"top": _free_camera(centre, 2.0 * extent, 90.0, -89.0), "overview": _free_camera(centre, 2.0 * extent, 135.0, -30.0)}
+
+
 class SceneRenderer:
     """Frames of one task model's states from ``cameras`` (``"top"``, ``"overview"``), ``width`` x ``height``."""
 
@@ -147,7 +188,10 @@ class SceneRenderer:
             raise ValueError(f"crops are keyed by camera, some of {list(CAMERAS)}, got {sorted(self.crops)}")
         self.model, self.width, self.height, self.cameras = model, int(width), int(height), tuple(cameras)
         self._renderer = open_renderer(model, self.width, self.height)
-        self._cams = {"top": CAMERA_NAME, "overview": overview_camera()}
+        if _is_robot_model(model):
+            self._cams = {"top": CAMERA_NAME, "overview": overview_camera()}
+        else:  # another model's views (rl.envs.gym_env.GymReplaySim): whole images, no task-camera window
+            self._cams, self.crops = _model_cameras(model), {}
         self.shadows = bool(shadows)  # shadow maps cost ~90% of a software-rendered frame (benchmarks/render_speed.py)
 
     def render(self, data: mujoco.MjData, camera: str = "top", traces: Sequence[Trace] = ()) -> np.ndarray:
@@ -284,8 +328,10 @@ class EpisodeReplay:
     def __init__(self, sim, actions: np.ndarray | torch.Tensor, variant: int, seed: int, state: np.ndarray | None = None):
         self.sim, self.variant, self.seed = sim, int(variant), int(seed)
         self.actions = np.asarray(actions, dtype=np.float32).astype(np.float64)
-        if self.actions.ndim != 2 or self.actions.shape[1] != keys.JOINT_DIM:
-            raise ValueError(f"recorded actions must be [steps, {keys.JOINT_DIM}] joint commands, got {self.actions.shape}")
+        dim = int(getattr(sim, "action_dim", keys.JOINT_DIM))  # a gym env's own actions (GymReplaySim)
+        if self.actions.ndim != 2 or self.actions.shape[1] != dim:
+            raise ValueError(f"recorded actions must be [steps, {dim}] commands (the robot tasks' joint commands, a gym "
+                             f"env's actions), got {self.actions.shape}")
         self.state = None if state is None else np.asarray(state, dtype=np.float64)
         self.start_state: np.ndarray | None = None
         self.success = False

@@ -306,6 +306,8 @@ class TaskSim(ABC):
         self.set_task_extra_state(state[4 : 4 + n_extra])
         mujoco.mj_setState(self.model, self.data, phys, _MJ_STATE_SPEC)
         mujoco.mj_forward(self.model, self.data)
+        # MuJoCo 3 overwrites the solver's warm start in mj_forward (MuJoCo 4 does not): put the saved one back
+        mujoco.mj_setState(self.model, self.data, phys, _MJ_STATE_SPEC)
         self.t = int(t)
         self._succeeded = bool(int(succ) & 1)
         self.unstable = bool(int(succ) & 2)

@@ -43,6 +43,7 @@ class ModePolicy:
             raise TypeError(f"{type(base).__name__} has no mode(obs): it cannot give a deterministic arm")
         self.base = base
         self.chunk_len, self.action_dim = base.chunk_len, base.action_dim
+        self.reads_sim_state = bool(getattr(base, "reads_sim_state", False))
 
     def reset(self, batch_size: int) -> None:
         self.base.reset(batch_size)
@@ -53,6 +54,14 @@ class ModePolicy:
 
     def mode(self, obs: TensorDictBase) -> torch.Tensor:
         return self.base.mode(obs)
+
+
+def policy_input(rows: TensorDictBase, policy: Any) -> TensorDictBase:
+    """What a policy is handed of recorded decision rows: the observation, plus the saved
+    ``"sim_state"`` for a policy that plans from the simulator (``reads_sim_state``)."""
+    if getattr(policy, "reads_sim_state", False):
+        return rows.select(keys.OBS, keys.SIM_STATE)
+    return rows.select(keys.OBS)
 
 
 def all_finite(x: torch.Tensor) -> bool:

@@ -163,7 +163,16 @@ SCRIPTED: dict[str, type[ScriptedBase]] = {"reach": ScriptedReach, "lift_cube": 
 
 
 def make_scripted(task_name: str, noise: float = 1.0, seed: int = 0, chunk_len: int = 16, **kw) -> ScriptedBase:
-    """The scripted chunk policy of a task."""
+    """The scripted chunk policy of a task (Meta-World's: its expert run ahead, :mod:`rl.policies.lookahead`)."""
+    if str(task_name).split(":")[0] == "metaworld":
+        from rl.policies.lookahead import metaworld_expert
+
+        task_id = kw.pop("task_id", None) or (task_name.split(":", 1)[1] if ":" in task_name else None)
+        return metaworld_expert(task_id=task_id, noise=noise, chunk_len=chunk_len, seed=seed, **kw)
+    kw.pop("task_id", None)  # the robot tasks' scripted policies are one per task name
+    if kw.pop("noise_hold", None) not in (None, 1):
+        raise ValueError("policy.noise_hold applies to Meta-World's experts (task=metaworld); the robot tasks' "
+                         "scripted policies draw their noise per plan (rl.policies.scripted)")
     if task_name not in SCRIPTED:
         raise ValueError(f"no scripted policy for task {task_name!r}; available: {sorted(SCRIPTED)}")
     return SCRIPTED[task_name](noise=noise, chunk_len=chunk_len, seed=seed, **kw)

@@ -65,6 +65,7 @@ from rl.data.formats import side as side_data
 from rl.data.formats.columns import ColumnSpec, Key, column_name, from_arrow, leaves, same_leaf, tensordict_of, to_arrow
 from rl.data.formats.importing import Source, check_out
 from rl.data.formats.rebuild import DERIVED_STEP_KEYS, Report
+from rl.envs.gym_names import is_gym_task
 from rl.robot.model import ARMS, JOINT_NAMES
 
 CODEBASE_VERSION = "v3.0"
@@ -89,7 +90,7 @@ def _names(key: Key, size: int, manifest: dict) -> list[str] | None:
         return names if len(names) == size else None
     if key in (keys.POSE, (keys.TARGET,)) and size == len(POSE_NAMES):
         return POSE_NAMES
-    if key in (keys.JOINTS, (keys.ACTION,)) and size == len(JOINT_NAMES) and not str(manifest.get("task", "")).startswith("gym:"):
+    if key in (keys.JOINTS, (keys.ACTION,)) and size == len(JOINT_NAMES) and not is_gym_task(str(manifest.get("task", ""))):
         return list(JOINT_NAMES)
     if key in ((keys.DIK_POSITION_ERROR,), (keys.DIK_ORIENTATION_ERROR,)) and size == len(ARMS):
         return list(ARMS)
@@ -103,18 +104,12 @@ def _dtype(v: torch.Tensor) -> str:
 def _fps(task: str, given: int | None) -> int:
     if given is not None:
         return int(given)
-    if task.startswith("gym:"):
-        import gymnasium
-
-        env = gymnasium.make(task[4:])
-        fps = env.metadata.get("render_fps")
-        env.close()
-        if not fps:
-            raise ValueError(f"gym env {task[4:]!r} declares no render_fps; set lerobot.fps=<its control rate in Hz>")
-        return int(fps)
     from rl.envs.registry import task_class
 
-    return int(round(task_class(task).control_hz))
+    hz = task_class(task).control_hz
+    if not hz:  # a gym env that declares no render_fps
+        raise ValueError(f"{task} declares no control rate (render_fps); set lerobot.fps=<its control rate in Hz>")
+    return int(round(hz))
 
 
 def _stats(x: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> dict[str, np.ndarray]:
@@ -227,7 +222,7 @@ def export(ds, out: Path, cfg: dict, *, side: bool = True) -> dict:
         (tmp / STATS).write_text(json.dumps(stats, indent=1))
         info = {
             "codebase_version": CODEBASE_VERSION,
-            "robot_type": opts.get("robot_type") or (None if str(manifest["task"]).startswith("gym:") else "dual_so101_sim"),
+            "robot_type": opts.get("robot_type") or (None if is_gym_task(str(manifest["task"])) else "dual_so101_sim"),
             "total_episodes": n_eps, "total_frames": n, "total_tasks": 1,
             "chunks_size": chunks_size, "data_files_size_in_mb": size_mb, "video_files_size_in_mb": 200,
             "fps": fps, "splits": {"train": f"0:{n_eps}"}, "data_path": DATA_PATH, "video_path": None,

@@ -96,16 +96,22 @@ def _spaces(ds, steps: TensorDict):
 
     task = str(ds.manifest["task"])
     inf = np.float32(np.inf)
-    if task.startswith("gym:"):
+    from rl.envs.gym_names import family_of, split_task_name
+
+    family = family_of(task)
+    if family is not None:
         from rl.envs.registry import task_from_config
 
-        gym_task = task_from_config(ds.manifest.get("task_config") or {"name": "gym", "id": task[4:]})
+        gym_id = split_task_name(task)
+        gym_task = task_from_config(ds.manifest.get("task_config") or {"name": family, "id": gym_id})
         o, a = gym_task.observation_space, gym_task.action_space
         obs = gym.spaces.Box(np.broadcast_to(o.low, o.shape).astype(np.float32), np.broadcast_to(o.high, o.shape).astype(np.float32),
                              o.shape, np.float32)
         act = gym.spaces.Box(np.broadcast_to(a.low, a.shape).astype(np.float32), np.broadcast_to(a.high, a.shape).astype(np.float32),
                              a.shape, np.float32)
-        spec = gym.spec(task[4:])
+        if family != "gym":  # Meta-World registers one gymnasium id for all its tasks, not one per task
+            return obs, act, None
+        spec = gym.spec(gym_id)
         limit = (ds.manifest.get("task_config") or {}).get("max_episode_steps")
         if limit is not None:  # the episode length the data were collected with (a copy: the registry's spec stays)
             spec = dataclasses.replace(spec, max_episode_steps=int(limit))

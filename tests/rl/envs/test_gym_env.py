@@ -167,15 +167,22 @@ def test_rollouts_record_state_only_rows_that_replay_exactly_in_gymnasium():
             torch.testing.assert_close(steps["next", keys.OBS, "state"][t], torch.as_tensor(obs))
 
 
-def test_replanning_is_one_step():
+def test_replanning_follows_the_policy():
     env = make_env("gym:Pendulum-v1", num_envs=1)
     with pytest.raises(ValueError, match="exceeds the policy's chunk length 1"):
         RolloutRunner(env, UniformBox(-2.0, 2.0), replan_every=8)
-    cfg = prepare_config({"task": {"name": "gym", "id": "Pendulum-v1"}, "replan_every": 8, "modes": ["online", "branched"]})
-    assert cfg["replan_every"] == 1 and cfg["chunk_len"] == 1 and cfg["modes"] == ["online"]
-    # a MuJoCo env has simulator state: branched evaluation stays
-    cfg = prepare_config({"task": {"name": "gym", "id": "Reacher-v5"}, "replan_every": 8, "modes": ["online", "branched"]})
-    assert cfg["replan_every"] == 1 and cfg["chunk_len"] == 1 and cfg["modes"] == ["online", "branched"]
+    # an SB3 base acts one step at a time: it replans every step whatever the command line says
+    sb3 = {"name": "sb3", "path": "ppo.zip"}
+    cfg = prepare_config({"task": {"name": "gym", "id": "Pendulum-v1"}, "policy": sb3, "replan_every": 8,
+                          "modes": ["online", "branched"]})
+    assert cfg["replan_every"] == 1 and cfg["modes"] == ["online"]
+    reranked = {"name": "reranked", "base": sb3}
+    assert prepare_config({"task": {"name": "gym", "id": "Pendulum-v1"}, "policy": reranked, "replan_every": 8})["replan_every"] == 1
+    # a MuJoCo env has simulator state: branched evaluation stays; a chunk policy keeps its replanning
+    flow = {"name": "flow", "checkpoint": "policy.pt"}
+    cfg = prepare_config({"task": {"name": "gym", "id": "Reacher-v5"}, "policy": flow, "replan_every": 4,
+                          "modes": ["online", "branched"]})
+    assert cfg["replan_every"] == 4 and "chunk_len" not in cfg and cfg["modes"] == ["online", "branched"]
     same = {"task": {"name": "reach"}, "replan_every": 8}
     assert prepare_config(same) is same
 
@@ -354,4 +361,4 @@ def test_hydra_task_group_composes_a_gym_task():
     cfg = compose("collect", overrides=["task=gym", "task.id=Pendulum-v1", "policy=sb3", "policy.path=ppo.zip"])
     assert task_key(cfg["task"]) == "gym:Pendulum-v1"
     assert cfg["policy"] == {"name": "sb3", "path": "ppo.zip", "algo": None, "td3_noise_std": 0.1, "device": "cpu"}
-    assert prepare_config(cfg)["replan_every"] == 1
+    assert prepare_config(cfg)["replan_every"] == 1  # an SB3 agent: one-step chunks
