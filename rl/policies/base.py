@@ -56,6 +56,16 @@ class ModePolicy:
         return self.base.mode(obs)
 
 
+def noise_free_sample(policy: Any, obs: TensorDictBase) -> torch.Tensor:
+    """``policy.sample(obs, 1)`` with its ``noise`` std set to 0 for the call: the mode of a policy
+    whose only randomness is that noise (the scripted policies, a controller run ahead)."""
+    noise, policy.noise = policy.noise, 0.0
+    try:
+        return policy.sample(obs, 1)
+    finally:
+        policy.noise = noise
+
+
 def policy_input(rows: TensorDictBase, policy: Any) -> TensorDictBase:
     """What a policy is handed of recorded decision rows: the observation, plus the saved
     ``"sim_state"`` for a policy that plans from the simulator (``reads_sim_state``)."""

@@ -28,7 +28,7 @@ import torch
 from tensordict import TensorDictBase
 
 from rl import keys
-from rl.policies.base import require_observation
+from rl.policies.base import noise_free_sample, require_observation
 from rl.policies.noise import RowNoise, row_seeds
 
 
@@ -77,11 +77,7 @@ class LookaheadChunkPolicy:
 
     def mode(self, obs: TensorDictBase) -> torch.Tensor:
         """The noise-free chunk: ``[B, 1, T, A]``."""
-        noise, self.noise = self.noise, 0.0
-        try:
-            return self.sample(obs, 1)
-        finally:
-            self.noise = noise
+        return noise_free_sample(self, obs)
 
     def sample(self, obs: TensorDictBase, n: int) -> torch.Tensor:
         """``n`` chunks per row, ``[B, n, T, A]``, each from the row's saved state (see the module doc)."""

@@ -11,7 +11,7 @@ import torch
 from tensordict import TensorDictBase
 
 from rl import keys
-from rl.policies.base import require_observation
+from rl.policies.base import noise_free_sample, require_observation
 from rl.policies.noise import RowNoise, row_seeds
 from rl.robot import model as robot_model
 from rl.robot.pose import camera_frame, camera_to_world_position, make_pose_continuous, tool_down_rotation, world_pose_to_camera
@@ -51,11 +51,7 @@ class ScriptedBase:
 
     def mode(self, obs: TensorDictBase) -> torch.Tensor:
         """The noise-free plan (what ``noise=0`` samples): ``[B, 1, T, 16]``."""
-        noise, self.noise = self.noise, 0.0
-        try:
-            return self.sample(obs, 1)
-        finally:
-            self.noise = noise
+        return noise_free_sample(self, obs)
 
     def _noise(self, obs: TensorDictBase) -> RowNoise:
         """This call's draws: per row from the observation's ``"noise_seed"``, else from
