@@ -28,7 +28,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, Transform, TransformedEnv
 
 from rl import keys
-from rl.envs.gym_env import family_of, is_gym_task, make_gym_env
+from rl.envs.gym_env import is_gym_task, make_gym_env
+from rl.envs.gym_names import family_reward
 from rl.envs.registry import task_class
 from rl.envs.sim import DIVERGENCE_WARNINGS, TaskSim
 from rl.envs.specs import done_spec, parse_reset_request, start_request_spec, step_mask
@@ -322,9 +323,7 @@ def make_env(task: str, num_envs: int = 1, variant_set: str = "seen", shaped_rew
     :class:`~rl.envs.gym_env.GymTaskEnv` instead: no transform, step it with ``"action"`` [B, A].
     """
     if is_gym_task(task):
-        # Meta-World: shaped_reward picks its dense reward over the success reward; gym envs keep theirs
-        reward = {"shaped_reward": bool(shaped_reward)} if family_of(task) == "metaworld" else {}
-        return make_gym_env(task, num_envs, variant_set, seed, **reward, **gym_kwargs)
+        return make_gym_env(task, num_envs, variant_set, seed, shaped_reward=family_reward(task, shaped_reward), **gym_kwargs)
     if gym_kwargs:
         raise TypeError(f"make_env got {sorted(gym_kwargs)}, which only gym tasks ('gym:<id>') take")
 

@@ -61,11 +61,35 @@ from torchrl.envs import EnvBase, GymEnv
 
 from rl import keys
 from rl.envs import metaworld  # imports Meta-World itself only when a Meta-World task is built
-from rl.envs.gym_names import FAMILIES, GYM, PREFIX, env_options, family_of, is_gym_task, split_task_name, task_key  # noqa: F401
+from rl.envs.gym_names import (FAMILIES, GYM, METAWORLD, PREFIX, env_options, family_of, is_gym_task,  # noqa: F401
+                               split_task_name, task_key)
 from rl.envs.gym_state import MJ_STATE_SPEC_NAME, STATE_LAYOUT, _mj_spec, _MujocoSlot  # noqa: F401
 from rl.envs.gym_task import (IS_SUCCESS, IS_SUCCESS_REPORTED, SUCCESS_RULES, GymTask, _make_slot, gym_supports_state,  # noqa: F401
                               gym_task, prepare_config, task_supports_state)
+from rl.envs.sim import restore_physics
 from rl.envs.specs import done_spec, parse_reset_request, start_request_spec
+
+
+class _NoBookkeeping:
+    """A gymnasium env's slots keep nothing beside the env itself (Meta-World's:
+    :class:`rl.envs.metaworld.GoalBookkeeping`)."""
+
+    size = 0
+
+    def before_reset(self, mj, vid: int) -> None:
+        pass
+
+    def after_reset(self, mj) -> None:
+        pass
+
+    def state(self, mj) -> np.ndarray:
+        return np.zeros(0)
+
+    def enter(self, mj, slot, extra: np.ndarray) -> None:
+        return None
+
+    def restore(self, mj, extra: np.ndarray) -> None:
+        pass
 
 # ----------------------------------------------------------------------------- the batched env
 class GymTaskEnv(EnvBase):
@@ -114,6 +138,8 @@ class GymTaskEnv(EnvBase):
         self._ended = np.ones(b, dtype=bool)  # no episode running in the slot (never reset, or ended)
         self._rng = np.random.default_rng(seed)
         self._mujoco = [_MujocoSlot.of(slot) for slot in self.slots]  # None: a slot without simulator state
+        #: what the family keeps beside the env in each slot (its resets, the end of its state vector)
+        self._book = metaworld.GoalBookkeeping(task.gym_id) if task.family == METAWORLD else _NoBookkeeping()
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -133,7 +159,7 @@ class GymTaskEnv(EnvBase):
 
     def sim_state_size(self, i: int = 0) -> int:
         """The length of slot ``i``'s state vector (:data:`STATE_LAYOUT`)."""
-        return self._mujoco_slot(i).size(self.task.state_dim()) + self._extra_size()
+        return self._mujoco_slot(i).size(self.task.state_dim()) + self._book.size
 
     def _mujoco_slot(self, i: int) -> _MujocoSlot:
         if not 0 <= int(i) < self.num_envs:
@@ -159,11 +185,8 @@ class GymTaskEnv(EnvBase):
         model, data = mj.sim.model, mj.sim.data
         physics = np.empty(mj.n_physics, dtype=np.float64)
         mujoco.mj_getState(model, data, physics, _mj_spec())
-        parts = [np.array([float(elapsed)]), physics, data.xpos.ravel(), data.xipos.ravel(),
-                 self._obs[i].numpy().astype(np.float64)]
-        if self.task.family == "metaworld":
-            parts.append(metaworld.extra_state(mj.sim))
-        return np.concatenate(parts)
+        return np.concatenate([np.array([float(elapsed)]), physics, data.xpos.ravel(), data.xipos.ravel(),
+                               self._obs[i].numpy().astype(np.float64), self._book.state(mj)])
 
     def set_state(self, i: int, state: np.ndarray) -> None:
         """Restore slot ``i`` to a vector from :meth:`get_state` (of this gym id): physics, the time
@@ -172,7 +195,7 @@ class GymTaskEnv(EnvBase):
 
         mj = self._mujoco_slot(i)
         state = np.asarray(state, dtype=np.float64)
-        want = mj.size(self.task.state_dim()) + self._extra_size()
+        want = mj.size(self.task.state_dim()) + self._book.size
         if state.ndim != 1 or state.size != want:
             raise ValueError(f"a {self.gym_id} simulator state is a vector of {want} values, got shape {tuple(state.shape)}: "
                              f"pass one that get_state of a {self.gym_id} env returned")
@@ -183,22 +206,15 @@ class GymTaskEnv(EnvBase):
             raise ValueError(f"the {self.gym_id} simulator state's first value (the elapsed step count) must be a "
                              f"whole number >= 0, got {elapsed}")
         n_body3 = 3 * mj.n_body
-        extra = state[want - self._extra_size():]
-        physics, rest = np.split(state[1 : want - self._extra_size()], [mj.n_physics])
+        body, extra = np.split(state[1:], [want - 1 - self._book.size])
+        physics, rest = np.split(body, [mj.n_physics])
         xpos, xipos, obs = np.split(rest, [n_body3, 2 * n_body3])
-        if self.task.family == "metaworld":
-            goal = metaworld.saved_goal(extra)
-            if goal != getattr(mj.sim, "_rerank_goal", None) or mj.time_limit._elapsed_steps is None:
-                # the goal's reset sets what the state vector does not hold (goal site, initial positions)
-                metaworld.set_goal(mj.sim, self.gym_id, goal)
-                self.slots[i].reset()
-            self._variant[i] = goal
+        vid = self._book.enter(mj, self.slots[i], extra)
+        if vid is not None:
+            self._variant[i] = vid
         model, data = mj.sim.model, mj.sim.data
-        mujoco.mj_setState(model, data, physics, _mj_spec())
-        mujoco.mj_forward(model, data)  # derived quantities at the restored state (contacts, sensors, ...)
+        restore_physics(model, data, physics, _mj_spec())
         mujoco.mj_rnePostConstraint(model, data)  # as after a step (cfrc_ext, which Ant observes)
-        # MuJoCo 3 overwrites the solver's warm start in mj_forward (MuJoCo 4 does not): put the saved one back
-        mujoco.mj_setState(model, data, physics, _mj_spec())
         # A step leaves the kinematics of its last substep's start, which some envs read before
         # stepping again: put back the saved ones so the next reward is the one it would have been.
         data.xpos[:] = xpos.reshape(mj.n_body, 3)
@@ -207,17 +223,10 @@ class GymTaskEnv(EnvBase):
         for wrapper in mj.wrappers:  # a restored state counts as a reset (OrderEnforcing)
             if hasattr(wrapper, "_has_reset"):
                 wrapper._has_reset = True
-        if self.task.family == "metaworld":
-            metaworld.set_extra_state(mj.sim, extra)
+        self._book.restore(mj, extra)
         self._obs[i] = torch.from_numpy(obs.astype(np.float32))
         self._flags[i] = False
         self._ended[i] = False
-
-    def _extra_size(self) -> int:
-        """The task family's bookkeeping at the end of a state vector (Meta-World's; gym envs: none)."""
-        if self.task.family == "metaworld":
-            return metaworld.EXTRA_SIZE
-        return 0
 
     def _state_of(self, td: TensorDictBase) -> torch.Tensor:
         return td.get("observation").reshape(-1).to(torch.float32)
@@ -231,13 +240,11 @@ class GymTaskEnv(EnvBase):
                 vid = self.task.variant_by_id(int(variants[i])).id  # gym envs: only variant 0 exists
             else:
                 vid = self.variants[int(self._rng.integers(len(self.variants)))].id
-            if self.task.family == "metaworld":
-                metaworld.set_goal(self._mujoco_slot(i).sim, self.gym_id, vid)
+            self._book.before_reset(self._mujoco[i], vid)
             self._variant[i] = vid
             seed = int(seeds[i]) if seeds is not None else int(self._rng.integers(2**31))
             td = self.slots[i].reset(seed=seed)
-            if self.task.family == "metaworld":
-                metaworld.clear_history(self._mujoco_slot(i).sim)
+            self._book.after_reset(self._mujoco[i])
             self._start_seed[i] = seed
             self._obs[i] = self._state_of(td)
             self._flags[i] = False

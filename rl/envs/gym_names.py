@@ -7,13 +7,16 @@ from typing import Any
 
 GYM = "gym"
 PREFIX = GYM + ":"
+METAWORLD = "metaworld"
 
 
 # ----------------------------------------------------------------------------- task names
 #: the task families whose tasks are gymnasium envs run by GymTaskEnv: any registered gymnasium id,
 #: and Meta-World's Sawyer tasks (rl.envs.metaworld)
-FAMILIES = (GYM, "metaworld")
-_ID_EXAMPLE = {GYM: "Pendulum-v1", "metaworld": "assembly-v3"}
+FAMILIES = (GYM, METAWORLD)
+_ID_EXAMPLE = {GYM: "Pendulum-v1", METAWORLD: "assembly-v3"}
+#: the info key a family's envs report success under
+SUCCESS_INFO_KEY = {GYM: "is_success", METAWORLD: "success"}
 
 
 def is_gym_task(name: str) -> bool:
@@ -72,3 +75,10 @@ def env_options(task_cfg: Mapping[str, Any]) -> dict[str, Any]:
     if task_cfg.get("terminate_on_success") is not None:
         out["terminate_on_success"] = bool(task_cfg["terminate_on_success"])
     return out
+
+
+def family_reward(task: str, shaped_reward: bool) -> bool | None:
+    """A task config's ``shaped_reward`` as its env takes it: Meta-World's choice between its dense
+    reward and the success reward; ``None`` for gym envs, which keep their own reward (their
+    configs' ``shaped_reward`` means nothing)."""
+    return bool(shaped_reward) if family_of(task) == METAWORLD else None

@@ -12,29 +12,28 @@ from torchrl.data import Categorical, Composite
 from torchrl.envs import GymEnv
 from torchrl.envs.gym_like import BaseInfoDictReader
 
-from rl.envs.gym_names import FAMILIES, GYM, family_of, is_gym_task, split_task_name, task_key
+from rl.envs import metaworld  # imports Meta-World itself only when a Meta-World task is built
+from rl.envs.gym_names import FAMILIES, GYM, METAWORLD, PREFIX, SUCCESS_INFO_KEY, family_of, is_gym_task, split_task_name, task_key
 from rl.envs.gym_state import _is_mujoco_env
 from rl.envs.sim import Variant
 
-IS_SUCCESS = "is_success"
+IS_SUCCESS = "is_success"  # the key success is read into, whichever key the env reports it under
 IS_SUCCESS_REPORTED = "is_success_reported"
 SUCCESS_RULES = ("auto", "info", "terminated", "none")
 
 
 def _make_slot(gym_id: str, max_episode_steps: int | None, family: str = GYM) -> GymEnv:
     """One torchrl env of a task: ``GymEnv(gym_id)``, or a Meta-World env under a ``TimeLimit``."""
-    if family == "metaworld":
+    if family == METAWORLD:
         from gymnasium.wrappers import TimeLimit
         from torchrl.envs import GymWrapper
-
-        from rl.envs import metaworld
 
         limit = metaworld.MAX_PATH_LENGTH if max_episode_steps is None else int(max_episode_steps)
         if not 1 <= limit <= metaworld.MAX_PATH_LENGTH:  # Meta-World refuses to step past its max_path_length
             raise ValueError(f"Meta-World episodes last at most {metaworld.MAX_PATH_LENGTH} steps; "
                              f"task.max_episode_steps must be 1-{metaworld.MAX_PATH_LENGTH}, got {limit}")
         env = GymWrapper(TimeLimit(metaworld.make_env(gym_id), max_episode_steps=limit))
-        env.set_info_dict_reader(_SuccessReader("success"))
+        env.set_info_dict_reader(_SuccessReader(SUCCESS_INFO_KEY[METAWORLD]))
         return env
     import gymnasium
 
@@ -48,7 +47,7 @@ def _make_slot(gym_id: str, max_episode_steps: int | None, family: str = GYM) ->
         ) from e
     except ModuleNotFoundError as e:
         raise ValueError(f"gymnasium environment {gym_id!r} needs a module that is not installed: {e}") from e
-    env.set_info_dict_reader(_SuccessReader())
+    env.set_info_dict_reader(_SuccessReader(SUCCESS_INFO_KEY[GYM]))
     return env
 
 
@@ -67,9 +66,7 @@ class GymTask:
             raise ValueError(f"task.success must be one of {SUCCESS_RULES}, got {success!r}")
         if family not in FAMILIES:
             raise ValueError(f"unknown task family {family!r}; the families are {FAMILIES}")
-        if family == "metaworld":
-            from rl.envs import metaworld
-
+        if family == METAWORLD:
             metaworld.check_task_id(gym_id)  # a clear error before building anything
             success = "info"  # Meta-World's info["success"]
         probe = _make_slot(gym_id, max_episode_steps, family)
@@ -79,12 +76,12 @@ class GymTask:
             obs_space, act_space = inner.observation_space, inner.action_space
             fps = inner.unwrapped.metadata.get("render_fps")
             limit = max_episode_steps if max_episode_steps is not None else getattr(inner.spec, "max_episode_steps", None)
-            if family == "metaworld" and limit is None:
+            if family == METAWORLD and limit is None:
                 limit = inner._max_episode_steps  # the TimeLimit _make_slot put on it
             reports_success = False
-            if success in ("auto", "info"):  # one step tells whether the env reports info["is_success"]
+            if success in ("auto", "info"):  # one step tells whether the env reports info["is_success"] (Meta-World: "success")
                 inner.reset(seed=0)
-                reports_success = (IS_SUCCESS if family == GYM else "success") in inner.step(act_space.sample())[-1]
+                reports_success = SUCCESS_INFO_KEY[family] in inner.step(act_space.sample())[-1]
         finally:
             probe.close()
         if success == "info" and not reports_success:
@@ -103,10 +100,10 @@ class GymTask:
         self.control_hz: float | None = float(fps) if fps else None
         self.name = family + ":" + gym_id
         #: an episode ends at its first success (Meta-World's default; gym envs end as they say)
-        self.terminate_on_success = (family == "metaworld") if terminate_on_success is None else bool(terminate_on_success)
+        self.terminate_on_success = (family == METAWORLD) if terminate_on_success is None else bool(terminate_on_success)
         #: the env's own reward; else 1 at the step that succeeds and 0 elsewhere (Meta-World's default:
         #: its dense 0-10 reward summed over an episode that ends at success pays failing longer)
-        self.shaped_reward = (family != "metaworld") if shaped_reward is None else bool(shaped_reward)
+        self.shaped_reward = (family != METAWORLD) if shaped_reward is None else bool(shaped_reward)
         if family == GYM and not self.shaped_reward:
             raise ValueError("gym tasks keep their env's reward (task.shaped_reward applies to Meta-World only)")
         #: the episode length bound; None when the env has no TimeLimit (GymTaskEnv then refuses it)
@@ -129,18 +126,14 @@ class GymTask:
     def variants(self, split: str) -> list[Variant]:
         """Gym envs have no variants: variant 0 is both the seen and the unseen set. Meta-World's
         are its goals (:mod:`rl.envs.metaworld`)."""
-        if self.family == "metaworld":
-            from rl.envs import metaworld
-
+        if self.family == METAWORLD:
             return metaworld.variants(self.gym_id, split)
         if split not in ("seen", "unseen"):
             raise ValueError(f"variant set must be 'seen' or 'unseen', got {split!r}")
         return [Variant(0, split)]
 
     def variant_by_id(self, vid: int) -> Variant:
-        if self.family == "metaworld":
-            from rl.envs import metaworld
-
+        if self.family == METAWORLD:
             return metaworld.variant_by_id(vid)
         if int(vid) != 0:
             raise ValueError(f"gym envs have one variant (id 0), got {vid}")
@@ -161,7 +154,7 @@ class _SuccessReader(BaseInfoDictReader):
     """Reads ``info[info_key]`` (``"is_success"``; Meta-World: ``"success"``) into ``"is_success"``
     and whether the env reported it."""
 
-    def __init__(self, info_key: str = IS_SUCCESS) -> None:
+    def __init__(self, info_key: str) -> None:
         self.info_key = info_key
         self._spec = Composite(
             {IS_SUCCESS: Categorical(2, shape=(1,), dtype=torch.bool),
@@ -210,4 +203,4 @@ def task_supports_state(task: str) -> bool:
 
 def gym_supports_state(gym_id: str) -> bool:
     """Whether envs of ``gym_id`` save and restore their simulator state (gymnasium ``MujocoEnv``s do)."""
-    return gym_task(str(gym_id)).has_sim_state
+    return task_supports_state(PREFIX + str(gym_id))

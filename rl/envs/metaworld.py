@@ -34,7 +34,6 @@ import numpy as np
 
 from rl.envs.sim import Variant
 
-FAMILY = "metaworld"
 #: the seed of the seen goal set (MT1's training goals); unseen goals use GOAL_SEED + 1, as ML1's test goals do
 GOAL_SEED = 0
 N_GOALS = 50  # per set: Meta-World's _N_GOALS
@@ -175,10 +174,6 @@ def extra_state(env: Any) -> np.ndarray:
 EXTRA_SIZE = 3 + _PREV + _OBS
 
 
-def saved_goal(extra: np.ndarray) -> int:
-    return int(extra[0])
-
-
 def set_extra_state(env: Any, extra: np.ndarray) -> None:
     """Put back what :func:`extra_state` saved (the goal must already be the saved one)."""
     extra = np.asarray(extra, dtype=np.float64)
@@ -190,6 +185,40 @@ def set_extra_state(env: Any, extra: np.ndarray) -> None:
     env._did_see_sim_exception = bool(extra[2])
     env._prev_obs = extra[3 : 3 + _PREV].copy()
     env._last_stable_obs = extra[3 + _PREV :].copy()
+
+
+class GoalBookkeeping:
+    """What a :class:`~rl.envs.gym_env.GymTaskEnv` slot of a Meta-World task does beyond a gymnasium
+    env: a reset first sets the requested goal and then forgets the previous episode; a saved state
+    ends with :data:`EXTRA_STATE` (``size`` values), and a restore into a slot holding another goal
+    (or never reset) first resets it to the saved goal. ``mj`` is the slot's
+    :class:`~rl.envs.gym_state._MujocoSlot`."""
+
+    size = EXTRA_SIZE
+
+    def __init__(self, task_id: str) -> None:
+        self.task_id = task_id
+
+    def before_reset(self, mj: Any, vid: int) -> None:
+        set_goal(mj.sim, self.task_id, vid)
+
+    def after_reset(self, mj: Any) -> None:
+        clear_history(mj.sim)
+
+    def state(self, mj: Any) -> np.ndarray:
+        return extra_state(mj.sim)
+
+    def enter(self, mj: Any, slot: Any, extra: np.ndarray) -> int:
+        """Make the slot hold the saved goal (what the state vector does not hold: the goal site, the
+        initial positions, come from the goal's reset); returns the goal."""
+        goal = int(extra[0])
+        if goal != getattr(mj.sim, "_rerank_goal", None) or mj.time_limit._elapsed_steps is None:
+            set_goal(mj.sim, self.task_id, goal)
+            slot.reset()
+        return goal
+
+    def restore(self, mj: Any, extra: np.ndarray) -> None:
+        set_extra_state(mj.sim, extra)
 
 
 def expert(task_id: str) -> Any:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from rl.envs.fold_towel import FoldTowelSim
-from rl.envs.gym_names import env_options, family_of, is_gym_task, split_task_name
+from rl.envs.gym_names import env_options, family_of, family_reward, is_gym_task, split_task_name
 from rl.envs.gym_task import gym_task
 from rl.envs.lift_cube import LiftCubeSim
 from rl.envs.reach import ReachSim
@@ -20,7 +20,7 @@ def task_from_config(task_cfg) -> type[TaskSim]:
         opts = env_options(task_cfg)
         return gym_task(split_task_name(name, task_cfg.get("id")), opts.get("max_episode_steps"),  # type: ignore[return-value]
                         opts.get("success", "auto"), family_of(name), opts.get("terminate_on_success"),
-                        _family_reward(task_cfg))
+                        family_reward(name, bool(task_cfg.get("shaped_reward") or False)))
     return task_class(name)
 
 
@@ -30,11 +30,6 @@ def task_class(name: str) -> type[TaskSim]:
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; valid tasks: {sorted(TASKS)} (or 'gym:<gymnasium id>', 'metaworld:<task>')")
     return TASKS[name]
-
-
-def _family_reward(task_cfg) -> bool | None:
-    """Meta-World's ``shaped_reward`` (false: the success reward); gym envs keep their own (None)."""
-    return bool(task_cfg.get("shaped_reward") or False) if family_of(str(task_cfg["name"])) == "metaworld" else None
 
 
 def replay_sim(task: str):

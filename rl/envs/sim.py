@@ -31,6 +31,15 @@ _BADQACC, _BADQVEL, _BADQPOS = (int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoc
 DIVERGENCE_WARNINGS = np.array([_BADQACC, _BADQVEL, _BADQPOS])  # their indices in MjData.warning
 
 
+def restore_physics(model: mujoco.MjModel, data: mujoco.MjData, physics: np.ndarray, spec: int) -> None:
+    """``mj_setState`` of a saved state, then ``mj_forward`` for what derives from it (contacts,
+    sensors, site poses). MuJoCo 3 overwrites the solver's warm start in ``mj_forward`` (MuJoCo 4
+    does not), so the saved state is set once more after it: the next step starts where the saved one did."""
+    mujoco.mj_setState(model, data, physics, spec)
+    mujoco.mj_forward(model, data)
+    mujoco.mj_setState(model, data, physics, spec)
+
+
 @dataclass(frozen=True)
 class Variant:
     """A task variant: an id, the split it belongs to, and its physical parameters."""
@@ -304,10 +313,7 @@ class TaskSim(ABC):
         if phys.size != expected:
             raise ValueError(f"{self.name} state has {phys.size} physics values, model expects {expected}")
         self.set_task_extra_state(state[4 : 4 + n_extra])
-        mujoco.mj_setState(self.model, self.data, phys, _MJ_STATE_SPEC)
-        mujoco.mj_forward(self.model, self.data)
-        # MuJoCo 3 overwrites the solver's warm start in mj_forward (MuJoCo 4 does not): put the saved one back
-        mujoco.mj_setState(self.model, self.data, phys, _MJ_STATE_SPEC)
+        restore_physics(self.model, self.data, phys, _MJ_STATE_SPEC)
         self.t = int(t)
         self._succeeded = bool(int(succ) & 1)
         self.unstable = bool(int(succ) & 2)

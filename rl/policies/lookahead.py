@@ -41,7 +41,6 @@ class LookaheadChunkPolicy:
         chunk_len: ``T``, the chunk's length.
         noise: ``sigma``, the std of the Gaussian added to each action (in the action Box's units).
         noise_hold: ``h``, the steps each noise draw is held for (1 .. ``chunk_len``).
-        mode_actor: the controller's own deterministic action, if it differs from ``actor``.
     """
 
     reads_sim_state = True
@@ -60,14 +59,13 @@ class LookaheadChunkPolicy:
         self.actor = actor
         self.chunk_len, self.noise, self.noise_hold = int(chunk_len), float(noise), int(noise_hold)
         self.generator = torch.Generator().manual_seed(int(seed))
-        self.env = make_env(self.task, num_envs=1)  # the private simulator (its own TimeLimit off: see the module doc)
+        self.env = make_env(self.task, num_envs=1)  # the private simulator, stepped below its TimeLimit (module doc)
         if not self.env.supports_sim_state:
             raise ValueError(f"{self.task} has no simulator state: a lookahead chunk policy needs one (a MuJoCo task)")
         self.action_dim = self.env.task.action_dim
         self._low = self.env.task.action_space.low.astype(np.float64).reshape(-1)
         self._high = self.env.task.action_space.high.astype(np.float64).reshape(-1)
         self._sim = self.env._mujoco_slot(0).sim  # the unwrapped env: stepped without torchrl in the private run
-        self.private_steps = 0
 
     def reset(self, batch_size: int) -> None:  # stateless between decisions
         pass
@@ -113,7 +111,6 @@ class LookaheadChunkPolicy:
                 chunk[t + 1 :] = a  # past the episode's end: never executed
                 break
             o = np.asarray(sim.step(a)[0], dtype=np.float64)
-            self.private_steps += 1
         return chunk.astype(np.float32)
 
     def __repr__(self) -> str:
@@ -121,8 +118,8 @@ class LookaheadChunkPolicy:
                 f"noise_hold={self.noise_hold})")
 
 
-def metaworld_expert(task_name: str = "metaworld", task_id: str | None = None, noise: float = 0.3, chunk_len: int = 8,
-                     noise_hold: int = 1, seed: int = 0) -> LookaheadChunkPolicy:
+def metaworld_expert(task_id: str | None = None, noise: float = 0.3, chunk_len: int = 8, noise_hold: int = 1,
+                     seed: int = 0) -> LookaheadChunkPolicy:
     """Meta-World's scripted expert of ``task_id`` as a chunk policy (``policy=scripted`` on ``task=metaworld``)."""
     from rl.envs import metaworld
 
