@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import sys
@@ -42,24 +43,26 @@ import torch  # noqa: E402
 
 from rl.cli import compose  # noqa: E402
 from rl.data.collection import collect  # noqa: E402
+from rl.data.config import CollectConfig  # noqa: E402
+from rl.data.ray_pool import Backend, RayConfig  # noqa: E402
 
 DEFAULT_EPISODES = {"reach": 1024, "lift_cube": 1024, "fold_towel": 128}
 RAY_EPISODES = {"reach": 512, "lift_cube": 256, "fold_towel": 32}
 CORES = (1, 64, 1024)
 
 
-def collection_config(task: str, episodes: int, out: str, shard_episodes: int | None) -> dict:
+def collection_config(task: str, episodes: int, out: str, shard_episodes: int | None) -> CollectConfig:
     """``rerank-collect task=TASK workers=1`` (the scripted base) as composed from configs/collect.yaml."""
     return compose("collect", [f"task={task}", f"episodes={episodes}", "workers=1", f"out={out}", "progress=false",
                                *([f"shard_episodes={shard_episodes}"] if shard_episodes else [])])
 
 
-def driver_cpu_per_episode(cfg: dict, episodes: int, shared_filesystem: bool) -> float:
+def driver_cpu_per_episode(cfg: CollectConfig, episodes: int, shared_filesystem: bool) -> float:
     """CPU seconds the driver process (all its threads, Ray's included) spends per episode of a
     one-worker Ray collection: receiving, unpickling and committing shards, the manifest, progress."""
     with tempfile.TemporaryDirectory() as tmp:
-        run = {**cfg, "episodes": episodes, "out": f"{tmp}/d", "backend": "ray",
-               "ray": {"shared_filesystem": shared_filesystem}}
+        run = dataclasses.replace(cfg, episodes=episodes, out=f"{tmp}/d", backend=Backend.ray,
+                                  ray=RayConfig(shared_filesystem=shared_filesystem))
         t = time.process_time()
         with contextlib.redirect_stdout(sys.stderr):
             collect(run)
@@ -130,7 +133,7 @@ def main() -> None:
         print(f"{task}: {3600 * per_s:,.0f} episodes per core-hour", file=sys.stderr)
     print(json.dumps({"tasks": tasks, "assumptions": {"link_gbit": args.link_gbit, "shared_fs_gbyte_per_s": args.shared_fs_gbyte,
                                                       "one_worker_per_core": True},
-                      "envs_per_worker": cfg["envs_per_worker"], "shard_episodes": cfg["shard_episodes"],
+                      "envs_per_worker": cfg.envs_per_worker, "shard_episodes": cfg.shard_episodes,
                       "cpu_count": os.cpu_count(), "load_average_1min_at_end": os.getloadavg()[0]}, indent=2))
 
 

@@ -59,6 +59,7 @@ import torch  # noqa: E402
 
 from rl.cli import compose  # noqa: E402
 from rl.data.collection import collect  # noqa: E402
+from rl.data.config import CollectConfig  # noqa: E402
 from rl.data import EpisodeDataset  # noqa: E402
 from rl.envs.registry import TASKS, task_class  # noqa: E402
 from rl.robot.model import HOME_JOINTS  # noqa: E402
@@ -174,7 +175,7 @@ def timed_mj_step(refs: References | None = None, every: float = 4.0, burst: flo
         mujoco.mj_step = orig
 
 
-def collection_config(task: str, workers: int, episodes: int, envs_per_worker: int, out: str, backend: str = "local") -> dict:
+def collection_config(task: str, workers: int, episodes: int, envs_per_worker: int, out: str, backend: str = "local") -> CollectConfig:
     """``rerank-collect task=TASK`` (the scripted base) as composed from configs/collect.yaml, at these sizes."""
     return compose("collect", [f"task={task}", f"workers={workers}", f"episodes={episodes}", f"envs_per_worker={envs_per_worker}",
                                f"out={out}", "progress=false", f"backend={backend}"])
@@ -294,7 +295,7 @@ def metaworld_throughput(task: str, episodes: int, envs_per_worker: int) -> dict
 def main() -> None:
     defaults = compose("collect")  # what rerank-collect runs with
     ap = argparse.ArgumentParser()
-    ap.add_argument("--envs-per-worker", type=int, default=int(defaults["envs_per_worker"]))
+    ap.add_argument("--envs-per-worker", type=int, default=int(defaults.envs_per_worker))
     ap.add_argument("--episodes", type=int, default=None, help="episodes per worker (default 8 x envs_per_worker)")
     ap.add_argument("--tasks", nargs="*", default=sorted(TASKS))
     ap.add_argument("--collector-task", default="lift_cube")
@@ -328,8 +329,8 @@ def main() -> None:
     one_mean = 0.5 * (one["physics_steps_per_s"] + one_again["physics_steps_per_s"])
     out = {
         "raw_physics_steps_per_s": raw,
-        "collector": {"task": task, "align_decisions": defaults["align_decisions"], "worker_start": defaults["worker_start"],
-                      "shard_episodes": defaults["shard_episodes"], "one_worker": one, "two_workers": two, "one_worker_again": one_again},
+        "collector": {"task": task, "align_decisions": defaults.align_decisions, "worker_start": str(defaults.worker_start),
+                      "shard_episodes": defaults.shard_episodes, "one_worker": one, "two_workers": two, "one_worker_again": one_again},
         # each 1-worker run against the references interleaved with it
         "one_worker_fraction_of_raw_replay": float(np.mean([r["fraction_of_raw_replay"] for r in runs])),
         "one_worker_fraction_of_raw_resting": float(np.mean([r["fraction_of_raw_resting"] for r in runs])),

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import shutil
@@ -46,6 +47,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # see critic_train_throughput.py: a shared 2-core machine
 
@@ -73,8 +75,9 @@ def folder_bytes(path: Path, skip: tuple[str, ...] = ()) -> int:
     return total
 
 
-def collection_config(episodes: int, workers: int, out: Path) -> dict:
-    """``rerank-collect task=lift_cube policy=scripted`` as composed from configs/collect.yaml."""
+def collection_config(episodes: int, workers: int, out: Path) -> Any:
+    """``rerank-collect task=lift_cube policy=scripted`` as composed from configs/collect.yaml (a
+    :class:`~rl.data.config.CollectConfig`)."""
     from rl.cli import compose
 
     return compose("collect", ["task=lift_cube", "policy=scripted", f"episodes={episodes}", f"workers={workers}",
@@ -147,10 +150,10 @@ def train_child(dataset: str, mode: str, out: str) -> None:
         with contextlib.redirect_stdout(sys.stderr):
             _, metrics = train_critic_from_config(cfg)
     else:  # the in-memory path: the whole decision table, split, features, all in memory
-        torch.set_num_threads(int(cfg["torch_threads"]))
+        torch.set_num_threads(int(cfg.torch_threads))
         ds = EpisodeDataset.open(dataset)
-        _, split = choose_split(ds, cfg["split_by"], cfg["val_fraction"], cfg["split_seed"])
-        critic_cfg = {**cfg["critic"], "seed": cfg["seed"], "gamma": float(ds.manifest["gamma"])}
+        _, split = choose_split(ds, str(cfg.split_by), cfg.val_fraction, cfg.split_seed)
+        critic_cfg = dataclasses.replace(cfg.critic, seed=cfg.seed, gamma=float(ds.manifest["gamma"]))
         collected = ds.manifest.get("task_config") or {}
         frame = {k: collected[k] for k in ("chunk_frame", "object_block") if collected.get(k)} or None
         _, metrics = train_critic(critic_cfg, split.train, split.val, progress=False, task=ds.task, task_frame=frame)

@@ -13,14 +13,19 @@ import io
 import json
 import shutil
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
-from rl.cli import hydra_command
+from rerank.config import DemoConfig
+from rl.cli import compose, hydra_command, override
+from rl.config import typed
 from rl.critics.config import CriticConfig
 from rl.data.collection import collect
 from rl.critics.fit import train_critic_from_config
 from rl.data.ray_pool import backend_runtime
+from rl.envs.config import VariantSet
 
 
 class _DropLines(io.TextIOBase):
@@ -62,30 +67,34 @@ def _without_report_lines() -> Iterator[None]:
         stream.flush()
 
 
-def _critic_defaults(name: str) -> dict:
-    """The defaults of critic ``name`` (its YAML in configs/critic/ holds only its schema)."""
-    return CriticConfig.from_dict({"name": name}).to_dict()
-
-
-def run_demo(cfg: dict) -> Path:
+def run_demo(cfg: DemoConfig | Mapping[str, Any]) -> Path:
+    """Run the demo's stages as ``cfg`` (``configs/demo.yaml``: a :class:`~rerank.config.DemoConfig`,
+    or a mapping of its fields) says; returns its output folder."""
+    cfg = typed(DemoConfig, cfg)
     with backend_runtime(cfg):  # backend=ray: one Ray runtime for the collection and the evaluation
         return _run_demo(cfg)
 
 
-def _run_demo(cfg: dict) -> Path:
-    out = Path(cfg["out"]).expanduser().resolve()
+def _run_demo(cfg: DemoConfig) -> Path:
+    out = Path(cfg.out).expanduser().resolve()
     data, critic_dir, eval_dir = out / "data", out / "critic", out / "eval"
-    stages = list(cfg["stages"])
-    force = bool(cfg.get("force", False))
-    common = {"task": cfg["task"], "policy": cfg["policy"], "seed": int(cfg["seed"]), "workers": int(cfg["workers"]),
-              "envs_per_worker": int(cfg["envs_per_worker"]), "gamma": 0.99, "replan_every": 8, "progress": True,
-              "backend": str(cfg.get("backend", "local")), "ray": dict(cfg.get("ray") or {})}
+    stages = list(cfg.stages)
+    force = bool(cfg.force)
+    # Each stage runs its command's config: what the command's YAML composes (rl.cli.compose, as
+    # its command line would), with the demo's settings set over it (dataclasses.replace).
+    # rerank-collect's config also gives the evaluation its gamma and replan_every, so that it
+    # discounts and replans as the data the critic learnt from.
+    collection = compose("collect")
+    common = {"task": cfg.task, "policy": cfg.policy, "seed": cfg.seed, "workers": cfg.workers,
+              "envs_per_worker": cfg.envs_per_worker, "backend": cfg.backend, "ray": cfg.ray}
     if "collect" in stages:
-        print(f"[1/3] collect {cfg['collect']['episodes']} scripted episodes on seen variants -> {data}")
+        print(f"[1/3] collect {cfg.collect.episodes} scripted episodes on seen variants -> {data}")
         if force and data.exists():
             shutil.rmtree(data)
-        collect({**common, "episodes": int(cfg["collect"]["episodes"]), "variant_set": "seen", "out": str(data),
-                 "shard_episodes": 8, "overwrite": force})
+        collect(replace(collection, **common, episodes=cfg.collect.episodes,
+                        variant_set=VariantSet.seen,  # the demo's own: the evaluation holds the unseen variants out
+                        out=str(data), shard_episodes=8,  # the demo's own (rerank-collect's is 32), kept: the same shards as before
+                        overwrite=force))
     if "train" in stages:
         ckpt = critic_dir / "critic.pt"
         if ckpt.exists() and not force:
@@ -93,12 +102,15 @@ def _run_demo(cfg: dict) -> Path:
         else:
             if not (data / "manifest.json").exists():
                 raise FileNotFoundError(f"no dataset at {data}: run the collect stage first")
-            print(f"[2/3] train the {cfg['train']['critic']} critic -> {critic_dir}")
-            critic_cfg = {**_critic_defaults(cfg["train"]["critic"]), "epochs": int(cfg["train"]["epochs"]),
-                          **dict(cfg["train"].get("overrides") or {})}
-            train_critic_from_config({"critic": critic_cfg, "dataset": str(data), "seed": int(cfg["seed"]), "split_by": "episode",
-                                      "val_fraction": 0.2, "split_seed": 0, "logger": "csv", "progress": True,
-                                      "torch_threads": 1, "out": str(critic_dir)})
+            print(f"[2/3] train the {cfg.train.critic} critic -> {critic_dir}")
+            training = compose("train_critic", [f"critic={cfg.train.critic}", override("dataset", str(data))])
+            critic = CriticConfig.from_dict({**training.critic.to_dict(), "epochs": cfg.train.epochs,
+                                             **dict(cfg.train.overrides or {})})
+            # torch_threads=1 and no within-state estimate (rerank-train-critic's defaults: auto and
+            # within_state.states=20): the demo's own, kept, so that its critic and figures stay as they
+            # were (the safe selector reads the estimate from the checkpoint)
+            train_critic_from_config(replace(training, critic=critic, seed=cfg.seed, within_state=replace(training.within_state, states=0),
+                                             torch_threads=1, out=str(critic_dir)))
     if "eval" in stages:
         from rerank.evaluate import evaluate
         from rerank.headline import verdict
@@ -109,13 +121,17 @@ def _run_demo(cfg: dict) -> Path:
             raise FileNotFoundError(f"no critic at {ckpt}: run the train stage first")
         if force and eval_dir.exists():
             shutil.rmtree(eval_dir)
-        e = cfg["eval"]
-        print(f"[3/3] evaluate base vs reranked on {e['episodes']} paired unseen-variant starts -> {eval_dir}")
+        e = cfg.eval
+        print(f"[3/3] evaluate base vs reranked on {e.episodes} paired unseen-variant starts -> {eval_dir}")
+        evaluation = compose("evaluate", [override("critic_path", str(ckpt))])
         with _without_report_lines():
-            evaluate({**common, "critic_path": str(ckpt), "extra_critics": [], "variants": "unseen",
-                      "episodes": int(e["episodes"]), "n": list(e["n"]), "oracle_samples": int(e["oracle_samples"]),
-                      "random_arm": True, "modes": list(e["modes"]), "branched": {"states": 20, "n": 8, "rollouts": 2},
-                      "selector": "safe", "out": str(eval_dir), "torch_threads": 1})
+            evaluate(replace(evaluation, **common, gamma=collection.gamma, replan_every=collection.replan_every,
+                             variants=VariantSet.unseen,  # the demo's claim: on variants the critic never saw
+                             episodes=e.episodes, n=list(e.n), oracle_samples=e.oracle_samples, modes=list(e.modes),
+                             # the demo's own budget (rerank-eval's: 50 states, 16 candidates, 4 rollouts) and
+                             # 1 torch thread per worker (rerank-eval's: auto), kept: the demo's figures stay as they were
+                             branched=replace(evaluation.branched, states=20, n=8, rollouts=2), torch_threads=1,
+                             out=str(eval_dir)))
         report = json.loads((eval_dir / "report.json").read_text())
         print(f"\n{verdict(report).text}")
         for page in report_pages(eval_dir):

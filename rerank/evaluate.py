@@ -48,13 +48,16 @@ against the evaluated task and base policy (and, for videos, that a GL backend l
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
 import time
 from collections import defaultdict
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -62,8 +65,10 @@ from tensordict import TensorDict
 
 from rl import interrupts, keys
 from rl.cli import hydra_command
+from rl.config import plain, typed
 from rl.outputs import json_safe, run_dir
 from rl.data.rollout import episode_spec
+from rl.policies.config import RerankedPolicyConfig
 from rl.policies.loading import build_policy
 from rl.data import store
 from rl.data.pool import run_workers
@@ -71,12 +76,14 @@ from rl.data.ray_pool import backend_runtime, check_backend, run_ray_workers
 from rl.interrupts import Interrupted
 from rl.threads import config_threads, set_torch_threads
 from rl.data.rollout import EpisodeSpec, RolloutRunner
-from rl.envs.gym_names import env_options, is_gym_task, task_key
+from rl.envs.config import env_options, task_key
+from rl.envs.gym_names import is_gym_task
 from rl.envs.gym_task import prepare_config, task_supports_state
 from rl.envs.registry import task_from_config
 from rl.critics import within_state as WS
 from rl.seeding import digest, mix
 from rerank import metrics as M
+from rerank.config import EvaluateConfig
 from rerank.videos import VideoSettings, evaluation_videos, recording_from_episode, recording_path, save_recording
 
 EVAL_SEED_OFFSET = 1_000_003  # evaluation starts never coincide with a collection's episode seeds
@@ -86,19 +93,29 @@ EVAL_SEED_OFFSET = 1_000_003  # evaluation starts never coincide with a collecti
 SPECIAL_CRITICS = ("random", "sb3_q")  # not files: a uniform scorer; the SB3 base's own Q networks
 
 
-def arm_policy(cfg: dict, arm: str, n: int, critic: str | None = None, include_mode: bool = False, selector=None) -> dict:
-    """The policy config of an arm: ``base``, ``mode`` (the base's deterministic chunk), ``random``
+@dataclass(frozen=True)
+class ArmPolicy:
+    """What a job's worker builds: a typed policy config, and whether the arm executes the policy's
+    mode (:func:`~rl.policies.loading.build_policy`'s ``deterministic``)."""
+
+    config: Any
+    deterministic: bool = False
+
+
+def arm_policy(cfg: EvaluateConfig, arm: str, n: int, chunk_len: int, critic: str | None = None, include_mode: bool = False,
+               selector=None) -> ArmPolicy:
+    """The policy of an arm: ``base``, ``mode`` (the base's deterministic chunk), ``random``
     (random-of-N) or ``reranked`` (by ``critic``, default the main one; ``include_mode``: the
-    base's mode joins the N candidates; ``selector``: default the config's)."""
-    base = dict(cfg["policy"])
+    base's mode joins the N candidates; ``selector``: default the config's). ``chunk_len``: the
+    built base policy's, recorded in a reranked arm's config."""
     if arm == "base":
-        return base
+        return ArmPolicy(cfg.policy)
     if arm == "mode":
-        return {**base, "deterministic": True}
-    return {"name": "reranked", "_target_": "rerank.policy.build_reranked", "_recursive_": False, "base": base,
-            "critic_path": "random" if arm == "random" else (critic or cfg["critic_path"]), "n": int(n),
-            "selector": "argmax" if arm == "random" else (cfg["selector"] if selector is None else selector),
-            "chunk_len": base.get("chunk_len", 16), "include_mode": include_mode}
+        return ArmPolicy(cfg.policy, deterministic=True)
+    return ArmPolicy(RerankedPolicyConfig(
+        base=plain(cfg.policy), critic_path="random" if arm == "random" else (critic or cfg.critic_path), n=int(n),
+        selector="argmax" if arm == "random" else (cfg.selector if selector is None else selector),
+        chunk_len=int(chunk_len), include_mode=include_mode))
 
 
 def selector_label(selector) -> str:
@@ -118,11 +135,11 @@ def arm_label(key: str) -> str:
     return f"{arm}-of-{n}" if arm else key
 
 
-def video_arms(cfg: dict) -> list[str]:
+def video_arms(cfg: EvaluateConfig) -> list[str]:
     """The job keys whose first ``videos`` episodes are recorded: the base and the reranked arm at
-    ``video.n`` (default: the largest N)."""
-    ns = sorted({int(x) for x in cfg["n"]})
-    n = (cfg.get("video") or {}).get("n") or ns[-1]
+    ``video.n`` (``null``: the largest N)."""
+    ns = sorted({int(x) for x in cfg.n})
+    n = cfg.video.n or ns[-1]
     if int(n) not in ns:
         raise ValueError(f"video.n={n} is not one of the evaluated n={ns}")
     return ["base#0", f"reranked@{int(n)}"]
@@ -143,31 +160,30 @@ def noise_key(key: str) -> str:
     return "base#0" if "@" in key else key
 
 
-def arm_noise_seed(cfg: dict, key: str) -> int:
+def arm_noise_seed(cfg: EvaluateConfig, key: str) -> int:
     """The noise seed of a job (an arm, an oracle replicate, the branched rollouts): a stable
     function of the config's seed and the job's :func:`noise_key`, the same in every process and worker."""
-    return mix(int(cfg["seed"]), digest(noise_key(key)))
+    return mix(int(cfg.seed), digest(noise_key(key)))
 
 
-def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]]) -> Iterator[tuple[str, dict]]:
-    """Run ``jobs`` = [(job key, policy config, [spec dicts])]; yield ``("episode", row)`` per finished episode."""
-    set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))), log=False)  # evaluate() resolved auto
+def _worker(cfg: EvaluateConfig, worker: int, jobs: list[tuple[str, ArmPolicy, list[dict]]]) -> Iterator[tuple[str, dict]]:
+    """Run ``jobs`` = [(job key, its :class:`ArmPolicy`, [spec dicts])]; yield ``("episode", row)`` per finished episode."""
+    set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.workers))), log=False)  # evaluate() resolved auto
     from rl.envs.env import make_env
 
-    for key, policy_cfg, specs in jobs:
+    for key, arm, specs in jobs:
         if not specs:
             continue
         # episodes to record for a video (their commands, decisions and candidates; see rerank.videos)
         record = {s["episode"]: s["seed"] for s in specs if s.get("record")}
         specs = [{k: v for k, v in s.items() if k != "record"} for s in specs]
-        env = make_env(task_key(cfg["task"]), num_envs=min(int(cfg["envs_per_worker"]), len(specs)),
-                       variant_set=cfg["variants"], shaped_reward=bool(cfg["task"].get("shaped_reward", False)),
-                       **env_options(cfg["task"]))
+        env = make_env(task_key(cfg.task), num_envs=min(int(cfg.envs_per_worker), len(specs)),
+                       variant_set=str(cfg.variants), shaped_reward=bool(cfg.task.shaped_reward), **env_options(cfg.task))
         # the policy's own generator (used only where an observation carries no noise seed) is
         # seeded per worker too, so no two workers ever draw the same stream
-        policy = build_policy(policy_cfg, seed=mix(int(cfg["seed"]), digest(key), worker))
+        policy = build_policy(arm.config, seed=mix(int(cfg.seed), digest(key), worker), deterministic=arm.deterministic)
         full = key == "base#0"
-        runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]),
+        runner = RolloutRunner(env, policy, replan_every=int(cfg.replan_every), gamma=float(cfg.gamma),
                                record_sim_state=full, noise_seed=arm_noise_seed(cfg, key))
 
         for rec in runner.episodes([EpisodeSpec(**s) for s in specs]):
@@ -185,23 +201,23 @@ def _worker(cfg: dict, worker: int, jobs: list[tuple[str, dict, list[dict]]]) ->
                     out["kept_base"] = int(info["kept_base"].sum())
                 out["chose_base"] = int((info["chosen_index"] == 0).sum())
             if rec.episode in record:
-                out["recording"] = recording_from_episode(rec, task_key(cfg["task"]), key, arm_label(key),
+                out["recording"] = recording_from_episode(rec, task_key(cfg.task), key, arm_label(key),
                                                           record[rec.episode])
             yield "episode", out
 
 
-def run_jobs(cfg: dict, jobs: list[tuple[str, dict, list[dict]]], on_result, progress_desc: str = "episodes") -> None:
+def run_jobs(cfg: EvaluateConfig, jobs: list[tuple[str, ArmPolicy, list[dict]]], on_result, progress_desc: str = "episodes") -> None:
     """Spread jobs over ``workers`` processes or Ray tasks (``backend``; each job's specs split round-robin)."""
     total = sum(len(s) for _, _, s in jobs)
     if total == 0:
         return
-    workers = max(1, min(int(cfg.get("workers", 1)), total))
+    workers = max(1, min(int(cfg.workers), total))
     shares: list[list] = [[] for _ in range(workers)]
     for key, pol, specs in jobs:
         for w in range(workers):
             shares[w].append((key, pol, specs[w::workers]))
     bar = None
-    if cfg.get("progress", True):
+    if cfg.progress:
         from tqdm import tqdm
 
         bar = tqdm(total=total, desc=progress_desc, unit="ep")
@@ -212,7 +228,7 @@ def run_jobs(cfg: dict, jobs: list[tuple[str, dict, list[dict]]], on_result, pro
             bar.close()
 
 
-def _run_shares(cfg: dict, shares: list[list], on_result, bar) -> None:
+def _run_shares(cfg: EvaluateConfig, shares: list[list], on_result, bar) -> None:
     """Run one worker per share (:func:`run_jobs`), every episode's row to ``on_result`` once."""
     workers = len(shares)
     reported: set[tuple[str, int]] = set()
@@ -226,7 +242,7 @@ def _run_shares(cfg: dict, shares: list[list], on_result, bar) -> None:
                 bar.update(1)
 
     if check_backend(cfg) == "ray":
-        run_ray_workers(_worker, [(cfg, w, shares[w]) for w in range(workers)], handle, "evaluation", cfg.get("ray"))
+        run_ray_workers(_worker, [(cfg, w, shares[w]) for w in range(workers)], handle, "evaluation", cfg.ray)
     else:
         run_workers(_worker, [(cfg, w, shares[w]) for w in range(workers)], handle, "evaluation")
 
@@ -269,23 +285,24 @@ def _spec_dict(s: EpisodeSpec) -> dict:
 
 
 # ----------------------------------------------------------------------------- online
-def online(cfg: dict, out: Path, log: ResultLog) -> dict:
-    task, variants = task_key(cfg["task"]), cfg["variants"]
-    has_success = bool(getattr(task_from_config(cfg["task"]), "has_success", True))
-    seed = int(cfg["seed"]) + EVAL_SEED_OFFSET
-    e = int(cfg["episodes"])
+def online(cfg: EvaluateConfig, out: Path, log: ResultLog, chunk_len: int) -> dict:
+    """The online arms' episodes (module doc); ``chunk_len``: the built base policy's."""
+    task, variants = task_key(cfg.task), str(cfg.variants)
+    has_success = bool(getattr(task_from_config(cfg.task), "has_success", True))
+    seed = int(cfg.seed) + EVAL_SEED_OFFSET
+    e = int(cfg.episodes)
     starts = [episode_spec(task, variants, seed, i) for i in range(e)]
-    ns = sorted({int(x) for x in cfg["n"]})
+    ns = sorted({int(x) for x in cfg.n})
     # pass@N is an oracle of success: a task without a success signal runs no replicates for it
-    m = int(cfg["oracle_samples"]) if has_success else 1
-    if not has_success and int(cfg["oracle_samples"]) > 1:
+    m = int(cfg.oracle_samples) if has_success else 1
+    if not has_success and int(cfg.oracle_samples) > 1:
         print(f"{task} has no success signal: arms are compared by return, no best-of-N oracle (oracle_samples ignored)")
     jobs = []
-    k_videos = min(int(cfg.get("videos", 0) or 0), e)
+    k_videos = min(int(cfg.videos), e)
     recorded = video_arms(cfg) if k_videos else []
     rec_dir = out / "videos" / "recordings"
 
-    def add(key: str, policy: dict) -> None:
+    def add(key: str, policy: ArmPolicy) -> None:
         done = log.done(key)
         if key not in recorded:
             jobs.append((key, policy, [_spec_dict(s) for s in starts if s.episode not in done]))
@@ -295,29 +312,31 @@ def online(cfg: dict, out: Path, log: ResultLog) -> dict:
         # finished in an earlier run without a recording runs again for it (logged once).
         jobs.append((key, policy, [_spec_dict(s) for s in starts[k_videos:] if s.episode not in done]))
         todo = [s for s in starts[:k_videos] if s.episode not in done or not recording_path(rec_dir, key, s.episode).exists()]
-        policy = {**policy, "record_candidates": True} if key != "base#0" else policy
+        if key != "base#0":  # a reranked arm: its candidates and their scores at every decision
+            policy = dataclasses.replace(policy, config=dataclasses.replace(policy.config, record_candidates=True))
         jobs.append((key, policy, [{**_spec_dict(s), "record": True} for s in todo]))
 
     # Replicate j of the base runs every start again with fresh policy noise; replicate 0 is the
     # base arm. The compared arms run first, the oracle's extra replicates last.
-    add("base#0", arm_policy(cfg, "base", 1))
-    if cfg.get("mode_arm", False):
-        add("mode@1", arm_policy(cfg, "mode", 1))
+    add("base#0", arm_policy(cfg, "base", 1, chunk_len))
+    if cfg.mode_arm:
+        add("mode@1", arm_policy(cfg, "mode", 1, chunk_len))
     for n in ns:
-        for arm in ["reranked"] + (["random"] if cfg.get("random_arm", True) else []):
-            add(f"{arm}@{n}", arm_policy(cfg, arm, n))
-        for sel in cfg.get("extra_selectors") or []:
-            add(f"reranked/{selector_label(sel)}@{n}", arm_policy(cfg, "reranked", n, selector=sel))
-        if cfg.get("mode_candidate_arm", False):
-            add(f"reranked+mode@{n}", arm_policy(cfg, "reranked", n, include_mode=True))
-        if cfg.get("online_extra_critics", False):
-            for path in cfg.get("extra_critics") or []:
+        for arm in ["reranked"] + (["random"] if cfg.random_arm else []):
+            add(f"{arm}@{n}", arm_policy(cfg, arm, n, chunk_len))
+        for sel in cfg.extra_selectors:
+            add(f"reranked/{selector_label(sel)}@{n}", arm_policy(cfg, "reranked", n, chunk_len, selector=sel))
+        if cfg.mode_candidate_arm:
+            add(f"reranked+mode@{n}", arm_policy(cfg, "reranked", n, chunk_len, include_mode=True))
+        if cfg.online_extra_critics:
+            for path in cfg.extra_critics:
                 label = extra_critic_label(path)
-                add(f"reranked[{label}]@{n}", arm_policy(cfg, "reranked", n, critic=path))
-                for sel in cfg.get("extra_selectors") or []:  # every online critic under every selector
-                    add(f"reranked[{label}]/{selector_label(sel)}@{n}", arm_policy(cfg, "reranked", n, critic=path, selector=sel))
+                add(f"reranked[{label}]@{n}", arm_policy(cfg, "reranked", n, chunk_len, critic=path))
+                for sel in cfg.extra_selectors:  # every online critic under every selector
+                    add(f"reranked[{label}]/{selector_label(sel)}@{n}",
+                        arm_policy(cfg, "reranked", n, chunk_len, critic=path, selector=sel))
     for j in range(1, max(1, m)):
-        add(f"base#{j}", arm_policy(cfg, "base", 1))
+        add(f"base#{j}", arm_policy(cfg, "base", 1, chunk_len))
     dec_dir = out / "base_decisions"
 
     def on_result(row: dict) -> None:
@@ -450,7 +469,7 @@ def _predict_executed(critic, decisions: TensorDict) -> np.ndarray:
     return torch.cat(preds).numpy()
 
 
-def offline(cfg: dict, out: Path, critics: dict) -> dict:
+def offline(cfg: EvaluateConfig, out: Path, critics: dict) -> dict:
     dec_dir = out / "base_decisions"
     shards = store.committed_shards(dec_dir)
     if not shards:
@@ -481,11 +500,11 @@ def offline(cfg: dict, out: Path, critics: dict) -> dict:
 
 
 # ----------------------------------------------------------------------------- branched
-def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
+def branched(cfg: EvaluateConfig, out: Path, critics: dict, log: ResultLog) -> dict:
     """Branched truth on informative held-out states (:mod:`rl.critics.within_state`), rolled out
     over the evaluation's workers; every critic's within-state figures and verdict."""
-    bcfg = cfg["branched"]
-    m_states, n_cand, reps = int(bcfg["states"]), int(bcfg["n"]), int(bcfg["rollouts"])
+    bcfg = cfg.branched
+    m_states, n_cand, reps = int(bcfg.states), int(bcfg.n), int(bcfg.rollouts)
     shards = store.committed_shards(out / "base_decisions")
     if not shards:
         return {}
@@ -496,23 +515,23 @@ def branched(cfg: dict, out: Path, critics: dict, log: ResultLog) -> dict:
     else:
         decisions = store.cat_tables([store.load_table(s, "decisions") for s in shards])
         order = torch.argsort(decisions[keys.EPISODE] * 10_000 + decisions[keys.DECISION_T])  # shard order is arrival order
-        base = build_policy(dict(cfg["policy"]), seed=int(cfg["seed"]) + 17)
-        states, cands, selection = WS.informative_states(base, decisions[order], m_states, n_cand, int(cfg["seed"]),
-                                                         float(bcfg.get("min_candidate_spread", 5e-3)))
+        base = build_policy(cfg.policy, seed=int(cfg.seed) + 17)
+        states, cands, selection = WS.informative_states(base, decisions[order], m_states, n_cand, int(cfg.seed),
+                                                         float(bcfg.min_candidate_spread))
         torch.save({"states": states, "candidates": cands, "selection": selection}, cand_path)
     m_states = states.shape[0]
     if m_states == 0:
         return {"states": 0, "n": n_cand, "rollouts": reps, **selection}
-    common = bool(bcfg.get("common_noise", False))
+    common = bool(bcfg.common_noise)
     specs = WS.branch_specs(states, cands, reps, skip=log.done("branch"), common_noise=common)
-    run_jobs(cfg, [("branch", dict(cfg["policy"]), specs)], log.append, "branched rollouts")
+    run_jobs(cfg, [("branch", ArmPolicy(cfg.policy), specs)], log.append, "branched rollouts")
     truth = WS.truth_matrix({r["episode"]: r["return"] for r in log.rows if r["key"] == "branch"}, m_states, n_cand, reps)
     informative = truth.max(1) > truth.min(1)  # some candidate's truth differs from another's
     result = {"states": m_states, "n": n_cand, "rollouts": reps, "common_noise": common, **selection,
               "informative_states": int(informative.sum()), "constant_truth_states": int((~informative).sum())}
     per = {}
     for name, critic in critics.items():
-        per[name] = WS.ranking_figures(critic, states, cands, truth, seed=int(cfg["seed"]))
+        per[name] = WS.ranking_figures(critic, states, cands, truth, seed=int(cfg.seed))
         per[name]["better_than_random"] = WS.better_than_random(per[name])
         per[name]["warning"] = WS.verdict(per[name], who=f"critic {name}")
     result["by_critic"] = per
@@ -529,11 +548,13 @@ def gated_line(name: str, critic) -> str:
             f"{ws.get('informative_states')} held-out states): the safe selector executes the base's own draw with it")
 
 
-def check_compatible(cfg: dict, critics: dict, critic_paths: dict) -> None:
+def check_compatible(cfg: EvaluateConfig, critics: dict, critic_paths: dict) -> dict:
     """Raise one line naming what differs when a critic or the base policy was trained on another
-    task or layout than the evaluation runs (checked before any episode, not after a traceback)."""
-    task, name = task_from_config(cfg["task"]), task_key(cfg["task"])
-    policy = build_policy(dict(cfg["policy"]), seed=0)
+    task or layout than the evaluation runs (checked before any episode, not after a traceback).
+    Returns the evaluation's layout: ``task``, ``state_dim``, ``chunk_len`` (the built base
+    policy's) and, where the policy has one, ``action_dim``."""
+    task, name = task_from_config(cfg.task), task_key(cfg.task)
+    policy = build_policy(cfg.policy, seed=0)
     want = {"task": name, "state_dim": int(task.state_dim()), "chunk_len": int(policy.chunk_len)}
     if hasattr(policy, "action_dim"):
         want["action_dim"] = int(policy.action_dim)
@@ -547,56 +568,56 @@ def check_compatible(cfg: dict, critics: dict, critic_paths: dict) -> None:
         if diffs:
             raise ValueError(f"{what} does not fit this evaluation of {name}: it was trained with " + ", ".join(diffs)
                              + "; pass one trained on this task's data")
+    return want
 
 
-def evaluate(cfg: dict) -> Path:
+def evaluate(cfg: EvaluateConfig | Mapping[str, Any]) -> Path:
+    """Run ``rerank-eval`` (module doc) on its typed config (a mapping is typed: :func:`rl.config.typed`);
+    returns the run folder, which holds ``report.json``, ``report.md`` and ``report.html``."""
     from rl.critics import load as load_critic
     from rerank.report import write_report
 
-    cfg = {**cfg, "torch_threads": set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))))}
+    cfg = typed(EvaluateConfig, cfg)
+    cfg = dataclasses.replace(cfg, torch_threads=set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.workers)))))
     cfg = prepare_config(cfg)  # gym tasks: replan_every 1, no branched mode
     check_backend(cfg)
     out = run_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.get("critic_path") in (None, "???"):
-        raise ValueError("rerank-eval needs critic_path=PATH/TO/critic.pt (written by rerank-train-critic)")
-    if cfg["critic_path"] not in SPECIAL_CRITICS:
-        cfg["critic_path"] = str(Path(cfg["critic_path"]).expanduser().resolve())
     resolve = lambda p: p if p in SPECIAL_CRITICS else str(Path(p).expanduser().resolve())  # noqa: E731
-    cfg["extra_critics"] = [resolve(p) for p in cfg.get("extra_critics", []) or []]
-    critic_paths = {"critic": cfg["critic_path"], **{f"extra_{i}": p for i, p in enumerate(cfg["extra_critics"])}}
+    cfg = dataclasses.replace(cfg, critic_path=resolve(cfg.critic_path), extra_critics=[resolve(p) for p in cfg.extra_critics])
+    critic_paths = {"critic": cfg.critic_path, **{f"extra_{i}": p for i, p in enumerate(cfg.extra_critics)}}
     critics, paths_by_name = {}, {}
     for name, path in critic_paths.items():
         if path == "sb3_q":  # the SB3 base's own Q networks
             from rl.critics.sb3_q import SB3QCritic
 
-            c = SB3QCritic(build_policy(dict(cfg["policy"]), seed=0))
+            c = SB3QCritic(build_policy(cfg.policy, seed=0))
         elif not Path(path).is_file():
             raise FileNotFoundError(f"no critic checkpoint at {path} (write one with rerank-train-critic)")
         else:
             c = load_critic(path)
         key = f"{c.name}:{extra_critic_label(path)}" if name != "critic" else c.name
         critics[key], paths_by_name[key] = c, path
-    check_compatible(cfg, critics, paths_by_name)
+    chunk_len = int(check_compatible(cfg, critics, paths_by_name)["chunk_len"])
     gated = [name for name, c in critics.items() if not WS.trusted(c)]
     distrusted = [gated_line(name, critics[name]) for name in gated]
     for line in distrusted:
         print(line)
-    modes = set(cfg.get("modes", ["online", "offline", "branched"]))
-    if int(cfg.get("videos", 0) or 0) > 0:  # before any episode runs: the arms, the task and a GL backend
+    modes = {str(m) for m in cfg.modes}
+    if int(cfg.videos) > 0:  # before any episode runs: the arms, the task and a GL backend
         if "online" not in modes:
             raise ValueError("videos=K shows online episodes: add online to modes")
-        if is_gym_task(task_key(cfg["task"])) and not task_supports_state(task_key(cfg["task"])):
-            raise ValueError(f"videos=K replays episodes in their simulator; {task_key(cfg['task'])} is not MuJoCo-backed "
+        if is_gym_task(task_key(cfg.task)) and not task_supports_state(task_key(cfg.task)):
+            raise ValueError(f"videos=K replays episodes in their simulator; {task_key(cfg.task)} is not MuJoCo-backed "
                              "and has none to replay (videos need a robot task, a MuJoCo gym env or Meta-World)")
         video_arms(cfg)
-        VideoSettings.from_config(cfg.get("video"))
+        VideoSettings.from_config(cfg.video)
         from rl.envs.render import check_renderer
 
         check_renderer()
     main_name = next(iter(critics))
     log = ResultLog(out / "episodes.jsonl")
-    report: dict = {"config": cfg, "hashes": {n: (p if p in SPECIAL_CRITICS else hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16])
+    report: dict = {"config": plain(cfg), "hashes": {n: (p if p in SPECIAL_CRITICS else hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16])
                                               for n, p in critic_paths.items()}}
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
     report["warnings"] = list(distrusted)
@@ -608,7 +629,7 @@ def evaluate(cfg: dict) -> Path:
         try:
             with backend_runtime(cfg):  # Ray (backend=ray) started once for every pool of the evaluation
                 t0 = time.time()
-                run_modes(cfg, out, modes, critics, log, report)
+                run_modes(cfg, out, modes, critics, log, report, chunk_len)
         except Interrupted:
             log.close()
             interrupts.exit_interrupted(interrupted_line(cfg, out, log))
@@ -621,14 +642,16 @@ def evaluate(cfg: dict) -> Path:
     return out
 
 
-def run_modes(cfg: dict, out: Path, modes: set[str], critics: dict, log: ResultLog, report: dict) -> None:
-    """The evaluation's parts (online, its videos, offline, branched), each into ``report``."""
+def run_modes(cfg: EvaluateConfig, out: Path, modes: set[str], critics: dict, log: ResultLog, report: dict,
+              chunk_len: int) -> None:
+    """The evaluation's parts (online, its videos, offline, branched), each into ``report``;
+    ``chunk_len``: the built base policy's."""
     main_name = next(iter(critics))
-    report["online"] = online(cfg, out, log) if "online" in modes else {}
-    report["online"]["variants"] = cfg["variants"]
-    if int(cfg.get("videos", 0) or 0) > 0 and "online" in modes:
-        report["videos"] = evaluation_videos(out, video_arms(cfg), min(int(cfg["videos"]), int(cfg["episodes"])),
-                                             VideoSettings.from_config(cfg.get("video")), labels=[arm_label(k) for k in video_arms(cfg)])
+    report["online"] = online(cfg, out, log, chunk_len) if "online" in modes else {}
+    report["online"]["variants"] = str(cfg.variants)
+    if int(cfg.videos) > 0 and "online" in modes:
+        report["videos"] = evaluation_videos(out, video_arms(cfg), min(int(cfg.videos), int(cfg.episodes)),
+                                             VideoSettings.from_config(cfg.video), labels=[arm_label(k) for k in video_arms(cfg)])
     if "offline" in modes:
         off = offline(cfg, out, critics)
         report["offline"] = off.get(main_name, {})
@@ -642,10 +665,10 @@ def run_modes(cfg: dict, out: Path, modes: set[str], critics: dict, log: ResultL
             report["warnings"] += [v["warning"] for v in by_critic.values() if v.get("warning")]
 
 
-def interrupted_line(cfg: dict, out: Path, log: ResultLog) -> str:
+def interrupted_line(cfg: EvaluateConfig, out: Path, log: ResultLog) -> str:
     """What an interrupted evaluation says: the episodes kept and how to resume (a run folder
     Hydra named, ``out`` unset, is a new one on every run: the rerun names it)."""
-    again = "rerun the same command to resume" if cfg.get("out") else f"rerun it with out={out} to resume"
+    again = "rerun the same command to resume" if cfg.out else f"rerun it with out={out} to resume"
     return f"rerank-eval: interrupted: {len(log.rows)} finished episodes kept in {log.path}; {again}"
 
 

@@ -61,11 +61,18 @@ import hashlib
 import json
 import shutil
 import time
+from collections.abc import Mapping
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 from typing import Any
 
-from rl.cli import hydra_command
+from rerank.config import DistilData, EvaluateConfig, ImproveConfig, ImproveCriticConfig, Mode
+from rl.cli import compose, hydra_command, override
+from rl.config import plain, typed
 from rl.data import store
+from rl.data.config import BCConfig, CollectConfig, TrainPolicyConfig, WorkerStart
+from rl.envs.config import VariantSet
+from rl.policies.config import FlowPolicyConfig, RerankedPolicyConfig
 from rl.threads import choose_threads, set_torch_threads
 
 STAGES = ("collect", "finetune", "critic", "eval")
@@ -131,38 +138,38 @@ def sha256(path: Path) -> str:
 
 
 # ----------------------------------------------------------------------------- checks
-def check_inputs(cfg: dict) -> dict:
+def check_inputs(cfg: ImproveConfig) -> dict:
     """One-line errors for bad input before anything runs: a missing or wrong base or critic
     checkpoint, one trained for another task, a missing initial dataset, out-of-range counts.
     Returns ``{"chunk_len", "task"}`` of the base."""
     from rl.critics import load as load_critic
     from rl.data.dataset import EpisodeDataset
-    from rl.envs.gym_names import task_key
+    from rl.envs.config import task_key
     from rl.policies.flow import FlowChunkPolicy
 
-    task = task_key(cfg["task"])
+    task = task_key(cfg.task)
     for name in ("rounds", "episodes_per_round", "n"):
         minimum = 0 if name == "rounds" else 1
-        if int(cfg[name]) < minimum:
-            raise ValueError(f"{name} must be >= {minimum}, got {cfg[name]}")
-    if int(cfg["eval"]["episodes"]) < 1:
-        raise ValueError(f"eval.episodes must be >= 1, got {cfg['eval']['episodes']}")
+        if int(getattr(cfg, name)) < minimum:
+            raise ValueError(f"{name} must be >= {minimum}, got {getattr(cfg, name)}")
+    if int(cfg.eval.episodes) < 1:
+        raise ValueError(f"eval.episodes must be >= 1, got {cfg.eval.episodes}")
     for what in ("base", "critic_path"):
-        if cfg.get(what) in (None, "", "???"):
+        if getattr(cfg, what) in (None, "", "???"):
             raise ValueError(f"rerank-improve needs {what}=PATH (the round-0 {'flow policy.pt' if what == 'base' else 'critic.pt'})")
-        if not Path(cfg[what]).expanduser().is_file():
-            raise FileNotFoundError(f"no {what.replace('_path', '')} checkpoint at {cfg[what]}")
-    base = FlowChunkPolicy.load(Path(cfg["base"]).expanduser())
-    critic = load_critic(Path(cfg["critic_path"]).expanduser())
-    retrained_critic_config(critic.cfg.to_dict(), cfg["critic_fit"])  # a typo in critic_fit.overrides fails here, not in round 1
-    for what, key, obj in (("base", "base", base), ("critic", "critic_path", critic)):
+        if not Path(getattr(cfg, what)).expanduser().is_file():
+            raise FileNotFoundError(f"no {what.replace('_path', '')} checkpoint at {getattr(cfg, what)}")
+    base = FlowChunkPolicy.load(Path(cfg.base).expanduser())
+    critic = load_critic(Path(cfg.critic_path).expanduser())
+    retrained_critic_config(critic.cfg.to_dict(), cfg.critic_fit)  # a typo in critic_fit.overrides fails here, not in round 1
+    for what, path, obj in (("base", cfg.base, base), ("critic", cfg.critic_path, critic)):
         trained_on = obj.layout.task
         if trained_on != task:
-            raise ValueError(f"the {what} {cfg[key]} was trained on {trained_on!r}, not on task={task!r}; pass one trained on this task")
+            raise ValueError(f"the {what} {path} was trained on {trained_on!r}, not on task={task!r}; pass one trained on this task")
     if base.layout.state_dim != critic.layout.state_dim or base.layout.chunk_len != critic.layout.chunk_len:
-        raise ValueError(f"base {cfg['base']} (state {base.layout.state_dim}, chunk {base.layout.chunk_len}) and critic "
-                         f"{cfg['critic_path']} (state {critic.layout.state_dim}, chunk {critic.layout.chunk_len}) do not fit together")
-    for path in cfg.get("initial_data") or []:
+        raise ValueError(f"base {cfg.base} (state {base.layout.state_dim}, chunk {base.layout.chunk_len}) and critic "
+                         f"{cfg.critic_path} (state {critic.layout.state_dim}, chunk {critic.layout.chunk_len}) do not fit together")
+    for path in cfg.initial_data:
         ds = EpisodeDataset.open(Path(path).expanduser())
         if ds.task != task:
             raise ValueError(f"initial_data {path} holds {ds.task!r} episodes, not {task!r}")
@@ -170,7 +177,7 @@ def check_inputs(cfg: dict) -> dict:
         if ds.manifest.get("variant_set") == "unseen":
             raise ValueError(f"initial_data {path} was collected on unseen variants, which the evaluation holds out; "
                              "pass data collected on seen variants")
-        for key, want in (("gamma", float(cfg["gamma"])), ("replan_every", int(cfg["replan_every"])),
+        for key, want in (("gamma", float(cfg.gamma)), ("replan_every", int(cfg.replan_every)),
                           ("chunk_len", int(base.layout.chunk_len))):
             if ds.manifest.get(key) is not None and ds.manifest[key] != want:
                 raise ValueError(f"initial_data {path} has {key}={ds.manifest[key]!r}, this run {key}={want!r}; "
@@ -178,15 +185,15 @@ def check_inputs(cfg: dict) -> dict:
     return {"task": task, "chunk_len": int(base.layout.chunk_len)}
 
 
-def identity(cfg: dict) -> dict:
+def identity(cfg: ImproveConfig) -> dict:
     """What a rerun must share with the run it continues: every field but :data:`FREE_FIELDS`,
-    input paths resolved, and the checkpoints' contents."""
-    ident = {k: v for k, v in cfg.items() if k not in FREE_FIELDS}
-    if "critic_fit" in ident:  # no overrides: null now, {} in runs started before; the same run
-        ident["critic_fit"] = {**ident["critic_fit"], "overrides": critic_overrides(ident["critic_fit"])}
-    ident["base"] = str(Path(cfg["base"]).expanduser().resolve())
-    ident["critic_path"] = str(Path(cfg["critic_path"]).expanduser().resolve())
-    ident["initial_data"] = [str(Path(p).expanduser().resolve()) for p in cfg.get("initial_data") or []]
+    input paths resolved, and the checkpoints' contents (a plain dict, as ``improve_config.json`` records it)."""
+    ident = {k: v for k, v in plain(cfg).items() if k not in FREE_FIELDS}
+    # no overrides: null now, {} in runs started before; the same run
+    ident["critic_fit"] = {**ident["critic_fit"], "overrides": critic_overrides(cfg.critic_fit)}
+    ident["base"] = str(Path(cfg.base).expanduser().resolve())
+    ident["critic_path"] = str(Path(cfg.critic_path).expanduser().resolve())
+    ident["initial_data"] = [str(Path(p).expanduser().resolve()) for p in cfg.initial_data]
     ident["base_sha256"], ident["critic_sha256"] = sha256(Path(ident["base"])), sha256(Path(ident["critic_path"]))
     return ident
 
@@ -206,7 +213,7 @@ def _dotted(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def check_run_folder(run: RunFolder, cfg: dict) -> None:
+def check_run_folder(run: RunFolder, cfg: ImproveConfig) -> None:
     """Write the run's config on its first start; refuse to continue a run started otherwise."""
     path = run.root / "improve_config.json"
     ident = identity(cfg)
@@ -220,145 +227,155 @@ def check_run_folder(run: RunFolder, cfg: dict) -> None:
                              "rerun with its settings, or choose another out=")
         return
     run.root.mkdir(parents=True, exist_ok=True)
-    store.write_json_atomic(path, {"identity": ident, "config": cfg})
+    store.write_json_atomic(path, {"identity": ident, "config": plain(cfg)})
 
 
 # ----------------------------------------------------------------------------- configs of the stages
-def flow_config(cfg: dict, checkpoint: Path) -> dict:
-    """The policy config of a flow base checkpoint, at the run's temperature."""
-    out = {"name": "flow", "checkpoint": str(checkpoint)}
-    if cfg.get("temperature") is not None:
-        out["temperature"] = float(cfg["temperature"])
-    return out
+# Each stage runs another command's config: what that command's YAML composes (rl.cli.compose, as
+# its command line would), with the loop's settings set over it (dataclasses.replace).
+def flow_config(cfg: ImproveConfig, checkpoint: Path) -> FlowPolicyConfig:
+    """The policy config of a flow base checkpoint, at the run's temperature (``temperature: null``:
+    the checkpoint's). Its fields are the checkpoint's own: a flow config's sampling fields
+    (``temperature``, ``num_steps``, ``device``) apply to the policy it loads, so the schema's
+    defaults would override what the checkpoint was trained with; ``device``: the CPU, where a
+    checkpoint is loaded without one."""
+    from rl.policies.flow import FlowChunkPolicy
+
+    values = {**asdict(FlowChunkPolicy.load(checkpoint).cfg), "device": "cpu"}
+    if cfg.temperature is not None:
+        values["temperature"] = float(cfg.temperature)
+    return FlowPolicyConfig(**values, checkpoint=str(checkpoint))
 
 
-def reranked_config(cfg: dict, base: Path, critic: Path, chunk_len: int) -> dict:
-    return {"name": "reranked", "_target_": "rerank.policy.build_reranked", "_recursive_": False,
-            "base": flow_config(cfg, base), "critic_path": str(critic), "n": int(cfg["n"]), "selector": cfg["selector"],
-            "chunk_len": chunk_len}
+def reranked_config(cfg: ImproveConfig, base: Path, critic: Path, chunk_len: int) -> RerankedPolicyConfig:
+    return RerankedPolicyConfig(base=plain(flow_config(cfg, base)), critic_path=str(critic), n=int(cfg.n), selector=cfg.selector,
+                                chunk_len=chunk_len)
 
 
-def collect_config(cfg: dict, run: RunFolder, k: int, chunk_len: int) -> dict:
-    return {"task": cfg["task"], "policy": reranked_config(cfg, run.policy(k - 1), run.critic(k - 1), chunk_len),
-            "episodes": int(cfg["episodes_per_round"]), "workers": int(cfg["workers"]),
-            "envs_per_worker": int(cfg["collect"]["envs_per_worker"]), "align_decisions": True, "variant_set": "seen",
-            "out": str(run.data(k)), "seed": int(cfg["seed"]) + COLLECT_SEED_STRIDE * k, "gamma": float(cfg["gamma"]),
-            "replan_every": int(cfg["replan_every"]), "chunk_len": chunk_len,
-            "shard_episodes": int(cfg["collect"]["shard_episodes"]), "overwrite": False,
-            "progress": bool(cfg["progress"]), "torch_threads": 1, **backend_fields(cfg),
-            # this process trains with several torch threads between collections: forked workers
-            # would inherit a used thread pool (rl.data.pool), so they are spawned
-            "worker_start": "spawn"}
+def collect_config(cfg: ImproveConfig, run: RunFolder, k: int, chunk_len: int) -> CollectConfig:
+    return replace(compose("collect"), task=cfg.task, policy=reranked_config(cfg, run.policy(k - 1), run.critic(k - 1), chunk_len),
+                   episodes=cfg.episodes_per_round, workers=cfg.workers, envs_per_worker=cfg.collect.envs_per_worker,
+                   variant_set=VariantSet.seen,  # the loop's own: the evaluation holds the unseen variants out
+                   out=str(run.data(k)), seed=cfg.seed + COLLECT_SEED_STRIDE * k, gamma=cfg.gamma, replan_every=cfg.replan_every,
+                   shard_episodes=cfg.collect.shard_episodes, progress=cfg.progress,
+                   # this process trains with several torch threads between collections: its workers
+                   # run with 1 each, and forked ones would inherit a used thread pool (rl.data.pool), so they are spawned
+                   torch_threads=1, worker_start=WorkerStart.spawn, **backend_fields(cfg))
 
 
-def finetune_config(cfg: dict, run: RunFolder, k: int) -> dict:
-    d = cfg["distil"]
-    data = [str(run.data(k))] if d["data"] == "round" else [str(run.data(j)) for j in range(1, k + 1)]
-    training = {f: d[f] for f in ("epochs", "lr", "batch_size", "weight_decay", "grad_clip", "ema", "device")}
-    return {"policy": {"name": "flow", **training}, "dataset": data[0] if len(data) == 1 else data,
-            "seed": int(cfg["seed"]) + k, "val_fraction": float(d["val_fraction"]),
-            "bc": {f: d[f] for f in ("filter", "top_fraction", "weighting", "beta")}, "success_only": False,
-            "init": str(run.policy(k - 1)), "rows": d["rows"], "progress": bool(cfg["progress"]),
-            "torch_threads": cfg["torch_threads"], "out": str(run.policy(k).parent)}
+def finetune_config(cfg: ImproveConfig, run: RunFolder, k: int) -> TrainPolicyConfig:
+    d = cfg.distil
+    data = [str(run.data(k))] if d.data == DistilData.round else [str(run.data(j)) for j in range(1, k + 1)]
+    dataset = data[0] if len(data) == 1 else data
+    base = compose("train_policy", ["policy=flow", override("dataset", dataset)])
+    training = {f: getattr(d, f) for f in ("epochs", "lr", "batch_size", "weight_decay", "grad_clip", "ema", "device")}
+    return replace(base, policy=replace(base.policy, **training), seed=cfg.seed + k, val_fraction=d.val_fraction,
+                   bc=BCConfig(**{f.name: getattr(d, f.name) for f in fields(BCConfig)}), init=str(run.policy(k - 1)), rows=d.rows,
+                   progress=cfg.progress, torch_threads=cfg.torch_threads, out=str(run.policy(k).parent))
 
 
-def critic_datasets(cfg: dict, run: RunFolder, k: int) -> list[tuple[str, int | None]]:
+def critic_datasets(cfg: ImproveConfig, run: RunFolder, k: int) -> list[tuple[str, int | None]]:
     """``(dataset, round)`` of every rollout so far: the initial data (round ``None``), then rounds 1..k."""
-    initial = [(str(Path(p).expanduser().resolve()), None) for p in cfg.get("initial_data") or []]
+    initial = [(str(Path(p).expanduser().resolve()), None) for p in cfg.initial_data]
     return initial + [(str(run.data(j)), j) for j in range(1, k + 1)]
 
 
-def critic_overrides(fit: dict) -> dict:
+def critic_overrides(fit: ImproveCriticConfig) -> dict:
     """``critic_fit.overrides`` as a dict (``None``: no overrides); anything but a mapping is an error."""
-    overrides = fit.get("overrides")
+    overrides = fit.overrides
     if overrides is None:
         return {}
-    if not isinstance(overrides, dict):
+    if not isinstance(overrides, Mapping):
         raise ValueError(f"critic_fit.overrides must be a dict of critic fields, e.g. critic_fit.overrides={{epochs: 30}}, "
                          f"got {overrides!r}")
     return dict(overrides)
 
 
-def retrained_critic_config(initial: dict, fit: dict) -> dict:
-    """The config a round's critic retrains with: the round-0 critic's own config with
-    ``critic_fit.overrides`` (and ``critic_fit.device``) on top, validated against that critic's
-    schema, so an unknown or out-of-range field is a one-line ``ValueError`` naming the valid ones."""
+def retrained_critic_config(initial: dict, fit: ImproveCriticConfig) -> Any:
+    """The config a round's critic retrains with (a :class:`~rl.critics.config.CriticConfig`): the
+    round-0 critic's own config with ``critic_fit.overrides`` (and ``critic_fit.device``) on top,
+    validated against that critic's schema, so an unknown or out-of-range field is a one-line
+    ``ValueError`` naming the valid ones."""
     from rl.critics.config import CriticConfig
 
     critic_cfg = {**initial, **critic_overrides(fit)}
-    if fit.get("device"):
-        critic_cfg["device"] = fit["device"]
+    if fit.device:
+        critic_cfg["device"] = fit.device
     try:
-        CriticConfig.from_dict(critic_cfg)
+        return CriticConfig.from_dict(critic_cfg)
     except (TypeError, ValueError) as e:
         raise ValueError(f"critic_fit.overrides {critic_overrides(fit)} do not fit the round-0 critic's config: {e}") from e
-    return critic_cfg
 
 
-def critic_config(cfg: dict, run: RunFolder, k: int) -> dict:
+def critic_config(cfg: ImproveConfig, run: RunFolder, k: int) -> Any:
+    """The round's ``rerank-train-critic`` config (a :class:`~rl.critics.train_config.TrainCriticConfig`)."""
     from rl.critics import load as load_critic
+    from rl.critics.train_config import Logger
 
-    fit = cfg["critic_fit"]
-    critic_cfg = retrained_critic_config(load_critic(run.critic(0)).cfg.to_dict(), fit)
-    return {"critic": critic_cfg, "dataset": [p for p, _ in critic_datasets(cfg, run, k)], "seed": int(cfg["seed"]) + k,
-            "split_by": fit["split_by"], "val_fraction": float(fit["val_fraction"]), "split_seed": 0, "logger": "none",
-            "progress": bool(cfg["progress"]), "torch_threads": cfg["torch_threads"], "out": str(run.critic(k).parent)}
-
-
-def eval_config(cfg: dict, run: RunFolder, k: int) -> dict:
-    e = cfg["eval"]
-    return {"task": cfg["task"], "policy": flow_config(cfg, run.policy(k)), "critic_path": str(run.critic(k)),
-            "extra_critics": [], "variants": "unseen", "episodes": int(e["episodes"]), "n": [int(cfg["n"])],
-            "oracle_samples": int(e["oracle_samples"]), "random_arm": bool(e["random_arm"]), "mode_arm": False,
-            "mode_candidate_arm": False, "online_extra_critics": False, "modes": ["online"],
-            "branched": {"states": 0, "n": 2, "rollouts": 1}, "selector": cfg["selector"], "workers": int(cfg["workers"]),
-            "envs_per_worker": int(e["envs_per_worker"]), "replan_every": int(cfg["replan_every"]), "gamma": float(cfg["gamma"]),
-            "seed": int(e["seed"]), "out": str(run.eval(k)), "progress": bool(cfg["progress"]), "torch_threads": 1,
-            **backend_fields(cfg)}
+    fit = cfg.critic_fit
+    critic = retrained_critic_config(load_critic(run.critic(0)).cfg.to_dict(), fit)
+    base = compose("train_critic", [f"critic={critic.name}", override("dataset", [p for p, _ in critic_datasets(cfg, run, k)])])
+    return replace(base, critic=critic, seed=cfg.seed + k, split_by=fit.split_by, val_fraction=fit.val_fraction,
+                   logger=Logger.none,  # the loop's stage files are its record
+                   # no within-state estimate (rerank-train-critic's within_state.states): the loop's critics
+                   # have always been trained without one, and the safe selector reads it from the checkpoint
+                   within_state=replace(base.within_state, states=0),
+                   progress=cfg.progress, torch_threads=cfg.torch_threads, out=str(run.critic(k).parent))
 
 
-def backend_fields(cfg: dict) -> dict:
+def eval_config(cfg: ImproveConfig, run: RunFolder, k: int) -> EvaluateConfig:
+    e = cfg.eval
+    return replace(compose("evaluate", [override("critic_path", str(run.critic(k)))]), task=cfg.task,
+                   policy=flow_config(cfg, run.policy(k)), variants=VariantSet.unseen, episodes=e.episodes, n=[int(cfg.n)],
+                   oracle_samples=e.oracle_samples, random_arm=e.random_arm, modes=[Mode.online], selector=cfg.selector,
+                   workers=cfg.workers, envs_per_worker=e.envs_per_worker, replan_every=cfg.replan_every, gamma=cfg.gamma,
+                   seed=e.seed, out=str(run.eval(k)), progress=cfg.progress,
+                   torch_threads=1,  # 1 per worker, as in the collection: this process trains with several
+                   **backend_fields(cfg))
+
+
+def backend_fields(cfg: ImproveConfig) -> dict:
     """Where the round's collection and evaluation run (``backend``, ``ray``): as the loop's own config says."""
-    return {"backend": str(cfg.get("backend", "local")), "ray": dict(cfg.get("ray") or {})}
+    return {"backend": cfg.backend, "ray": cfg.ray}
 
 
 # ----------------------------------------------------------------------------- the stages
-def stage_init(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+def stage_init(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
     """Round 0: the initial base and critic copied into the run folder (it stays self-contained)."""
-    for src, dst in ((cfg["base"], run.policy(0)), (cfg["critic_path"], run.critic(0))):
+    for src, dst in ((cfg.base, run.policy(0)), (cfg.critic_path, run.critic(0))):
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(Path(src).expanduser(), dst.with_name(dst.name + ".tmp"))
         dst.with_name(dst.name + ".tmp").replace(dst)
-    return {"base": str(Path(cfg["base"]).expanduser().resolve()), "critic": str(Path(cfg["critic_path"]).expanduser().resolve()),
+    return {"base": str(Path(cfg.base).expanduser().resolve()), "critic": str(Path(cfg.critic_path).expanduser().resolve()),
             "base_sha256": sha256(run.policy(0)), "critic_sha256": sha256(run.critic(0))}
 
 
-def stage_collect(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+def stage_collect(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
     from rl.data.collection import collect
     from rl.data.dataset import EpisodeDataset
 
     ccfg = collect_config(cfg, run, k, info["chunk_len"])
     collect(ccfg)
     ds = EpisodeDataset.open(run.data(k))
-    if ds.num_episodes != int(cfg["episodes_per_round"]):
-        raise RuntimeError(f"{run.data(k)} holds {ds.num_episodes} of {cfg['episodes_per_round']} episodes; rerun to resume")
+    if ds.num_episodes != int(cfg.episodes_per_round):
+        raise RuntimeError(f"{run.data(k)} holds {ds.num_episodes} of {cfg.episodes_per_round} episodes; rerun to resume")
     return {"dataset": str(run.data(k)), "episodes": ds.num_episodes, "success_rate": ds.success_rate(),
-            "seed": ccfg["seed"], "policy": ccfg["policy"]}
+            "seed": ccfg.seed, "policy": plain(ccfg.policy)}
 
 
-def stage_finetune(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+def stage_finetune(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
     from rl.data.imitation import train_policy_from_config
 
     fcfg = finetune_config(cfg, run, k)
     path, metrics = train_policy_from_config(fcfg)
     bc = {key: v for key, v in metrics["bc"].items() if key != "train_episodes"}
     bc["episodes_trained"] = len(metrics["bc"]["train_episodes"])  # kept by the rule, less the held-out ones
-    return {"policy": str(path), "init": fcfg["init"], "data": fcfg["dataset"], "bc": bc, "num_train": metrics["num_train"],
+    return {"policy": str(path), "init": fcfg.init, "data": fcfg.dataset, "bc": bc, "num_train": metrics["num_train"],
             "num_val": metrics["num_val"], "initial_val_loss": metrics.get("initial_val_loss"),
             "final_val_loss": (metrics.get("val_loss") or [None])[-1], "train_seconds": metrics.get("seconds")}
 
 
-def stage_critic(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+def stage_critic(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
     from rl.critics.fit import train_critic_from_config
     from rl.data.dataset import EpisodeDataset
 
@@ -370,7 +387,7 @@ def stage_critic(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
     return {"critic": str(path), "sources": sources, "metrics": {key: metrics.get(key) for key in keep}}
 
 
-def stage_eval(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
+def stage_eval(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
     from rerank.evaluate import evaluate
 
     out = evaluate(eval_config(cfg, run, k))
@@ -378,14 +395,14 @@ def stage_eval(cfg: dict, run: RunFolder, k: int, info: dict) -> dict:
     arms = {(a["arm"], a["n"]): a for a in report["online"]["arms"]}
     return {"report": str(Path(out) / "report.json"),
             "base_success": arms.get(("base", 1), {}).get("success_rate"),
-            "reranked_success": arms.get(("reranked", int(cfg["n"])), {}).get("success_rate")}
+            "reranked_success": arms.get(("reranked", int(cfg.n)), {}).get("success_rate")}
 
 
 STAGE_FUNCTIONS = {"init": stage_init, "collect": stage_collect, "finetune": stage_finetune, "critic": stage_critic,
                    "eval": stage_eval}
 
 
-def run_stage(cfg: dict, run: RunFolder, k: int, stage: str, info: dict) -> dict:
+def run_stage(cfg: ImproveConfig, run: RunFolder, k: int, stage: str, info: dict) -> dict:
     """Run ``stage`` of round ``k`` unless its marker says it is done; returns the marker."""
     done = run.done(k, stage)
     if done is not None:
@@ -403,30 +420,33 @@ def run_stage(cfg: dict, run: RunFolder, k: int, stage: str, info: dict) -> dict
     return marker
 
 
-def run_improve(cfg: dict) -> Path:
-    """Run (or resume) the loop described by ``cfg`` (``configs/improve.yaml``); returns the run folder."""
+def run_improve(cfg: ImproveConfig | Mapping[str, Any]) -> Path:
+    """Run (or resume) the loop described by ``cfg`` (``configs/improve.yaml``: an
+    :class:`~rerank.config.ImproveConfig`, or a mapping of its fields); returns the run folder."""
     from rl.data.ray_pool import backend_runtime
+
+    cfg = typed(ImproveConfig, cfg)
 
     with backend_runtime(cfg):  # backend=ray: one Ray runtime for every round's collection and evaluation
         return _run_improve(cfg)
 
 
-def _run_improve(cfg: dict) -> Path:
+def _run_improve(cfg: ImproveConfig) -> Path:
     from rerank.improve_report import write_improve_report
 
     # this process trains (its stages resolve torch_threads again, each at its own start); collection
     # and evaluation stages run with 1 thread per worker
-    set_torch_threads(choose_threads(cfg.get("torch_threads", "auto"), training=True))
+    set_torch_threads(choose_threads(cfg.torch_threads, training=True))
     info = check_inputs(cfg)
-    run = RunFolder(Path(cfg["out"]).expanduser().resolve())
+    run = RunFolder(Path(cfg.out).expanduser().resolve())
     check_run_folder(run, cfg)
-    for k in range(int(cfg["rounds"]) + 1):
+    for k in range(int(cfg.rounds) + 1):
         for stage in (("init", "eval") if k == 0 else STAGES):
             run_stage(cfg, run, k, stage, info)
         write_improve_report(run.root, cfg)  # after every round: a long run can be read as it goes
     report = json.loads((run.root / "improve_report.json").read_text())
     for r in report["rounds"]:
-        print(f"round {r['round']}: base {fmt(r['base_success'])} {fmt_ci(r['base_ci'])}, reranked-of-{cfg['n']} "
+        print(f"round {r['round']}: base {fmt(r['base_success'])} {fmt_ci(r['base_ci'])}, reranked-of-{cfg.n} "
               f"{fmt(r['reranked_success'])} {fmt_ci(r['reranked_ci'])}, McNemar p vs round 0 {fmt(r['mcnemar_p_vs_round0'], '.2g')}")
     print(f"report: {run.root / 'improve_report.md'}")
     return run.root

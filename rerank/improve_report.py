@@ -24,14 +24,16 @@ the round's base still is (:func:`base_spread`). Rates are fractions; missing nu
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from rerank import metrics as M
+from rerank.config import ImproveConfig
 from rerank.report_tables import fmt_p
+from rl.config import typed
 from rl.data import store
 from rl.outputs import json_safe
 
@@ -109,9 +111,9 @@ def _marker(run: Path, k: int, stage: str) -> dict | None:
     return json.loads(path.read_text()) if path.exists() else None
 
 
-def summarise(run: Path, cfg: dict) -> dict:
+def summarise(run: Path, cfg: ImproveConfig) -> dict:
     """The report dict of the rounds whose evaluation is done."""
-    n = int(cfg["n"])
+    n = int(cfg.n)
     base_key, rer_key = "base#0", f"reranked@{n}"
     rounds, zero = [], None
     k = 0
@@ -147,7 +149,7 @@ def summarise(run: Path, cfg: dict) -> dict:
         row["seconds"] = seconds
         rounds.append(row)
         k += 1
-    return {"task": cfg["task"]["name"], "n": n, "eval_episodes": int(cfg["eval"]["episodes"]), "run": str(run),
+    return {"task": cfg.task.name, "n": n, "eval_episodes": int(cfg.eval.episodes), "run": str(run),
             "rounds": rounds, "timing": timing(rounds)}
 
 
@@ -212,15 +214,15 @@ def plot_success_vs_round(report: dict, path: Path) -> Path | None:
     return path
 
 
-def markdown(report: dict, plot: Path | None, cfg: dict) -> str:
+def markdown(report: dict, plot: Path | None, cfg: ImproveConfig) -> str:
     n = report["n"]
-    d = cfg["distil"]
+    d = cfg.distil
     lines = [f"# Self-improvement: {report['task']}", "",
              f"Base and reranked-of-{n} on {report['eval_episodes']} unseen-variant starts, the same starts every round "
-             f"(paired with round 0 by episode id and start digest). Each round collects {cfg['episodes_per_round']} "
+             f"(paired with round 0 by episode id and start digest). Each round collects {cfg.episodes_per_round} "
              f"reranked episodes on seen variants, fine-tunes the base on "
-             f"{'that round' if d['data'] == 'round' else 'every round so far'}'s data (filter `{d['filter']}`, "
-             f"weighting `{d['weighting']}`, {d['epochs']} epochs at lr {d['lr']}) and retrains the critic on all rollouts so far.", ""]
+             f"{'that round' if d.data == 'round' else 'every round so far'}'s data (filter `{d.filter}`, "
+             f"weighting `{d.weighting}`, {d.epochs} epochs at lr {d.lr}) and retrains the critic on all rollouts so far.", ""]
     if plot is not None:
         lines += [f"![success vs round]({plot.name})", ""]
     header = ["round", "base (N=1)", f"reranked-of-{n}", "McNemar p reranked vs round 0", "p base vs round 0 base",
@@ -252,8 +254,10 @@ def markdown(report: dict, plot: Path | None, cfg: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_improve_report(run: Path, cfg: dict) -> dict:
-    """Write ``improve_report.json``, ``improve_report.md`` and the plot into ``run``; returns the report."""
+def write_improve_report(run: Path, cfg: ImproveConfig | Mapping[str, Any]) -> dict:
+    """Write ``improve_report.json``, ``improve_report.md`` and the plot into ``run`` (``cfg``: the
+    run's :class:`~rerank.config.ImproveConfig`, or a mapping of its fields); returns the report."""
+    cfg = typed(ImproveConfig, cfg)
     run = Path(run)
     report = json_safe(summarise(run, cfg))
     plot = plot_success_vs_round(report, run / "success_vs_round.png")

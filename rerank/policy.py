@@ -19,6 +19,9 @@ never choose what the robot executes.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -229,18 +232,21 @@ class RerankedPolicy(TensorDictModuleBase):
         return (action[0] if single else action), None
 
 
-def build_reranked(base: dict, critic_path: str, n: int = 16, selector: dict | str = "safe", proposal: str = "base",
-                   seed: int = 0, chunk_len: int | None = None, include_mode: bool = False, record_candidates: bool = False,
-                   **_ignored) -> RerankedPolicy:
-    """Hydra entry: a base policy config and a critic: a checkpoint path (a critic.pt, or an SB3
-    agent's .zip whose Q networks score), ``"random"`` (random-of-N) or ``"sb3_q"`` (the SB3
-    base's own Q networks)."""
+def build_reranked(base: Mapping[str, Any], critic_path: str, n: int, selector: Mapping[str, Any] | str, proposal: str,
+                   include_mode: bool, record_candidates: bool, chunk_len: int, seed: int = 0) -> RerankedPolicy:
+    """Hydra entry (``policy=reranked``, :class:`~rl.policies.config.RerankedPolicyConfig`'s fields,
+    every one given: :func:`rl.policies.loading.build_policy` types the config first): a base policy
+    config (typed by its ``name``, :func:`rl.policies.config.policy_config`) and a critic: a
+    checkpoint path (a critic.pt, or an SB3 agent's .zip whose Q networks score), ``"random"``
+    (random-of-N) or ``"sb3_q"`` (the SB3 base's own Q networks). ``chunk_len`` is recorded, not
+    used: the policy's chunks are its base's."""
     from rl.critics import load as load_critic
+    from rl.policies.config import policy_config
     from rl.policies.loading import build_policy
     from rl.critics.sb3_q import SB3QCritic
     from rerank.random_critic import RandomCritic
 
-    base_policy = build_policy(dict(base), seed=seed + 7)
+    base_policy = build_policy(policy_config(base), seed=seed + 7)
     if critic_path == "random":
         critic_model = RandomCritic(seed)
     elif critic_path == "sb3_q":

@@ -13,14 +13,18 @@ and a poster frame; :func:`rerank.videos.video_name`, as ``rerank-eval``'s) in `
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from rl import keys
 from rl.cli import hydra_command
+from rl.config import typed
 from rl.data.dataset import EpisodeDataset
 from rl.data.rollout import episode_spec
 from rl.envs.gym_names import is_gym_task
 from rl.envs.gym_task import task_supports_state
+from rerank.config import RenderConfig
 from rerank.videos import RECORDING_FORMAT, VideoSettings, paired_video, video_name
 
 
@@ -51,20 +55,22 @@ def dataset_recording(ds: EpisodeDataset, episode: int) -> dict:
             "chosen": info["chosen_index"] if info is not None else None}
 
 
-def render_dataset(cfg: dict) -> list[dict]:
-    """Render ``cfg["episodes"]`` of ``cfg["dataset"]``; returns one dict of files per episode."""
+def render_dataset(cfg: RenderConfig | Mapping[str, Any]) -> list[dict]:
+    """Render ``cfg.episodes`` of ``cfg.dataset`` (a mapping is typed: :func:`rl.config.typed`);
+    returns one dict of files per episode."""
     from rl.envs.render import check_renderer
 
-    ds = EpisodeDataset.open(Path(cfg["dataset"]).expanduser())
+    cfg = typed(RenderConfig, cfg)
+    ds = EpisodeDataset.open(Path(cfg.dataset).expanduser())
     if is_gym_task(ds.task) and not task_supports_state(ds.task):
         raise ValueError(f"rerank-render replays episodes in their simulator; {ds.task} is not MuJoCo-backed and has "
                          "none to replay (a robot task, a MuJoCo gym env or Meta-World)")
-    settings = VideoSettings.from_config(cfg.get("video"))
-    episodes = [int(e) for e in cfg["episodes"]]
+    settings = VideoSettings.from_config(cfg.video)
+    episodes = [int(e) for e in cfg.episodes]
     if not episodes:
         raise ValueError("episodes is empty: name the episode ids to render, e.g. 'episodes=[0,1]'")
     check_renderer()  # one clear line before any work when no GL backend loads
-    out = Path(cfg["out"]).expanduser().resolve() if cfg.get("out") else ds.root.resolve() / "videos"
+    out = Path(cfg.out).expanduser().resolve() if cfg.out else ds.root.resolve() / "videos"
     done = []
     for e in episodes:
         info = paired_video([dataset_recording(ds, e)], settings, out, video_name(e))

@@ -24,21 +24,23 @@ from __future__ import annotations
 
 import os
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from rl import keys
 from rl.data.rollout import EpisodeRecord, state_digest
+from rl.config import typed
 from rl.envs.gym_names import is_gym_task
 from rl.envs.registry import replay_sim
 from rl.envs.render import TASK_VIEW, EpisodeReplay, SceneRenderer, ViewCrop, chunk_traces, score_colors
 from rl.robot.model import CAMERA_NAME
-from rl.schemas import VideoConfig
+from rerank.config import VideoConfig
 
 RECORDING_FORMAT = "chunk-rerank/recording"
 _MACRO = 16  # H.264 frames are coded in 16x16 blocks: frames are padded to multiples of it
@@ -87,12 +89,12 @@ class VideoSettings:
         return label + (" (zoomed)" if camera in self.crops() else "")
 
     @classmethod
-    def from_config(cls, cfg: dict | None) -> "VideoSettings":
-        cfg = dict(cfg or {})
-        cfg.pop("n", None)  # the evaluation's choice of arm, not a rendering setting
-        if "cameras" in cfg:
-            cfg["cameras"] = tuple(cfg["cameras"])
-        s = cls(**cfg)
+    def from_config(cls, cfg: VideoConfig | Mapping[str, Any] | None) -> "VideoSettings":
+        """The settings of a ``video`` config (a mapping is typed, :func:`rl.config.typed`; ``None``:
+        the defaults). Its ``n`` is the evaluation's choice of arm, not a rendering setting."""
+        cfg = typed(VideoConfig, {} if cfg is None else cfg)
+        s = cls(width=cfg.width, height=cfg.height, stride=cfg.stride, cameras=tuple(str(c) for c in cfg.cameras), fps=cfg.fps,
+                gif=cfg.gif, gif_scale=cfg.gif_scale, shadows=cfg.shadows, traces=cfg.traces)
         if s.width < 16 or s.height < 16 or s.stride < 1 or s.fps <= 0 or not 0 < s.gif_scale <= 1:
             raise ValueError(f"video settings out of range: {s} (width, height >= 16, stride >= 1, fps > 0, 0 < gif_scale <= 1)")
         return s

@@ -3,7 +3,7 @@
 The configs are written in the repository's ``configs/`` folder, which installs as the package
 ``rl.configs`` (pyproject.toml), so every command finds them through Hydra's ``pkg://`` search
 path from any folder, editable install or not; every config is checked against its schema
-(:mod:`rl.schemas`) as it is composed, and then for what types cannot say (:func:`rl.schemas.check`:
+(:mod:`rl.schemas`) as it is composed, and then for what types cannot say (:func:`rl.config.check`:
 a key ``+key=`` added that the schema lacks, a size below its bound such as ``episodes=0``).
 
 :func:`hydra_command` turns a function of a plain config dict into a console-script entry point;
@@ -20,14 +20,16 @@ without it.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
 import re
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 from rl.errors import SetupError
+from rl.config import check, keys_of, unknown_key
 
 CONFIG_PATH = "pkg://rl.configs"
 USER_ERRORS = (ValueError, FileNotFoundError, SetupError)  # SetupError: a missing system library, e.g. OpenGL
@@ -37,17 +39,18 @@ USER_ERRORS = (ValueError, FileNotFoundError, SetupError)  # SetupError: a missi
 _LEFT_TO_HYDRA = ("hydra_help", "shell_completion", "multirun", "config_path", "config_name", "config_dir",
                 "experimental_rerun", "info")
 
-Run = Callable[[dict], Any]
+Run = Callable[[Any], Any]  # takes the command schema instance
 
 
 def hydra_command(config_name: str, run: Run | str, prog: str) -> Callable[[], None]:
     """A ``main()`` that composes ``config_name`` (command-line overrides applied), checks it and
-    calls ``run`` on it as a plain dict, with interpolations resolved.
+    calls ``run`` on it as its schema's instance (:mod:`rl.config`), with interpolations resolved.
 
     ``run`` is the function or its ``"module:function"`` path, imported only after the config
     has been composed and checked (the light start-up of ``--help`` and of a config error)."""
     import hydra
     from omegaconf import DictConfig, OmegaConf
+    from omegaconf.errors import MissingMandatoryValue
 
     from rl import schemas
 
@@ -56,12 +59,16 @@ def hydra_command(config_name: str, run: Run | str, prog: str) -> Callable[[], N
     @hydra.main(version_base=None, config_path=CONFIG_PATH, config_name=config_name)
     def _main(cfg: DictConfig) -> None:
         try:
-            schemas.check(cfg)  # again here: a multirun job is not pre-checked
+            check(cfg)  # again here: a multirun job is not pre-checked
             target = resolve_run(run)
             from rl.device import flush_denormals
 
+            try:
+                instance = OmegaConf.to_object(cfg)  # the command's schema instance (rl.config)
+            except MissingMandatoryValue as e:  # a ??? the command line left unset: one line, no traceback
+                raise ValueError(f"{e.full_key} is not set: pass {e.full_key}=... on the command line") from e
             with flush_denormals():  # the command's process: tiny floats slow CPU arithmetic many-fold
-                target(OmegaConf.to_container(cfg, resolve=True, enum_to_str=True))
+                target(instance)
         except USER_ERRORS as e:
             _fail(prog, e)
         except KeyboardInterrupt:  # Ctrl-C where the run handles no signals (imports, set-up, training): no traceback
@@ -111,7 +118,7 @@ def front_door(config_name: str, argv: Sequence[str], prog: str) -> bool:
     options; this one names the valid keys or options and the closest.) ``--help`` is printed from
     Hydra's help template (:func:`app_help`). Left to Hydra: its other flags (``--hydra-help``,
     ``--info``, shell completion), another config (``--config-name``), a multirun (a sweep is not
-    one config; each job is still checked by :func:`rl.schemas.check`) and, with ``--help``,
+    one config; each job is still checked by :func:`rl.config.check`) and, with ``--help``,
     overrides of ``hydra.*`` itself (they may change the help)."""
     from hydra._internal.utils import get_args_parser  # the parser hydra.main uses on these argv
 
@@ -171,14 +178,26 @@ def compose_checked(config_name: str, overrides: Sequence[str] = ()) -> Any:
         return _compose(config_name, overrides)[0]
 
 
-def _config_module(job_name: str = "app") -> Any:
-    """Hydra initialised on this package's configs (a context manager; it restores Hydra's state)."""
+@contextlib.contextmanager
+def _config_module(job_name: str = "app") -> Iterator[None]:
+    """Hydra initialised on this package's configs (a context manager; it restores Hydra's state).
+
+    Inside a running command (a command that composes another's config, ``rerank-demo``'s
+    collection) Hydra is already initialised by ``hydra.main``: that Hydra is set aside for the
+    composition and put back after it."""
     from hydra import initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
 
     from rl import schemas
 
     schemas.register()
-    return initialize_config_module(config_module="rl.configs", version_base=None, job_name=job_name)
+    outer = GlobalHydra.instance().hydra
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_module(config_module="rl.configs", version_base=None, job_name=job_name):
+            yield
+    finally:
+        GlobalHydra.instance().hydra = outer
 
 
 def _compose(config_name: str, overrides: Sequence[str], help_template: bool = False) -> tuple[Any, str]:
@@ -189,8 +208,6 @@ def _compose(config_name: str, overrides: Sequence[str], help_template: bool = F
     from omegaconf import OmegaConf, open_dict
     from omegaconf.errors import OmegaConfBaseException
 
-    from rl import schemas
-
     try:
         cfg = hydra_compose(config_name=config_name, overrides=list(overrides), return_hydra_config=help_template)
     except HydraException as e:
@@ -200,7 +217,7 @@ def _compose(config_name: str, overrides: Sequence[str], help_template: bool = F
         template = str(cfg.hydra.help.template)  # resolves its ${hydra.help.header} and ${hydra.help.footer}
         with open_dict(cfg):
             del cfg["hydra"]
-    schemas.check(cfg)
+    check(cfg)
     try:  # an interpolation that cannot resolve fails here, not in the middle of the run
         OmegaConf.to_container(cfg, resolve=True)
     except OmegaConfBaseException as e:
@@ -208,12 +225,33 @@ def _compose(config_name: str, overrides: Sequence[str], help_template: bool = F
     return cfg, template
 
 
-def compose(config_name: str, overrides: list[str] | None = None) -> dict:
-    """The config a command would run with these overrides, as a plain dict (for library use);
-    a mistake in it is a ``ValueError`` with the command's one-line message."""
+def compose(config_name: str, overrides: list[str] | None = None) -> Any:
+    """The config a command would run with these overrides, as its schema's instance (for library
+    use: ``collect(compose("collect", ["task=reach", "policy=scripted"]))``); a mistake in it is a
+    ``ValueError`` with the command's one-line message."""
     from omegaconf import OmegaConf
+    from omegaconf.errors import MissingMandatoryValue
 
-    return OmegaConf.to_container(compose_checked(config_name, overrides or []), resolve=True, enum_to_str=True)
+    try:
+        return OmegaConf.to_object(compose_checked(config_name, overrides or []))
+    except MissingMandatoryValue as e:  # a ??? left unset: the config is not one a command could run
+        raise ValueError(f"{e.full_key} is not set: pass the override {e.full_key}=...") from e
+
+
+def override(key: str, value: str | Sequence[str]) -> str:
+    """The override ``key=value`` that sets ``key`` to exactly ``value``, a string or a list of
+    strings (for :func:`compose`): quoted, so that a path holding a comma, a quote, a bracket or
+    ``${`` stays that path."""
+    if not isinstance(value, str):
+        return f"{key}=[{','.join(_quoted(v) for v in value)}]"
+    return f"{key}={_quoted(value)}"
+
+
+def _quoted(value: str) -> str:
+    """``value`` as a quoted string of Hydra's override grammar, which OmegaConf reads back as ``value``."""
+    value = re.sub(r"(\\*)\$\{", lambda m: m.group(1) * 2 + "\\${", str(value))  # OmegaConf: no interpolation
+    value = re.sub(r"(\\*)'", lambda m: m.group(1) * 2 + "\\'", value)  # Hydra: the quote, and backslashes before it
+    return "'" + re.sub(r"(\\+)$", lambda m: m.group(1) * 2, value) + "'"  # ... and before the closing quote
 
 
 # ----------------------------------------------------------------------------- Hydra's errors, one line
@@ -239,15 +277,15 @@ def explain(e: Exception, config_name: str) -> str:
     if isinstance(cause, (ConfigAttributeError, ConfigKeyError)) and getattr(cause, "key", None) is not None:
         key, full = str(cause.key), str(cause.full_key or cause.key)
         prefix = full[: -len(key)] if full.endswith(key) else ""
-        known = [k for k in _keys_of(cause) if prefix or k != "hydra"]  # the root holds Hydra's own node while composing
-        return schemas.unknown_key(key, known, prefix)
+        known = [k for k in keys_of(cause) if prefix or k != "hydra"]  # the root holds Hydra's own node while composing
+        return unknown_key(key, known, prefix)
     not_in_defaults = re.match(r"Could not override '([^']+)'\. No match in the defaults list", str(e))
     if not_in_defaults and "." not in not_in_defaults.group(1):  # a group the command has not: a key it does not know
         schema = schemas.COMMANDS.get(f"{config_name}_schema")
         if schema is not None:
             from dataclasses import fields
 
-            return schemas.unknown_key(not_in_defaults.group(1), [f.name for f in fields(schema)])
+            return unknown_key(not_in_defaults.group(1), [f.name for f in fields(schema)])
     if isinstance(cause, OmegaConfBaseException):
         merging = re.match(r"Error merging override (.+)", str(e).splitlines()[0])
         reason = _reason(cause)
@@ -257,27 +295,14 @@ def explain(e: Exception, config_name: str) -> str:
     return _one_line(str(e))
 
 
-def _keys_of(error: Any) -> list[str]:
-    """The keys of the node an OmegaConf key error is about: the node's own, else its schema's fields."""
-    from dataclasses import fields, is_dataclass
-
-    node = getattr(error, "parent_node", None)
-    if node is not None and hasattr(node, "keys"):
-        return [str(k) for k in node.keys()]
-    schema = getattr(error, "object_type", None)
-    return [f.name for f in fields(schema)] if isinstance(schema, type) and is_dataclass(schema) else []
-
-
 def _reason(error: Exception) -> str:
-    """An OmegaConf error's message in one line, without the ``full_key:`` / ``object_type=`` lines
-    OmegaConf appends (the override already names the key)."""
-    lines = (getattr(error, "msg", None) or str(error)).splitlines()
-    return _one_line("\n".join(line for line in lines if not _CONTEXT_LINE.match(line)))
+    """An OmegaConf error's message in one line (:func:`rl.config.explain_omegaconf_error`)."""
+    from rl.config import explain_omegaconf_error
 
-
-_CONTEXT_LINE = re.compile(r"\s*(full_key:|object_type=|reference_type=)")
+    return explain_omegaconf_error(error)
 
 
 def _one_line(message: str) -> str:
-    """A multi-line message joined into one line (its blank lines and indentation dropped)."""
-    return "; ".join(line.strip() for line in message.splitlines() if line.strip())
+    from rl.config import one_line
+
+    return one_line(message)

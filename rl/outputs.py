@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 
 
-def run_dir(cfg: dict) -> Path:
-    """The command's output folder (created): ``out`` when the config sets it, else Hydra's run folder."""
-    if cfg.get("out"):
-        out = Path(cfg["out"]).expanduser().resolve()
+def run_dir(cfg: Any) -> Path:
+    """The command's output folder (created): the typed config's ``out`` when set, else Hydra's run folder."""
+    if cfg.out:
+        out = Path(cfg.out).expanduser().resolve()
     else:
         from hydra.core.hydra_config import HydraConfig
 

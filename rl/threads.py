@@ -7,7 +7,6 @@ from a config (collection, evaluation, critic and policy training, ``rerank-impr
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,13 +73,15 @@ def _explicit(setting: Any) -> int:
     return n
 
 
-def config_threads(cfg: Mapping[str, Any], processes: int = 1, *, training: bool = False) -> ThreadChoice:
-    """:func:`choose_threads` for a command's config (``torch_threads``, ``auto`` when absent).
-    On ``backend=ray`` the workers run on the cluster's nodes, not among this machine's cores:
-    ``auto`` there is ``ray.cpus_per_worker`` (at least 1), what Ray reserves for each."""
-    setting = cfg.get("torch_threads", AUTO)
-    if str(cfg.get("backend", "local")) == "ray" and isinstance(setting, str) and setting.strip().lower() == AUTO:
-        per_worker = max(1, int(float((cfg.get("ray") or {}).get("cpus_per_worker", 1.0) or 1.0)))
+def config_threads(cfg: Any, processes: int = 1, *, training: bool = False) -> ThreadChoice:
+    """:func:`choose_threads` for a command's typed config (its ``torch_threads``). On
+    ``backend=ray`` (a command that has a backend) the workers run on the cluster's nodes, not
+    among this machine's cores: ``auto`` there is ``ray.cpus_per_worker`` (at least 1), what Ray
+    reserves for each."""
+    setting = cfg.torch_threads
+    on_ray = hasattr(cfg, "backend") and str(cfg.backend) == "ray"  # training commands have no backend
+    if on_ray and isinstance(setting, str) and setting.strip().lower() == AUTO:
+        per_worker = max(1, int(float(cfg.ray.cpus_per_worker or 1.0)))
         return ThreadChoice(per_worker, f"auto: ray.cpus_per_worker {per_worker}")
     return choose_threads(setting, processes, training=training)
 

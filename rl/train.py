@@ -5,7 +5,8 @@
 
 The work is done by :func:`rl.critics.fit.train_critic_from_config` and
 :func:`rl.data.imitation.train_policy_from_config`, each imported only once the config has been
-composed and checked (:func:`rl.cli.hydra_command`).
+composed and checked (:func:`rl.cli.hydra_command`), and called with the command's schema
+instance (:class:`~rl.critics.train_config.TrainCriticConfig`, :class:`~rl.data.config.TrainPolicyConfig`).
 """
 
 from rl.cli import hydra_command

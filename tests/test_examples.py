@@ -5,6 +5,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from rerank import metrics
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -15,8 +19,25 @@ def test_minimal_rerank_runs_top_to_bottom():
     out = r.stdout
     for step in ("[1] collected 40 episodes", "[2] critic on", "[3] reranked policy: 4 candidates", "[4] 8 paired unseen starts"):
         assert step in out, out
-    rates = re.findall(r"success (\d\.\d{3})  95% CI \[(\d\.\d{3}), (\d\.\d{3})\]", out)
-    assert len(rates) == 2 and all(float(lo) <= float(p) <= float(hi) for p, lo, hi in rates), out
+    collected = re.search(r"\[1\] collected 40 episodes on seen variants: base success (\d\.\d\d)", out)
+    assert collected and _is_count_of(float(collected.group(1)), 40, 2), out
+    critic = re.search(r"Spearman (-?\d\.\d{3}) \(ties allow at most (\d\.\d{3})\), success AUROC (\d\.\d{3}|nan)", out)
+    assert critic and -1 <= float(critic.group(1)) <= float(critic.group(2)) <= 1, out
+    # each arm: a success rate over the 8 paired starts, with the 95% Wilson interval of that count of 8
+    rates = re.findall(r"^    (\S+) +success (\d\.\d{3})  95% CI \[(\d\.\d{3}), (\d\.\d{3})\]$", out, flags=re.M)
+    assert [name for name, *_ in rates] == ["base", "reranked-of-4"], out
+    for name, p, lo, hi in rates:
+        k = round(float(p) * 8)
+        assert _is_count_of(float(p), 8, 3), f"{name}: {p} is no count of 8 episodes"
+        assert [f"{x:.3f}" for x in metrics.wilson_interval(k, 8)] == [lo, hi], f"{name}: not the Wilson interval of {k}/8"
+    diff = re.search(r"difference ([+-]\d\.\d{3}), McNemar p (\S+) ", out)
+    assert diff and float(diff.group(1)) == pytest.approx(float(rates[1][1]) - float(rates[0][1]), abs=1e-9), out
+    assert 0.0 <= float(diff.group(2)) <= 1.0, out
+
+
+def _is_count_of(rate: float, n: int, decimals: int) -> bool:
+    """``rate``, printed to ``decimals`` places, is k / n for a whole k in 0..n."""
+    return any(f"{k / n:.{decimals}f}" == f"{rate:.{decimals}f}" for k in range(n + 1))
 
 
 def test_the_readme_quickstart_is_examples_quickstart_py():

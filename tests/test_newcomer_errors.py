@@ -85,10 +85,10 @@ def test_sizes_are_checked_in_every_config_nested_ones_too(command, overrides, m
 def test_zero_stays_where_it_means_off():
     from rl.cli import compose
 
-    assert compose("improve", ["base=b.pt", "critic_path=c.pt", "rounds=0"])["rounds"] == 0
-    assert compose("train_critic", ["critic=mc", "dataset=d", "within_state.states=0"])["within_state"]["states"] == 0
+    assert compose("improve", ["base=b.pt", "critic_path=c.pt", "rounds=0"]).rounds == 0
+    assert compose("train_critic", ["critic=mc", "dataset=d", "within_state.states=0"]).within_state.states == 0
     cfg = compose("evaluate", ["critic_path=c.pt", "branched.states=0", "videos=0"])
-    assert (cfg["branched"]["states"], cfg["videos"]) == (0, 0)
+    assert (cfg.branched.states, cfg.videos) == (0, 0)
 
 
 def test_a_plus_key_the_schema_lacks_is_refused_like_the_typo(tmp_path):
@@ -100,7 +100,7 @@ def test_a_plus_key_the_schema_lacks_is_refused_like_the_typo(tmp_path):
 def test_plus_still_adds_to_a_plain_dict_node():
     from rl.cli import compose
 
-    assert compose("collect", ["+ray.resources_per_worker.sim=1"])["ray"]["resources_per_worker"] == {"sim": 1}
+    assert compose("collect", ["+ray.resources_per_worker.sim=1"]).ray.resources_per_worker == {"sim": 1}
     with pytest.raises(ValueError, match=r"^unknown key 'ray.foo'; the valid keys of ray are address, "):
         compose("collect", ["+ray.foo=1"])
     with pytest.raises(ValueError, match=r"^unknown key 'eval.episdes': did you mean 'eval.episodes'\?$"):

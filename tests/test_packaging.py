@@ -36,5 +36,13 @@ def test_the_import_graph_has_no_back_edge_and_no_cycle():
     found = import_graph.violations(bad)
     assert any("rl.envs.env imports rl.policies.scripted" in v for v in found)
     assert any("import cycle" in v and "rl.robot.pose" in v for v in found)
+    # rerank's front door: its schemas import only config modules; nothing imports the console scripts' module
+    bad = {**graph, "rerank.config": graph["rerank.config"] | {"rl.critics.train"}, "rerank.demo": graph["rerank.demo"] | {"rerank.commands"}}
+    found = import_graph.violations(bad)
+    assert "rerank.config imports rl.critics.train: it holds schemas only (config modules, torch-free)" in found
+    assert "rerank.demo imports rerank.commands: only the console scripts enter through it" in found
+    # a layer's code takes its typed config from the layer's own config module, never from rl.schemas
+    bad = {**graph, "rl.data.collection": graph["rl.data.collection"] | {"rl.schemas"}}
+    assert "rl.data.collection imports the command module rl.schemas" in import_graph.violations(bad)
     r = subprocess.run([sys.executable, str(ROOT / "tools" / "import_graph.py")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "no cycle" in r.stdout.splitlines()[-1]

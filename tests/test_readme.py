@@ -32,16 +32,41 @@ CONFIG_NAMES = {"rerank-collect": "collect", "rerank-train-critic": "train_criti
                 "rerank-import": "import", "rerank-render": "render", "rerank-improve": "improve"}
 
 
+def _select(cfg: dict, key: str):
+    """The value at a dotted key of a plain config dict; a missing key fails, naming it."""
+    node = cfg
+    for i, part in enumerate(key.split(".")):
+        assert isinstance(node, dict) and part in node, f"{key}: the composed config has no {'.'.join(key.split('.')[:i + 1])}"
+        node = node[part]
+    return node
+
+
 @pytest.mark.parametrize("line", [c for c in _commands() if not c.startswith("rerank-dik-check")])
 def test_hydra_commands_compose_as_written(line):
-    """Compose each command's config from its exact overrides (a sweep: its first job)."""
+    """Compose each command's config from its exact overrides (a sweep: its first job), and find
+    every override in what it composed: a value at its key (``episodes=200``, ``'n=[4,16]'``,
+    ``policy.n=16``; a mapping's keys among the node's), a config group's option as the name of
+    the node it selected (``task=lift_cube``, ``critic=mc``)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from omegaconf import OmegaConf
+
     from rl.cli import compose
 
     words = shlex.split(line)
     overrides = [w for w in words[1:] if w != "-m"]
     if "-m" in words:
         overrides = [w.split(",")[0] if "=" in w else w for w in overrides]
-    assert compose(CONFIG_NAMES[words[0]], overrides) is not None
+    composed = compose(CONFIG_NAMES[words[0]], overrides)  # a plain dict or the command's schema instance
+    cfg = OmegaConf.to_container(OmegaConf.create(composed), resolve=True, enum_to_str=True)
+    for override in OverridesParser.create().parse_overrides(overrides):
+        key, value = override.key_or_group, override.value()
+        node = _select(cfg, key)
+        if isinstance(value, dict):
+            assert isinstance(node, dict) and value.items() <= node.items(), f"{key}={value!r} composed as {node!r}"
+        elif isinstance(node, dict):  # a group's option: the node it selected carries that name
+            assert node.get("name") == value, f"{key}={value!r} selected a node named {node.get('name')!r}"
+        else:
+            assert node == value, f"{key}={value!r} composed as {node!r}"
 
 
 def test_dik_check_runs_as_written(tmp_path):
@@ -60,6 +85,8 @@ def test_ci_runs_the_readme_test_command():
     assert len(first) == 2, "the README opens with exactly two commands: install, test"
     ci = (ROOT / ".ci" / "run").read_text()
     assert first[1] in ci
+    assert "python -m pytest -q -m slow" in ci, "CI runs the slow tests the README's test command leaves out"
+    assert "ruff check" in ci
     install = "pip install -e '.[dev,ray]'"  # the Ray extra too: tests/rl/data/test_ray_*.py run on a real Ray
     assert install in first[0] and install in ci
 
@@ -80,7 +107,7 @@ def test_the_default_critic_config_is_the_one_behind_the_published_figures():
     MC line in the README's measured-results commands: the figures come from the default."""
     from rl.cli import compose
 
-    default = compose("train_critic", ["critic=mc", "dataset=x"])["critic"]
+    default = compose("train_critic", ["critic=mc", "dataset=x"]).critic
     lines = [c for c in _commands() if c.startswith("rerank-train-critic") and "critic=mc" in c.split()]
     assert lines, "the README has no rerank-train-critic critic=mc command"
     for line in lines:
@@ -93,5 +120,5 @@ def test_the_default_critic_config_is_the_one_behind_the_published_figures():
             assert sorted(w for w in overrides if w.startswith("critic.")) == DELIBERATE_VARIANTS[out], line
             continue
         assert not [w for w in overrides if w.startswith("critic.")], f"a README critic command overrides the default: {line}"
-        assert compose("train_critic", overrides)["critic"] == default, line
-    assert default["loss"] == "hl_gauss"
+        assert compose("train_critic", overrides).critic == default, line
+    assert default.loss == "hl_gauss"

@@ -9,6 +9,9 @@ import still makes one module depend on another. The rules (docs/architecture.md
 * shared leaf modules (``rl.keys``, ``rl.seeding``, ...) import no layer and no command;
 * the command modules (``rl.collect``, ``rl.train``, ``rl.dik_check``, ``rl.export``, ``rl.import_data``,
   ``rl.cli``, ``rl.schemas``) may import any layer, and no layer imports them;
+* ``rerank``'s front door: ``rerank.config`` imports only config modules (``rl.config``, a
+  layer's ``config``, ``rl.critics.train_config``, ``rl.data.ray_pool`` for the Ray settings) and
+  no other ``rerank`` module, and nothing imports ``rerank.commands`` (the console scripts' module);
 * no cycle among modules.
 
     python tools/import_graph.py            # the graph, then the verdict; exit 1 on a violation
@@ -24,6 +27,8 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("rl", "rerank")
 LAYERS = ("rl.robot", "rl.envs", "rl.policies", "rl.data", "rl.critics")
 COMMANDS = ("rl.collect", "rl.train", "rl.dik_check", "rl.export", "rl.import_data", "rl.cli", "rl.schemas")
+#: what rerank's config module may import: the torch-free config modules (its schemas nest theirs)
+CONFIG_MODULES = ("rl.config", "rl.frames", "rl.suggest", "rl.data.ray_pool", "rl.critics.train_config")
 
 
 def module_name(path: Path) -> str:
@@ -93,6 +98,10 @@ def violations(graph: dict[str, set[str]]) -> list[str]:
                 bad.append(f"{mod} imports the command module {dep}")
             if is_leaf(mod) and ld is not None:
                 bad.append(f"{mod} is a shared leaf module but imports the layer module {dep}")
+            if dep == "rerank.commands":
+                bad.append(f"{mod} imports rerank.commands: only the console scripts enter through it")
+            if mod == "rerank.config" and not (dep in CONFIG_MODULES or dep.endswith(".config")):
+                bad.append(f"rerank.config imports {dep}: it holds schemas only (config modules, torch-free)")
     bad += [f"import cycle: {' -> '.join(c)}" for c in cycles(graph)]
     return bad
 

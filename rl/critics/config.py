@@ -18,20 +18,20 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Any, ClassVar, Optional
 
-from rl.policies.frames import ChunkFrame
+from rl.frames import ChunkFrame
 
 
-class Loss(str, Enum):
+class Loss(StrEnum):
     """The MC critic's loss: squared error on standardised returns, or the HL-Gauss histogram loss."""
 
     mse = "mse"
     hl_gauss = "hl_gauss"
 
 
-class Device(str, Enum):
+class Device(StrEnum):
     auto = "auto"
     cpu = "cpu"
     cuda = "cuda"
@@ -127,7 +127,7 @@ class CriticConfig:
             values = OmegaConf.to_container(values, resolve=True, enum_to_str=True)  # type: ignore[assignment]
         if not isinstance(values, Mapping):
             raise TypeError(f"a critic config must be a mapping, got {type(values).__name__}")
-        name = values.get("name", "mc")
+        name = values.get("name", CriticConfig.name)  # the schema's default variant where a mapping names none
         variant = VARIANTS.get(name)
         if variant is None:
             raise ValueError(f"critic name must be one of {tuple(VARIANTS)}, got {name!r}")
@@ -139,11 +139,21 @@ class CriticConfig:
 
     @classmethod
     def coerce(cls, cfg: CriticConfig | Mapping[str, Any]) -> CriticConfig:
-        """Accept a critic config, a dict, or a Hydra/OmegaConf config node."""
+        """Accept a critic config (validated), or a dict / Hydra/OmegaConf config node of one
+        variant's fields, typed through that variant's schema by its ``name`` (``"mc"`` where it
+        names none; :func:`rl.config.typed`: the schema's defaults for what it leaves out, an
+        unknown key a ``ValueError`` naming the closest field)."""
         if isinstance(cfg, CriticConfig):
             cfg.validate()
             return cfg
-        return CriticConfig.from_dict(cfg)
+        from rl.config import typed
+
+        if not isinstance(cfg, Mapping):
+            raise TypeError(f"a critic config must be a CriticConfig or a mapping, got {type(cfg).__name__}")
+        name = cfg.get("name", CriticConfig.name)  # the schema's default variant where a mapping names none
+        if name not in VARIANTS:
+            raise ValueError(f"critic name must be one of {tuple(VARIANTS)}, got {name!r}")
+        return typed(VARIANTS[name], cfg)
 
 
 @dataclass
@@ -262,6 +272,8 @@ class WithinStateConfig:
     min_candidate_spread: float = 5e-3
     envs: int = 64
     common_noise: bool = False
+
+    AT_LEAST: ClassVar[dict[str, int]] = {"states": 0, "n": 2, "rollouts": 1, "envs": 1}
 
 
 def _one_of(field_name: str, value: Any, allowed: tuple[str, ...], optional: bool = False) -> None:

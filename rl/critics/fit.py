@@ -13,16 +13,22 @@ in-memory path (``choose_split`` then :func:`rl.critics.train.train_critic`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import time
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from rl import keys
+from rl.config import plain, typed
+from rl.critics.config import CriticConfig
 from rl.critics.train import train_critic_stream
-from rl.critics.within_state import WithinStateConfig, estimate, summary, verdict
+from rl.critics.train_config import TrainCriticConfig
+from rl.critics.within_state import estimate, summary, verdict
 from rl.data.dataset import EpisodeDataset, open_datasets, split_mask
 from rl.data.table import column, decision_table
 from rl.outputs import run_dir, write_json
@@ -57,16 +63,22 @@ def choose_split_rows(table, by: str, val_fraction: float, seed: int) -> tuple[t
     return (~mask).nonzero().reshape(-1), mask.nonzero().reshape(-1), val_eps, val_vars
 
 
-def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
+def train_critic_from_config(cfg: TrainCriticConfig | Mapping[str, Any]) -> tuple[Path, dict]:
+    """Train ``cfg.critic`` on ``cfg.dataset`` (a folder, or a list of folders trained on together);
+    write ``critic.pt`` and ``metrics.json`` into the run folder. Returns ``(checkpoint path, metrics)``.
+
+    ``cfg``: the command's config (:class:`~rl.critics.train_config.TrainCriticConfig`), or a
+    mapping of its fields, typed with the schema's defaults (an unknown key is a ``ValueError``;
+    ``within_state`` left out runs the schema's estimate: ``{"states": 0}`` skips it)."""
+    cfg = typed(TrainCriticConfig, cfg)
     set_torch_threads(config_threads(cfg, training=True))  # one training process
-    ds = open_datasets(cfg["dataset"])  # a folder, or a list of folders trained on together
-    by = split_by_for(ds, cfg.get("split_by", "episode"))
-    val_fraction, split_seed = float(cfg.get("val_fraction", 0.2)), int(cfg.get("split_seed", 0))
-    critic_cfg = dict(cfg["critic"])
-    critic_cfg["seed"] = int(cfg.get("seed", critic_cfg.get("seed", 0)))
-    if abs(float(critic_cfg.get("gamma", ds.manifest["gamma"])) - float(ds.manifest["gamma"])) > 1e-12:
-        print(f"critic.gamma {critic_cfg.get('gamma')} differs from the dataset's {ds.manifest['gamma']}: using the dataset's")
-    critic_cfg["gamma"] = float(ds.manifest["gamma"])
+    ds = open_datasets(cfg.dataset)  # a folder, or a list of folders trained on together
+    by = split_by_for(ds, str(cfg.split_by))
+    val_fraction, split_seed = float(cfg.val_fraction), int(cfg.split_seed)
+    critic_cfg = CriticConfig.coerce(cfg.critic)  # typed already, unless it names no variant (then mc)
+    if abs(float(critic_cfg.gamma) - float(ds.manifest["gamma"])) > 1e-12:
+        print(f"critic.gamma {critic_cfg.gamma} differs from the dataset's {ds.manifest['gamma']}: using the dataset's")
+    critic_cfg = dataclasses.replace(critic_cfg, seed=int(cfg.seed), gamma=float(ds.manifest["gamma"]))  # seed overrides critic.seed
     out = run_dir(cfg)
     state_names = [f"{name}[{i}]" for name, size in ds.manifest.get("state_layout", []) for i in range(size)] or None  # as collected
     t0 = time.time()
@@ -74,29 +86,29 @@ def train_critic_from_config(cfg: dict) -> tuple[Path, dict]:
     # task's config in this package, see rl.critics.config.task_frame)
     collected = ds.manifest.get("task_config") or {}
     frame = {k: collected[k] for k in ("chunk_frame", "object_block") if collected.get(k)} or None
-    common = dict(progress=bool(cfg.get("progress", True)), logger=_logger(cfg.get("logger", "csv"), out), task=ds.task,
+    common = dict(progress=bool(cfg.progress), logger=_logger(str(cfg.logger), out), task=ds.task,
                   state_names=state_names, dataset_hash=ds.hash, task_frame=frame)
     table = decision_table(ds)  # streamed from the memmap table: memory bounded whatever the dataset size
     train_rows, val_rows, val_episodes, val_variants = choose_split_rows(table, by, val_fraction, split_seed)
     critic, metrics = train_critic_stream(critic_cfg, table, train_rows, val_rows, **common)
     path = critic.save(out / "critic.pt", dataset_hash=ds.hash)
-    ws = WithinStateConfig(**dict(cfg.get("within_state") or {"states": 0}))
+    ws = cfg.within_state
     if ws.states > 0:  # before deployment: does it order candidates at one state? (rl.critics.within_state)
-        metrics["within_state"] = estimate(critic, ds, val_episodes, ws, seed=int(cfg.get("seed", 0)))
+        metrics["within_state"] = estimate(critic, ds, val_episodes, ws, seed=int(cfg.seed))
         critic.within_state = summary(metrics["within_state"])  # in the checkpoint: the safe selector reads it
         path = critic.save(out / "critic.pt", dataset_hash=ds.hash)
     metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, split_by=by, val_episodes=val_episodes,
-                   val_variants=val_variants, wall_time_s=time.time() - t0, config=cfg,
+                   val_variants=val_variants, wall_time_s=time.time() - t0, config=plain(cfg),
                    critic_config=critic.cfg.to_dict())
     write_json(out / "metrics.json", metrics)
     def fmt(key: str) -> str:
         value = metrics.get(key)
         return "n/a" if value is None or not math.isfinite(value) else f"{value:.3f}"
 
-    print(f"critic {critic_cfg['name']}: val spearman {fmt('val_spearman')} (a perfect ordering: {fmt('val_spearman_ceiling')}), "
+    print(f"critic {critic_cfg.name}: val spearman {fmt('val_spearman')} (a perfect ordering: {fmt('val_spearman_ceiling')}), "
           f"auroc {fmt('val_auroc')}, r2 {fmt('val_r2')}")
     if "within_state" in metrics:
-        print_within_state(metrics["within_state"], who=f"critic {critic_cfg['name']}")
+        print_within_state(metrics["within_state"], who=f"critic {critic_cfg.name}")
     print(f"checkpoint: {path}")
     return path, metrics
 

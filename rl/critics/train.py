@@ -71,7 +71,8 @@ def train_critic(
     (:func:`rl.critics.config.task_frame`), else ``"absolute"``.
 
     Args:
-        cfg: a :class:`CriticConfig` (or a dict / Hydra node with its fields).
+        cfg: a :class:`CriticConfig` (or a dict / Hydra node of its variant's fields, typed by its
+            ``name`` through that variant's schema: an unknown key is a ``ValueError``).
         train_td, val_td: decision TensorDicts ``[N]``; ``val_td`` may be ``None`` (no val metrics).
         progress: show a tqdm bar with the running validation Spearman.
         logger: optional torchrl logger (e.g. ``torchrl.record.loggers.CSVLogger``); every
@@ -242,7 +243,7 @@ class _Loop:
     """Epoch bookkeeping: history, tqdm bar, logger, optimiser-step timing."""
 
     def __init__(self, cfg: CriticConfig, progress: bool, logger: Any | None) -> None:
-        total = cfg.epochs + getattr(cfg, "vae_epochs", 0)
+        total = cfg.epochs + (cfg.vae_epochs if isinstance(cfg, CQLLatentConfig) else 0)  # the latent critic's VAE epochs first
         self.bar = tqdm(total=total, desc=f"critic[{cfg.name}]", disable=not progress, leave=False)
         self.logger = logger
         self.history: list[dict[str, Any]] = []

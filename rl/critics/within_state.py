@@ -226,8 +226,8 @@ def estimate(critic, ds: EpisodeDataset, val_episodes: Iterable[int], cfg: Withi
     policy the data was collected with, in this process. Returns the figures, the budget, the
     selection counts and ``"skipped"`` (a reason) where the data cannot be branched."""
     from rl.data.rollout import EpisodeSpec, RolloutRunner
+    from rl.envs.config import env_options, task_config, task_key
     from rl.envs.env import make_env
-    from rl.envs.gym_names import env_options, task_key
     from rl.policies.loading import build_policy
 
     m = ds.manifest
@@ -237,15 +237,15 @@ def estimate(critic, ds: EpisodeDataset, val_episodes: Iterable[int], cfg: Withi
     decisions = held_out_decisions(ds, val_episodes, max(cfg.states, 50), seed)
     if decisions is None:
         return {**budget, "skipped": "the dataset holds no simulator states (sim_state) of its held-out episodes"}
-    policy = build_policy(dict(m["policy"]), seed=int(seed) + 17)
+    policy = build_policy(m["policy"], seed=int(seed) + 17)  # the recorded policy config, typed by its name
     states, cands, selection = informative_states(policy, decisions, cfg.states, cfg.n, seed, cfg.min_candidate_spread)
     out: dict[str, Any] = {**budget, **selection, "states_branched": int(states.shape[0])}
     if states.shape[0] == 0:
         return {**out, "informative_states": 0}
     specs = branch_specs(states, cands, cfg.rollouts, common_noise=cfg.common_noise)
-    task_cfg = m.get("task_config") or {"name": ds.task}
-    env = make_env(task_key(task_cfg), num_envs=min(cfg.envs, len(specs)), variant_set=m.get("variant_set", "seen"),
-                   shaped_reward=bool(task_cfg.get("shaped_reward", False)), **env_options(task_cfg))
+    task = task_config(m.get("task_config") or {"name": ds.task})  # (an imported dataset may record no task config)
+    env = make_env(task_key(task), num_envs=min(cfg.envs, len(specs)), variant_set=str(m["variant_set"]),
+                   shaped_reward=bool(task.shaped_reward), **env_options(task))
     runner = RolloutRunner(env, policy, replan_every=int(m["replan_every"]), gamma=float(m["gamma"]), record_sim_state=False,
                            noise_seed=mix(int(seed), digest("within-state rollouts")))
     returns = {rec.episode: rec.episode_return for rec in runner.episodes([EpisodeSpec(**s) for s in specs])}

@@ -16,27 +16,32 @@ order, whatever shards they landed in).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import shutil
 import time
 import uuid
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from rl import __version__ as package_version
 from rl import interrupts
+from rl.config import plain, typed
 from rl.data import store
+from rl.data.config import CollectConfig
 from rl.data.pool import Message, run_workers
 from rl.data.ray_pool import backend_runtime, check_backend, check_ray_config, current_node, run_ray_workers
 from rl.data.rollout import EpisodeRecord, RolloutRunner, episode_spec
+from rl.envs.config import env_options, task_key
 from rl.envs.env import make_env
-from rl.envs.gym_names import env_options, task_key
 from rl.envs.gym_task import prepare_config
 from rl.envs.registry import task_class, task_from_config
 from rl.interrupts import Interrupted
+from rl.policies.config import policy_config
 from rl.policies.loading import build_policy
 from rl.seeding import digest, mix
 from rl.threads import config_threads, set_torch_threads
@@ -45,7 +50,7 @@ from rl.threads import config_threads, set_torch_threads
 IDENTITY_FIELDS = ("task", "variant_set", "policy", "gamma", "replan_every", "seed", "chunk_len")
 
 
-def _worker(cfg: dict, worker: int, episodes: list[int], out: str, commit: str = "here",
+def _worker(cfg: CollectConfig, worker: int, episodes: list[int], out: str, commit: str = "here",
             report_every: float | None = None) -> Iterator[Message]:
     """Collect ``episodes``, yielding progress and one message per shard of ``shard_episodes``
     whole episodes. ``commit``: who writes the shards.
@@ -66,17 +71,17 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, commit: str =
     in any shard, so the dataset is the uninterrupted one.
     """
     # collect() resolved torch_threads for every worker (rl.threads); a direct call may still say auto
-    set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))), log=False)
-    task = cfg["task"]
-    env = make_env(task_key(task), num_envs=min(int(cfg["envs_per_worker"]), max(1, len(episodes))),
-                   variant_set=cfg["variant_set"], shaped_reward=bool(task.get("shaped_reward", False)),
-                   seed=int(cfg["seed"]) * 1000 + worker, **env_options(task))
-    policy = build_policy(cfg["policy"], seed=int(cfg["seed"]) * 1000 + worker)
+    set_torch_threads(config_threads(cfg, processes=max(1, int(cfg.workers))), log=False)
+    task = cfg.task
+    env = make_env(task_key(task), num_envs=min(int(cfg.envs_per_worker), max(1, len(episodes))),
+                   variant_set=str(cfg.variant_set), shaped_reward=bool(task.shaped_reward),
+                   seed=int(cfg.seed) * 1000 + worker, **env_options(task))
+    policy = build_policy(cfg.policy, seed=int(cfg.seed) * 1000 + worker)
     # per-episode noise (rl.policies.noise): an episode records the same whichever worker, batch,
     # backend or resumed run it lands in
-    runner = RolloutRunner(env, policy, replan_every=int(cfg["replan_every"]), gamma=float(cfg["gamma"]),
-                           align_decisions=bool(cfg.get("align_decisions", True)),
-                           noise_seed=mix(int(cfg["seed"]), digest("collect")))
+    runner = RolloutRunner(env, policy, replan_every=int(cfg.replan_every), gamma=float(cfg.gamma),
+                           align_decisions=bool(cfg.align_decisions),
+                           noise_seed=mix(int(cfg.seed), digest("collect")))
     buffer: list[EpisodeRecord] = []
     reports = EpisodeReports(report_every) if commit != "here" and report_every is not None else None
 
@@ -100,7 +105,7 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, commit: str =
             buffer.clear()
         return msg
 
-    specs = [episode_spec(task_key(task), cfg["variant_set"], int(cfg["seed"]), e) for e in episodes]
+    specs = [episode_spec(task_key(task), str(cfg.variant_set), int(cfg.seed), e) for e in episodes]
     try:
         for rec in runner.episodes(specs):
             buffer.append(rec)
@@ -110,7 +115,7 @@ def _worker(cfg: dict, worker: int, episodes: list[int], out: str, commit: str =
                 reports.add(rec)
                 if reports.due():
                     yield reports.take()
-            if len(buffer) >= int(cfg["shard_episodes"]):
+            if len(buffer) >= int(cfg.shard_episodes):
                 if reports is not None and reports.episodes:  # the bar before the shard, whatever the interval
                     yield reports.take()
                 yield shard()
@@ -159,18 +164,18 @@ def shard_name(worker: int, first_episode: int) -> str:
     return f"w{worker:02d}-e{first_episode:07d}-{uuid.uuid4().hex[:8]}"
 
 
-def worker_start_method(cfg: dict) -> str:
+def worker_start_method(cfg: CollectConfig) -> str:
     """How the collector starts its extra workers: ``worker_start`` of the config, where ``auto``
     forks on Linux (the parent has run no torch yet and workers use one torch thread, see
     :mod:`rl.data.pool`) and spawns elsewhere or when workers use several torch threads."""
     import multiprocessing as mp
     import sys
 
-    choice = str(cfg.get("worker_start", "auto"))
+    choice = str(cfg.worker_start)
     if choice != "auto":
         return choice
     forkable = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
-    one_thread = config_threads(cfg, processes=max(1, int(cfg.get("workers", 1)))).threads == 1
+    one_thread = config_threads(cfg, processes=max(1, int(cfg.workers))).threads == 1
     return "fork" if forkable and one_thread else "spawn"
 
 
@@ -197,7 +202,7 @@ class Totals:
         return totals
 
 
-def task_has_success(task_cfg: dict) -> bool:
+def task_has_success(task_cfg: Any) -> bool:
     """Whether the task reports success (a gym env without ``is_success`` does not)."""
     return bool(getattr(task_from_config(task_cfg), "has_success", True))
 
@@ -209,28 +214,30 @@ def progress_postfix(has_success: bool, successes: int, finished: int, steps: in
     return {**postfix, "steps_s": f"{steps / max(seconds, 1e-9):.0f}"}
 
 
-def _manifest(cfg: dict, out: Path, totals: Totals | None = None) -> dict:
-    """The manifest of ``out``; ``totals``: the committed shards' sums when the caller keeps them
-    (the collector does), else read from every shard's ``meta.json``."""
+def _manifest(cfg: CollectConfig, out: Path, chunk_len: int, totals: Totals | None = None) -> dict:
+    """The manifest of ``out``; ``chunk_len``: the built policy's (:func:`collect` reads it off the
+    policy); ``totals``: the committed shards' sums when the caller keeps them (the collector
+    does), else read from every shard's ``meta.json``."""
     if totals is None:
         totals = Totals.of(store.read_meta(s) for s in store.committed_shards(out))
     n = totals.episodes
-    policy = {k: v for k, v in cfg["policy"].items()}
-    has_success = task_has_success(cfg["task"])
+    key = task_key(cfg.task)
+    variant_set = str(cfg.variant_set)
+    has_success = task_has_success(cfg.task)
     return {
         "schema_version": store.SCHEMA_VERSION,
         "package_version": package_version,
-        "task": task_key(cfg["task"]),  # gym tasks: "gym:<id>"
-        "task_config": cfg["task"],
-        "variant_set": cfg["variant_set"],
-        "variant_ids": [v.id for v in task_class(task_key(cfg["task"])).variants(cfg["variant_set"])],
-        "state_layout": [list(x) for x in task_class(task_key(cfg["task"])).state_layout],
-        "policy": policy,
-        "gamma": float(cfg["gamma"]),
-        "chunk_len": int(cfg["chunk_len"]),  # the built policy's (collect() reads it off the policy)
-        "replan_every": int(cfg["replan_every"]),
-        "seed": int(cfg["seed"]),
-        "episodes_requested": int(cfg["episodes"]),
+        "task": key,  # gym tasks: "gym:<id>"
+        "task_config": plain(cfg.task),
+        "variant_set": variant_set,
+        "variant_ids": [v.id for v in task_class(key).variants(variant_set)],
+        "state_layout": [list(x) for x in task_class(key).state_layout],
+        "policy": plain(cfg.policy),
+        "gamma": float(cfg.gamma),
+        "chunk_len": int(chunk_len),
+        "replan_every": int(cfg.replan_every),
+        "seed": int(cfg.seed),
+        "episodes_requested": int(cfg.episodes),
         "episodes": n,
         # null for a task without a success signal (a gym env that reports no is_success)
         "success_rate": (totals.successes / n) if n and has_success else None,
@@ -239,24 +246,27 @@ def _manifest(cfg: dict, out: Path, totals: Totals | None = None) -> dict:
     }
 
 
-def collect(cfg: dict) -> Path:
-    """Run (or resume) a collection described by a plain config dict; returns the dataset path."""
-    out = Path(cfg["out"]).expanduser().resolve()
+def collect(cfg: CollectConfig | Mapping[str, Any]) -> Path:
+    """Run (or resume) the collection ``cfg`` describes (a :class:`~rl.data.config.CollectConfig`,
+    or a mapping of its fields over the schema's defaults: an unknown key is refused); returns the
+    dataset path."""
+    cfg = typed(CollectConfig, cfg)
+    out = Path(cfg.out).expanduser().resolve()
     cfg = prepare_config(cfg)  # gym tasks: an SB3 base replans every step
-    task_class(task_key(cfg["task"]))  # unknown task (or gym id): clear error before any process starts
+    task_class(task_key(cfg.task))  # unknown task (or gym id): clear error before any process starts
     # the chunk length is the built policy's, never guessed from its config (a bad policy config fails here too)
-    cfg = {**cfg, "chunk_len": int(build_policy(cfg["policy"], seed=int(cfg["seed"])).chunk_len)}
-    if cfg["variant_set"] not in ("seen", "unseen"):
-        raise ValueError(f"variant_set must be 'seen' or 'unseen', got {cfg['variant_set']!r}")
+    chunk_len = int(build_policy(cfg.policy, seed=int(cfg.seed)).chunk_len)
+    if cfg.variant_set not in ("seen", "unseen"):
+        raise ValueError(f"variant_set must be 'seen' or 'unseen', got {cfg.variant_set!r}")
     check_backend(cfg)
     config_threads(cfg)  # a bad torch_threads fails before the dataset folder is touched
     out.mkdir(parents=True, exist_ok=True)
     manifest_path = out / store.MANIFEST
     if manifest_path.exists():
-        fresh = _manifest(cfg, out, Totals())  # identity fields only: the shards are read once, below
+        fresh = _manifest(cfg, out, chunk_len, Totals())  # identity fields only: the shards are read once, below
         old = json.loads(manifest_path.read_text())
-        diff = [f for f in IDENTITY_FIELDS if old.get(f) != fresh.get(f)]
-        if diff and not cfg.get("overwrite", False):
+        diff = [f for f in IDENTITY_FIELDS if _recorded(old, f) != fresh.get(f)]
+        if diff and not cfg.overwrite:
             raise ValueError(
                 f"{out} holds a dataset collected with a different config ({', '.join(f'{f}: {old.get(f)!r} -> {fresh.get(f)!r}' for f in diff)}); "
                 "choose another out=, or pass overwrite=true to delete it"
@@ -266,20 +276,20 @@ def collect(cfg: dict) -> Path:
     store.clean_partial_shards(out)
     metas = [store.read_meta(s) for s in store.committed_shards(out)]
     done = {e for m in metas for e in m["episodes"]}
-    todo = [e for e in range(int(cfg["episodes"])) if e not in done]
+    todo = [e for e in range(int(cfg.episodes)) if e not in done]
     totals = Totals.of(metas)
-    store.write_json_atomic(manifest_path, _manifest(cfg, out, totals))
+    store.write_json_atomic(manifest_path, _manifest(cfg, out, chunk_len, totals))
     if not todo:
-        print(f"{out}: all {cfg['episodes']} episodes already collected")
+        print(f"{out}: all {cfg.episodes} episodes already collected")
         return out
     t0 = time.time()
     with interrupts.handled():  # SIGINT, SIGTERM: the finished episodes committed, one line, status 130 (rl.interrupts)
         try:
-            _gather(cfg, out, todo, done, totals)
+            _gather(cfg, out, chunk_len, todo, done, totals)
         except Interrupted:
-            interrupts.exit_interrupted(_keep_interrupted(cfg, out))
+            interrupts.exit_interrupted(_keep_interrupted(cfg, out, chunk_len))
     store.clean_partial_shards(out)  # every writer has finished: what a killed one left half-written goes
-    manifest = _manifest(cfg, out)  # from disk: exactly what was committed
+    manifest = _manifest(cfg, out, chunk_len)  # from disk: exactly what was committed
     manifest["collect_seconds"] = time.time() - t0
     store.write_json_atomic(manifest_path, manifest)
     rate = manifest["success_rate"]
@@ -288,17 +298,30 @@ def collect(cfg: dict) -> Path:
     return out
 
 
-def _gather(cfg: dict, out: Path, todo: list[int], done: set[int], totals: Totals) -> None:
+def _recorded(manifest: dict, name: str) -> Any:
+    """Identity field ``name`` of a recorded manifest as a fresh one writes it: a policy config
+    recorded from a mapping that left out some of its schema's fields (an older collection called
+    with a partial dict) gets the schema's defaults for them, so that resuming it compares equal."""
+    value = manifest.get(name)
+    if name == "policy" and isinstance(value, Mapping):
+        try:
+            return plain(policy_config(value))
+        except ValueError:  # not a config this version types (a removed key, an unresolvable default): compared as recorded
+            return value
+    return value
+
+
+def _gather(cfg: CollectConfig, out: Path, chunk_len: int, todo: list[int], done: set[int], totals: Totals) -> None:
     """Collect the episodes ``todo`` into ``out`` (``done``: those committed, ``totals``: their
     sums; both kept up to date), on the config's backend, with the progress bar."""
     manifest_path = out / store.MANIFEST
-    workers = max(1, min(int(cfg["workers"]), len(todo)))
+    workers = max(1, min(int(cfg.workers), len(todo)))
     parts = [todo[w::workers] for w in range(workers)]
     threads = config_threads(cfg, processes=workers)  # chosen once here (not set: workers may yet fork from this process)
     print(threads.describe())
-    cfg = {**cfg, "torch_threads": threads.threads}
-    backend = str(cfg.get("backend", "local"))
-    has_success = task_has_success(cfg["task"])
+    cfg = dataclasses.replace(cfg, torch_threads=threads.threads)
+    backend = str(cfg.backend)
+    has_success = task_has_success(cfg.task)
     reported: set[int] = set()  # Ray: episodes the bar counted (a re-run task reports its episodes again)
     # Ray starts before the bar, so that its start-up lines print above it, not into it
     with backend_runtime(cfg), _progress_bar(cfg, len(done)) as bar:
@@ -316,7 +339,7 @@ def _gather(cfg: dict, out: Path, todo: list[int], done: set[int], totals: Total
         def committed(meta: dict) -> None:
             totals.add(meta)  # the shard's meta.json, as committed
             done.update(meta["episodes"])
-            store.write_json_atomic(manifest_path, _manifest(cfg, out, totals))
+            store.write_json_atomic(manifest_path, _manifest(cfg, out, chunk_len, totals))
 
         def handle(kind: str, payload) -> None:
             if kind == "episode":
@@ -346,30 +369,31 @@ def _gather(cfg: dict, out: Path, todo: list[int], done: set[int], totals: Total
                 committed(meta)
 
         if backend == "ray":
-            commit = "shared" if (cfg.get("ray") or {}).get("shared_filesystem") else "driver"
-            every = float(check_ray_config(cfg.get("ray"))["progress_every_s"]) if bar is not None else None
+            ray_cfg = check_ray_config(cfg.ray)
+            commit = "shared" if ray_cfg.shared_filesystem else "driver"
+            every = float(ray_cfg.progress_every_s) if bar is not None else None
             run_ray_workers(_worker, [(cfg, w, parts[w], str(out), commit, every) for w in range(workers)], handle,
-                            "collection", cfg.get("ray"))
+                            "collection", ray_cfg)
         else:
             run_workers(_worker, [(cfg, w, parts[w], str(out)) for w in range(workers)], handle, "collection",
                         start_method=worker_start_method(cfg))
 
 
-def _progress_bar(cfg: dict, initial: int):
+def _progress_bar(cfg: CollectConfig, initial: int):
     """The collection's bar (a context: closed however the block ends), or ``None`` without ``progress``."""
-    if not cfg.get("progress", True):
+    if not cfg.progress:
         return contextlib.nullcontext(None)
     from tqdm import tqdm
 
-    return tqdm(total=int(cfg["episodes"]), initial=initial, desc=f"collect {cfg['task']['name']}", unit="ep")
+    return tqdm(total=int(cfg.episodes), initial=initial, desc=f"collect {cfg.task.name}", unit="ep")
 
 
-def _keep_interrupted(cfg: dict, out: Path) -> str:
+def _keep_interrupted(cfg: CollectConfig, out: Path, chunk_len: int) -> str:
     """After an interrupt, once every worker has committed what it finished: the manifest from the
     shards on disk, and the line that says what was kept."""
     store.clean_partial_shards(out)
     metas = [store.read_meta(s) for s in store.committed_shards(out)]
     totals = Totals.of(metas)
-    store.write_json_atomic(out / store.MANIFEST, _manifest(cfg, out, totals))
-    return (f"rerank-collect: interrupted: {totals.episodes} of {cfg['episodes']} episodes kept in {out} "
+    store.write_json_atomic(out / store.MANIFEST, _manifest(cfg, out, chunk_len, totals))
+    return (f"rerank-collect: interrupted: {totals.episodes} of {cfg.episodes} episodes kept in {out} "
             f"({len(metas)} shard{'' if len(metas) == 1 else 's'}); rerun the same command to resume")

@@ -37,17 +37,23 @@ global), then applied to the training and held-out rows of the split.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 
 from tensordict import TensorDict
 
 from rl import keys
+from rl.config import plain, typed
+from rl.data.config import BCFilter, TrainPolicyConfig
 from rl.data.dataset import EpisodeDataset, open_datasets, split_table
 from rl.outputs import run_dir, write_json
+from rl.policies.config import policy_config
 from rl.threads import config_threads, set_torch_threads
 
 FILTERS = ("all", "success", "top_fraction")
@@ -103,15 +109,16 @@ class BCRule:
             raise ValueError(f"bc.beta must be >= 0, got {self.beta!r}")
 
     @classmethod
-    def from_config(cls, cfg: dict) -> "BCRule":
+    def from_config(cls, cfg: TrainPolicyConfig) -> "BCRule":
         """The rule of a ``rerank-train-policy`` config: its ``bc`` section, with the older
         ``success_only: true`` meaning ``bc.filter=success``."""
-        bc = dict(cfg.get("bc") or {})
-        if bool(cfg.get("success_only", False)):
-            if bc.get("filter", "all") not in ("all", "success"):
-                raise ValueError(f"success_only=true contradicts bc.filter={bc['filter']!r}; set only one of them")
-            bc["filter"] = "success"
-        return cls(**bc)
+        bc = cfg.bc
+        rule_filter = str(bc.filter)
+        if cfg.success_only:
+            if bc.filter not in (BCFilter.all, BCFilter.success):
+                raise ValueError(f"success_only=true contradicts bc.filter={str(bc.filter)!r}; set only one of them")
+            rule_filter = "success"
+        return cls(filter=rule_filter, top_fraction=bc.top_fraction, weighting=str(bc.weighting), beta=bc.beta)
 
 
 @dataclass
@@ -167,44 +174,46 @@ def select_rows(rows: TensorDict, outcomes: EpisodeOutcomes, rule: BCRule) -> tu
     return kept, w.float()
 
 
-def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
+def train_policy_from_config(cfg: TrainPolicyConfig | Mapping[str, Any]) -> tuple[Path, dict]:
     """Behaviour-clone (or, with ``init``, fine-tune) a flow policy on ``dataset`` (a folder, or a
     list read as one :class:`~rl.data.dataset.UnionDataset`) under the ``bc`` rule; writes
-    ``policy.pt`` and ``metrics.json`` into the run folder."""
+    ``policy.pt`` and ``metrics.json`` into the run folder.
+
+    ``cfg``: the command's config (:class:`~rl.data.config.TrainPolicyConfig`), or a mapping of
+    its fields, typed with the schema's defaults (an unknown key is a ``ValueError``)."""
     from rl.policies.flow import FlowChunkPolicy, FlowConfig, train_flow
 
+    if isinstance(cfg, Mapping) and isinstance(cfg.get("policy"), Mapping):  # before typing another policy's schema
+        _check_flow(cfg["policy"].get("name"))
+    cfg = typed(TrainPolicyConfig, cfg)
     set_torch_threads(config_threads(cfg, training=True))  # one training process
-    policy_cfg = dict(cfg["policy"])
-    name = policy_cfg.pop("name", "flow")
-    if name != "flow":
-        raise ValueError(f"rerank-train-policy trains policy=flow; got policy={name!r}")
-    policy_cfg.pop("checkpoint", None)
-    policy_cfg["seed"] = int(cfg.get("seed", policy_cfg.get("seed", 0)))
-    flow_cfg = FlowConfig.from_mapping(policy_cfg)
+    policy_cfg = policy_config(cfg.policy)
+    _check_flow(policy_cfg.name)
+    # the flow's own fields (a checkpoint named in the policy config is not read: init= fine-tunes); seed overrides policy.seed
+    flow_cfg = dataclasses.replace(FlowConfig.of(policy_cfg), seed=int(cfg.seed))
     rule = BCRule.from_config(cfg)
     init = None
-    if cfg.get("init"):
-        init_path = Path(cfg["init"]).expanduser()
+    if cfg.init:
+        init_path = Path(cfg.init).expanduser()
         if not init_path.is_file():
             raise FileNotFoundError(f"no flow checkpoint to fine-tune at {init_path} (init=)")
         init = FlowChunkPolicy.load(init_path)
-    ds = open_datasets(cfg["dataset"])
+    ds = open_datasets(cfg.dataset)
     outcomes = EpisodeOutcomes.of(ds.decisions())
-    split = split_table(training_rows(ds, str(cfg.get("rows", "decisions"))), by="episode",
-                        val_fraction=float(cfg.get("val_fraction", 0.1)), seed=int(cfg.get("seed", 0)))
+    split = split_table(training_rows(ds, str(cfg.rows)), by="episode", val_fraction=float(cfg.val_fraction), seed=int(cfg.seed))
     (train, w_train), (val, w_val) = select_rows(split.train, outcomes, rule), select_rows(split.val, outcomes, rule)
     if train.shape[0] == 0:
-        raise ValueError(f"bc.filter={rule.filter} keeps no training episode of {cfg['dataset']} "
+        raise ValueError(f"bc.filter={rule.filter} keeps no training episode of {cfg.dataset} "
                          f"({int(outcomes.success.sum())} of {len(outcomes.episodes)} episodes succeeded)")
     out = run_dir(cfg)
     collected = ds.manifest.get("task_config") or {}  # the task's frame as collected, where it names one
     frame = {k: collected[k] for k in ("chunk_frame", "object_block") if collected.get(k)} or None
-    policy, metrics = train_flow(flow_cfg, train, val, progress=bool(cfg.get("progress", True)), task=ds.task, task_frame=frame,
+    policy, metrics = train_flow(flow_cfg, train, val, progress=bool(cfg.progress), task=ds.task, task_frame=frame,
                                  init=init, weights=w_train, val_weights=w_val if val.shape[0] else None)
     path = policy.save(out / "policy.pt")
     kept = outcomes.selected(rule)
-    metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, command_config=cfg,
-                   init=None if init is None else str(Path(cfg["init"]).expanduser().resolve()),
+    metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, command_config=plain(cfg),
+                   init=None if init is None else str(Path(cfg.init).expanduser().resolve()),
                    bc={"filter": rule.filter, "top_fraction": rule.top_fraction, "weighting": rule.weighting, "beta": rule.beta,
                        "episodes": len(outcomes.episodes), "episodes_kept": len(kept),
                        "successes": int(outcomes.success.sum()), "rows_kept": int(train.shape[0] + val.shape[0]),
@@ -213,3 +222,8 @@ def train_policy_from_config(cfg: dict) -> tuple[Path, dict]:
     print(f"flow policy: final val loss {metrics['val_loss'][-1] if metrics.get('val_loss') else float('nan'):.4f}")
     print(f"checkpoint: {path}")
     return path, metrics
+
+
+def _check_flow(name: Any) -> None:
+    if name is not None and name != "flow":
+        raise ValueError(f"rerank-train-policy trains policy=flow; got policy={name!r}")

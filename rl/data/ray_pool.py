@@ -40,9 +40,10 @@ import hashlib
 import os
 import tempfile
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
-from typing import Any, Dict, Optional
+from enum import StrEnum
+from typing import Any, ClassVar, Dict, Optional
 
 from rl import interrupts
 from rl.data.pool import Message, WorkerTarget
@@ -60,6 +61,13 @@ def _ray():
     return ray
 
 
+class Backend(StrEnum):
+    """Where a command's workers run: processes on this machine, or Ray tasks."""
+
+    local = "local"
+    ray = "ray"
+
+
 @dataclass
 class RayConfig:
     """The ``ray`` block of ``backend=ray`` commands: where Ray runs the workers and what each asks
@@ -74,37 +82,45 @@ class RayConfig:
     shared_filesystem: bool = False  # collection: workers write shards to `out` (same path on every node), the driver publishes them
     progress_every_s: float = 0.5  # collection with progress: a worker reports its finished episodes at most this often (0: each one)
 
+    AT_LEAST: ClassVar[dict[str, int]] = {"num_cpus": 1, "memory_per_worker_mb": 1, "max_retries": 0}
 
-def check_ray_config(ray_cfg: Mapping[str, Any] | None) -> dict:
-    """The ``ray`` block of a config with its defaults (:class:`RayConfig`), checked (a clear error names the field)."""
-    settings = [f.name for f in fields(RayConfig)]
-    unknown = set(ray_cfg or {}) - set(settings)
-    if unknown:
-        raise ValueError(f"unknown ray settings {sorted(unknown)}; valid: {', '.join(settings)}")
-    cfg = {**asdict(RayConfig()), **dict(ray_cfg or {})}
-    address = cfg["address"]
+
+def check_ray_config(ray_cfg: RayConfig | Mapping[str, Any] | None) -> RayConfig:
+    """The ``ray`` block of a config as a :class:`RayConfig` (a mapping is typed: an unknown field
+    is refused), checked: a clear error names the field."""
+    if ray_cfg is None:
+        cfg = RayConfig()
+    elif isinstance(ray_cfg, RayConfig):
+        cfg = ray_cfg
+    else:
+        settings = [f.name for f in fields(RayConfig)]
+        unknown = set(ray_cfg) - set(settings)
+        if unknown:
+            raise ValueError(f"unknown ray settings {sorted(unknown)}; valid: {', '.join(settings)}")
+        cfg = RayConfig(**dict(ray_cfg))
+    address = cfg.address
     if address is not None and address != "auto" and not (isinstance(address, str) and ":" in address):
         raise ValueError(f"ray.address must be null (start a local Ray), 'auto' (join this node's cluster) or 'HOST:PORT', got {address!r}")
-    if float(cfg["cpus_per_worker"]) < 0 or int(cfg["max_retries"]) < 0 or float(cfg["progress_every_s"]) < 0:
+    if float(cfg.cpus_per_worker) < 0 or int(cfg.max_retries) < 0 or float(cfg.progress_every_s) < 0:
         raise ValueError(f"ray.cpus_per_worker, ray.max_retries and ray.progress_every_s must be >= 0, got "
-                         f"{cfg['cpus_per_worker']}, {cfg['max_retries']} and {cfg['progress_every_s']}")
-    if cfg["num_cpus"] is not None and address is not None:
+                         f"{cfg.cpus_per_worker}, {cfg.max_retries} and {cfg.progress_every_s}")
+    if cfg.num_cpus is not None and address is not None:
         raise ValueError("ray.num_cpus sizes a Ray started here (address: null); a cluster's CPUs are set by `ray start --num-cpus`")
     return cfg
 
 
-def check_backend(cfg: Mapping[str, Any]) -> str:
+def check_backend(cfg: Any) -> str:
     """A command config's ``backend`` (``local`` or ``ray``), with its ``ray`` block checked, before any work."""
-    backend = str(cfg.get("backend", "local"))
+    backend = str(cfg.backend)
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' (processes on this machine) or 'ray' (Ray tasks), got {backend!r}")
     if backend == "ray":
-        check_ray_config(cfg.get("ray"))
+        check_ray_config(cfg.ray)
     return backend
 
 
 @contextlib.contextmanager
-def ray_runtime(ray_cfg: Mapping[str, Any] | None) -> Iterator[Any]:
+def ray_runtime(ray_cfg: RayConfig | Mapping[str, Any] | None) -> Iterator[Any]:
     """Ray initialised as ``ray_cfg`` says for the block; shut down after only if started here
     (so a command that runs several pools, like ``rerank-eval``, starts Ray once)."""
     ray = _ray()
@@ -113,9 +129,9 @@ def ray_runtime(ray_cfg: Mapping[str, Any] | None) -> Iterator[Any]:
         yield ray
         return
     # "local": always a new Ray here, never a cluster that `ray start` left running on this machine
-    kwargs: dict[str, Any] = {"address": cfg["address"] or "local", "include_dashboard": False, "log_to_driver": True}
-    if cfg["address"] is None and cfg["num_cpus"] is not None:
-        kwargs["num_cpus"] = int(cfg["num_cpus"])
+    kwargs: dict[str, Any] = {"address": cfg.address or "local", "include_dashboard": False, "log_to_driver": True}
+    if cfg.address is None and cfg.num_cpus is not None:
+        kwargs["num_cpus"] = int(cfg.num_cpus)
     ray.init(**kwargs)
     interrupts.install()  # ray.init sets its own SIGTERM handler (exit 15); a command's interrupt handling stays
     try:
@@ -125,10 +141,10 @@ def ray_runtime(ray_cfg: Mapping[str, Any] | None) -> Iterator[Any]:
 
 
 @contextlib.contextmanager
-def backend_runtime(cfg: Mapping[str, Any]) -> Iterator[None]:
+def backend_runtime(cfg: Any) -> Iterator[None]:
     """For a command that runs several pools: Ray kept up across them (``backend=ray``), else nothing."""
     if check_backend(cfg) == "ray":
-        with ray_runtime(cfg.get("ray")):
+        with ray_runtime(cfg.ray):
             yield
     else:
         yield
@@ -146,6 +162,8 @@ class ShippedFile:
 def ship_files(obj: Any, put: Callable[[bytes], Any], cache: dict[str, ShippedFile] | None = None) -> Any:
     """``obj`` with every existing file under a :data:`FILE_KEYS` key replaced by a :class:`ShippedFile`."""
     cache = {} if cache is None else cache
+    if is_dataclass(obj) and not isinstance(obj, type):  # a typed config: its fields as a mapping's items
+        return replace(obj, **ship_files({f.name: getattr(obj, f.name) for f in fields(obj) if f.init}, put, cache))
     if isinstance(obj, Mapping):
         out = {}
         for k, v in obj.items():
@@ -175,6 +193,8 @@ def materialise_files(obj: Any, get: Callable[[Any], bytes]) -> Any:
             tmp.write_bytes(get(obj.ref))
             os.replace(tmp, path)
         return str(path)
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return replace(obj, **materialise_files({f.name: getattr(obj, f.name) for f in fields(obj) if f.init}, get))
     if isinstance(obj, Mapping):
         return {k: materialise_files(v, get) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -198,22 +218,22 @@ def _task(target: WorkerTarget, args: tuple) -> Iterator[Message]:
 
 
 def run_ray_workers(target: WorkerTarget, worker_args: list[tuple], handle: Callable[[str, Any], None],
-                    what: str, ray_cfg: Mapping[str, Any] | None) -> None:
+                    what: str, ray_cfg: RayConfig | Mapping[str, Any] | None) -> None:
     """:func:`rl.data.pool.run_workers` on Ray: one task per entry of ``worker_args``."""
     cfg = check_ray_config(ray_cfg)
     with ray_runtime(cfg) as ray:
-        options: dict[str, Any] = {"num_cpus": float(cfg["cpus_per_worker"]), "max_retries": int(cfg["max_retries"]),
+        options: dict[str, Any] = {"num_cpus": float(cfg.cpus_per_worker), "max_retries": int(cfg.max_retries),
                                    "num_returns": "streaming", "name": f"chunk_rerank_{what}"}
-        if cfg["memory_per_worker_mb"]:
-            options["memory"] = int(cfg["memory_per_worker_mb"]) * 2**20
-        if cfg["resources_per_worker"]:
-            options["resources"] = {str(k): float(v) for k, v in dict(cfg["resources_per_worker"]).items()}
+        if cfg.memory_per_worker_mb:
+            options["memory"] = int(cfg.memory_per_worker_mb) * 2**20
+        if cfg.resources_per_worker:
+            options["resources"] = {str(k): float(v) for k, v in dict(cfg.resources_per_worker).items()}
         check_feasible(ray, options)
         remote = ray.remote(_task).options(**options)
         files: dict[str, ShippedFile] = {}
         pending = [remote.remote(target, ship_files(args, ray.put, files)) for args in worker_args]
         try:
-            _stream(ray, pending, handle, what, int(cfg["max_retries"]))
+            _stream(ray, pending, handle, what, int(cfg.max_retries))
         except Interrupted:  # what was handled is kept; what the tasks hold is not collected
             _cancel(ray, pending)
             raise

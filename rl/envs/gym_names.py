@@ -1,9 +1,7 @@
-"""Task names and configs of the gymnasium-backed families: ``"gym:<id>"``, ``"metaworld:<id>"``."""
+"""Task names of the gymnasium-backed families: ``"gym:<id>"``, ``"metaworld:<id>"`` (their configs: :mod:`rl.envs.config`)."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
 
 GYM = "gym"
 PREFIX = GYM + ":"
@@ -50,31 +48,6 @@ def split_task_name(name: str, gym_id: str | None = None) -> str:
         raise ValueError(f"task {fam!r} needs {what}: task={fam} task.id={ex} "
                          f"(in Python: make_env('{fam}:{ex}') or make_env('{fam}', gym_id='{ex}'))")
     return str(gym_id)
-
-
-def task_key(task_cfg: Mapping[str, Any]) -> str:
-    """The task name a task config stands for: ``"gym:<id>"`` for ``{name: gym, id: <id>}``
-    (``"metaworld:<id>"`` for Meta-World), else ``name``."""
-    name = str(task_cfg["name"])
-    fam = family_of(name)
-    if fam is None:
-        return name
-    return fam + ":" + split_task_name(name, task_cfg.get("id"))
-
-
-def env_options(task_cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """Extra ``make_env`` keyword arguments of a task config (gym tasks: ``max_episode_steps``,
-    ``success``; Meta-World: ``max_episode_steps``, ``terminate_on_success``)."""
-    if not is_gym_task(str(task_cfg["name"])):
-        return {}
-    out: dict[str, Any] = {}
-    if task_cfg.get("max_episode_steps") is not None:
-        out["max_episode_steps"] = int(task_cfg["max_episode_steps"])
-    if task_cfg.get("success") not in (None, "auto"):
-        out["success"] = str(task_cfg["success"])
-    if task_cfg.get("terminate_on_success") is not None:
-        out["terminate_on_success"] = bool(task_cfg["terminate_on_success"])
-    return out
 
 
 def family_reward(task: str, shaped_reward: bool) -> bool | None:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -13,7 +15,8 @@ from torchrl.envs import GymEnv
 from torchrl.envs.gym_like import BaseInfoDictReader
 
 from rl.envs import metaworld  # imports Meta-World itself only when a Meta-World task is built
-from rl.envs.gym_names import FAMILIES, GYM, METAWORLD, PREFIX, SUCCESS_INFO_KEY, family_of, is_gym_task, split_task_name, task_key
+from rl.envs.config import task_key
+from rl.envs.gym_names import FAMILIES, GYM, METAWORLD, PREFIX, SUCCESS_INFO_KEY, family_of, is_gym_task, split_task_name
 from rl.envs.gym_state import _is_mujoco_env
 from rl.envs.sim import Variant
 
@@ -174,26 +177,25 @@ class _SuccessReader(BaseInfoDictReader):
         return self._spec
 
 
-def prepare_config(cfg: dict) -> dict:
-    """A collect/evaluate config for a gym-family task: without rerank-eval's ``branched`` mode when
-    the env has no simulator state, and with ``replan_every = 1`` for an SB3 base (its chunks have
-    length 1). Other policies' chunks are as long as the policy makes them; a ``replan_every``
-    longer than that is the runner's error."""
-    if not is_gym_task(str(cfg["task"]["name"])):
+def prepare_config(cfg: Any) -> Any:
+    """A typed collect/evaluate config for a gym-family task: without rerank-eval's ``branched``
+    mode when the env has no simulator state, and with ``replan_every = 1`` for an SB3 base (its
+    chunks have length 1). Other policies' chunks are as long as the policy makes them; a
+    ``replan_every`` longer than that is the runner's error."""
+    key = task_key(cfg.task)  # a missing id: clear error now
+    if not is_gym_task(key):
         return cfg
-    key = task_key(cfg["task"])  # a missing id: clear error now
-    out = dict(cfg)
-    policy = cfg.get("policy") or {}
-    base = (policy.get("base") or {}) if policy.get("name") == "reranked" else policy
-    if base.get("name") == "sb3":  # an SB3 agent acts one step at a time: its chunks have length 1
-        out["replan_every"] = 1
-    modes = cfg.get("modes")
-    # rerank-eval: its default modes include branched, which restores simulator states
+    policy = cfg.policy
+    base = policy.base if policy.name == "reranked" else policy  # a reranked policy's base is a mapping
+    base_name = base["name"] if isinstance(base, Mapping) else base.name
+    if base_name == "sb3":  # an SB3 agent acts one step at a time: its chunks have length 1
+        cfg = dataclasses.replace(cfg, replan_every=1)
+    modes = getattr(cfg, "modes", None)  # rerank-eval's: its default modes include branched, which restores simulator states
     if modes is not None and "branched" in modes and not task_supports_state(key):
         print(f"gym task {split_task_name(key)}: skipping rerank-eval's branched mode (it restores simulator states, "
               "which only MuJoCo-backed gym envs expose)")
-        out["modes"] = [m for m in modes if m != "branched"]
-    return out
+        cfg = dataclasses.replace(cfg, modes=[m for m in modes if m != "branched"])
+    return cfg
 
 
 def task_supports_state(task: str) -> bool:

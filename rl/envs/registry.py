@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from rl.envs.fold_towel import FoldTowelSim
-from rl.envs.gym_names import env_options, family_of, family_reward, is_gym_task, split_task_name
+from rl.envs.config import GymTaskConfig, MetaWorldTaskConfig, RobotTaskConfig, task_config
+from rl.envs.gym_names import family_of, family_reward, is_gym_task, split_task_name
 from rl.envs.gym_task import gym_task
 from rl.envs.lift_cube import LiftCubeSim
 from rl.envs.reach import ReachSim
@@ -13,15 +14,17 @@ TASKS: dict[str, type[TaskSim]] = {"reach": ReachSim, "lift_cube": LiftCubeSim, 
 
 
 def task_from_config(task_cfg) -> type[TaskSim]:
-    """The task a task config names, with its options (a gym task's ``max_episode_steps`` and
-    ``success`` rule); what :func:`task_class` gives for the bare name otherwise."""
-    name = str(task_cfg["name"])
-    if is_gym_task(name):
-        opts = env_options(task_cfg)
-        return gym_task(split_task_name(name, task_cfg.get("id")), opts.get("max_episode_steps"),  # type: ignore[return-value]
-                        opts.get("success", "auto"), family_of(name), opts.get("terminate_on_success"),
-                        family_reward(name, bool(task_cfg.get("shaped_reward") or False)))
-    return task_class(name)
+    """The task a task config (typed, or a recorded mapping) names, with its options (a gym task's
+    ``max_episode_steps`` and ``success`` rule); what :func:`task_class` gives for the bare name otherwise."""
+    task = task_config(task_cfg)
+    name = str(task.name)
+    if isinstance(task, RobotTaskConfig):
+        return task_class(name)
+    success = str(task.success) if isinstance(task, GymTaskConfig) else "auto"  # Meta-World: its info["success"]
+    terminate = bool(task.terminate_on_success) if isinstance(task, MetaWorldTaskConfig) else None
+    max_steps = None if task.max_episode_steps is None else int(task.max_episode_steps)
+    return gym_task(split_task_name(name, task.id), max_steps, success, family_of(name), terminate,  # type: ignore[return-value]
+                    family_reward(name, bool(task.shaped_reward)))
 
 
 def task_class(name: str) -> type[TaskSim]:

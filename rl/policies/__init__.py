@@ -1,7 +1,7 @@
 """Base chunk policies: scripted, flow matching, SB3 adapter; ``load`` builds any of them.
 
 Every name loads on first use (PEP 562), so that importing a torch-free submodule such as
-:mod:`rl.policies.frames` or :mod:`rl.policies.flow.config` (what the config schemas need) does
+:mod:`rl.frames` or :mod:`rl.policies.flow.config` (what the config schemas need) does
 not import torch and tensordict through this package.
 """
 

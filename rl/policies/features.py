@@ -49,7 +49,7 @@ from rl import keys
 from rl.policies.base import all_finite, require_observation
 from rl.policies.layout import ObsLayout
 from rl.normalize import RunningNormalizer
-from rl.policies.frames import ChunkFrame  # noqa: F401  (re-exported; it lives torch-free, for the config schemas)
+from rl.frames import ChunkFrame  # noqa: F401  (re-exported; it lives torch-free, for the config schemas)
 
 
 #: an observation group: ``td["observation"]`` or a dict with "state" (and "pose", "joints")

@@ -52,25 +52,26 @@ def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw:
     raise ValueError(f"unknown policy name {name!r}; valid names are {list(POLICY_NAMES)}")
 
 
-def build_policy(policy_cfg: dict, seed: int):
-    """A policy from its config, seeded where it takes a seed.
+def build_policy(policy_cfg: Any, seed: int, *, deterministic: bool = False) -> ChunkPolicy:
+    """A policy from its config (typed, or a recorded mapping typed by its ``name``), seeded where
+    it takes a seed.
 
     The base policies (``name`` scripted, flow, sb3) load through :func:`rl.policies.load`;
-    anything else is a Hydra ``_target_`` (how ``policy=reranked`` reaches ``rerank`` without
-    ``rl`` importing it). ``deterministic: true`` gives the policy's mode instead (every draw its
+    anything else is built by its Hydra ``_target_`` (how ``policy=reranked`` reaches ``rerank``
+    without ``rl`` importing it). ``deterministic`` gives the policy's mode instead (every draw its
     most likely chunk, :class:`~rl.policies.base.ModePolicy`).
     """
-    policy_cfg = dict(policy_cfg)
-    deterministic = bool(policy_cfg.pop("deterministic", False))  # the policy's mode (rl.policies.base.ModePolicy)
-    if policy_cfg.get("name") in POLICY_NAMES:
-        policy = load(policy_cfg)
+    from rl.config import plain
+    from rl.policies.config import policy_config
+
+    typed_cfg = policy_config(policy_cfg)
+    cfg = plain(typed_cfg)
+    if typed_cfg.name in POLICY_NAMES:
+        policy = load(cfg)
     else:
         from hydra.utils import instantiate
 
-        cfg = {k: v for k, v in policy_cfg.items() if k != "name"}
-        if "_target_" not in cfg:
-            raise ValueError(f"policy {policy_cfg.get('name')!r} is not one of {POLICY_NAMES} and has no _target_ to build it")
-        policy = instantiate(cfg, _convert_="all")
+        policy = instantiate({k: v for k, v in cfg.items() if k != "name"}, _convert_="all")
     if hasattr(policy, "seed"):
         policy.seed(seed)
     return ModePolicy(policy) if deterministic else policy
@@ -144,7 +145,7 @@ def _load_flow_config(cfg: dict[str, Any]) -> ChunkPolicy:
         raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by rerank-train-policy")
     expect = args.get("expect_layout")
     return FlowChunkPolicy.load(args["checkpoint"], None if expect is None else _as_dict(expect),
-                                device=args.get("device", "cpu"), temperature=args.get("temperature"),
+                                device=args.get("device", FlowConfig.device), temperature=args.get("temperature"),
                                 num_steps=args.get("num_steps"))
 
 

@@ -37,5 +37,29 @@ def test_train_overrides_take_a_dict_on_the_command_line():
     """`rerank-demo train.overrides={epochs: 5}` composes (a typed empty dict was a struct node that refused it)."""
     from rl.cli import compose
 
-    assert compose("demo", ["train.overrides={epochs: 5, hidden_sizes: [8]}"])["train"]["overrides"] == {"epochs": 5, "hidden_sizes": [8]}
-    assert compose("demo", [])["train"]["overrides"] is None
+    assert compose("demo", ["train.overrides={epochs: 5, hidden_sizes: [8]}"]).train.overrides == {"epochs": 5, "hidden_sizes": [8]}
+    assert compose("demo", []).train.overrides is None
+
+
+def test_run_demo_takes_its_config_typed_or_as_a_mapping(tmp_path):
+    """``run_demo`` takes a DemoConfig or a mapping of its fields (both reach the demo's own checks:
+    here, an eval stage without a critic); an unknown key in the mapping is refused, with the valid
+    keys or the close match, before anything runs."""
+    import pytest
+
+    from rl.cli import compose
+    from rl.config import plain
+    from rerank.config import DemoConfig
+    from rerank.demo import run_demo
+
+    out = tmp_path / "demo"
+    cfg = compose("demo", ["task=reach", f"out={out}", "stages=[eval]"])
+    assert isinstance(cfg, DemoConfig)
+    for given in (cfg, plain(cfg), {"task": {"name": "reach"}, "policy": {"name": "scripted"}, "out": str(out), "stages": ["eval"]}):
+        with pytest.raises(FileNotFoundError, match="no critic at .*: run the train stage first"):
+            run_demo(given)
+    with pytest.raises(ValueError, match=r"DemoConfig: unknown key 'episodes'; the valid keys are backend, collect, "):
+        run_demo({**plain(cfg), "episodes": 8})
+    with pytest.raises(ValueError, match=r"unknown key 'collect.episods': did you mean 'collect.episodes'\?"):
+        run_demo({**plain(cfg), "collect": {"episods": 8}})
+    assert not (out / "eval").exists()

@@ -45,6 +45,53 @@ def test_every_jobs_start_digests_are_in_the_summary():
     assert unpaired == out["pairing"]["mismatched_episodes"]
 
 
+# ----------------------------------------------------------------------------- the typed config
+def test_evaluate_refuses_an_unknown_key_in_a_mapping_with_a_close_match(tmp_path):
+    from rerank.evaluate import evaluate
+
+    with pytest.raises(ValueError, match=r"^EvaluateConfig: unknown key 'episods': did you mean 'episodes'\?$"):
+        evaluate({"task": {"name": "lift_cube"}, "policy": {"name": "scripted"}, "critic_path": "random", "episods": 3,
+                  "out": str(tmp_path / "e")})
+    with pytest.raises(ValueError, match=r"unknown key 'policy.nois': did you mean 'policy.noise'\?"):
+        evaluate({"task": {"name": "lift_cube"}, "policy": {"name": "scripted", "nois": 0.5}, "critic_path": "random",
+                  "out": str(tmp_path / "e")})
+    assert not (tmp_path / "e").exists(), "nothing is written for a refused config"
+
+
+@pytest.mark.parametrize("form", ["typed", "mapping"])
+def test_evaluate_takes_its_schema_instance_or_a_mapping(form, tmp_path):
+    """Both forms get as far as the critic checkpoint (missing here) before any episode runs."""
+    from rl.cli import compose
+    from rl.config import plain
+    from rerank.config import EvaluateConfig
+    from rerank.evaluate import evaluate
+
+    cfg = compose("evaluate", ["task=lift_cube", "policy=scripted", f"critic_path={tmp_path}/none.pt", f"out={tmp_path}/e",
+                               "progress=false"])
+    assert isinstance(cfg, EvaluateConfig)
+    with pytest.raises(FileNotFoundError, match="no critic checkpoint at .*none.pt"):
+        evaluate(cfg if form == "typed" else plain(cfg))
+    assert not (tmp_path / "e" / "episodes.jsonl").exists()
+
+
+def test_the_arms_policies_are_typed_configs_over_the_base():
+    from rl.cli import compose
+    from rl.config import plain
+    from rl.policies.config import RerankedPolicyConfig, ScriptedPolicyConfig
+    from rerank.evaluate import arm_policy
+
+    cfg = compose("evaluate", ["task=lift_cube", "policy=scripted", "critic_path=c.pt", "selector={name:lcb,kappa:2.0}"])
+    base, mode = arm_policy(cfg, "base", 1, chunk_len=16), arm_policy(cfg, "mode", 1, chunk_len=16)
+    assert isinstance(base.config, ScriptedPolicyConfig) and base.config == mode.config == cfg.policy
+    assert (base.deterministic, mode.deterministic) == (False, True)
+    reranked = arm_policy(cfg, "reranked", 4, chunk_len=8).config
+    assert isinstance(reranked, RerankedPolicyConfig) and reranked.base == plain(cfg.policy)
+    assert (reranked.critic_path, reranked.n, reranked.selector, reranked.chunk_len) == ("c.pt", 4, {"name": "lcb", "kappa": 2.0}, 8)
+    random = arm_policy(cfg, "random", 4, chunk_len=8).config
+    assert (random.critic_path, random.selector, random.include_mode) == ("random", "argmax", False)
+    assert arm_policy(cfg, "reranked", 2, chunk_len=16, include_mode=True, selector="argmax").config.include_mode
+
+
 def test_result_log_survives_a_torn_last_line(tmp_path):
     path = tmp_path / "episodes.jsonl"
     path.write_text(json.dumps({"key": "base#0", "episode": 0, "success": True, "return": 1.0}) + "\n" + '{"key": "base#0", "epi')
@@ -76,7 +123,8 @@ def lift_critic(tmp_path_factory):
                     "episodes": 24, "workers": 1, "envs_per_worker": 8, "variant_set": "seen", "out": str(root / "data"),
                     "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": 8, "progress": False})
     path, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 2, "ensemble_size": 2, "hidden_sizes": [32, 32]},
-                                        "dataset": str(data), "split_by": "episode", "val_fraction": 0.25, "logger": "none",
+                                        "dataset": str(data), "within_state": {"states": 0},
+                                        "split_by": "episode", "val_fraction": 0.25, "logger": "none",
                                         "progress": False, "torch_threads": 1, "out": str(root / "critic")})
     return Path(path)
 
@@ -91,6 +139,7 @@ def _eval(critic: Path, out: Path, *extra: str) -> dict:
     return json.loads(text, parse_constant=lambda c: pytest.fail(f"report.json holds the non-JSON literal {c}"))
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_two_evaluations_with_one_config_give_identical_figures_and_paired_starts(lift_critic, tmp_path):
     first = _eval(lift_critic, tmp_path / "a")
     second = _eval(lift_critic, tmp_path / "b")
@@ -118,6 +167,7 @@ def test_two_evaluations_with_one_config_give_identical_figures_and_paired_start
     assert br["examined_states"] >= br["states"] and "top1_agreement_ci" in br
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_a_safe_reranker_that_is_never_sure_replays_the_base_episode_for_episode(lift_critic, tmp_path):
     """Common random numbers: every arm draws from the base arm's noise, and a reranker's candidate 0
     is the base's own draw, so a safe selector that never trusts the critic (kappa huge) executes
@@ -157,6 +207,7 @@ def test_summary_without_a_success_signal_compares_returns_only():
     assert cmp["return_diff_ci_low"] < 0.75 < cmp["return_diff_ci_high"]
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_eval_videos_show_the_paired_episodes_the_tables_count(lift_critic, tmp_path):
     import imageio.v2 as iio
 
@@ -194,6 +245,7 @@ def test_eval_videos_show_the_paired_episodes_the_tables_count(lift_critic, tmp_
 
 
 # ----------------------------------------------------------------------------- interrupts
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_an_interrupted_evaluation_keeps_its_finished_episodes_says_one_line_and_a_rerun_completes(lift_critic, tmp_path):
     """Ctrl-C (SIGINT to the command's group, workers included) once episodes.jsonl holds 3 rows:
     status 130, one line naming the rows kept, a log of whole lines only, and the same command run

@@ -49,6 +49,7 @@ def test_collected_data_records_the_chunks_goals_and_states(assembly):
     assert (dec["k"] <= 8).all()
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_evaluation_on_unseen_goals_with_a_video_and_branched_figures(assembly):
     import imageio.v2 as iio
 

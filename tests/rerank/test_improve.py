@@ -49,7 +49,8 @@ def inputs(tmp_path_factory):
                                         "dataset": str(data), "val_fraction": 0.2, "progress": False, "torch_threads": 1,
                                         "out": str(root / "flow")})
     critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 3, "ensemble_size": 2, "hidden_sizes": [32, 32]},
-                                          "dataset": str(data), "split_by": "episode", "val_fraction": 0.25, "logger": "none",
+                                          "dataset": str(data), "within_state": {"states": 0},
+                                          "split_by": "episode", "val_fraction": 0.25, "logger": "none",
                                           "progress": False, "torch_threads": 1, "out": str(root / "critic")})
     return {"data": Path(data), "flow": Path(flow), "critic": Path(critic), "root": root}
 
@@ -174,6 +175,7 @@ def test_the_run_folder_and_its_report(uninterrupted):
     assert "success_vs_round.png" in md and (out / "success_vs_round.png").stat().st_size > 1000
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_a_killed_run_continues_from_the_stage_where_it_was_killed(inputs, uninterrupted, tmp_path):
     out = tmp_path / "run_b"
     args = _args(inputs, out)
@@ -214,21 +216,82 @@ def test_a_rerun_with_another_config_is_refused(inputs, uninterrupted):
 
 
 def test_a_refused_config_names_the_nested_leaves_that_changed(tmp_path):
+    from dataclasses import replace
+
+    from rl.cli import compose
     from rerank.improve import RunFolder, check_run_folder
 
     (tmp_path / "policy.pt").write_bytes(b"base")
     (tmp_path / "critic.pt").write_bytes(b"critic")
-    cfg = {"base": str(tmp_path / "policy.pt"), "critic_path": str(tmp_path / "critic.pt"), "n": 16,
-           "collect": {"envs_per_worker": 8, "shard_episodes": 32}}
+    cfg = compose("improve", [f"base={tmp_path / 'policy.pt'}", f"critic_path={tmp_path / 'critic.pt'}", "collect.envs_per_worker=8"])
     run = RunFolder(tmp_path / "improve")
     check_run_folder(run, cfg)  # the first start writes the run's identity
     check_run_folder(run, cfg)  # the same config continues
-    changed = {**cfg, "collect": {"envs_per_worker": 4, "shard_episodes": 32}, "rounds_extra": 1}
+    recorded = run.root / "improve_config.json"
+    assert json.loads(recorded.read_text())["identity"]["collect"] == {"envs_per_worker": 8, "shard_episodes": 32}
+    # a field the run's identity lacks (a run started before the schema had it) is named as unset
+    started = json.loads(recorded.read_text())
+    del started["identity"]["replan_every"]
+    recorded.write_text(json.dumps(started))
+    changed = replace(cfg, collect=replace(cfg.collect, envs_per_worker=4))
     with pytest.raises(ValueError) as e:
         check_run_folder(run, changed)
     message = str(e.value)
-    assert "collect.envs_per_worker 8 -> 4" in message and "rounds_extra '(unset)' -> 1" in message, message
+    assert "collect.envs_per_worker 8 -> 4" in message and "replan_every '(unset)' -> 8" in message, message
     assert "{" not in message and "shard_episodes" not in message, message
+
+
+# ----------------------------------------------------------------------------- typed configs
+def test_run_improve_takes_its_config_typed_or_as_a_mapping(inputs, tmp_path):
+    """``run_improve`` takes an ImproveConfig or a mapping of its fields (both reach the loop's own
+    input checks); an unknown key in the mapping is refused, with the close match, before anything runs."""
+    from rl.cli import compose
+    from rl.config import plain
+    from rerank.improve import run_improve
+
+    cfg = compose("improve", _overrides(inputs, tmp_path / "run", f"base={tmp_path / 'missing.pt'}"))
+    for given in (cfg, plain(cfg)):
+        with pytest.raises(FileNotFoundError, match="no base checkpoint at"):
+            run_improve(given)
+    with pytest.raises(ValueError, match=r"unknown key 'episods_per_round': did you mean 'episodes_per_round'\?"):
+        run_improve({**plain(cfg), "episods_per_round": 8})
+    with pytest.raises(ValueError, match=r"unknown key 'distil.epoch': did you mean 'distil.epochs'\?"):
+        run_improve({**plain(cfg), "distil": {**plain(cfg.distil), "epoch": 3}})
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_stages_run_their_commands_composed_configs(inputs, uninterrupted):
+    """Each stage runs its command's schema instance: that command's YAML composed, the loop's
+    settings over it (no field the command lacks); the flow base keeps its checkpoint's sampling
+    settings (the tiny flow samples with 4 steps: the schema's default 10 would replace them)."""
+    from rl.cli import compose
+    from rl.critics.train_config import TrainCriticConfig
+    from rl.data.config import CollectConfig, TrainPolicyConfig
+    from rerank.config import EvaluateConfig
+    from rerank.improve import RunFolder, collect_config, critic_config, eval_config, finetune_config
+
+    cfg = compose("improve", _overrides(inputs, uninterrupted))
+    run = RunFolder(uninterrupted)
+    collect_defaults = compose("collect")
+    c = collect_config(cfg, run, 1, 16)
+    assert isinstance(c, CollectConfig) and (c.episodes, c.seed, c.envs_per_worker, c.shard_episodes) == (8, 1004, 2, 2)
+    assert c.variant_set == "seen" and c.worker_start == "spawn" and c.torch_threads == 1 and c.out == str(run.data(1))
+    assert (c.align_decisions, c.overwrite) == (collect_defaults.align_decisions, collect_defaults.overwrite)
+    assert c.policy.name == "reranked" and (c.policy.n, c.policy.selector, c.policy.chunk_len) == (16, "argmax", 16)
+    assert c.policy.critic_path == str(run.critic(0)) and c.policy.base["checkpoint"] == str(run.policy(0))
+    assert (c.policy.base["num_steps"], c.policy.base["temperature"], c.policy.base["device"]) == (4, 1.0, "cpu")
+    f = finetune_config(cfg, run, 2)
+    assert isinstance(f, TrainPolicyConfig) and f.dataset == str(run.data(2)) and f.init == str(run.policy(1))
+    assert (f.policy.name, f.policy.epochs, f.policy.batch_size, f.seed, f.bc.filter) == ("flow", 3, 64, 6, "top_fraction")
+    assert f.success_only is compose("train_policy", ["dataset=x"]).success_only is False
+    t = critic_config(cfg, run, 2)
+    assert isinstance(t, TrainCriticConfig) and t.critic.epochs == 25 and t.within_state.states == 0 and t.logger == "none"
+    assert t.dataset == [str(inputs["data"].resolve()), str(run.data(1)), str(run.data(2))] and t.seed == 6
+    e = eval_config(cfg, run, 1)
+    assert isinstance(e, EvaluateConfig) and e.n == [16] and e.modes == ["online"] and e.variants == "unseen"
+    assert (e.episodes, e.envs_per_worker, e.oracle_samples, e.random_arm, e.torch_threads) == (4, 4, 1, False, 1)
+    assert e.critic_path == str(run.critic(1)) and e.policy.checkpoint == str(run.policy(1)) and e.policy.num_steps == 4
+    assert e.extra_selectors == compose("evaluate", ["critic_path=c.pt"]).extra_selectors
 
 
 # ----------------------------------------------------------------------------- filtered BC
@@ -319,28 +382,31 @@ def test_a_rule_that_selects_no_row_is_a_clear_error(inputs, tmp_path):
 def test_critic_overrides_as_documented_compose_and_are_checked_against_the_critics_schema(tmp_path):
     """``critic_fit.overrides={epochs: 2}`` (configs/improve.yaml's own example) composes; the
     retrained config is the round-0 critic's with it on top; a typo or a bad value is a one-line error."""
+    from dataclasses import replace
+
     from rl.cli import compose
     from rl.critics.config import MCConfig
     from rerank.improve import identity, retrained_critic_config
 
-    plain = compose("improve", ["base=b.pt", "critic_path=c.pt"])["critic_fit"]
-    assert plain["overrides"] is None
-    fit = compose("improve", ["base=b.pt", "critic_path=c.pt", "critic_fit.overrides={epochs: 2, hidden_sizes: [8]}"])["critic_fit"]
-    assert fit["overrides"] == {"epochs": 2, "hidden_sizes": [8]}
+    for name in ("b.pt", "c.pt"):
+        (tmp_path / name).write_bytes(b"checkpoint")
+    paths = [f"base={tmp_path / 'b.pt'}", f"critic_path={tmp_path / 'c.pt'}"]
+    cfg = compose("improve", paths)
+    plain = cfg.critic_fit
+    assert plain.overrides is None
+    fit = compose("improve", [*paths, "critic_fit.overrides={epochs: 2, hidden_sizes: [8]}"]).critic_fit
+    assert fit.overrides == {"epochs": 2, "hidden_sizes": [8]}
     initial = MCConfig(epochs=40, lr=1e-3).to_dict()
     got = retrained_critic_config(initial, fit)
-    assert got == {**initial, "epochs": 2, "hidden_sizes": [8]}
-    assert retrained_critic_config(initial, plain) == initial
+    assert isinstance(got, MCConfig) and got.to_dict() == {**initial, "epochs": 2, "hidden_sizes": [8]}
+    assert retrained_critic_config(initial, plain).to_dict() == initial
     for bad, message in (({"epoch": 2}, r"unknown mc critic field\(s\) \['epoch'\]; valid fields are"),
                          ({"epochs": -1}, "epochs"), ([2], "must be a dict of critic fields")):
         with pytest.raises(ValueError, match=message):
-            retrained_critic_config(initial, {**fit, "overrides": bad})
+            retrained_critic_config(initial, replace(fit, overrides=bad))
     # a run started when "no overrides" was {} continues under null: the same identity
-    for name in ("b.pt", "c.pt"):
-        (tmp_path / name).write_bytes(b"checkpoint")
-    cfg = {"base": str(tmp_path / "b.pt"), "critic_path": str(tmp_path / "c.pt"), "critic_fit": plain}
-    assert identity(cfg) == identity({**cfg, "critic_fit": {**plain, "overrides": {}}})
-    assert identity(cfg) != identity({**cfg, "critic_fit": fit})
+    assert identity(cfg) == identity(replace(cfg, critic_fit=replace(plain, overrides={})))
+    assert identity(cfg) != identity(replace(cfg, critic_fit=fit))
 
 
 def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
@@ -348,7 +414,8 @@ def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
 
     lift = _collect_scripted(tmp_path / "lift", "lift_cube", episodes=2, envs=2)
     lift_critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 1, "ensemble_size": 2, "hidden_sizes": [16]},
-                                               "dataset": str(lift), "val_fraction": 0.5, "logger": "none", "progress": False,
+                                               "dataset": str(lift), "within_state": {"states": 0},
+                                               "val_fraction": 0.5, "logger": "none", "progress": False,
                                                "torch_threads": 1, "out": str(tmp_path / "lift_critic")})
     bad = tmp_path / "bad"
     with pytest.raises(ValueError, match="the critic .* was trained on 'lift_cube', not on task='reach'"):

@@ -291,3 +291,35 @@ def test_a_critic_its_own_estimate_distrusts_is_gated_by_the_safe_selector_only(
         assert torch.all(RerankedPolicy(FixedCandidates(), critic, n=4).sample(_obs(), 1) == 3.0)
     critic.within_state = {"better_than_random": False}
     assert torch.all(RerankedPolicy(FixedCandidates(), critic, n=4, selector=make_selector("safe", gate=False)).sample(_obs(), 1) == 3.0)
+
+
+# ----------------------------------------------------------------------------- the typed config (policy=reranked)
+def test_build_reranked_takes_exactly_the_schemas_fields_and_a_seed():
+    """No catch-all: a field the schema lacks cannot reach it unnoticed, and none it has is dropped
+    (``name``, ``_target_`` and ``_recursive_`` are read by build_policy and Hydra)."""
+    import inspect
+    from dataclasses import fields
+
+    from rl.policies.config import RerankedPolicyConfig
+    from rerank.policy import build_reranked
+
+    params = inspect.signature(build_reranked).parameters
+    assert all(p.kind == p.POSITIONAL_OR_KEYWORD for p in params.values())
+    assert set(params) == {f.name for f in fields(RerankedPolicyConfig)} - {"name", "_target_", "_recursive_"} | {"seed"}
+
+
+def test_a_reranked_config_is_built_typed_or_from_a_mapping_and_an_unknown_key_is_refused():
+    from rl.policies.config import RerankedPolicyConfig
+    from rl.policies.loading import build_policy
+
+    base = {"name": "scripted", "task_name": "lift_cube", "noise": 0.5}
+    typed_policy = build_policy(RerankedPolicyConfig(base=base, critic_path="random", n=3, selector="argmax"), seed=0)
+    mapped = build_policy({"name": "reranked", "base": base, "critic_path": "random", "n": 3, "selector": "argmax"}, seed=0)
+    for policy in (typed_policy, mapped):
+        assert isinstance(policy, RerankedPolicy) and policy.n == 3 and policy.selector.name == "argmax"
+        assert policy.base.chunk_len == policy.chunk_len == 16
+    with pytest.raises(ValueError, match=r"unknown key 'nn': did you mean 'n'\?"):
+        build_policy({"name": "reranked", "base": base, "critic_path": "random", "nn": 3}, seed=0)
+    # the base is typed too, as build_reranked builds it (Hydra's instantiate wraps the ValueError it raises)
+    with pytest.raises(Exception, match=r"ScriptedPolicyConfig: unknown key 'noize': did you mean 'noise'\?"):
+        build_policy(RerankedPolicyConfig(base={**base, "noize": 1.0}, critic_path="random"), seed=0)

@@ -46,6 +46,20 @@ def test_rerank_render_replays_dataset_episodes_into_videos(dataset, tmp_path):
         assert f"episode {e}: {out / f'{name}.mp4'}" in r.stdout
 
 
+def test_render_dataset_takes_its_schema_instance_or_a_mapping(dataset, tmp_path):
+    from rerank.config import Camera, RenderConfig, VideoConfig
+    from rerank.render import render_dataset
+
+    video = VideoConfig(width=32, height=32, stride=50, cameras=[Camera.top], gif=False)
+    done = render_dataset(RenderConfig(dataset=str(dataset), episodes=[1], out=str(tmp_path / "v"), video=video))
+    assert [d["episode"] for d in done] == [1] and (tmp_path / "v" / f"{video_name(1)}.mp4").exists()
+    assert done[0]["width"] == 32
+    with pytest.raises(ValueError, match=r"^RenderConfig: unknown key 'episodse': did you mean 'episodes'\?$"):
+        render_dataset({"dataset": str(dataset), "episodse": [0]})
+    with pytest.raises(ValueError, match=r"unknown key 'video.widht': did you mean 'video.width'\?"):
+        render_dataset({"dataset": str(dataset), "video": {"widht": 32}})
+
+
 def test_a_dataset_recording_starts_from_the_saved_state_and_names_missing_episodes(dataset):
     ds = EpisodeDataset.open(dataset)
     rec = dataset_recording(ds, 1)

@@ -171,14 +171,29 @@ def test_write_report_rejects_malformed(tmp_path):
         write_report({"offline": [1, 2]}, tmp_path)
 
 
-def test_render_preview():
-    """Render the plots where a person can look at them (REPORT_PREVIEW_DIR to choose where)."""
-    out = Path(os.environ.get("REPORT_PREVIEW_DIR", "/tmp/report_preview"))
-    try:
-        paths = write_report(synthetic_report(), out)
-    except OSError as e:  # a read-only /tmp is no reason to fail the suite
-        pytest.skip(f"cannot write the preview: {e}")
-    assert len(paths) == 6
+def test_render_preview(tmp_path):
+    """The preview a person opens (REPORT_PREVIEW_DIR to keep it somewhere; by default the test's own
+    folder, so that two runs at once never share one): exactly the six files, each written by this
+    run (a stale preview left in the folder does not count), every plot a readable, non-blank image
+    that report.md links and report.html shows, and the verdict both pages open with."""
+    out = Path(os.environ["REPORT_PREVIEW_DIR"]) if os.environ.get("REPORT_PREVIEW_DIR") else tmp_path / "report_preview"
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("report.md", *PNGS, "report.html"):  # what an earlier preview left: must be replaced
+        (out / name).write_bytes(b"stale")
+    paths = write_report(synthetic_report(), out)
+    print(f"report preview: {out}")
+    assert [p.name for p in paths] == ["report.md", *PNGS, "report.html"]
+    assert all(p.parent == out and p.read_bytes() != b"stale" for p in paths)
+    md = (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    for name in PNGS:
+        _check_png(out / name)
+        assert f"]({name})" in md, f"report.md does not show {name}"
+        assert f'src="{name}"' in html, f"report.html does not show {name}"
+    # the synthetic report's headline: base 84/200, reranked-of-32 144/200, oracle 184/200 -> 30/50 of the headroom
+    verdict = "Reranking of 32 raised success from 42.0% to 72.0%"
+    assert md.splitlines()[2].startswith(f"**Verdict:** {verdict}") and "capturing 60% of the oracle's headroom" in md
+    assert verdict in html
 
 
 def test_a_within_state_warning_heads_both_pages(tmp_path):

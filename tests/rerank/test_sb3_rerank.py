@@ -216,7 +216,7 @@ def test_the_agents_own_q_networks_score_and_the_mode_joins_the_candidates(sac_z
     torch.testing.assert_close(mean, q.min(-1).values.reshape(2, 5))
     torch.testing.assert_close(std, (0.5 * (q.max(-1).values - q.min(-1).values)).reshape(2, 5))
     # the deterministic arm is SB3's predict(deterministic=True)
-    mode = build_policy({"name": "sb3", "path": str(sac_zip), "deterministic": True}, seed=0)
+    mode = build_policy({"name": "sb3", "path": str(sac_zip)}, seed=0, deterministic=True)
     predicted, _ = sac.predict(obs[keys.STATE].numpy(), deterministic=True)
     torch.testing.assert_close(mode.sample(obs, 3)[:, 0, 0], torch.as_tensor(predicted), rtol=1e-5, atol=1e-5)
     assert torch.equal(mode.sample(obs, 3)[:, 0], mode.sample(obs, 3)[:, 2])

@@ -101,8 +101,21 @@ def test_a_replay_that_does_not_retrace_its_recording_is_refused(paired_recordin
 
 def test_video_settings_are_checked():
     assert VideoSettings.from_config({"n": 16, "cameras": ["top"], "width": 96}).cameras == ("top",)
-    with pytest.raises(ValueError, match="out of range"):
+    with pytest.raises(ValueError, match="^stride must be >= 1, got 0$"):  # the schema's bound (VideoConfig)
         VideoSettings.from_config({"stride": 0})
+    with pytest.raises(ValueError, match="out of range"):
+        VideoSettings.from_config({"width": 8})
+    with pytest.raises(ValueError, match=r"^VideoConfig: unknown key 'fsp': did you mean 'fps'\?$"):
+        VideoSettings.from_config({"fsp": 10})
+
+
+def test_video_settings_from_the_typed_config():
+    from rerank.config import Camera, VideoConfig
+
+    s = VideoSettings.from_config(VideoConfig(n=4, width=64, height=48, cameras=[Camera.overview], fps=10.0, gif=False))
+    assert (s.width, s.height, s.cameras, s.fps, s.gif) == (64, 48, ("overview",), 10.0, False)
+    assert type(s.cameras[0]) is str  # not the enum: what the renderer and the labels look up
+    assert VideoSettings.from_config(None) == VideoSettings.from_config(VideoConfig()) == VideoSettings()
 
 
 def test_the_footer_fits_any_width():

@@ -39,6 +39,7 @@ def _assert_same_tables(a: EpisodeDataset, b: EpisodeDataset) -> None:
             assert torch.equal(ta[key], tb[key]), f"{table} {key} differs"
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_a_collection_killed_at_random_moments_resumes_into_the_uninterrupted_dataset(tmp_path):
     import random
 
@@ -156,12 +157,21 @@ def test_forked_and_spawned_workers_record_the_same_episodes(tmp_path):
 
 
 def test_an_unknown_worker_start_method_is_named(tmp_path):
+    import dataclasses
+
     import pytest
 
+    from rl.config import typed
     from rl.data.collection import collect
+    from rl.data.config import CollectConfig
 
-    with pytest.raises(ValueError, match="start_method 'thread'.*choose one of"):
+    # a mapping is typed first: the schema names the choices
+    with pytest.raises(ValueError, match=r"Invalid value 'thread', expected one of \[auto, fork, spawn\]"):
         collect(_two_worker_cfg(tmp_path / "x", "thread"))
+    # a typed config built by hand (a constructor checks no enum): the worker pool names them
+    cfg = dataclasses.replace(typed(CollectConfig, _two_worker_cfg(tmp_path / "x", "auto")), worker_start="thread")
+    with pytest.raises(ValueError, match="start_method 'thread'.*choose one of"):
+        collect(cfg)
 
 
 # ----------------------------------------------------------------------------- interrupts (SIGINT, SIGTERM)
@@ -190,6 +200,7 @@ def reach_reference(tmp_path_factory):
     return EpisodeDataset.open(collect(_reach_cfg(tmp_path_factory.mktemp("reach") / "reference", workers=1, envs_per_worker=3)))
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 @pytest.mark.parametrize("sig, group", SIGNALS, ids=SIGNAL_IDS)
 def test_an_interrupted_collection_keeps_every_finished_episode_says_one_line_and_resumes_exactly(reach_reference, tmp_path,
                                                                                                  sig, group):

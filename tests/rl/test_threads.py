@@ -54,10 +54,13 @@ def test_anything_else_is_a_one_line_error_naming_what_is_accepted(bad):
 
 
 def test_on_ray_auto_is_what_ray_reserves_per_worker():
-    assert config_threads({"torch_threads": "auto", "backend": "ray", "ray": {"cpus_per_worker": 2.0}}, 8).threads == 2
-    assert config_threads({"torch_threads": "auto", "backend": "ray", "ray": {"cpus_per_worker": 0.5}}, 8).threads == 1
-    assert config_threads({"torch_threads": 3, "backend": "ray", "ray": {"cpus_per_worker": 1.0}}, 8).threads == 3
-    assert config_threads({}, 1).reason.startswith("auto: ")  # absent: auto
+    from rl.cli import compose
+
+    ray = ["backend=ray", "torch_threads=auto"]
+    assert config_threads(compose("collect", [*ray, "ray.cpus_per_worker=2.0"]), 8).threads == 2
+    assert config_threads(compose("collect", [*ray, "ray.cpus_per_worker=0.5"]), 8).threads == 1
+    assert config_threads(compose("collect", ["backend=ray", "torch_threads=3", "ray.cpus_per_worker=1.0"]), 8).threads == 3
+    assert config_threads(compose("collect"), 1).reason.startswith("auto: ")  # the default: auto
 
 
 def test_set_torch_threads_applies_and_logs_one_line(capsys):
@@ -79,8 +82,8 @@ REQUIRED = {"train_critic": ["dataset=d"], "train_policy": ["dataset=d"], "colle
 def test_every_command_defaults_to_auto_and_keeps_an_integer(command):
     from rl.cli import compose
 
-    assert compose(command, REQUIRED[command])["torch_threads"] == "auto"
-    assert compose(command, [*REQUIRED[command], "torch_threads=3"])["torch_threads"] == 3
+    assert compose(command, REQUIRED[command]).torch_threads == "auto"
+    assert compose(command, [*REQUIRED[command], "torch_threads=3"]).torch_threads == 3
 
 
 def test_cfg_job_prints_auto():

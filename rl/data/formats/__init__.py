@@ -13,8 +13,13 @@ columns), :mod:`~rl.data.formats.rebuild` (the project's rows from a format's fr
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from types import ModuleType
+from typing import Any
+
+from rl.config import typed
+from rl.data.formats.config import ExportConfig, ImportConfig
 
 FORMATS = ("lerobot", "minari")
 
@@ -32,17 +37,21 @@ def format_module(name: str) -> ModuleType:
     raise ValueError(f"unknown format {name!r}; valid formats: {', '.join(FORMATS)}")
 
 
-def export_dataset(cfg: dict) -> dict:
-    """``rerank-export``: write ``cfg["dataset"]`` in ``cfg["format"]`` to ``cfg["out"]``; returns a summary."""
+def export_dataset(cfg: ExportConfig | Mapping[str, Any]) -> dict:
+    """``rerank-export``: write ``cfg.dataset`` in ``cfg.format`` to ``cfg.out``; returns a summary.
+
+    ``cfg``: an :class:`~rl.data.formats.config.ExportConfig`, or a mapping of its fields (the
+    schema's defaults for the rest; an unknown key is a ``ValueError``)."""
     from rl.data.dataset import EpisodeDataset
 
-    fmt = str(cfg["format"])
+    cfg = typed(ExportConfig, cfg)
+    fmt = str(cfg.format)
     module = format_module(fmt)
-    if fmt == "lerobot" and not cfg.get("out"):
+    if fmt == "lerobot" and not cfg.out:
         raise ValueError("format=lerobot needs out=<folder to write the LeRobot dataset into>")
-    ds = EpisodeDataset.open(cfg["dataset"])
+    ds = EpisodeDataset.open(cfg.dataset)
     t0 = time.time()
-    summary = module.export(ds, cfg.get("out"), cfg, side=bool(cfg.get("side_data", True)))
+    summary = module.export(ds, cfg.out, cfg, side=bool(cfg.side_data))
     summary["seconds"] = round(time.time() - t0, 3)
     print(f"{fmt} dataset {summary['out']}: {summary['episodes']} episodes, {summary['frames']} frames "
           f"({summary['seconds']:.1f} s)")
@@ -55,15 +64,19 @@ def export_dataset(cfg: dict) -> dict:
     return summary
 
 
-def import_dataset(cfg: dict) -> Path:
-    """``rerank-import``: read ``cfg["path"]`` (format ``cfg["format"]``) into the dataset folder ``cfg["out"]``."""
+def import_dataset(cfg: ImportConfig | Mapping[str, Any]) -> Path:
+    """``rerank-import``: read ``cfg.path`` (format ``cfg.format``) into the dataset folder ``cfg.out``.
+
+    ``cfg``: an :class:`~rl.data.formats.config.ImportConfig`, or a mapping of its fields (the
+    schema's defaults for the rest; an unknown key is a ``ValueError``)."""
     from rl.data.formats.importing import finish_import
 
-    fmt = str(cfg["format"])
+    cfg = typed(ImportConfig, cfg)
+    fmt = str(cfg.format)
     module = format_module(fmt)
     t0 = time.time()
-    out, report = finish_import(module.read(str(cfg["path"])), cfg)
-    print(f"dataset {out}: imported from {fmt} {cfg['path']} ({time.time() - t0:.1f} s)")
+    out, report = finish_import(module.read(str(cfg.path)), cfg)
+    print(f"dataset {out}: imported from {fmt} {cfg.path} ({time.time() - t0:.1f} s)")
     for line in report.lines():
         print(f"  {line}")
     return out

@@ -25,6 +25,7 @@ from rl import __version__ as package_version
 from rl import keys
 from rl.data import store
 from rl.data.formats.columns import leaves, select_like
+from rl.data.formats.config import ImportConfig
 from rl.data.formats.rebuild import DERIVED_DECISION_KEYS, Report, build_decisions, complete_steps, episode_bounds
 from rl.data.formats.side import SideData
 
@@ -97,14 +98,15 @@ def _episode_success(steps: TensorDict) -> list[bool]:
     return [bool(success[s:e].any()) for s, e in zip(starts, ends)]
 
 
-def finish_import(src: Source, cfg: dict) -> tuple[Path, Report]:
-    """Rebuild ``src`` into the dataset folder ``cfg["out"]``; returns it and the import report.
+def finish_import(src: Source, cfg: ImportConfig) -> tuple[Path, Report]:
+    """Rebuild ``src`` into the dataset folder ``cfg.out``; returns it and the import report.
 
-    ``cfg``: ``out``, ``overwrite``, ``gamma``, ``chunk_len``, ``replan_every`` (``None``: the side
-    data's, else 0.99 / 16 / 8), ``task`` (``None``: the side data's or the reader's), ``shard_episodes``.
+    ``cfg`` (an :class:`~rl.data.formats.config.ImportConfig`): ``out``, ``overwrite``, ``gamma``,
+    ``chunk_len``, ``replan_every`` (``None``: the side data's, else 0.99 / 16 / 8), ``task``
+    (``None``: the side data's or the reader's), ``shard_episodes``.
     """
     side, report = src.side, src.report
-    gamma = float(cfg["gamma"]) if cfg.get("gamma") is not None else (side.gamma if side else DEFAULT_GAMMA)
+    gamma = float(cfg.gamma) if cfg.gamma is not None else (side.gamma if side else DEFAULT_GAMMA)
     exact = side is not None and gamma == side.gamma
     if side is not None and not exact:
         report.filled.append(f"return_to_go, reward_k: recomputed with gamma={gamma} (the data were collected with {side.gamma})")
@@ -120,8 +122,8 @@ def finish_import(src: Source, cfg: dict) -> tuple[Path, Report]:
         if side.final_obs is not None:
             report.restored.append("the observation after each episode's last step")
     m = side.manifest if side else {}
-    chunk_len = int(cfg["chunk_len"]) if cfg.get("chunk_len") is not None else int(m.get("chunk_len", DEFAULT_CHUNK_LEN))
-    replan_every = int(cfg["replan_every"]) if cfg.get("replan_every") is not None else int(m.get("replan_every", DEFAULT_REPLAN_EVERY))
+    chunk_len = int(cfg.chunk_len) if cfg.chunk_len is not None else int(m.get("chunk_len", DEFAULT_CHUNK_LEN))
+    replan_every = int(cfg.replan_every) if cfg.replan_every is not None else int(m.get("replan_every", DEFAULT_REPLAN_EVERY))
     restore = side is not None and (chunk_len, replan_every) == (int(m.get("chunk_len", -1)), int(m.get("replan_every", -1)))
     if restore:
         side_dec = side.decisions if exact else side.decisions.exclude(*DERIVED_DECISION_KEYS)
@@ -143,17 +145,17 @@ def finish_import(src: Source, cfg: dict) -> tuple[Path, Report]:
     else:
         manifest = {
             "schema_version": store.SCHEMA_VERSION, "package_version": package_version,
-            "task": str(cfg.get("task") or src.task),
-            "task_config": {"name": str(cfg["task"])} if cfg.get("task") else (src.task_config or {"name": src.task}),
+            "task": str(cfg.task or src.task),
+            "task_config": {"name": str(cfg.task)} if cfg.task else (src.task_config or {"name": src.task}),
             "variant_set": "seen", "variant_ids": sorted(set(steps.get(keys.VARIANT).tolist())) or [0],
             "state_layout": src.state_layout, "policy": {"name": "imported", "format": src.format, "source": src.path},
             "gamma": gamma, "chunk_len": chunk_len, "replan_every": replan_every, "seed": 0,
             "episodes_requested": n_eps, "episodes": n_eps, "success_rate": (sum(success) / n_eps) if n_eps else None,
             "env_steps": int(steps.shape[0]), "updated": origin["imported"], "imported_from": origin,
         }
-    if side is not None and cfg.get("task"):
-        manifest["task"] = str(cfg["task"])
-    out = write_dataset(Path(cfg["out"]), steps, decisions, manifest, start_digests=side.start_digests if side else None,
-                        shard_episodes=int(cfg.get("shard_episodes", 32)), overwrite=bool(cfg.get("overwrite", False)))
+    if side is not None and cfg.task:
+        manifest["task"] = str(cfg.task)
+    out = write_dataset(Path(cfg.out), steps, decisions, manifest, start_digests=side.start_digests if side else None,
+                        shard_episodes=int(cfg.shard_episodes), overwrite=bool(cfg.overwrite))
     (out / "import_report.json").write_text(json.dumps(origin, indent=2))
     return out, report

@@ -63,6 +63,7 @@ from tensordict import TensorDict
 from rl import keys
 from rl.data.formats import side as side_data
 from rl.data.formats.columns import ColumnSpec, Key, column_name, from_arrow, leaves, same_leaf, tensordict_of, to_arrow
+from rl.data.formats.config import ExportConfig
 from rl.data.formats.importing import Source, check_out
 from rl.data.formats.rebuild import DERIVED_STEP_KEYS, Report
 from rl.envs.gym_names import is_gym_task
@@ -140,16 +141,17 @@ def _tasks_table(tasks: list[str]) -> pa.Table:
     return table.replace_schema_metadata({b"pandas": json.dumps(meta).encode()})
 
 
-def export(ds, out: Path, cfg: dict, *, side: bool = True) -> dict:
-    """Write ``ds`` (an :class:`~rl.data.dataset.EpisodeDataset`) as a LeRobot v3.0 dataset in ``out``."""
-    opts = cfg.get("lerobot") or {}
+def export(ds, out: Path, cfg: ExportConfig, *, side: bool = True) -> dict:
+    """Write ``ds`` (an :class:`~rl.data.dataset.EpisodeDataset`) as a LeRobot v3.0 dataset in ``out``
+    (options: ``cfg.lerobot``, ``cfg.overwrite``)."""
+    opts = cfg.lerobot
     out = Path(out).expanduser().resolve()
-    check_out(out, bool(cfg.get("overwrite", False)), INFO, "a LeRobot dataset")
+    check_out(out, bool(cfg.overwrite), INFO, "a LeRobot dataset")
     steps, manifest = ds.steps(), ds.manifest
     n = steps.shape[0]
     if n == 0:
         raise ValueError(f"{ds.root} holds no episodes; nothing to export")
-    fps = _fps(str(manifest["task"]), opts.get("fps"))
+    fps = _fps(str(manifest["task"]), opts.fps)
     derived = {k for k, _ in leaves(steps) if any(k[:len(d)] == d for d in DERIVED_STEP_KEYS)} | {(keys.EPISODE,), (keys.STEP,)}
     frame_keys = [k for k, v in leaves(steps) if k not in derived
                   and not (k == (keys.TARGET,) and same_leaf(v, steps.get(keys.ACTION)))]
@@ -183,9 +185,9 @@ def export(ds, out: Path, cfg: dict, *, side: bool = True) -> dict:
     tmp = out.parent / f".tmp-{out.name}-{uuid.uuid4().hex[:8]}"
     (tmp / "meta").mkdir(parents=True)
     try:
-        size_mb = float(opts.get("data_files_size_in_mb", 100))
+        size_mb = float(opts.data_files_size_in_mb)
         size_mb = int(size_mb) if size_mb.is_integer() else size_mb
-        chunks_size = int(opts.get("chunks_size", 1000))
+        chunks_size = int(opts.chunks_size)
         rows_per_file = max(1, int(size_mb * 1e6 / max(1.0, table.nbytes / n)))
         file_of = np.zeros(n_eps, dtype=np.int64)  # the data file of each episode
         f, rows = 0, 0
@@ -200,7 +202,7 @@ def export(ds, out: Path, cfg: dict, *, side: bool = True) -> dict:
             path.parent.mkdir(parents=True, exist_ok=True)
             pq.write_table(table.slice(lo, hi - lo), path)
 
-        task = str(opts.get("task") or manifest["task"])
+        task = str(opts.task or manifest["task"])
         ep_cols: dict[str, pa.Array] = {
             "episode_index": pa.array(np.arange(n_eps, dtype=np.int64)),
             "tasks": pa.array([[task]] * n_eps, pa.list_(pa.string())),
@@ -222,7 +224,7 @@ def export(ds, out: Path, cfg: dict, *, side: bool = True) -> dict:
         (tmp / STATS).write_text(json.dumps(stats, indent=1))
         info = {
             "codebase_version": CODEBASE_VERSION,
-            "robot_type": opts.get("robot_type") or (None if is_gym_task(str(manifest["task"])) else "dual_so101_sim"),
+            "robot_type": opts.robot_type or (None if is_gym_task(str(manifest["task"])) else "dual_so101_sim"),
             "total_episodes": n_eps, "total_frames": n, "total_tasks": 1,
             "chunks_size": chunks_size, "data_files_size_in_mb": size_mb, "video_files_size_in_mb": 200,
             "fps": fps, "splits": {"train": f"0:{n_eps}"}, "data_path": DATA_PATH, "video_path": None,

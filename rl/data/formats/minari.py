@@ -47,6 +47,7 @@ from tensordict import TensorDict
 from rl import keys
 from rl.data.formats import side as side_data
 from rl.data.formats.columns import ColumnSpec, Key, column_name, leaves, same_leaf
+from rl.data.formats.config import ExportConfig
 from rl.data.formats.importing import Source
 from rl.data.formats.rebuild import DERIVED_STEP_KEYS, Report, positions
 
@@ -100,10 +101,12 @@ def _spaces(ds, steps: TensorDict):
 
     family = family_of(task)
     if family is not None:
+        from rl.envs.config import task_config
         from rl.envs.registry import task_from_config
 
         gym_id = split_task_name(task)
-        gym_task = task_from_config(ds.manifest.get("task_config") or {"name": family, "id": gym_id})
+        recorded = task_config(ds.manifest.get("task_config") or {"name": family, "id": gym_id})
+        gym_task = task_from_config(recorded)
         o, a = gym_task.observation_space, gym_task.action_space
         obs = gym.spaces.Box(np.broadcast_to(o.low, o.shape).astype(np.float32), np.broadcast_to(o.high, o.shape).astype(np.float32),
                              o.shape, np.float32)
@@ -112,7 +115,7 @@ def _spaces(ds, steps: TensorDict):
         if family != "gym":  # Meta-World registers one gymnasium id for all its tasks, not one per task
             return obs, act, None
         spec = gym.spec(gym_id)
-        limit = (ds.manifest.get("task_config") or {}).get("max_episode_steps")
+        limit = recorded.max_episode_steps
         if limit is not None:  # the episode length the data were collected with (a copy: the registry's spec stays)
             spec = dataclasses.replace(spec, max_episode_steps=int(limit))
         return obs, act, spec
@@ -132,20 +135,20 @@ def _pad_front(x: np.ndarray):
     return x.reshape(-1).tolist() if x.ndim == 1 or x.shape[1:] == (1,) else x
 
 
-def export(ds, out: str | None, cfg: dict, *, side: bool = True) -> dict:
-    """Write ``ds`` as the Minari dataset ``<out>/<dataset_id>``."""
+def export(ds, out: str | None, cfg: ExportConfig, *, side: bool = True) -> dict:
+    """Write ``ds`` as the Minari dataset ``<out>/<dataset_id>`` (options: ``cfg.minari``, ``cfg.overwrite``)."""
     import gymnasium as gym
     import minari
     from minari.data_collector.episode_buffer import EpisodeBuffer
     from minari.dataset.minari_dataset import parse_dataset_id
 
-    opts = cfg.get("minari") or {}
-    dataset_id = str(opts.get("dataset_id") or default_id(ds))
+    opts = cfg.minari
+    dataset_id = str(opts.dataset_id or default_id(ds))
     parse_dataset_id(dataset_id)  # a malformed id: minari's one-line ValueError
     root = datasets_root(out)
     target = root / dataset_id
     if target.exists():
-        if not cfg.get("overwrite", False):
+        if not cfg.overwrite:
             raise ValueError(f"{target} already exists; choose another minari.dataset_id= or out=, or pass overwrite=true to replace it")
         if not (target / "data" / "metadata.json").exists():
             raise ValueError(f"{target} is not a Minari dataset (no data/metadata.json); overwrite=true replaces only such a folder")
@@ -188,16 +191,16 @@ def export(ds, out: str | None, cfg: dict, *, side: bool = True) -> dict:
             dataset = minari.create_dataset_from_buffers(
                 dataset_id, buffers, env=env_spec, observation_space=obs_space, action_space=act_space,
                 algorithm_name=str((manifest.get("policy") or {}).get("name", "unknown")),
-                author=opts.get("author"), author_email=opts.get("author_email"), code_permalink=opts.get("code_permalink"),
-                description=opts.get("description") or (f"chunk-rerank dataset of task {manifest['task']}: {len(buffers)} episodes "
+                author=opts.author, author_email=opts.author_email, code_permalink=opts.code_permalink,
+                description=opts.description or (f"chunk-rerank dataset of task {manifest['task']}: {len(buffers)} episodes "
                                                          f"of policy {(manifest.get('policy') or {}).get('name')}, from {ds.root}"),
-                data_format=str(opts.get("data_format", "arrow")))
+                data_format=str(opts.data_format))
             dataset.storage.update_episode_metadata(
                 [{"chunk_rerank_episode": int(e), "variant": int(v)} for e, v in zip(plan.episodes, plan.variants)],
                 range(len(buffers)))
         except ImportError as err:  # the hdf5 format without h5py
             shutil.rmtree(target, ignore_errors=True)
-            raise ValueError(f"minari.data_format={opts.get('data_format')!r} needs a package that is not installed: {err}") from err
+            raise ValueError(f"minari.data_format={str(opts.data_format)!r} needs a package that is not installed: {err}") from err
         except BaseException:
             shutil.rmtree(target, ignore_errors=True)
             raise

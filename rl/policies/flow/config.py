@@ -5,20 +5,20 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Any, Optional
 
-from rl.policies.frames import ChunkFrame
+from rl.frames import ChunkFrame
 
 
-class Prediction(str, Enum):
+class Prediction(StrEnum):
     """What the network outputs: the clean chunk ``x_1`` (``sample``) or the velocity ``x_1 - x_0``."""
 
     sample = "sample"
     velocity = "velocity"
 
 
-class TimeSampling(str, Enum):
+class TimeSampling(StrEnum):
     uniform = "uniform"
     logit_normal = "logit_normal"
 
@@ -100,6 +100,17 @@ class FlowConfig:
             problems.append(f"ema must be in [0, 1), got {self.ema!r}")
         if problems:
             raise ValueError("invalid FlowConfig: " + "; ".join(problems))
+
+    @classmethod
+    def of(cls, cfg: FlowConfig | Mapping[str, Any]) -> FlowConfig:
+        """A :class:`FlowConfig` itself: a ``FlowConfig`` as is; an instance of a subclass (the policy
+        group's :class:`~rl.policies.config.FlowPolicyConfig`, which adds ``name`` and ``checkpoint``)
+        as a ``FlowConfig`` of its fields; a mapping through :meth:`from_mapping`."""
+        if type(cfg) is cls:
+            return cfg
+        if isinstance(cfg, FlowConfig):
+            return cls(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cls)})
+        return cls.from_mapping(cfg)
 
     @classmethod
     def from_mapping(cls, cfg: Mapping[str, Any]) -> FlowConfig:

@@ -102,7 +102,7 @@ def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, va
 
 def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weights,
                 val_weights) -> tuple[FlowChunkPolicy, dict[str, Any]]:
-    cfg = cfg if isinstance(cfg, FlowConfig) else FlowConfig.from_mapping(cfg)
+    cfg = FlowConfig.of(cfg)  # the flow's own fields (a FlowPolicyConfig's name and checkpoint are the policy group's)
     if init is not None:
         cfg = fine_tune_config(init.cfg, cfg)
     else:

@@ -10,6 +10,7 @@ import torch
 from dataclasses import fields
 
 from rl.cli import compose
+from rl.config import plain
 from rl.critics import CQLLatentConfig, CriticConfig, MCConfig, train_critic
 from rl.policies.features import task_frame, with_task_frame
 from rl.device import resolve_device
@@ -18,21 +19,22 @@ from tests.rl.synthetic_decisions import make_gym_decisions
 
 @pytest.mark.parametrize("name,schema", [("mc", MCConfig), ("cql_latent", CQLLatentConfig)])
 def test_the_critic_group_composes_its_schemas_defaults_and_holds_only_its_own_fields(name, schema) -> None:
-    composed = compose("train_critic", [f"critic={name}", "dataset=unused"])["critic"]
-    assert composed == schema().to_dict()
-    assert CriticConfig.from_dict(composed) == schema()
+    composed = compose("train_critic", [f"critic={name}", "dataset=unused"]).critic
+    assert type(composed) is schema and composed == schema()
+    assert composed.to_dict() == schema().to_dict() == plain(composed)
+    assert CriticConfig.from_dict(composed.to_dict()) == schema()
     other = CQLLatentConfig if schema is MCConfig else MCConfig
     own = {f.name for f in fields(schema)}
-    assert set(composed) == own and {f.name for f in fields(other)} - own, "a config holds only its own fields"
+    assert set(composed.to_dict()) == own and {f.name for f in fields(other)} - own, "a config holds only its own fields"
 
 
 def test_the_mc_default_is_the_best_known_critic_and_takes_the_tasks_frame() -> None:
-    composed = compose("train_critic", ["critic=mc", "dataset=unused"])["critic"]
-    assert composed["loss"] == "hl_gauss" and composed["chunk_frame"] is None
-    cfg = with_task_frame(CriticConfig.from_dict(composed), task_frame("lift_cube"))
+    composed = compose("train_critic", ["critic=mc", "dataset=unused"]).critic
+    assert composed.loss == "hl_gauss" and composed.chunk_frame is None
+    cfg = with_task_frame(composed, task_frame("lift_cube"))
     assert (cfg.chunk_frame, cfg.object_block) == ("object", "cube_pos_camera")
-    assert with_task_frame(CriticConfig.from_dict(composed), task_frame("fold_towel")).chunk_frame == "relative"
-    assert with_task_frame(CriticConfig.from_dict(composed), task_frame("gym:Pendulum-v1")).chunk_frame == "absolute"
+    assert with_task_frame(composed, task_frame("fold_towel")).chunk_frame == "relative"
+    assert with_task_frame(composed, task_frame("gym:Pendulum-v1")).chunk_frame == "absolute"
     explicit = with_task_frame(MCConfig(chunk_frame="relative"), task_frame("lift_cube"))
     assert explicit.chunk_frame == "relative", "a frame set on the critic wins over the task's"
 
@@ -57,6 +59,19 @@ def test_config_validation_messages() -> None:
         CriticConfig.from_dict({"ensemble": 3})
     with pytest.raises(ValueError, match="gamma"):
         MCConfig(gamma=1.5)
+
+
+def test_train_critic_types_a_mapping_through_its_variants_schema() -> None:
+    td = make_gym_decisions(40)
+    with pytest.raises(ValueError, match=r"^MCConfig: unknown key 'ensemble': did you mean 'ensemble_size'\?$"):
+        train_critic({"name": "mc", "ensemble": 3}, td[:30], td[30:], progress=False)
+    with pytest.raises(ValueError, match=r"^critic name must be one of \('mc', 'cql_latent'\), got 'iql'$"):
+        train_critic({"name": "iql"}, td[:30], td[30:], progress=False)
+    small = {"name": "mc", "hidden_sizes": [8], "epochs": 1, "ensemble_size": 2, "device": "cpu"}
+    from_mapping, m_mapping = train_critic(small, td[:30], td[30:], progress=False)
+    from_typed, m_typed = train_critic(MCConfig(**{k: v for k, v in small.items() if k != "name"}), td[:30], td[30:], progress=False)
+    assert type(from_mapping.cfg) is MCConfig and from_mapping.cfg == from_typed.cfg  # the schema's defaults for the rest
+    assert [h["train_loss"] for h in m_mapping["history"]] == [h["train_loss"] for h in m_typed["history"]]
 
 
 def test_csv_logger_gets_per_epoch_scalars(tmp_path) -> None:

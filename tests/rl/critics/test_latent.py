@@ -116,7 +116,7 @@ def test_latent_rejects_mc_fields_and_missing_keys() -> None:
     td = make_decisions(10)
     with pytest.raises(TypeError, match="loss"):  # the latent critic's config has no loss: it trains on the TD error
         CQLLatentConfig(loss="hl_gauss", device="cpu")
-    with pytest.raises(ValueError, match=r"unknown cql_latent critic field\(s\) \['loss'\]"):
+    with pytest.raises(ValueError, match=r"^CQLLatentConfig: unknown key 'loss'"):
         train_critic({"name": "cql_latent", "loss": "hl_gauss"}, td, None, progress=False)
     with pytest.raises(ValueError, match="reward_k"):
         train_critic(CQLLatentConfig(device="cpu"), td.exclude(keys.REWARD_K), None, progress=False)

@@ -31,7 +31,8 @@ def datasets(tmp_path_factory):
 
 def _config(dataset, out, **critic) -> dict:
     return {"dataset": dataset, "critic": {**CRITIC, **critic}, "seed": 5, "split_by": "episode", "val_fraction": 0.25,
-            "split_seed": 2, "logger": "none", "progress": False, "torch_threads": 1, "out": str(out)}
+            "split_seed": 2, "logger": "none", "progress": False, "torch_threads": 1, "out": str(out),
+            "within_state": {"states": 0}}
 
 
 def _in_memory(cfg: dict):

@@ -20,7 +20,7 @@ from rl.data.dataset import EpisodeDataset
 from rl.data.store import committed_shards, read_meta
 
 #: one xdist worker runs every Ray test in turn: two Ray runtimes at once would share the machine's ports and CPUs
-pytestmark = pytest.mark.xdist_group("ray")
+pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.slow]  # slow: a two-node cluster, minutes; .ci/run runs it (-m slow)
 
 EPISODES = 24
 BIN = Path(sys.executable).parent

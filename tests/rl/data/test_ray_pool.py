@@ -54,7 +54,7 @@ def test_ray_settings_are_checked_with_the_valid_choices_in_the_message():
         check_ray_config({"num_gpu": 1})
     with pytest.raises(ValueError, match="ray start --num-cpus"):
         check_ray_config({"address": "auto", "num_cpus": 4})
-    assert check_ray_config({"address": "10.0.0.1:6379"})["max_retries"] == 3
+    assert check_ray_config({"address": "10.0.0.1:6379"}).max_retries == 3
 
 
 def test_without_ray_installed_the_error_says_how_to_install_it(monkeypatch):
@@ -67,10 +67,17 @@ def test_without_ray_installed_the_error_says_how_to_install_it(monkeypatch):
 
 
 def test_bad_backend_is_refused_before_any_work(tmp_path):
-    from rl.data.collection import collect
+    import dataclasses
 
-    with pytest.raises(ValueError, match="backend must be 'local' .* or 'ray'"):
+    from rl.config import typed
+    from rl.data.collection import collect
+    from rl.data.config import CollectConfig
+
+    with pytest.raises(ValueError, match=r"Invalid value 'dask', expected one of \[local, ray\]"):  # a mapping: the schema's check
         collect({**_lift_cfg(tmp_path / "d", 1, 2), "backend": "dask"})
+    cfg = dataclasses.replace(typed(CollectConfig, _lift_cfg(tmp_path / "d", 1, 2)), backend="dask")  # a hand-built typed config
+    with pytest.raises(ValueError, match="backend must be 'local' .* or 'ray'"):
+        collect(cfg)
     assert not (tmp_path / "d").exists()
 
 
@@ -110,6 +117,7 @@ def reference(tmp_path_factory):
     return EpisodeDataset.open(collect(_lift_cfg(tmp_path_factory.mktemp("local") / "d", workers=1, envs_per_worker=3)))
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_the_ray_backend_collects_the_local_dataset_tensor_for_tensor(local_ray, reference, tmp_path):
     from rl.data.collection import collect
 
@@ -167,6 +175,7 @@ def _stop_if_running(pid: int, name: str) -> bool:
     return running
 
 
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 @pytest.mark.parametrize("shared_filesystem", [False, True], ids=["driver-commits", "workers-commit"])
 def test_a_ray_worker_killed_mid_collection_is_retried_into_an_exact_dataset(local_ray, reference, tmp_path, shared_filesystem):
     """The kill lands on observed events, never after a delay: a shard committed on disk, and a
@@ -252,11 +261,13 @@ def test_the_ray_bar_counts_episodes_as_workers_finish_them_not_only_per_shard(l
 
 
 # ----------------------------------------------------------------------------- rerank-eval backend=ray
+@pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 def test_rerank_eval_backend_ray_reports_the_local_figures(local_ray, reference, tmp_path):
     from rl.critics.fit import train_critic_from_config
 
     critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 2, "ensemble_size": 2, "hidden_sizes": [32, 32]},
-                                          "dataset": str(reference.root), "split_by": "episode", "val_fraction": 0.25,
+                                          "dataset": str(reference.root), "within_state": {"states": 0},
+                                          "split_by": "episode", "val_fraction": 0.25,
                                           "logger": "none", "progress": False, "torch_threads": 1, "out": str(tmp_path / "critic")})
     from rl.cli import compose
     from rerank.evaluate import evaluate

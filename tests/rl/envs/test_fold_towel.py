@@ -74,9 +74,9 @@ def test_variants_disjoint_and_compile():
         assert sim.model.nq == nq  # fixed layout across variants, so states stay comparable
         s = sim.state()
         assert s.shape == (FoldTowelSim.state_dim(),) and np.isfinite(s).all()
-        w, l = sim.cloth_size
+        w, length = sim.cloth_size
         c = sim.corner_positions()
-        assert abs(np.linalg.norm(c[NL] - c[NR]) - w) < 1e-6 and abs(np.linalg.norm(c[NL] - c[FL]) - l) < 1e-6
+        assert abs(np.linalg.norm(c[NL] - c[NR]) - w) < 1e-6 and abs(np.linalg.norm(c[NL] - c[FL]) - length) < 1e-6
         assert sim.model.flex_edgedamping[0] == pytest.approx(v.params["edge_damping"])
     # compiled models are cached per compile key and copied, never shared between instances
     other = FoldTowelSim()

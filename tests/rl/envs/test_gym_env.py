@@ -172,18 +172,23 @@ def test_replanning_follows_the_policy():
     with pytest.raises(ValueError, match="exceeds the policy's chunk length 1"):
         RolloutRunner(env, UniformBox(-2.0, 2.0), replan_every=8)
     # an SB3 base acts one step at a time: it replans every step whatever the command line says
-    sb3 = {"name": "sb3", "path": "ppo.zip"}
-    cfg = prepare_config({"task": {"name": "gym", "id": "Pendulum-v1"}, "policy": sb3, "replan_every": 8,
-                          "modes": ["online", "branched"]})
-    assert cfg["replan_every"] == 1 and cfg["modes"] == ["online"]
-    reranked = {"name": "reranked", "base": sb3}
-    assert prepare_config({"task": {"name": "gym", "id": "Pendulum-v1"}, "policy": reranked, "replan_every": 8})["replan_every"] == 1
+    import dataclasses
+
+    from rl.cli import compose
+    from rl.policies.config import RerankedPolicyConfig
+
+    evaluate = ["critic_path=c", "replan_every=8", "modes=[online,branched]"]
+    cfg = prepare_config(compose("evaluate", ["task=gym", "task.id=Pendulum-v1", "policy=sb3", "policy.path=ppo.zip", *evaluate]))
+    assert cfg.replan_every == 1 and cfg.modes == ["online"]
+    pendulum = compose("collect", ["task=gym", "task.id=Pendulum-v1", "replan_every=8"])
+    reranked = RerankedPolicyConfig(base={"name": "sb3", "path": "ppo.zip"}, critic_path="c")
+    assert prepare_config(dataclasses.replace(pendulum, policy=reranked)).replan_every == 1
     # a MuJoCo env has simulator state: branched evaluation stays; a chunk policy keeps its replanning
-    flow = {"name": "flow", "checkpoint": "policy.pt"}
-    cfg = prepare_config({"task": {"name": "gym", "id": "Reacher-v5"}, "policy": flow, "replan_every": 4,
-                          "modes": ["online", "branched"]})
-    assert cfg["replan_every"] == 4 and "chunk_len" not in cfg and cfg["modes"] == ["online", "branched"]
-    same = {"task": {"name": "reach"}, "replan_every": 8}
+    flow = compose("evaluate", ["task=gym", "task.id=Reacher-v5", "policy=flow", "policy.checkpoint=policy.pt", *evaluate,
+                                "replan_every=4"])
+    cfg = prepare_config(flow)
+    assert cfg.replan_every == 4 and cfg.policy == flow.policy and cfg.modes == ["online", "branched"]
+    same = compose("collect", ["task=reach"])
     assert prepare_config(same) is same
 
 
@@ -359,6 +364,8 @@ def test_hydra_task_group_composes_a_gym_task():
     from rl.cli import compose
 
     cfg = compose("collect", overrides=["task=gym", "task.id=Pendulum-v1", "policy=sb3", "policy.path=ppo.zip"])
-    assert task_key(cfg["task"]) == "gym:Pendulum-v1"
-    assert cfg["policy"] == {"name": "sb3", "path": "ppo.zip", "algo": None, "td3_noise_std": 0.1, "device": "cpu"}
-    assert prepare_config(cfg)["replan_every"] == 1  # an SB3 agent: one-step chunks
+    from rl.config import plain
+
+    assert task_key(cfg.task) == "gym:Pendulum-v1"
+    assert plain(cfg.policy) == {"name": "sb3", "path": "ppo.zip", "algo": None, "td3_noise_std": 0.1, "device": "cpu"}
+    assert prepare_config(cfg).replan_every == 1  # an SB3 agent: one-step chunks

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -208,15 +211,32 @@ def test_loader_errors(tmp_path):
         load({"name": "flow"})
 
 
+#: run in a fresh interpreter: which of the heavy or optional policy modules are imported, after
+#: importing the loader and after loading a scripted policy through it
+LAZY_PROBE = """
+import json, sys
+HEAVY = ("stable_baselines3", "rl.policies.sb3", "rl.policies.scripted", "rl.policies.flow")
+loaded = lambda: sorted(m for m in HEAVY if m in sys.modules)
+import rl.policies
+from rl.policies.loading import load
+after_import = loaded()
+policy = load({"name": "scripted", "task": "reach"}, seed=1)
+print(json.dumps({"after_import": after_import, "after_scripted": loaded(), "chunk_len": policy.chunk_len}))
+"""
+
+
 def test_scripted_is_lazy():
-    try:
-        import rl.policies.scripted  # noqa: F401
-    except ModuleNotFoundError:
-        with pytest.raises(ImportError, match="rl.policies.scripted"):
-            load({"name": "scripted", "task": "reach"})
-    else:
-        with pytest.raises(ValueError, match="needs 'task'"):
-            load({"name": "scripted"})
-        # configs/policy/scripted.yaml's shape: Hydra's _target_ is dropped, task_name accepted
-        policy = load({"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach"}, seed=1)
-        assert isinstance(policy, ChunkPolicy)
+    """Importing rl.policies and its loader imports no policy implementation (no SB3, no flow
+    network, no scripted machines); loading a scripted policy imports rl.policies.scripted alone,
+    never stable_baselines3. Checked in a fresh process: this one has imported SB3 already."""
+    r = subprocess.run([sys.executable, "-c", LAZY_PROBE], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout.splitlines()[-1])
+    assert got["after_import"] == [], f"importing rl.policies.loading imported {got['after_import']}"
+    assert got["after_scripted"] == ["rl.policies.scripted"], f"loading a scripted policy imported {got['after_scripted']}"
+    assert got["chunk_len"] > 0
+    with pytest.raises(ValueError, match="needs 'task'"):
+        load({"name": "scripted"})
+    # configs/policy/scripted.yaml's shape: Hydra's _target_ is dropped, task_name accepted
+    policy = load({"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach"}, seed=1)
+    assert isinstance(policy, ChunkPolicy)

@@ -17,6 +17,7 @@ from rl import keys
 from rl.critics.fit import train_critic_from_config
 from rl.data.dataset import EpisodeDataset
 from rl.data.formats import export_dataset, import_dataset
+from rl.data.formats.config import DataFormat, ExportConfig, ImportConfig, LeRobotExportConfig
 
 # LeRobot's documentation of the v3.0 format (LeRobotDataset v3.0; its loader's DatasetInfo and
 # DEFAULT_FEATURES): the fields a dataset must have, listed here independently of the writer.
@@ -219,7 +220,8 @@ def test_a_foreign_lerobot_dataset_imports_with_decision_rows(tmp_path):
     assert any("observation.images.top" in x for x in report["dropped"])
     assert any("repeats the last one" in x for x in report["filled"])
     _, metrics = train_critic_from_config({"critic": {"name": "mc", "hidden_sizes": [16], "ensemble_size": 2, "epochs": 2},
-                                           "dataset": str(ds.root), "seed": 0, "val_fraction": 0.34, "logger": "none",
+                                           "dataset": str(ds.root), "within_state": {"states": 0},
+                                           "seed": 0, "val_fraction": 0.34, "logger": "none",
                                            "progress": False, "torch_threads": 1, "out": str(tmp_path / "critic")})
     assert metrics["epochs"] == 2 and np.isfinite(metrics["val_loss"]) and (tmp_path / "critic" / "critic.pt").exists()
 
@@ -250,13 +252,35 @@ def test_mistakes_get_one_line_errors(lift, tmp_path):
         pq.write_table(pq.read_table(f).drop_columns(["next.reward"]), f)
     with pytest.raises(ValueError, match="no next.reward"):
         import_dataset({"format": "lerobot", "path": str(tmp_path / "unrewarded"), "out": str(tmp_path / "o")})
-    with pytest.raises(ValueError, match="valid formats: lerobot, minari"):
+    with pytest.raises(ValueError, match=r"Invalid value 'rlds', expected one of \[lerobot, minari\]"):
         export_dataset({"dataset": str(lift.root), "format": "rlds", "out": str(tmp_path / "x")})
     _export(lift, tmp_path / "lerobot")
     with pytest.raises(ValueError, match="overwrite=true"):
         _export(lift, tmp_path / "lerobot")
     with pytest.raises(ValueError, match="not a LeRobot dataset"):
         _export(lift, tmp_path / "old" / "data", overwrite=True)
+
+
+def test_the_entry_points_take_their_schema_and_refuse_an_unknown_key(lift, tmp_path, assert_same_tables, same_manifest):
+    """``export_dataset`` / ``import_dataset`` take an ExportConfig / ImportConfig or a mapping of
+    its fields; a key the schema lacks is refused up front, with the closest key."""
+    with pytest.raises(ValueError, match="unknown key 'lerobot.fpss': did you mean 'lerobot.fps'"):
+        _export(lift, tmp_path / "x", lerobot={"fpss": 30})
+    with pytest.raises(ValueError, match="unknown key 'side_dat': did you mean 'side_data'"):
+        _export(lift, tmp_path / "x", side_dat=False)
+    assert not (tmp_path / "x").exists()
+    with pytest.raises(ValueError, match="unknown key 'chunk_lenn': did you mean 'chunk_len'"):
+        import_dataset({"format": "lerobot", "path": str(tmp_path / "x"), "out": str(tmp_path / "o"), "chunk_lenn": 16})
+    with pytest.raises(ValueError, match="shard_episodes must be >= 1, got 0"):
+        import_dataset({"format": "lerobot", "path": str(tmp_path / "x"), "out": str(tmp_path / "o"), "shard_episodes": 0})
+    cfg = ExportConfig(dataset=str(lift.root), format=DataFormat.lerobot, out=str(tmp_path / "lerobot"),
+                       lerobot=LeRobotExportConfig(fps=30, task="lift the cube"))
+    summary = export_dataset(cfg)
+    tasks = pq.read_table(tmp_path / "lerobot" / "meta" / "tasks.parquet")
+    assert summary["episodes"] == lift.num_episodes and tasks.column("task").to_pylist() == ["lift the cube"]
+    back = import_dataset(ImportConfig(format=DataFormat.lerobot, path=summary["out"], out=str(tmp_path / "back")))
+    assert_same_tables(lift, EpisodeDataset.open(back))
+    assert same_manifest(lift, EpisodeDataset.open(back))
 
 
 def test_rerank_export_as_the_readme_spells_it(lift, tmp_path, assert_same_tables):

@@ -18,6 +18,7 @@ from rl import keys
 from rl.critics.fit import train_critic_from_config
 from rl.data.dataset import EpisodeDataset
 from rl.data.formats import export_dataset, import_dataset
+from rl.data.formats.config import DataFormat, ExportConfig, ImportConfig, MinariDataFormat, MinariExportConfig
 
 
 @pytest.fixture
@@ -83,6 +84,22 @@ def test_minaris_loader_reads_the_exported_robot_dataset(lift, root):
     assert (root / "chunk-rerank" / "lift-v3" / "chunk_rerank.json").exists()
 
 
+def test_a_typed_config_exports_and_imports_and_an_unknown_key_is_refused(lift, root, tmp_path, assert_same_tables):
+    with pytest.raises(ValueError, match="unknown key 'minari.dataset_ids': did you mean 'minari.dataset_id'"):
+        _export(lift, root, minari={"dataset_ids": "chunk-rerank/typed-v0"})
+    with pytest.raises(ValueError, match="unknown key 'gama': did you mean 'gamma'"):
+        import_dataset({"format": "minari", "path": "chunk-rerank/typed-v0", "out": str(tmp_path / "o"), "gama": 0.9})
+    assert not root.exists()
+    cfg = ExportConfig(dataset=str(lift.root), format=DataFormat.minari, out=str(root), minari=MinariExportConfig(
+        dataset_id="chunk-rerank/typed-v0", data_format=MinariDataFormat.arrow, description="typed"))
+    summary = export_dataset(cfg)
+    assert summary["dataset_id"] == "chunk-rerank/typed-v0"
+    metadata = minari.load_dataset("chunk-rerank/typed-v0").storage.metadata
+    assert metadata["description"] == "typed" and metadata["data_format"] == "arrow"
+    back = import_dataset(ImportConfig(format=DataFormat.minari, path=summary["out"], out=str(tmp_path / "back")))
+    assert_same_tables(lift, EpisodeDataset.open(back))
+
+
 def test_minaris_loader_recovers_the_gym_env_of_a_gym_dataset(pendulum, root):
     _export(pendulum, root)
     dataset = minari.load_dataset(f"chunk-rerank/{pendulum.root.name}-v0")
@@ -139,7 +156,8 @@ def test_a_minari_dataset_of_a_gymnasium_env_imports_with_decision_rows(root, tm
     report = json.loads((ds.root / "import_report.json").read_text())
     assert any("next.success: false" in x for x in report["filled"])
     _, metrics = train_critic_from_config({"critic": {"name": "mc", "hidden_sizes": [16], "ensemble_size": 2, "epochs": 2},
-                                           "dataset": str(ds.root), "seed": 0, "val_fraction": 0.34, "logger": "none",
+                                           "dataset": str(ds.root), "within_state": {"states": 0},
+                                           "seed": 0, "val_fraction": 0.34, "logger": "none",
                                            "progress": False, "torch_threads": 1, "out": str(tmp_path / "critic")})
     assert metrics["epochs"] == 2 and np.isfinite(metrics["val_loss"])
 

@@ -11,6 +11,7 @@ from tensordict import TensorDict
 
 from rl import keys
 from rl.cli import compose
+from rl.config import plain
 from rl.policies.base import ChunkPolicy
 from rl.policies.flow import FlowChunkPolicy, FlowConfig, mean_pairwise_distance, train_flow
 from rl.policies.loading import load
@@ -148,7 +149,7 @@ def test_save_load_round_trip_and_the_generic_loader(trained, tmp_path):
     assert torch.equal(loaded.sample(seeded, 8), a)
     ckpt = torch.load(path, weights_only=True)
     assert ckpt["format"] == "chunk-rerank/flow_policy" and ckpt["config"]["chunk_frame"] == "relative"
-    hydra_cfg = compose("train_policy", ["policy=flow", "dataset=unused", f"policy.checkpoint={path}"])["policy"]
+    hydra_cfg = plain(compose("train_policy", ["policy=flow", "dataset=unused", f"policy.checkpoint={path}"]).policy)
     hydra_cfg["expect_layout"] = {"task": "synthetic", "state_dim": S}
     for generic in (load(str(path)), load({"name": "flow", "checkpoint": str(path), "hidden": 999}), load(hydra_cfg)):
         assert torch.equal(generic.sample(seeded, 8), a)

@@ -5,6 +5,8 @@ import torch
 from tensordict import TensorDict
 
 from rl.cli import compose
+from rl.config import plain
+from rl.policies.config import FlowPolicyConfig
 from rl.policies.flow import FlowConfig, train_flow
 
 
@@ -15,10 +17,13 @@ def test_val_loss_decreases(trained):
 
 
 def test_the_policy_group_composes_the_flow_config_defaults():
-    cfg = compose("train_policy", ["policy=flow", "dataset=unused"])["policy"]
-    assert cfg["name"] == "flow" and cfg["checkpoint"] is None and cfg["temperature"] == 1.0
-    fields = {k: v for k, v in cfg.items() if k not in ("name", "checkpoint")}
-    assert FlowConfig.from_mapping(cfg) == FlowConfig() and set(fields) == set(FlowConfig.__dataclass_fields__)
+    cfg = compose("train_policy", ["policy=flow", "dataset=unused"]).policy
+    assert type(cfg) is FlowPolicyConfig
+    assert cfg.name == "flow" and cfg.checkpoint is None and cfg.temperature == 1.0
+    fields = {k: v for k, v in plain(cfg).items() if k not in ("name", "checkpoint")}
+    assert FlowConfig.from_mapping(plain(cfg)) == FlowConfig() and set(fields) == set(FlowConfig.__dataclass_fields__)
+    flow = FlowConfig.of(cfg)  # the flow's own fields, without the policy group's name and checkpoint
+    assert type(flow) is FlowConfig and flow == FlowConfig() and FlowConfig.of(flow) is flow
     with pytest.raises(ValueError, match=r"expected one of \[sample, velocity\]"):
         compose("train_policy", ["policy=flow", "dataset=unused", "policy.prediction=vel"])
 
@@ -34,6 +39,15 @@ def test_config_errors():
     td = TensorDict({"observation": TensorDict({"state": s}, [16]), "chunk": torch.rand(16, 2, 16)}, [16])
     with pytest.raises(ValueError, match="relative"):  # no pose in the data: no tool to be relative to
         train_flow(FlowConfig(chunk_frame="relative", epochs=1, device="cpu"), td, progress=False)
+
+
+def test_the_policy_groups_config_trains_as_its_flow_fields(tmp_path):
+    from rl.policies.flow import FlowChunkPolicy
+
+    cfg = FlowPolicyConfig(hidden=16, blocks=1, epochs=1, device="cpu", checkpoint="not_read.pt")
+    policy, m = train_flow(cfg, *_rows(32), progress=False, task="synthetic")
+    assert type(policy.cfg) is FlowConfig and not {"name", "checkpoint"} & set(m["config"])
+    assert FlowChunkPolicy.load(policy.save(tmp_path / "flow.pt")).cfg == policy.cfg  # the checkpoint loads as before
 
 
 # ----------------------------------------------------------------------------- fine-tuning and weights

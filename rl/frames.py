@@ -8,10 +8,10 @@ then answers in a fraction of a second instead of after the whole stack has load
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 
-class ChunkFrame(str, Enum):
+class ChunkFrame(StrEnum):
     """The frame of a chunk's positions: as stored, minus the current tool positions, or minus an
     object's position (see :mod:`rl.policies.features`)."""
 
