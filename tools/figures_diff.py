@@ -5,22 +5,26 @@
     python tools/figures_diff.py diff BEFORE.json AFTER.json           # exit 1 when they differ
     python tools/figures_diff.py both --rev REV [--out-dir D]          # REV, then this working tree, then diff
 
+Progress goes to stderr, one line per command; the diff's JSON to stdout.
+
 Issue #26 asks for every README figure, before and after a refactor, on the same seeds, identical.
 
-**What runs.** The README's commands, in a fresh temporary folder, at the toy sizes CI uses: the
+**What runs.** The README's commands, in a fresh working folder, at the toy sizes CI uses: the
 run sections, ``TOY`` word mapping, ``EXTRA`` overrides and helpers of ``tests/test_readme_runs.py``
 (imported from this checkout, so both versions run exactly the same commands, the ones of this
 checkout's README). Two sections CI leaves out run too, each in its own folder, with this script's
 own toy table on top of CI's (``MORE_TOY``, ``SCRIPT_OPTIONS``): "Reproduce" (lift_cube and
 fold_towel, scripted and flow bases) and "An SB3 agent as the base" (SAC on Reacher-v5 and
-Hopper-v5, 300 steps). Not covered: "Install" (nothing to measure), "Self-improvement"
-(``rerank-improve`` drives collect, train and eval, which are covered; its rounds at any size that
-shows something take tens of minutes) and "Scaling up" (a Ray cluster).
+Hopper-v5, 300 steps); each of their commands takes well under a minute at these sizes on a quiet
+machine. Not covered: "Install" (nothing to measure), "Self-improvement" (``rerank-improve``
+rounds; its parts, collect, train and eval, are covered, it runs at toy size in
+``.ci/installed_package``, and it would lengthen a run that already takes about 40 minutes on a
+loaded 2-core machine) and "Scaling up" (a Ray cluster).
 
 **Which code.** Every command is the venv's console script (or its ``python`` for the README's
 scripts, taken from the source) with the source first on ``PYTHONPATH``. The source is a throwaway
-copy (``--source``: its git-listed files; ``--rev``: a detached ``git worktree``, removed afterwards)
-in which ``rl/configs`` links to ``configs`` (pyproject maps ``configs/`` to ``rl.configs``; without
+copy (``--source``: its git-listed files, tracked and untracked, as they are at the start;
+``--rev``: a detached ``git worktree``, removed afterwards) in which ``rl/configs`` links to ``configs`` (pyproject maps ``configs/`` to ``rl.configs``; without
 the link the editable install would serve this checkout's configs). A ``sitecustomize`` beside it
 drops the editable install's import finder, so a module missing from the source fails instead of
 coming from ``/work/main``; the script prints where ``rl``, ``rl.configs`` and ``rerank`` were
@@ -49,6 +53,13 @@ temporary folders (``<work>``, ``<src>``, ``<tmp>``), this machine's host name, 
 Hydra's run folder names, and object addresses (``0x...``). A tensor or a dict is never normalised
 as a whole. The keys normalised are listed in the output (``meta.normalised_keys``), so a reviewer
 can see that no figure hides among them. A result log's lines are compared in a canonical order.
+
+**Cut short, it resumes.** A run lives in its state folder (``--state``, default ``OUT.state``): the
+source copy, the working folder, the commands' logs, and a checkpoint of the working folder after
+each finished command. The same command again (a kill, a failed command fixed) puts the working
+folder back as the last finished command left it and goes on from the next one; the folder's path
+is the same, so a resumed run records what an uninterrupted one does. ``--restart`` discards it;
+at the end it is removed (``--keep`` keeps it). ``both`` with the same ``--out-dir`` resumes too.
 
 **Not compared.** Videos, images, HTML and Markdown reports (rendered from the JSON that is
 compared), Hydra's ``.hydra/*.yaml`` and logs, and text a command prints that is not JSON.
@@ -233,24 +244,38 @@ def _copy_tree(source: Path, dest: Path) -> None:
             shutil.copy2(path, dest / name, follow_symlinks=False)
 
 
-@contextlib.contextmanager
-def source_copy(tmp: Path, source: Path | None, rev: str | None) -> Iterator[Path]:
-    """A throwaway copy of ``source`` or a worktree of ``rev``, with ``rl/configs`` linked."""
-    src = tmp / "src"
-    if rev is not None:
-        subprocess.run(
-            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(src), rev], check=True, capture_output=True, text=True
-        )
-    else:
+def resolve_rev(rev: str) -> str:
+    """The commit ``rev`` names in this repository."""
+    r = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--verify", f"{rev}^{{commit}}"], capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"figures_diff: {rev!r} is not a commit of {ROOT}: {r.stderr.strip()}")
+    return r.stdout.strip()
+
+
+def make_source(src: Path, source: Path | None, commit: str | None) -> None:
+    """``src``: a worktree of ``commit`` or a copy of ``source`` (made once: a resumed run keeps it),
+    with ``rl/configs`` linked."""
+    if commit is not None:
+        if _commit(src) != commit:
+            remove_source(src, worktree=True)
+            subprocess.run(
+                ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(src), commit], check=True, capture_output=True
+            )
+    elif not src.exists():
         assert source is not None
-        src.mkdir()
-        _copy_tree(source.resolve(), src)
-    try:
-        _link_configs(src)
-        yield src
-    finally:
-        if rev is not None:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(src)], check=False, capture_output=True)
+        tmp = src.with_name(src.name + ".tmp")
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        _copy_tree(source.resolve(), tmp)
+        tmp.rename(src)  # whole or absent: a copy cut short is made again
+    _link_configs(src)
+
+
+def remove_source(src: Path, worktree: bool) -> None:
+    if worktree:
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(src)], capture_output=True)
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "prune"], capture_output=True)
+    shutil.rmtree(src, ignore_errors=True)
 
 
 def command_env(src: Path, guard: Path) -> dict[str, str]:
@@ -291,28 +316,112 @@ def _stdout_json(text: str) -> Any:
     return found or None
 
 
-def run_commands(commands: list[Command], src: Path, work: Path, env: dict[str, str]) -> dict[str, Any]:
-    """Run each command in its folder under ``work``; the JSON each printed (:func:`_stdout_json`), by command."""
-    printed: dict[str, Any] = {}
-    logs = work.parent / "logs"
-    logs.mkdir(exist_ok=True)
-    for i, c in enumerate(commands, 1):
-        argv = retarget(c.argv, src)
-        cwd = work / c.folder
-        cwd.mkdir(parents=True, exist_ok=True)
-        start = time.monotonic()
-        r = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
-        took = time.monotonic() - start
-        (logs / f"{i:03d}.log").write_text(f"$ {shlex.join(argv)}\n--- stdout\n{r.stdout}\n--- stderr\n{r.stderr}")
-        shown = shlex.join([Path(c.argv[0]).name, *c.argv[1:]]).replace(f"{ROOT}{os.sep}", "")
-        print(f"[{i}/{len(commands)}] {c.section}: {shown}  ({took:.0f} s, rc {r.returncode})", file=sys.stderr, flush=True)
-        if r.returncode != 0:
-            log = logs / f"{i:03d}.log"
-            raise SystemExit(f"figures_diff: [{c.section}] {c.line}\n  failed (rc {r.returncode}); log {log}\n{r.stderr[-3000:]}")
-        if (out := _stdout_json(r.stdout)) is not None:
-            name = f"{c.folder}/stdout of {shown}"
-            printed[name if name not in printed else f"{name} #{i}"] = out
-    return printed
+def run_command(i: int, c: Command, total: int, src: Path, work: Path, logs: Path, env: dict[str, str]) -> tuple[float, Any]:
+    """Run command ``i`` in its folder under ``work``: (its seconds, the JSON it printed or None)."""
+    argv = retarget(c.argv, src)
+    cwd = work / c.folder
+    cwd.mkdir(parents=True, exist_ok=True)
+    start = time.monotonic()
+    r = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=COMMAND_TIMEOUT_S)
+    took = time.monotonic() - start
+    log = logs / f"{i:03d}.log"
+    log.write_text(f"$ {shlex.join(argv)}\n--- stdout\n{r.stdout}\n--- stderr\n{r.stderr}")
+    print(f"[{i}/{total}] {c.section}: {shown(c)}  ({took:.0f} s, rc {r.returncode})", file=sys.stderr, flush=True)
+    if r.returncode != 0:
+        raise SystemExit(f"figures_diff: [{c.section}] {c.line}\n  failed (rc {r.returncode}); log {log}\n{r.stderr[-3000:]}")
+    return took, _stdout_json(r.stdout)
+
+
+def shown(c: Command) -> str:
+    """A command as the output names it (this checkout's paths relative)."""
+    return shlex.join([Path(c.argv[0]).name, *c.argv[1:]]).replace(f"{ROOT}{os.sep}", "")
+
+
+# ---------------------------------------------------------------- the state folder (a run resumes)
+
+#: <state>/checkpoint holds the working folder as the last finished command left it, and progress.json
+CHECKPOINT = "checkpoint"
+
+
+@dataclass
+class Progress:
+    """What a run has done so far (``<state>/checkpoint/progress.json``)."""
+
+    identity: dict[str, Any]  # the source (or commit) and the commands: a resumed run must match it
+    done: int = 0  # commands finished
+    seconds: float = 0.0  # their time, over every resume
+    printed: dict[str, Any] | None = None  # the JSON they printed, by name
+    resumes: int = 0
+
+
+def _snapshot(work: Path, previous: Path | None, dest: Path) -> None:
+    """Copy ``work`` to ``dest``; a file unchanged since ``previous`` (same size and mtime; copies
+    keep the mtime) is a hard link to its copy there, so a checkpoint costs what changed."""
+    for path in sorted(work.rglob("*")):
+        rel = path.relative_to(work)
+        target = dest / rel
+        if path.is_symlink():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.symlink_to(os.readlink(path))
+        elif path.is_dir():
+            target.mkdir(parents=True, exist_ok=True)
+        else:
+            target.parent.mkdir(parents=True, exist_ok=True)
+            old = previous / rel if previous else None
+            st = path.stat()
+            if (
+                old
+                and old.is_file()
+                and not old.is_symlink()
+                and (o := old.stat()).st_size == st.st_size
+                and o.st_mtime_ns == st.st_mtime_ns
+            ):
+                os.link(old, target)
+            else:
+                shutil.copy2(path, target)
+
+
+def save_checkpoint(state: Path, work: Path, progress: Progress) -> None:
+    """The working folder and ``progress`` as one checkpoint, switched in by renames (a kill at any
+    moment leaves the previous checkpoint or this one)."""
+    current, new, old = state / CHECKPOINT, state / f"{CHECKPOINT}.new", state / f"{CHECKPOINT}.old"
+    shutil.rmtree(new, ignore_errors=True)
+    new.mkdir()
+    _snapshot(work, current / "work" if current.exists() else None, new / "work")
+    (new / "progress.json").write_text(json.dumps(progress.__dict__, indent=1))
+    shutil.rmtree(old, ignore_errors=True)
+    if current.exists():
+        current.rename(old)
+    new.rename(current)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def load_checkpoint(state: Path, work: Path, identity: dict[str, Any]) -> Progress:
+    """The progress of the run in ``state`` (its working folder put back as it was), or a fresh one."""
+    found = next((state / n for n in (CHECKPOINT, f"{CHECKPOINT}.old") if (state / n / "progress.json").is_file()), None)
+    shutil.rmtree(work, ignore_errors=True)
+    if found is None:
+        return Progress(identity, printed={})
+    progress = Progress(**json.loads((found / "progress.json").read_text()))
+    if progress.identity != identity:
+        raise SystemExit(f"figures_diff: {state} holds a run of other code or commands: pass --restart (or delete it)")
+    shutil.copytree(found / "work", work, symlinks=True)
+    progress.resumes += 1
+    print(f"figures_diff: resuming {state} after {progress.done} commands", file=sys.stderr)
+    return progress
+
+
+STATE_MARK = "figures_diff.state"  # a file in every state folder: --restart deletes only such a folder
+
+
+def prepare_state(state: Path, restart: bool) -> None:
+    if state.exists() and not (state / STATE_MARK).is_file():
+        raise SystemExit(f"figures_diff: {state} exists and is not a figures_diff state folder")
+    if restart and state.exists():
+        remove_source(state / "src", worktree=True)
+        shutil.rmtree(state)
+    state.mkdir(parents=True, exist_ok=True)
+    (state / STATE_MARK).write_text("the state of a tools/figures_diff.py run: rerun its command to resume it\n")
 
 
 # ---------------------------------------------------------------- normalising
@@ -557,56 +666,75 @@ def count_values(obj: Any) -> int:
     return 1
 
 
-def run(source: Path | None, rev: str | None, out: Path, sections: list[str] | None = None, keep: bool = False) -> dict[str, Any]:
-    """Run the commands with the source's code in a fresh folder; write and return the figures JSON."""
+def run(
+    source: Path | None,
+    rev: str | None,
+    out: Path,
+    sections: list[str] | None = None,
+    keep: bool = False,
+    state: Path | None = None,
+    restart: bool = False,
+) -> dict[str, Any]:
+    """Run the commands with the source's code in the state folder (default ``<out>.state``; a run
+    cut short resumes there, from its last finished command); write and return the figures JSON."""
     commands = plan(sections)
-    tmp = Path(tempfile.mkdtemp(prefix="figures_diff_")).resolve()
-    start = time.monotonic()
-    done = False
+    commit = resolve_rev(rev) if rev is not None else None
+    state = (state or out.with_name(out.name + ".state")).resolve()
+    prepare_state(state, restart)
+    src, work, guard, logs = state / "src", state / "work", state / "guard", state / "logs"
+    identity = {"source": str(source.resolve()) if source else None, "commit": commit, "commands": [c.argv for c in commands]}
+    progress = load_checkpoint(state, work, identity)
+    make_source(src, source, commit)
+    guard.mkdir(exist_ok=True)
+    logs.mkdir(exist_ok=True)
+    env = command_env(src, guard)
+    imports = check_imports(src, env)
+    printed = progress.printed if progress.printed is not None else {}
     try:
-        with source_copy(tmp, source, rev) as src:
-            guard = tmp / "guard"
-            guard.mkdir()
-            env = command_env(src, guard)
-            imports = check_imports(src, env)
-            work = tmp / "work"
-            printed = run_commands(commands, src, work, env)
-            norm = Normaliser({str(work): "<work>", str(src): "<src>", str(tmp): "<tmp>"}, masked=set())
-            files = record(work, norm)
-            files.update({k: norm.value(v) for k, v in printed.items()})
-            figures = {
-                "meta": {
-                    "source": str(source) if source else None,
-                    "rev": rev,
-                    "commit": _commit(src),
-                    "imports": norm.value(imports),
-                    "wall_s": round(time.monotonic() - start, 1),
-                    "commands": [
-                        {
-                            "section": c.section,
-                            "folder": c.folder,
-                            "line": c.line,
-                            "argv": [a.replace(str(ROOT) + os.sep, "") for a in c.argv[1:]],
-                        }
-                        for c in commands
-                    ],
-                    "normalised_keys": sorted(norm.masked or ()),
-                    "files": len(files),
-                    "values": count_values(files),
-                },
-                "files": files,
-            }
-        done = True
-    finally:
-        if keep or not done:  # a failed run keeps its logs and outputs
-            print(f"figures_diff: kept {tmp}", file=sys.stderr)
-        else:
-            shutil.rmtree(tmp, ignore_errors=True)
+        for i, c in enumerate(commands[progress.done :], progress.done + 1):
+            took, out_json = run_command(i, c, len(commands), src, work, logs, env)
+            if out_json is not None:
+                name = f"{c.folder}/stdout of {shown(c)}"
+                printed[name if name not in printed else f"{name} #{i}"] = out_json
+            progress.done, progress.seconds, progress.printed = i, progress.seconds + took, printed
+            save_checkpoint(state, work, progress)
+    except BaseException:
+        print(f"figures_diff: stopped after {progress.done} commands; the same command resumes from {state}", file=sys.stderr)
+        raise
+    norm = Normaliser({str(work): "<work>", str(src): "<src>", str(state): "<tmp>"}, masked=set())
+    files = record(work, norm)
+    files.update({k: norm.value(v) for k, v in printed.items()})
+    figures = {"meta": _meta(source, rev, commit, norm, imports, progress, commands, files), "files": files}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(figures, indent=1, sort_keys=True))
     meta = figures["meta"]
-    print(f"figures_diff: {meta['files']} files, {meta['values']} values in {meta['wall_s']} s -> {out}", file=sys.stderr)
+    print(f"figures_diff: {meta['files']} files, {meta['values']} values; commands {meta['wall_s']} s -> {out}", file=sys.stderr)
+    if keep:
+        print(f"figures_diff: kept {state}", file=sys.stderr)
+    else:
+        remove_source(src, worktree=commit is not None)
+        shutil.rmtree(state)
     return figures
+
+
+def _meta(
+    source: Path | None,
+    rev: str | None,
+    commit: str | None,
+    norm: Normaliser,
+    imports: dict[str, str],
+    progress: Progress,
+    commands: list[Command],
+    files: dict[str, Any],
+) -> dict[str, Any]:
+    """What ran, where from, and what was normalised (not compared)."""
+    return {
+        "source": str(source) if source else None, "rev": rev, "commit": commit, "imports": norm.value(imports),
+        "wall_s": round(progress.seconds, 1), "resumes": progress.resumes,
+        "commands": [{"section": c.section, "folder": c.folder, "line": c.line,
+                      "argv": [a.replace(str(ROOT) + os.sep, "") for a in c.argv[1:]]} for c in commands],
+        "normalised_keys": sorted(norm.masked or ()), "files": len(files), "values": count_values(files),
+    }  # fmt: skip
 
 
 def _commit(src: Path) -> str | None:
@@ -686,23 +814,26 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument(
         "--out-dir", type=Path, default=None, help="where before.json and after.json go (default: a new temporary folder)"
     )
+    r.add_argument("--state", type=Path, default=None, help="the run's folder (default OUT.state); a run cut short resumes there")
     for p in (r, b):
         p.add_argument(
             "--section", action="append", dest="sections", help="only this README section (repeatable; for a quick look)"
         )
-        p.add_argument("--keep", action="store_true", help="keep the temporary folder (commands' logs and outputs)")
+        p.add_argument("--keep", action="store_true", help="keep the state folder (commands' logs and outputs) at the end")
+        p.add_argument("--restart", action="store_true", help="discard a state folder left by an earlier run")
     args = ap.parse_args(argv)
-    signal.signal(signal.SIGTERM, _terminated)  # a kill still removes the worktree and stops the running command
+    signal.signal(signal.SIGTERM, _terminated)  # a kill stops the running command; the checkpoint stays, to resume
     if not (BIN / "rerank-collect").exists():
         raise SystemExit(f"figures_diff: no rerank-collect beside {sys.executable}: run it with the venv's python")
     if args.cmd == "run":
-        run(args.source, args.rev, args.out, args.sections, args.keep)
+        run(args.source, args.rev, args.out, args.sections, args.keep, args.state, args.restart)
         return 0
     if args.cmd == "diff":
         return print_diff(args.before, args.after)
     out_dir = args.out_dir or Path(tempfile.mkdtemp(prefix="figures_diff_out_"))
-    run(None, args.rev, out_dir / "before.json", args.sections, args.keep)
-    run(ROOT, None, out_dir / "after.json", args.sections, args.keep)
+    for side, source, rev in (("before", None, args.rev), ("after", ROOT, None)):
+        if args.restart or not (out_dir / f"{side}.json").is_file():  # rerun `both` with this --out-dir: it resumes
+            run(source, rev, out_dir / f"{side}.json", args.sections, args.keep, None, args.restart)
     print(f"figures_diff: before {out_dir / 'before.json'}, after {out_dir / 'after.json'}", file=sys.stderr)
     return print_diff(out_dir / "before.json", out_dir / "after.json")
 

@@ -221,3 +221,30 @@ def test_a_decision_cache_is_named_by_its_columns_and_sources(tmp_path):
     assert fd.record_path(cache, tmp_path) == name
     (cache / "cache.json").write_text(json.dumps({**about, "columns": [["chunk"]]}))
     assert fd.record_path(cache, tmp_path) != name
+
+
+def test_a_checkpoint_puts_the_working_folder_back_as_the_last_command_left_it(tmp_path):
+    state, work = tmp_path / "state", tmp_path / "state" / "work"
+    (work / "runs").mkdir(parents=True)
+    (work / "runs" / "metrics.json").write_text('{"r2": 0.5}')
+    (work / "data.bin").write_bytes(b"\x00\x01")
+    (work / "link").symlink_to("runs")
+    identity = {"source": None, "commit": "abc", "commands": [["rerank-collect"], ["rerank-eval"]]}
+    fd.save_checkpoint(state, work, fd.Progress(identity, done=1, seconds=2.0, printed={}))
+    (work / "runs" / "metrics.json").write_text('{"r2": 0.75}')  # the next command rewrites a file in place, then dies
+    (work / "partial.json").write_text("{")
+    progress = fd.load_checkpoint(state, work, identity)
+    assert (progress.done, progress.resumes) == (1, 1)
+    assert (work / "runs" / "metrics.json").read_text() == '{"r2": 0.5}' and not (work / "partial.json").exists()
+    assert (work / "link").is_symlink() and (work / "data.bin").read_bytes() == b"\x00\x01"
+    (work / "runs" / "metrics.json").write_text('{"r2": 0.75}')
+    fd.save_checkpoint(state, work, fd.Progress(identity, done=2, printed={}))
+    kept = state / fd.CHECKPOINT / "work"
+    assert (kept / "runs" / "metrics.json").read_text() == '{"r2": 0.75}'
+    with pytest.raises(SystemExit, match="other code or commands"):
+        fd.load_checkpoint(state, work, {**identity, "commit": "def"})
+
+
+def test_a_fresh_state_starts_from_the_first_command(tmp_path):
+    progress = fd.load_checkpoint(tmp_path, tmp_path / "work", {"commands": []})
+    assert progress.done == 0 and progress.printed == {}
