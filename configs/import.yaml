@@ -5,19 +5,10 @@
 # rows). Any other dataset with rewards is read from its frames; its decision rows are cut every
 # replan_every steps with the next chunk_len actions as the chunk. The import prints, and writes to
 # <out>/import_report.json, what it restored, filled in or left out.
+# every setting, its default and meaning: rl/data/formats/config.py ImportConfig (or: rerank-import --cfg job)
 defaults:
   - import_schema
   - _self_
-
-format: ???            # lerobot | minari
-path: ???              # lerobot: the dataset folder; minari: the dataset folder, or a dataset id under $MINARI_DATASETS_PATH
-out: ???
-overwrite: false
-task: null             # the task name recorded in the manifest; null: the data's own (lerobot:<folder>, gym:<env id>, minari:<id>)
-gamma: null            # null: the exported data's, else 0.99
-chunk_len: null        # null: the exported data's decisions, else 16
-replan_every: null     # null: the exported data's decisions, else 8
-shard_episodes: 32
 
 hydra:
   run:

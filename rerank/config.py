@@ -1,5 +1,6 @@
 """The configs of ``rerank``'s commands: ``rerank-eval`` (:class:`EvaluateConfig`, its branched
-and video settings), ``rerank-render``, ``rerank-demo`` and ``rerank-improve``; :func:`register`
+and video settings), ``rerank-render``, ``rerank-demo``, ``policy=reranked``, and
+``rerank-improve``'s from :mod:`rerank.improve_config`; :func:`register`
 stores them in Hydra's ConfigStore beside ``rl``'s (found through the ``chunk_rerank.schemas``
 entry point, so that ``rl`` never imports ``rerank``).
 
@@ -15,12 +16,49 @@ from typing import Any, ClassVar, List, Optional
 
 from omegaconf import MISSING
 
-from rl.critics.train_config import SplitBy
-from rl.data.config import BCConfig, BCFilter, BCRows
-from rl.data.ray_pool import Backend, RayConfig
+from rl.data.run_config import PoolConfig, RolloutConfig, RunConfig
 from rl.envs.config import VariantSet, task_schema
 from rl.policies.config import policy_schema
+from rerank.improve_config import ImproveConfig
 
+
+
+@dataclass
+class RerankedPolicyConfig:
+    """``policy=reranked`` (:func:`rerank.policy.build_reranked`): a base policy config (typed by its
+    ``name``), a critic (a ``critic.pt``, an SB3 agent's ``.zip``, or a registered scorer: ``random``,
+    ``sb3_q``), N candidates and the selector. ``chunk_len`` is recorded, not used: the chunks are
+    the base's. ``_target_`` lets Hydra's ``instantiate`` build it too.
+
+    Attributes:
+        _recursive_: ``false``: :func:`~rerank.policy.build_reranked` builds the base itself.
+        base: the base policy's config, typed by its ``name`` (by default the task's scripted
+            policy, ``noise: 1.0``, ``chunk_len: 16``).
+        critic_path: a ``critic.pt`` written by ``rerank-train-critic``; an SB3 agent's ``.zip``,
+            or ``sb3_q`` (the SB3 base's own Q nets) (required).
+        n: candidates sampled per decision.
+        selector: ``safe`` (the critic only where it is confidently better than the base's own
+            draw), ``argmax``, ``softmax`` or ``lcb`` (:mod:`rerank.select`), or a mapping such as
+            ``{name: lcb, kappa: 1.0}``.
+        proposal: ``base`` (the base's samples) or ``prior`` (the latent critic's own plans; latent
+            critic only).
+        include_mode: the base's deterministic chunk joins the ``n`` samples as a candidate.
+        record_candidates: every candidate chunk in the decision info (what episode videos draw).
+    """
+
+    name: str = "reranked"
+    _target_: str = "rerank.policy.build_reranked"
+    _recursive_: bool = False
+    base: Any = field(default_factory=lambda: {"name": "scripted", "task_name": "${task.name}", "noise": 1.0, "chunk_len": 16})
+    critic_path: str = MISSING
+    n: int = 16
+    selector: Any = "safe"
+    proposal: str = "base"
+    include_mode: bool = False
+    record_candidates: bool = False
+    chunk_len: int = 16
+
+    AT_LEAST: ClassVar[dict[str, int]] = {"n": 1, "chunk_len": 1}
 
 
 class Mode(StrEnum):
@@ -35,13 +73,20 @@ class Stage(StrEnum):
     eval = "eval"
 
 
-class DistilData(StrEnum):
-    round = "round"
-    all = "all"
-
-
 @dataclass
 class BranchedConfig:
+    """The branched evaluation's budget (ground truth by simulator branching, ``rerank-eval``'s ``branched``).
+
+    Attributes:
+        states: M saved held-out states.
+        n: candidates per state.
+        rollouts: R rollouts per candidate, the base policy continuing.
+        min_candidate_spread: a state is drawn only where a candidate's tool path strays this far
+            from another's (metres).
+        common_noise: a state's candidates meet the same continuation noise in their ``r``-th
+            rollout (common random numbers).
+    """
+
     states: int = 50
     n: int = 16
     rollouts: int = 4
@@ -58,8 +103,21 @@ class Camera(StrEnum):
 
 @dataclass
 class VideoConfig:
-    """How episode videos are rendered (:class:`rerank.videos.VideoSettings`); ``n``: in an
-    evaluation, the reranked arm shown beside the base (``null``: the largest N)."""
+    """How episode videos are rendered (:class:`rerank.videos.VideoSettings`).
+
+    Attributes:
+        n: in an evaluation, the reranked arm shown beside the base (``null``: the largest N).
+        width, height: pixels per camera frame.
+        stride: render every ``stride``-th control step (30 Hz / 2 = 15 fps).
+        cameras: ``top`` (the task camera, the pose contract's frame) and ``overview`` (a free
+            overview camera).
+        fps: the videos' frame rate.
+        gif: write a GIF beside the MP4.
+        gif_scale: the GIF's size, as a fraction of the MP4's.
+        shadows: render shadow maps (they cost ~90% of a software-rendered frame).
+        traces: draw the chunks' traces at each decision (the executed chunk; in an evaluation the
+            N candidates).
+    """
 
     n: Optional[int] = None
     width: int = 256
@@ -76,7 +134,44 @@ class VideoConfig:
 
 
 @dataclass
-class EvaluateConfig:
+class EvaluateConfig(RunConfig, PoolConfig, RolloutConfig):
+    """``rerank-eval`` (``configs/evaluate.yaml``): offline (return prediction), branched (ground truth
+    by simulator branching) and online (paired success of base / random-of-N / reranked-of-N /
+    best-of-N oracle). ``seed``, ``progress``, ``torch_threads``: :class:`~rl.data.run_config.RunConfig`;
+    ``workers``, ``backend``, ``ray``: :class:`~rl.data.run_config.PoolConfig`; ``gamma``,
+    ``replan_every``: :class:`~rl.data.run_config.RolloutConfig`.
+
+    Attributes:
+        task: the task config (the ``task`` group; ``lift_cube``).
+        policy: the base policy's config (the ``policy`` group; ``scripted``).
+        critic_path: the ``critic.pt`` written by ``rerank-train-critic``, an SB3 agent's ``.zip``,
+            or ``sb3_q`` (the SB3 base's own Q nets) (required).
+        extra_critics: more checkpoints scored offline and branched on the same data.
+        variants: ``seen`` or ``unseen`` variants.
+        episodes: paired start states.
+        n: the N of the random-of-N, reranked-of-N and best-of-N arms.
+        oracle_samples: base episodes per start for best-of-N (pass@N needs N <= ``oracle_samples``).
+        random_arm: random-of-N for every N.
+        mode_arm: the base's deterministic chunk (its mode) as an arm.
+        mode_candidate_arm: reranked-of-N with the base's mode among the candidates (N + 1 of them).
+        online_extra_critics: reranked-of-N arms for every extra critic too (else they are scored
+            offline only).
+        modes: which of ``online``, ``offline`` and ``branched`` run.
+        branched: the branched evaluation's budget (:class:`BranchedConfig`).
+        selector: the reranked arms' selector: ``safe``, ``argmax``, ``softmax`` or ``lcb``
+            (:mod:`rerank.select`), or a mapping such as ``{name: lcb, kappa: 1.0}``; ``safe`` is
+            ``{name: safe, kappa: 1.0, mode_kappa: 4.0, margin: 0.0, gate: true}``.
+        extra_selectors: one more reranked-of-N arm per selector and online critic, e.g.
+            ``'[argmax,lcb,softmax]'`` (arms ``reranked/<name>``, ``reranked[<critic>]/<name>``).
+        videos: episode videos of the first K paired episodes, base and reranked-of-N from the
+            same start, as MP4, GIF and a frame strip in ``videos/`` (linked from report.html and
+            report.md), the N candidates drawn at each decision; rendered after the episodes by
+            replaying their recorded commands. ``0``: none.
+        video: how the videos are rendered (:class:`VideoConfig`).
+        envs_per_worker: simulations stepped together in each worker.
+        out: the run folder; ``null``: the Hydra run folder.
+    """
+
     task: Any = MISSING
     policy: Any = MISSING
     critic_path: str = MISSING
@@ -92,26 +187,28 @@ class EvaluateConfig:
     modes: List[Mode] = field(default_factory=lambda: [Mode.online, Mode.offline, Mode.branched])
     branched: BranchedConfig = field(default_factory=BranchedConfig)
     selector: Any = "safe"
-    extra_selectors: List[Any] = field(default_factory=list)  # more reranked-of-N arms, one per selector
+    extra_selectors: List[Any] = field(default_factory=list)
     videos: int = 0
     video: VideoConfig = field(default_factory=VideoConfig)
-    workers: int = 2
     envs_per_worker: int = 8
-    backend: Backend = Backend.local
-    ray: RayConfig = field(default_factory=RayConfig)
-    replan_every: int = 8
-    gamma: float = 0.99
-    seed: int = 0
     out: Optional[str] = None
-    progress: bool = True
-    torch_threads: Any = "auto"  # auto | a positive integer (rl.threads.choose_threads)
 
-    AT_LEAST: ClassVar[dict[str, int]] = {"episodes": 1, "n": 1, "oracle_samples": 1, "videos": 0, "workers": 1, "envs_per_worker": 1, "replan_every": 1}
+    AT_LEAST: ClassVar[dict[str, int]] = {"episodes": 1, "n": 1, "oracle_samples": 1, "videos": 0, "envs_per_worker": 1}
     GROUPS: ClassVar[dict[str, Callable[[str], type]]] = {"task": task_schema, "policy": policy_schema}
 
 
 @dataclass
 class RenderConfig:
+    """``rerank-render`` (``configs/render.yaml``): render recorded episodes of a dataset by replaying
+    their recorded joint commands (no policy needed).
+
+    Attributes:
+        dataset: a folder written by ``rerank-collect`` (required).
+        episodes: the episode ids rendered.
+        out: ``null``: ``<dataset>/videos``.
+        video: how the videos are rendered (:class:`VideoConfig`; ``n`` is unused here).
+    """
+
     dataset: str = MISSING
     episodes: List[int] = field(default_factory=lambda: [0])
     out: Optional[str] = None
@@ -122,6 +219,10 @@ class RenderConfig:
 
 @dataclass
 class DemoCollectConfig:
+    """Attributes:
+        episodes: scripted episodes collected, on seen variants.
+    """
+
     episodes: int = 800
 
     AT_LEAST: ClassVar[dict[str, int]] = {"episodes": 1}
@@ -129,6 +230,13 @@ class DemoCollectConfig:
 
 @dataclass
 class DemoTrainConfig:
+    """Attributes:
+        critic: the critic trained (a ``critic`` group option: ``mc``, ``cql_latent``).
+        epochs: its training epochs.
+        overrides: critic fields, e.g. ``train.overrides={hidden_sizes: [64, 64]}``, over the critic
+            config's (the task's frame and HL-Gauss by default).
+    """
+
     critic: str = "mc"
     epochs: int = 50
     # Any, not Dict: a typed empty dict is a struct node, so train.overrides={epochs: 5} was refused
@@ -139,6 +247,13 @@ class DemoTrainConfig:
 
 @dataclass
 class DemoEvalConfig:
+    """Attributes:
+        episodes: paired start states, on unseen variants.
+        n: the N of the random-of-N, reranked-of-N and best-of-N arms.
+        oracle_samples: base episodes per start for best-of-N.
+        modes: which of ``online``, ``offline`` and ``branched`` run.
+    """
+
     episodes: int = 100
     n: List[int] = field(default_factory=lambda: [4, 16])
     oracle_samples: int = 4
@@ -148,106 +263,37 @@ class DemoEvalConfig:
 
 
 @dataclass
-class DemoConfig:
+class DemoConfig(PoolConfig):
+    """``rerank-demo`` (``configs/demo.yaml``): collect, train a critic and evaluate it, each stage
+    reading the previous stage's files. ``workers``, ``backend``, ``ray``:
+    :class:`~rl.data.run_config.PoolConfig`.
+
+    Attributes:
+        task: the task config (the ``task`` group; ``lift_cube``).
+        policy: the base policy's config (the ``policy`` group; ``scripted``).
+        out: the demo's folder (``data/``, ``critic/``, ``eval/``).
+        stages: which of ``collect``, ``train`` and ``eval`` run (any stage can be rerun alone).
+        force: redo stages whose outputs exist.
+        envs_per_worker: simulations stepped together in each worker (collection and evaluation).
+        seed: the stages' seed.
+        collect: the collection (:class:`DemoCollectConfig`).
+        train: the critic's training (:class:`DemoTrainConfig`).
+        eval: the evaluation (:class:`DemoEvalConfig`).
+    """
+
     task: Any = MISSING
     policy: Any = MISSING
     out: str = "outputs/demo"
     stages: List[Stage] = field(default_factory=lambda: [Stage.collect, Stage.train, Stage.eval])
     force: bool = False
-    workers: int = 2
     envs_per_worker: int = 8
-    backend: Backend = Backend.local
-    ray: RayConfig = field(default_factory=RayConfig)
-    seed: int = 0
+    seed: int = 0  # no RunConfig: the demo's stages show their own progress and choose their threads
     collect: DemoCollectConfig = field(default_factory=DemoCollectConfig)
     train: DemoTrainConfig = field(default_factory=DemoTrainConfig)
     eval: DemoEvalConfig = field(default_factory=DemoEvalConfig)
 
-    AT_LEAST: ClassVar[dict[str, int]] = {"workers": 1, "envs_per_worker": 1}
+    AT_LEAST: ClassVar[dict[str, int]] = {"envs_per_worker": 1}
     GROUPS: ClassVar[dict[str, Callable[[str], type]]] = {"task": task_schema, "policy": policy_schema}
-
-
-@dataclass
-class ImproveCollectConfig:
-    envs_per_worker: int = 128
-    shard_episodes: int = 32
-
-    AT_LEAST: ClassVar[dict[str, int]] = {"envs_per_worker": 1, "shard_episodes": 1}
-
-
-@dataclass
-class ImproveDistilConfig(BCConfig):
-    """How each round's base is fine-tuned (see :mod:`rerank.improve`): the BC rule, the data it
-    reads (``round``: that round's collection, ``all``: every round's so far) and the training
-    fields over the base checkpoint's architecture."""
-
-    filter: BCFilter = BCFilter.success
-    data: DistilData = DistilData.round
-    rows: BCRows = BCRows.decisions
-    epochs: int = 50
-    lr: float = 3e-4
-    batch_size: int = 256
-    weight_decay: float = 1e-4
-    grad_clip: float = 1.0
-    ema: float = 0.999
-    val_fraction: float = 0.1
-    device: str = "auto"
-
-    AT_LEAST: ClassVar[dict[str, int]] = {"epochs": 1, "batch_size": 1}
-
-
-@dataclass
-class ImproveCriticConfig:
-    """How each round's critic is retrained. ``overrides``: critic fields over the round-0 critic's
-    own config (``critic_fit.overrides={epochs: 30}``), checked against that critic's schema before
-    anything runs (:func:`rerank.improve.check_inputs`). Typed ``Any`` with ``None`` for "none":
-    Hydra merges a ``{...}`` override into an existing dict node, and a struct dict node (what a
-    ``Dict`` field with a ``{}`` default is) refuses every key it does not already hold."""
-
-    overrides: Any = None
-    split_by: SplitBy = SplitBy.episode
-    val_fraction: float = 0.2
-    device: Optional[str] = None
-
-
-@dataclass
-class ImproveEvalConfig:
-    episodes: int = 200
-    envs_per_worker: int = 16
-    oracle_samples: int = 1
-    random_arm: bool = False
-    seed: int = 0
-
-    AT_LEAST: ClassVar[dict[str, int]] = {"episodes": 1, "envs_per_worker": 1, "oracle_samples": 1}
-
-
-@dataclass
-class ImproveConfig:
-    task: Any = MISSING
-    base: str = MISSING
-    critic_path: str = MISSING
-    initial_data: List[str] = field(default_factory=list)
-    out: str = "outputs/improve/${task.name}"
-    rounds: int = 3
-    episodes_per_round: int = 1000
-    n: int = 16
-    selector: Any = "safe"
-    temperature: Optional[float] = None
-    seed: int = 0
-    workers: int = 2
-    backend: Backend = Backend.local
-    ray: RayConfig = field(default_factory=RayConfig)
-    gamma: float = 0.99
-    replan_every: int = 8
-    collect: ImproveCollectConfig = field(default_factory=ImproveCollectConfig)
-    distil: ImproveDistilConfig = field(default_factory=ImproveDistilConfig)
-    critic_fit: ImproveCriticConfig = field(default_factory=ImproveCriticConfig)
-    eval: ImproveEvalConfig = field(default_factory=ImproveEvalConfig)
-    progress: bool = True
-    torch_threads: Any = "auto"  # auto | a positive integer (rl.threads.choose_threads)
-
-    AT_LEAST: ClassVar[dict[str, int]] = {"rounds": 0, "episodes_per_round": 1, "n": 1, "workers": 1, "replan_every": 1}
-    GROUPS: ClassVar[dict[str, Callable[[str], type]]] = {"task": task_schema}
 
 
 #: rerank's command schemas, by their ConfigStore names (each ``configs/<command>.yaml`` names its own first)

@@ -23,7 +23,7 @@ from rerank.report_tables import fmt, fmt_p, is_missing, pct, per_n, sorted_arms
 __all__ = ["ALPHA", "Cell", "Headline", "Verdict", "headline", "headline_cells", "verdict"]
 
 ALPHA = 0.05
-#: what rerank-eval's line about a critic gated off as untrusted says (rerank.evaluate.gated_line)
+#: what rerank-eval's line about a critic gated off as untrusted says (rerank.eval_branched.gated_line)
 GATE_MARK = "executes the base's own draw"
 
 Level = Literal["gain", "none", "warning", "loss"]

@@ -57,84 +57,25 @@ checkpoint comes out). ``seconds`` in a stage file is the wall time of the attem
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, fields, replace
 from pathlib import Path
 from typing import Any
 
-from rerank.config import DistilData, EvaluateConfig, ImproveConfig, ImproveCriticConfig, Mode
-from rl.cli import compose, hydra_command, override
+from rerank.improve_config import ImproveConfig
+from rerank.improve_round_configs import (collect_config, critic_config, critic_datasets, critic_overrides, eval_config, finetune_config,
+                                    retrained_critic_config)
+from rerank.improve_run import RunFolder, sha256
+from rl.cli import hydra_command
 from rl.config import plain, typed
 from rl.data import store
-from rl.data.config import BCConfig, CollectConfig, TrainPolicyConfig, WorkerStart
-from rl.envs.config import VariantSet
-from rl.policies.config import FlowPolicyConfig, RerankedPolicyConfig
 from rl.threads import choose_threads, set_torch_threads
 
 STAGES = ("collect", "finetune", "critic", "eval")
 #: config fields that change no result, so a rerun may change them and still resume the run
 FREE_FIELDS = ("rounds", "progress", "workers", "torch_threads", "out", "backend", "ray")
-COLLECT_SEED_STRIDE = 1000
-
-
-# ----------------------------------------------------------------------------- paths
-class RunFolder:
-    """Where round ``k``'s stages write, and their done markers."""
-
-    def __init__(self, root: Path):
-        self.root = Path(root)
-
-    def round(self, k: int) -> Path:
-        return self.root / f"round_{k}"
-
-    def data(self, k: int) -> Path:
-        return self.round(k) / "data"
-
-    def policy(self, k: int) -> Path:
-        return self.round(k) / "policy" / "policy.pt"
-
-    def critic(self, k: int) -> Path:
-        return self.round(k) / "critic" / "critic.pt"
-
-    def eval(self, k: int) -> Path:
-        return self.round(k) / "eval"
-
-    def marker(self, k: int, stage: str) -> Path:
-        return self.round(k) / f"{stage}.json"
-
-    def done(self, k: int, stage: str) -> dict | None:
-        path = self.marker(k, stage)
-        return json.loads(path.read_text()) if path.exists() else None
-
-    def log(self, event: str, k: int, stage: str, **extra: Any) -> None:
-        """Append a stage event to ``events.jsonl`` (flushed and synced: a kill loses none)."""
-        import os
-
-        line = json.dumps({"event": event, "round": k, "stage": stage, "time": time.time(), **extra})
-        with open(self.root / "events.jsonl", "a") as fh:
-            fh.write(line + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-
-    def events(self) -> list[dict]:
-        path = self.root / "events.jsonl"
-        if not path.exists():
-            return []
-        out = []
-        for line in path.read_text().splitlines():
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:  # a torn last line
-                pass
-        return out
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
 # ----------------------------------------------------------------------------- checks
@@ -229,114 +170,6 @@ def check_run_folder(run: RunFolder, cfg: ImproveConfig) -> None:
     run.root.mkdir(parents=True, exist_ok=True)
     store.write_json_atomic(path, {"identity": ident, "config": plain(cfg)})
 
-
-# ----------------------------------------------------------------------------- configs of the stages
-# Each stage runs another command's config: what that command's YAML composes (rl.cli.compose, as
-# its command line would), with the loop's settings set over it (dataclasses.replace).
-def flow_config(cfg: ImproveConfig, checkpoint: Path) -> FlowPolicyConfig:
-    """The policy config of a flow base checkpoint, at the run's temperature (``temperature: null``:
-    the checkpoint's). Its fields are the checkpoint's own: a flow config's sampling fields
-    (``temperature``, ``num_steps``, ``device``) apply to the policy it loads, so the schema's
-    defaults would override what the checkpoint was trained with; ``device``: the CPU, where a
-    checkpoint is loaded without one."""
-    from rl.policies.flow import FlowChunkPolicy
-
-    values = {**asdict(FlowChunkPolicy.load(checkpoint).cfg), "device": "cpu"}
-    if cfg.temperature is not None:
-        values["temperature"] = float(cfg.temperature)
-    return FlowPolicyConfig(**values, checkpoint=str(checkpoint))
-
-
-def reranked_config(cfg: ImproveConfig, base: Path, critic: Path, chunk_len: int) -> RerankedPolicyConfig:
-    return RerankedPolicyConfig(base=plain(flow_config(cfg, base)), critic_path=str(critic), n=int(cfg.n), selector=cfg.selector,
-                                chunk_len=chunk_len)
-
-
-def collect_config(cfg: ImproveConfig, run: RunFolder, k: int, chunk_len: int) -> CollectConfig:
-    return replace(compose("collect"), task=cfg.task, policy=reranked_config(cfg, run.policy(k - 1), run.critic(k - 1), chunk_len),
-                   episodes=cfg.episodes_per_round, workers=cfg.workers, envs_per_worker=cfg.collect.envs_per_worker,
-                   variant_set=VariantSet.seen,  # the loop's own: the evaluation holds the unseen variants out
-                   out=str(run.data(k)), seed=cfg.seed + COLLECT_SEED_STRIDE * k, gamma=cfg.gamma, replan_every=cfg.replan_every,
-                   shard_episodes=cfg.collect.shard_episodes, progress=cfg.progress,
-                   # this process trains with several torch threads between collections: its workers
-                   # run with 1 each, and forked ones would inherit a used thread pool (rl.data.pool), so they are spawned
-                   torch_threads=1, worker_start=WorkerStart.spawn, **backend_fields(cfg))
-
-
-def finetune_config(cfg: ImproveConfig, run: RunFolder, k: int) -> TrainPolicyConfig:
-    d = cfg.distil
-    data = [str(run.data(k))] if d.data == DistilData.round else [str(run.data(j)) for j in range(1, k + 1)]
-    dataset = data[0] if len(data) == 1 else data
-    base = compose("train_policy", ["policy=flow", override("dataset", dataset)])
-    training = {f: getattr(d, f) for f in ("epochs", "lr", "batch_size", "weight_decay", "grad_clip", "ema", "device")}
-    return replace(base, policy=replace(base.policy, **training), seed=cfg.seed + k, val_fraction=d.val_fraction,
-                   bc=BCConfig(**{f.name: getattr(d, f.name) for f in fields(BCConfig)}), init=str(run.policy(k - 1)), rows=d.rows,
-                   progress=cfg.progress, torch_threads=cfg.torch_threads, out=str(run.policy(k).parent))
-
-
-def critic_datasets(cfg: ImproveConfig, run: RunFolder, k: int) -> list[tuple[str, int | None]]:
-    """``(dataset, round)`` of every rollout so far: the initial data (round ``None``), then rounds 1..k."""
-    initial = [(str(Path(p).expanduser().resolve()), None) for p in cfg.initial_data]
-    return initial + [(str(run.data(j)), j) for j in range(1, k + 1)]
-
-
-def critic_overrides(fit: ImproveCriticConfig) -> dict:
-    """``critic_fit.overrides`` as a dict (``None``: no overrides); anything but a mapping is an error."""
-    overrides = fit.overrides
-    if overrides is None:
-        return {}
-    if not isinstance(overrides, Mapping):
-        raise ValueError(f"critic_fit.overrides must be a dict of critic fields, e.g. critic_fit.overrides={{epochs: 30}}, "
-                         f"got {overrides!r}")
-    return dict(overrides)
-
-
-def retrained_critic_config(initial: dict, fit: ImproveCriticConfig) -> Any:
-    """The config a round's critic retrains with (a :class:`~rl.critics.config.CriticConfig`): the
-    round-0 critic's own config with ``critic_fit.overrides`` (and ``critic_fit.device``) on top,
-    validated against that critic's schema, so an unknown or out-of-range field is a one-line
-    ``ValueError`` naming the valid ones."""
-    from rl.critics.config import CriticConfig
-
-    critic_cfg = {**initial, **critic_overrides(fit)}
-    if fit.device:
-        critic_cfg["device"] = fit.device
-    try:
-        return CriticConfig.from_dict(critic_cfg)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"critic_fit.overrides {critic_overrides(fit)} do not fit the round-0 critic's config: {e}") from e
-
-
-def critic_config(cfg: ImproveConfig, run: RunFolder, k: int) -> Any:
-    """The round's ``rerank-train-critic`` config (a :class:`~rl.critics.train_config.TrainCriticConfig`)."""
-    from rl.critics import load as load_critic
-    from rl.critics.train_config import Logger
-
-    fit = cfg.critic_fit
-    critic = retrained_critic_config(load_critic(run.critic(0)).cfg.to_dict(), fit)
-    base = compose("train_critic", [f"critic={critic.name}", override("dataset", [p for p, _ in critic_datasets(cfg, run, k)])])
-    return replace(base, critic=critic, seed=cfg.seed + k, split_by=fit.split_by, val_fraction=fit.val_fraction,
-                   logger=Logger.none,  # the loop's stage files are its record
-                   # no within-state estimate (rerank-train-critic's within_state.states): the loop's critics
-                   # have always been trained without one, and the safe selector reads it from the checkpoint
-                   within_state=replace(base.within_state, states=0),
-                   progress=cfg.progress, torch_threads=cfg.torch_threads, out=str(run.critic(k).parent))
-
-
-def eval_config(cfg: ImproveConfig, run: RunFolder, k: int) -> EvaluateConfig:
-    e = cfg.eval
-    return replace(compose("evaluate", [override("critic_path", str(run.critic(k)))]), task=cfg.task,
-                   policy=flow_config(cfg, run.policy(k)), variants=VariantSet.unseen, episodes=e.episodes, n=[int(cfg.n)],
-                   oracle_samples=e.oracle_samples, random_arm=e.random_arm, modes=[Mode.online], selector=cfg.selector,
-                   workers=cfg.workers, envs_per_worker=e.envs_per_worker, replan_every=cfg.replan_every, gamma=cfg.gamma,
-                   seed=e.seed, out=str(run.eval(k)), progress=cfg.progress,
-                   torch_threads=1,  # 1 per worker, as in the collection: this process trains with several
-                   **backend_fields(cfg))
-
-
-def backend_fields(cfg: ImproveConfig) -> dict:
-    """Where the round's collection and evaluation run (``backend``, ``ray``): as the loop's own config says."""
-    return {"backend": cfg.backend, "ray": cfg.ray}
 
 
 # ----------------------------------------------------------------------------- the stages

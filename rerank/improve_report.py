@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from rerank import metrics as M
-from rerank.config import ImproveConfig
+from rerank.improve_config import ImproveConfig
 from rerank.report_tables import fmt_p
 from rl.config import typed
 from rl.data import store

@@ -234,25 +234,33 @@ class RerankedPolicy(TensorDictModuleBase):
 
 def build_reranked(base: Mapping[str, Any], critic_path: str, n: int, selector: Mapping[str, Any] | str, proposal: str,
                    include_mode: bool, record_candidates: bool, chunk_len: int, seed: int = 0) -> RerankedPolicy:
-    """Hydra entry (``policy=reranked``, :class:`~rl.policies.config.RerankedPolicyConfig`'s fields,
+    """Hydra entry (``policy=reranked``, :class:`~rerank.config.RerankedPolicyConfig`'s fields,
     every one given: :func:`rl.policies.loading.build_policy` types the config first): a base policy
     config (typed by its ``name``, :func:`rl.policies.config.policy_config`) and a critic: a
     checkpoint path (a critic.pt, or an SB3 agent's .zip whose Q networks score), ``"random"``
-    (random-of-N) or ``"sb3_q"`` (the SB3 base's own Q networks). ``chunk_len`` is recorded, not
-    used: the policy's chunks are its base's."""
+    (random-of-N) or ``"sb3_q"`` (the SB3 base's own Q networks): a registered scorer
+    (:func:`rl.critics.registry.scorer_names`). ``chunk_len`` is recorded, not used: the policy's
+    chunks are its base's."""
     from rl.critics import load as load_critic
+    from rl.critics.registry import make_scorer, scorer_names
     from rl.policies.config import policy_config
     from rl.policies.loading import build_policy
-    from rl.critics.sb3_q import SB3QCritic
-    from rerank.random_critic import RandomCritic
 
     base_policy = build_policy(policy_config(base), seed=seed + 7)
-    if critic_path == "random":
-        critic_model = RandomCritic(seed)
-    elif critic_path == "sb3_q":
-        critic_model = SB3QCritic(base_policy)
+    if critic_path in scorer_names():  # a scorer made for this base (random, sb3_q), not a file
+        critic_model = make_scorer(critic_path, base_policy, seed)
     else:
         critic_model = load_critic(critic_path)
     sel = make_selector(selector) if isinstance(selector, str) else make_selector(**dict(selector))
     return RerankedPolicy(base_policy, critic_model, n=n, selector=sel, proposal=proposal, seed=seed, include_mode=include_mode,
                           record_candidates=record_candidates)
+
+
+def build_reranked_policy(cfg: Any) -> RerankedPolicy:
+    """``policy=reranked``'s registered builder (:mod:`rerank.parts`): :func:`build_reranked` of a
+    typed :class:`~rerank.config.RerankedPolicyConfig`'s fields (seeded afterwards by
+    :func:`rl.policies.loading.build_policy`)."""
+    from rl.config import plain
+
+    fields = {k: v for k, v in plain(cfg).items() if k not in ("name", "_target_", "_recursive_")}
+    return build_reranked(**fields)

@@ -19,3 +19,8 @@ class RandomCritic:
         # per row from the observation's noise seeds when it has them (rl.policies.noise)
         mean = RowNoise(chunks.shape[0], row_seeds(obs), self.generator).rand(chunks.shape[1])
         return mean, torch.zeros_like(mean)
+
+
+def random_scorer(base: object, seed: int) -> RandomCritic:
+    """The ``random`` critic (:mod:`rerank.parts`): a uniform scorer seeded by ``seed`` (``base`` unused)."""
+    return RandomCritic(seed)

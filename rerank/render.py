@@ -22,8 +22,7 @@ from rl.cli import hydra_command
 from rl.config import typed
 from rl.data.dataset import EpisodeDataset
 from rl.data.rollout import episode_spec
-from rl.envs.gym_names import is_gym_task
-from rl.envs.gym_task import task_supports_state
+from rl.envs.registry import supports_state
 from rerank.config import RenderConfig
 from rerank.videos import RECORDING_FORMAT, VideoSettings, paired_video, video_name
 
@@ -62,7 +61,7 @@ def render_dataset(cfg: RenderConfig | Mapping[str, Any]) -> list[dict]:
 
     cfg = typed(RenderConfig, cfg)
     ds = EpisodeDataset.open(Path(cfg.dataset).expanduser())
-    if is_gym_task(ds.task) and not task_supports_state(ds.task):
+    if not supports_state(ds.task):
         raise ValueError(f"rerank-render replays episodes in their simulator; {ds.task} is not MuJoCo-backed and has "
                          "none to replay (a robot task, a MuJoCo gym env or Meta-World)")
     settings = VideoSettings.from_config(cfg.video)

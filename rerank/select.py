@@ -143,10 +143,10 @@ class SafeSelector(_Selector):
         return idx, (best != 0) & ~take
 
 
-SELECTORS = {"argmax": ArgmaxSelector, "softmax": SoftmaxSelector, "lcb": LCBSelector, "safe": SafeSelector}
-
-
 def make_selector(name: str = "argmax", **kwargs):
+    """The selector registered as ``name`` (:data:`rerank.parts.SELECTORS`) with its settings."""
+    from rerank.parts import SELECTORS
+
     if name not in SELECTORS:
-        raise ValueError(f"unknown selector {name!r}; valid: {sorted(SELECTORS)}")
-    return SELECTORS[name](**kwargs)
+        raise ValueError(f"unknown selector {name!r}; valid: {sorted(SELECTORS.names())}")
+    return SELECTORS.get(name).build(**kwargs)

@@ -26,7 +26,6 @@ import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -36,15 +35,15 @@ import torch
 from rl import keys
 from rl.data.rollout import EpisodeRecord, state_digest
 from rl.config import typed
-from rl.envs.gym_names import is_gym_task
+from rl.envs.families import family_part
 from rl.envs.registry import replay_sim
-from rl.envs.render import TASK_VIEW, EpisodeReplay, SceneRenderer, ViewCrop, chunk_traces, score_colors
+from rl.envs.render import TASK_VIEW, EpisodeReplay, SceneRenderer, ViewCrop, chunk_traces
 from rl.robot.model import CAMERA_NAME
 from rerank.config import VideoConfig
+from rerank.video_labels import FG, font_size, label_view, legend, outcome, text_panel, view_font_size
 
 RECORDING_FORMAT = "chunk-rerank/recording"
 _MACRO = 16  # H.264 frames are coded in 16x16 blocks: frames are padded to multiples of it
-_GREEN, _RED, _FG, _BG = (120, 220, 120), (240, 110, 100), (235, 235, 235), (24, 24, 28)
 
 
 _DEFAULTS = VideoConfig()  # the defaults live once, in the config schema (configs/evaluate.yaml's video:)
@@ -191,80 +190,14 @@ def render_recording(recording: dict, settings: VideoSettings) -> list[tuple[int
     return frames
 
 
-# ------------------------------------------------------------------------------------ labels and layout
-@lru_cache(maxsize=8)
-def _font(size: int):
-    from PIL import ImageFont
-
-    return ImageFont.load_default(size=size)
-
-
-def _font_size(width: int) -> int:
-    return int(np.clip(width // 17, 9, 18))
-
-
-def _text_panel(width: int, lines: Sequence[tuple[str, tuple[int, int, int]]], size: int) -> np.ndarray:
-    """A dark panel ``[h, width, 3]`` with one text line per ``(text, colour)``."""
-    from PIL import Image, ImageDraw
-
-    pad, step = max(2, size // 4), size + max(2, size // 4)
-    img = Image.new("RGB", (width, pad * 2 + step * len(lines)), _BG)
-    draw = ImageDraw.Draw(img)
-    for i, (text, color) in enumerate(lines):
-        draw.text((pad + 1, pad + i * step), text, fill=color, font=_font(size))
-    return np.asarray(img)
-
-
-def _legend(width: int, size: int, text: str, scale: bool = True) -> np.ndarray:
-    """The footer: ``text`` and the score colour scale (low -> high; thick = chosen), or without
-    ``scale`` (no candidates drawn) what the white path is."""
-    from PIL import Image, ImageDraw
-
-    if not scale:
-        return _text_panel(width, [(text, _FG), ("white path: the chunk being executed", _FG)], size)
-    panel = _text_panel(width, [(text, _FG), ("", _FG)], size)
-    img = Image.fromarray(panel)
-    draw = ImageDraw.Draw(img)
-    pad = max(2, size // 4)
-    y = pad + size + max(2, size // 4)
-    label = "critic score: low"
-    draw.text((pad + 1, y), label, fill=_FG, font=_font(size))
-    x0 = pad + 4 + int(draw.textlength(label, font=_font(size)))
-    tail = "high, thick = chosen"
-    room = width - x0 - int(draw.textlength(tail, font=_font(size))) - 2 * pad
-    bar = int(np.clip(room, 0, max(24, width // 4)))
-    if bar < 12:  # a narrow frame: the words alone
-        ImageDraw.Draw(img).text((x0, y), "-> " + tail, fill=_FG, font=_font(size))
-        return np.asarray(img)
-    colors = (score_colors(np.linspace(0, 1, bar))[:, :3] * 255).astype(np.uint8)
-    arr = np.asarray(img).copy()
-    arr[y + 2 : y + size, x0 : x0 + bar] = colors[None]
-    img = Image.fromarray(arr)
-    ImageDraw.Draw(img).text((x0 + bar + 4, y), tail, fill=_FG, font=_font(size))
-    return np.asarray(img)
-
-
-def label_view(frame: np.ndarray, text: str, size: int) -> np.ndarray:
-    """``frame`` with ``text`` (a camera's name) in its top-left corner, light on a dark box, so a
-    view says which camera it is; the frame itself is not changed."""
-    from PIL import Image, ImageDraw
-
-    img = Image.fromarray(frame)
-    draw = ImageDraw.Draw(img, "RGBA")
-    pad = max(1, size // 4)
-    left, top, right, bottom = draw.textbbox((pad + 2, pad + 1), text, font=_font(size))
-    draw.rectangle((0, 0, right + pad + 1, bottom + pad), fill=(*_BG, 190))  # translucent: the scene stays visible
-    draw.text((pad + 2, pad + 1), text, fill=_FG, font=_font(size))
-    return np.asarray(img)
-
-
+# ------------------------------------------------------------------------------------ layout (text: rerank.video_labels)
 #: what a gym-family task's views are labelled with (rl.envs.render: its own top camera or a free one)
 GYM_CAMERA_LABELS = {"top": "top view", "overview": "overview camera"}
 
 
 def _views(frames: dict[str, np.ndarray], settings: VideoSettings, size: int, task: str = "") -> list[np.ndarray]:
     """One recording's views at one step, top to bottom in ``settings.cameras``' order, each labelled."""
-    if is_gym_task(task):  # no task camera, no zoomed window (rl.envs.render._model_cameras)
+    if not family_part(task).extra("task_camera", False):  # no task camera, no zoomed window (rl.envs.render._model_cameras)
         return [label_view(frames[c], GYM_CAMERA_LABELS.get(c, c), size) for c in settings.cameras]
     return [label_view(frames[c], settings.camera_label(c), size) for c in settings.cameras]
 
@@ -274,32 +207,23 @@ def _pad(frame: np.ndarray, multiple: int = _MACRO) -> np.ndarray:
     return np.pad(frame, ((0, -h % multiple), (0, -w % multiple), (0, 0)))
 
 
-def _outcome(rec: dict) -> tuple[str, tuple[int, int, int]]:
-    return ("success", _GREEN) if rec["success"] else ("failure", _RED)
-
-
 def compose_frame(recordings: Sequence[dict], frames: Sequence[dict[str, np.ndarray]], steps: Sequence[int],
                   settings: VideoSettings, footer: str | None) -> np.ndarray:
     """One video frame: per recording a column (label bar, then one labelled view per camera), and
     ``footer`` (the start digest and the score colour scale) below, unless it is ``None``."""
-    size = _font_size(settings.width)
+    size = font_size(settings.width)
     cols = []
     for rec, fr, t in zip(recordings, frames, steps):
-        word, color = _outcome(rec)
+        word, color = outcome(rec)
         n = int(rec["steps"])
         step = f"step {t}/{n}" + ("  (ended)" if t >= n else "")
-        head = _text_panel(settings.width, [(rec["label"], _FG), (f"episode {rec['episode']}: {word}", color), (step, _FG)], size)
-        cols.append(np.concatenate([head] + _views(fr, settings, _view_font_size(settings.width), rec.get("task", "")),
+        head = text_panel(settings.width, [(rec["label"], FG), (f"episode {rec['episode']}: {word}", color), (step, FG)], size)
+        cols.append(np.concatenate([head] + _views(fr, settings, view_font_size(settings.width), rec.get("task", "")),
                                    axis=0))
     body = np.concatenate(cols, axis=1)
     if footer is None:
         return _pad(body)
-    return _pad(np.concatenate([body, _legend(body.shape[1], size, footer, _has_scores(recordings))], axis=0))
-
-
-def _view_font_size(width: int) -> int:
-    """The camera label's font: a little smaller than the label bars', it sits on the picture."""
-    return max(8, round(0.85 * _font_size(width)))
+    return _pad(np.concatenate([body, legend(body.shape[1], size, footer, _has_scores(recordings))], axis=0))
 
 
 def _has_scores(recordings: Sequence[dict]) -> bool:
@@ -361,20 +285,20 @@ def frame_strip(recordings: Sequence[dict], rendered: Sequence[list], settings: 
     if more > 0 and longest > key_steps[-1]:
         key_steps += [int(t) for t in np.linspace(key_steps[-1], longest, more + 1).round()[1:]]
     steps = sorted(set(key_steps))
-    size = _font_size(settings.width)
+    size = font_size(settings.width)
     rows = []
     for rec, frames in zip(recordings, rendered):
-        word, color = _outcome(rec)
+        word, color = outcome(rec)
         cells = []
         for t in steps:
             shown, fr = max(((s, f) for s, f in frames if s <= t), key=lambda x: x[0])
-            head = _text_panel(settings.width, [(f"{rec['label']}, step {shown}" + (" (ended)" if shown < t else ""), _FG),
+            head = text_panel(settings.width, [(f"{rec['label']}, step {shown}" + (" (ended)" if shown < t else ""), FG),
                                                 (f"episode {rec['episode']}: {word}", color)], size)
-            view = label_view(fr[camera], settings.camera_label(camera), _view_font_size(settings.width))
+            view = label_view(fr[camera], settings.camera_label(camera), view_font_size(settings.width))
             cells.append(np.pad(np.concatenate([head, view], axis=0), ((0, 0), (0, 2), (0, 0))))
         rows.append(np.pad(np.concatenate(cells, axis=1), ((0, 2), (0, 0), (0, 0))))
     strip = np.concatenate(rows, axis=0)
-    return np.concatenate([strip, _legend(strip.shape[1], size, _footer(recordings), _has_scores(recordings))], axis=0)
+    return np.concatenate([strip, legend(strip.shape[1], size, _footer(recordings), _has_scores(recordings))], axis=0)
 
 
 def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: Path, name: str,

@@ -9,33 +9,41 @@ choices in the message. The schemas live beside what they configure: tasks in
 :mod:`rl.data.config`, export and import in :mod:`rl.data.formats.config`, critics in
 :mod:`rl.critics.config` and :mod:`rl.critics.train_config`; ``rerank``'s commands in
 :mod:`rerank.config`, found through the ``chunk_rerank.schemas`` entry point (``rl`` never
-imports ``rerank``). What types cannot say is checked by :func:`rl.config.check`.
+imports ``rerank``). The config-group options are the registered parts' schemas (task families,
+policies, critics: :mod:`rl.registry`), so a part another package registers is an option too.
+What types cannot say is checked by :func:`rl.config.check`.
 
 Torch-free: a command answers ``--help`` or a config error without loading the stack (:mod:`rl.cli`).
 """
 
 from __future__ import annotations
 
-from rl.critics.config import CQLLatentConfig, MCConfig
 from rl.critics.train_config import TrainCriticConfig
 from rl.data.config import CollectConfig, TrainPolicyConfig
 from rl.data.formats.config import ExportConfig, ImportConfig
-from rl.envs.config import GymTaskConfig, MetaWorldTaskConfig, RobotTaskConfig
-from rl.policies.config import FlowPolicyConfig, RerankedPolicyConfig, SB3PolicyConfig, ScriptedPolicyConfig
 
 #: the entry-point group through which other packages (``rerank``) add their command schemas
 ENTRY_POINTS = "chunk_rerank.schemas"
 
-GROUPS: dict[str, dict[str, type]] = {
-    "task": {"robot_schema": RobotTaskConfig, "gym_schema": GymTaskConfig, "metaworld_schema": MetaWorldTaskConfig},
-    "policy": {"scripted_schema": ScriptedPolicyConfig, "flow_schema": FlowPolicyConfig, "sb3_schema": SB3PolicyConfig,
-               "reranked_schema": RerankedPolicyConfig},
-    "critic": {"mc_schema": MCConfig, "cql_latent_schema": CQLLatentConfig},
-}
 #: the commands' schemas by ConfigStore name; :func:`register` adds the entry points' (rerank-eval, ...)
 COMMANDS: dict[str, type] = {"collect_schema": CollectConfig, "train_critic_schema": TrainCriticConfig,
                              "train_policy_schema": TrainPolicyConfig, "export_schema": ExportConfig,
                              "import_schema": ImportConfig}
+
+
+def registries() -> list:
+    """The registries whose parts are config-group options: task families, policies, critics."""
+    from rl.critics.registry import CRITICS
+    from rl.envs.families import TASK_FAMILIES
+    from rl.policies.registry import POLICIES
+
+    return [TASK_FAMILIES, POLICIES, CRITICS]
+
+
+def group_options() -> dict[str, dict[str, type]]:
+    """Every registered part's schema as its config group's ``<name>_schema`` option (what a YAML
+    file's defaults list names first): ``{"task": {"robot_schema": RobotTaskConfig, ...}, ...}``."""
+    return {r.group: {f"{p.name}_schema": p.config for p in r if p.config is not None} for r in registries()}
 
 
 def is_schema_option(name: str) -> bool:
@@ -44,25 +52,38 @@ def is_schema_option(name: str) -> bool:
     return name.endswith("_schema")
 
 
-_registered = False
+def _has_yaml(group: str, name: str) -> bool:
+    """Whether ``configs/<group>/<name>.yaml`` ships with this package."""
+    from importlib.resources import files
+
+    return files("rl.configs").joinpath(group, f"{name}.yaml").is_file()
+
+
+_stored: set[tuple[str, str]] = set()
 
 
 def register() -> None:
-    """Store every schema in Hydra's ConfigStore, the entry points' included (idempotent: the
-    second call does nothing)."""
-    global _registered
-    if _registered:  # a module of several commands (rerank.commands) registers once
-        return
+    """Store every schema in Hydra's ConfigStore, the entry points' included. A registered part with
+    no YAML file of its own (another package's critic or policy) is also stored as the option
+    ``<group>=<name>``, with its schema's defaults, unless it says ``option=False`` (the robot task
+    family: its tasks are the options). Each call stores what the last did not (a part registered
+    in between: a test's toy critic); the rest is done once."""
     from importlib.metadata import entry_points
 
     from hydra.core.config_store import ConfigStore
 
-    for entry in entry_points(group=ENTRY_POINTS):
-        COMMANDS.update(entry.load()())
     cs = ConfigStore.instance()
-    for group, nodes in GROUPS.items():
-        for name, node in nodes.items():
-            cs.store(group=group, name=name, node=node)
-    for name, node in COMMANDS.items():
-        cs.store(name=name, node=node)
-    _registered = True
+    if not _stored:  # a module of several commands (rerank.commands) registers once
+        for entry in entry_points(group=ENTRY_POINTS):
+            COMMANDS.update(entry.load()())
+        for name, node in COMMANDS.items():
+            cs.store(name=name, node=node)
+        _stored.add(("", ""))
+    for registry in registries():
+        for part in registry:
+            if part.config is None or (registry.group, part.name) in _stored:
+                continue
+            cs.store(group=registry.group, name=f"{part.name}_schema", node=part.config)
+            if part.extra("option", True) and not _has_yaml(registry.group, part.name):
+                cs.store(group=registry.group, name=part.name, node=part.config)
+            _stored.add((registry.group, part.name))

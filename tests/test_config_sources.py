@@ -12,6 +12,10 @@ The scans read the source (``ast``) of every module of ``rl`` and ``rerank``:
   more: a hand-built command config, which no schema checks; ``rl.cli.compose`` or ``dataclasses.replace``
   make derived configs.
 * a ``**_ignored``-style catch-all parameter: an unknown field must be an error.
+
+And the YAML files of ``configs/`` set only what differs from their schema (the dataclass their
+defaults list names first): a key whose composed value is the schema's default, ``???`` where the
+schema already says ``MISSING`` included, restates it; the schema's docstring documents it.
 """
 
 from __future__ import annotations
@@ -58,7 +62,7 @@ def _schemas() -> list[type]:
             if is_dataclass(default):
                 walk(type(default))
 
-    for table in (*schemas.GROUPS.values(), schemas.COMMANDS):
+    for table in (*schemas.group_options().values(), schemas.COMMANDS):
         for schema in table.values():
             walk(schema)
     return found
@@ -151,3 +155,87 @@ def test_recorded_reads_still_exist():
     """Every allowed read of recorded JSON is still in its module (a stale entry would hide a new one)."""
     for (rel, key), why in RECORDED.items():
         assert f'.get("{key}", ' in (ROOT / rel).read_text(), f"{rel}: no .get({key!r}, ...) any more ({why}); drop it from RECORDED"
+
+
+def _yaml_schema(path: Path, configs: Path) -> type:
+    """The schema ``path``'s defaults list names first: a command's (``collect_schema``) or, in a
+    group folder (``task/``), that group's option (``robot_schema``)."""
+    from omegaconf import OmegaConf
+
+    from rl import schemas
+
+    schemas.register()
+    defaults = OmegaConf.load(path).get("defaults") or []
+    first = defaults[0] if defaults else None
+    assert isinstance(first, str), f"{path}: the defaults list must name the schema first, got {first!r}"
+    group = path.parent.relative_to(configs).as_posix()
+    table = schemas.COMMANDS if group == "." else schemas.group_options().get(group, {})
+    assert first in table, f"{path}: {first!r} is not a schema of {'the commands' if group == '.' else group}"
+    return table[first]
+
+
+def _leaf_keys(node, prefix: str = "") -> list[str]:
+    """The dotted keys of ``node``'s leaves, a non-empty mapping's keys one by one (a list is a leaf)."""
+    from omegaconf import DictConfig
+
+    keys = []
+    for key in node.keys():
+        sub = node._get_node(key)
+        if isinstance(sub, DictConfig) and not (sub._is_none() or sub._is_missing() or sub._is_interpolation()) and len(sub):
+            keys += _leaf_keys(sub, f"{prefix}{key}.")
+        else:
+            keys.append(f"{prefix}{key}")
+    return keys
+
+
+def _raw(cfg, key: str):
+    """The value at ``key`` as it stands, unresolved (``${task.name}``, ``???``), with its type
+    (an enum member, a float), or ``None`` where ``cfg`` has no such key."""
+    from omegaconf import DictConfig, ListConfig, OmegaConf
+
+    node = cfg
+    for part in key.split("."):
+        node = node._get_node(part) if isinstance(node, DictConfig) else None
+        if node is None:
+            return None
+    if isinstance(node, (DictConfig, ListConfig)) and not (node._is_none() or node._is_missing() or node._is_interpolation()):
+        value = OmegaConf.to_container(node, resolve=False)
+    else:
+        value = node._value()
+    return (type(node).__name__, type(value).__name__, repr(value))
+
+
+def restated_yaml_defaults(configs: Path = ROOT / "configs") -> list[str]:
+    """``file:key`` of every key of a YAML under ``configs`` whose value, merged over its schema as
+    Hydra composes it, is the schema's own default (the defaults list and ``hydra:`` aside)."""
+    from omegaconf import OmegaConf
+
+    found = []
+    for path in sorted(configs.rglob("*.yaml")):
+        schema = OmegaConf.structured(_yaml_schema(path, configs))
+        own = OmegaConf.load(path)
+        for key in ("defaults", "hydra"):
+            own.pop(key, None)
+        merged = OmegaConf.merge(schema, own)
+        for key in _leaf_keys(own):
+            if _raw(merged, key) == _raw(schema, key):
+                found.append(f"{path.relative_to(configs).as_posix()}:{key} (= {_raw(own, key)[2]})")
+    return found
+
+
+def test_the_yaml_scan_finds_restated_defaults(tmp_path):
+    """The YAML scan is not vacuous: restated defaults are found, leaf by leaf, and a value that
+    differs (a task's ``name`` over ``MISSING``, a longer ``n``) is not."""
+    (tmp_path / "task").mkdir()
+    (tmp_path / "evaluate.yaml").write_text("defaults:\n  - evaluate_schema\n  - _self_\ncritic_path: ???\n"
+                                            "episodes: 200\nn: [2, 4]\nbranched:\n  states: 50\n  n: 8\n"
+                                            "video:\n  fps: 15\nhydra:\n  job:\n    chdir: false\n")
+    (tmp_path / "task" / "reach.yaml").write_text("defaults:\n  - robot_schema\n  - _self_\nname: reach\nshaped_reward: false\n")
+    assert [f.split(" ")[0] for f in restated_yaml_defaults(tmp_path)] == [
+        "evaluate.yaml:critic_path", "evaluate.yaml:episodes", "evaluate.yaml:branched.states", "evaluate.yaml:video.fps",
+        "task/reach.yaml:shaped_reward"]
+
+
+def test_yaml_files_restate_no_schema_default():
+    found = restated_yaml_defaults()
+    assert not found, "these YAML keys restate their schema's default (drop them; the schema's docstring documents them):\n" + "\n".join(found)

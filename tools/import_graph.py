@@ -9,8 +9,10 @@ import still makes one module depend on another. The rules (docs/architecture.md
 * shared leaf modules (``rl.keys``, ``rl.seeding``, ...) import no layer and no command;
 * the command modules (``rl.collect``, ``rl.train``, ``rl.dik_check``, ``rl.export``, ``rl.import_data``,
   ``rl.cli``, ``rl.schemas``) may import any layer, and no layer imports them;
-* ``rerank``'s front door: ``rerank.config`` imports only config modules (``rl.config``, a
-  layer's ``config``, ``rl.critics.train_config``, ``rl.data.ray_pool`` for the Ray settings) and
+* ``rerank``'s front door: ``rerank.config`` (and the ``rerank.<command>_config`` modules it
+  gathers) imports only config modules (``rl.config``, a
+  layer's ``config``, ``rl.critics.train_config``, ``rl.data.ray_pool`` and ``rl.data.run_config``
+  for the shared run settings, the torch-free registries) and
   no other ``rerank`` module, and nothing imports ``rerank.commands`` (the console scripts' module);
 * no cycle among modules.
 
@@ -28,7 +30,13 @@ PACKAGES = ("rl", "rerank")
 LAYERS = ("rl.robot", "rl.envs", "rl.policies", "rl.data", "rl.critics")
 COMMANDS = ("rl.collect", "rl.train", "rl.dik_check", "rl.export", "rl.import_data", "rl.cli", "rl.schemas")
 #: what rerank's config module may import: the torch-free config modules (its schemas nest theirs)
-CONFIG_MODULES = ("rl.config", "rl.frames", "rl.suggest", "rl.data.ray_pool", "rl.critics.train_config")
+CONFIG_MODULES = ("rl.config", "rl.frames", "rl.suggest", "rl.data.ray_pool", "rl.data.run_config", "rl.critics.train_config",
+                  "rl.registry", "rl.envs.families", "rl.policies.registry", "rl.critics.registry")
+
+
+def is_rerank_config(mod: str) -> bool:
+    """rerank's schema modules: ``rerank.config`` and the ``rerank.<command>_config`` it gathers."""
+    return mod == "rerank.config" or (mod.startswith("rerank.") and mod.endswith("_config"))
 
 
 def module_name(path: Path) -> str:
@@ -100,8 +108,8 @@ def violations(graph: dict[str, set[str]]) -> list[str]:
                 bad.append(f"{mod} is a shared leaf module but imports the layer module {dep}")
             if dep == "rerank.commands":
                 bad.append(f"{mod} imports rerank.commands: only the console scripts enter through it")
-            if mod == "rerank.config" and not (dep in CONFIG_MODULES or dep.endswith(".config")):
-                bad.append(f"rerank.config imports {dep}: it holds schemas only (config modules, torch-free)")
+            if is_rerank_config(mod) and not (dep in CONFIG_MODULES or is_rerank_config(dep) or dep.endswith(".config")):
+                bad.append(f"{mod} imports {dep}: it holds schemas only (config modules, torch-free)")
     bad += [f"import cycle: {' -> '.join(c)}" for c in cycles(graph)]
     return bad
 

@@ -1,9 +1,5 @@
 # The task's scripted stochastic chunk policy.
+# every setting, its default and meaning: rl/policies/config.py ScriptedPolicyConfig
 defaults:
   - scripted_schema
   - _self_
-name: scripted
-_target_: rl.policies.scripted.make_scripted
-task_name: ${task.name}
-noise: 1.0
-chunk_len: 16

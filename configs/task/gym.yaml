@@ -4,13 +4,7 @@
 # Datasets and critics record the task as "gym:<id>". Gym envs have no variants (variant 0 is both
 # seen and unseen); MuJoCo-backed envs save and restore their simulator state (branched evaluation,
 # videos), others do not; an SB3 agent replans every step.
+# every setting, its default and meaning: rl/envs/config.py GymTaskConfig (task.id is required)
 defaults:
   - gym_schema
   - _self_
-name: gym
-id: ???                   # a gymnasium id, e.g. Pendulum-v1, or module:Id for another package's envs
-max_episode_steps: null   # null: the env's own TimeLimit (required when it has none)
-# auto: info["is_success"] when the env reports it, else no success signal (arms are judged by
-# return); terminated: reaching a terminal state before the time limit (goal-reaching envs only);
-# info; none. See rl/envs/gym_env.py.
-success: auto

@@ -2,10 +2,7 @@
 # ones, Meta-World's success signal, its scripted expert as policy=scripted (run ahead to make chunks).
 #   rerank-collect task=metaworld task.id=assembly-v3 policy=scripted policy.noise=0.5 policy.chunk_len=8 replan_every=8 out=data/assembly
 # Needs Meta-World: pip install 'chunk-rerank[metaworld]' (MuJoCo 3.3), or on MuJoCo 4 pip install --no-deps metaworld==3.1.1.
+# every setting, its default and meaning: rl/envs/config.py MetaWorldTaskConfig (task.id is required)
 defaults:
   - metaworld_schema
   - _self_
-name: metaworld
-id: ???                      # any Meta-World v3 task: assembly-v3, pick-place-v3, door-open-v3, ...
-max_episode_steps: null      # null: Meta-World's 500
-terminate_on_success: true   # end an episode at its first success (Meta-World itself runs on)

@@ -1,6 +1,7 @@
 """Offline critics ``Q(s, chunk)`` that score candidate action chunks.
 
-Two variants behind one protocol (:class:`~rl.critics.base.Critic`):
+Two trained variants (registered by name in :data:`rl.critics.registry.CRITICS`, where another
+package adds its own) behind one protocol (:class:`~rl.critics.base.Critic`):
 
 * :class:`MCCritic` (``name="mc"``): a vectorised ensemble regressing Monte Carlo returns
   (squared error or the HL-Gauss histogram loss).
@@ -35,7 +36,7 @@ _LAZY = {
     "Critic": "rl.critics.base", "CQLLatentConfig": "rl.critics.config", "CriticConfig": "rl.critics.config",
     "MCConfig": "rl.critics.config", "LatentPlanCritic": "rl.critics.latent", "MCCritic": "rl.critics.mc",
     "OfflineCritic": "rl.critics.offline", "CHECKPOINT_KIND": "rl.critics.offline",
-    "CHECKPOINT_VERSION": "rl.critics.offline", "CRITIC_CLASSES": "rl.critics.train",
+    "CHECKPOINT_VERSION": "rl.critics.offline", "CRITICS": "rl.critics.registry",
     "build_critic": "rl.critics.train", "train_critic": "rl.critics.train", "ObsLayout": "rl.policies.layout",
 }
 
@@ -61,20 +62,20 @@ def load(
     """
     from rl import checkpoint
     from rl.critics.offline import CHECKPOINT_KIND, CHECKPOINT_VERSION
-    from rl.critics.train import CRITIC_CLASSES
+    from rl.critics.registry import CRITICS, file_part
     from rl.policies.layout import ObsLayout
 
-    if os.fspath(path).lower().endswith(".zip"):  # an SB3 agent: its own Q networks (rl.critics.sb3_q)
-        from rl.critics.sb3_q import SB3QCritic
-
-        return SB3QCritic.load(path)
+    own_format = file_part(os.fspath(path))
+    if own_format is not None:  # a file of another format that names its critic by suffix (an SB3 agent's .zip)
+        return own_format.load(path)
     ckpt = checkpoint.read(path, CHECKPOINT_KIND, CHECKPOINT_VERSION, map_location=map_location)
     name = ckpt.get("critic")
-    if name not in CRITIC_CLASSES:
-        raise ValueError(f"{os.fspath(path)}: unknown critic {name!r}; known: {sorted(CRITIC_CLASSES)}")
+    if not isinstance(name, str) or name not in CRITICS or CRITICS.get(name).load_ref is None:
+        known = sorted(p.name for p in CRITICS if p.config is not None and p.load_ref is not None)
+        raise ValueError(f"{os.fspath(path)}: unknown critic {name!r}; known: {known}")
     if expect_layout is not None:
         ObsLayout.from_dict(ckpt["obs_layout"]).check(expect_layout, what=f"checkpoint {os.fspath(path)}")
-    return CRITIC_CLASSES[name].from_checkpoint(ckpt)
+    return CRITICS.get(name).load(ckpt)
 
 
 __all__ = [

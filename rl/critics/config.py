@@ -67,8 +67,6 @@ class CriticConfig:
         eval_batch_size: rows per forward pass when evaluating.
     """
 
-    names: ClassVar[tuple[str, ...]] = ("mc", "cql_latent")
-
     name: str = "mc"
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])
     chunk_frame: Optional[ChunkFrame] = None
@@ -93,10 +91,8 @@ class CriticConfig:
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first field that is out of range."""
-        expected = VARIANTS.get(self.name)
-        if expected is None:
-            raise ValueError(f"critic name must be one of {tuple(VARIANTS)}, got {self.name!r}")
-        if type(self) is not expected:
+        expected = variant_schema(self.name)
+        if not issubclass(type(self), expected):
             raise ValueError(f"critic {self.name!r} is configured by {expected.__name__}, not {type(self).__name__}")
         _one_of("chunk_frame", self.chunk_frame, tuple(f.value for f in ChunkFrame), optional=True)
         _one_of("device", self.device, tuple(d.value for d in Device))
@@ -111,6 +107,10 @@ class CriticConfig:
             _at_least(self, name, 0)
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"critic gamma must be in (0, 1], got {self.gamma}")
+
+    def total_epochs(self) -> int:
+        """The training epochs of every phase (one history row each): ``epochs`` here."""
+        return self.epochs
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict of builtins (what the checkpoint stores)."""
@@ -128,9 +128,7 @@ class CriticConfig:
         if not isinstance(values, Mapping):
             raise TypeError(f"a critic config must be a mapping, got {type(values).__name__}")
         name = values.get("name", CriticConfig.name)  # the schema's default variant where a mapping names none
-        variant = VARIANTS.get(name)
-        if variant is None:
-            raise ValueError(f"critic name must be one of {tuple(VARIANTS)}, got {name!r}")
+        variant = variant_schema(name)
         known = {f.name for f in fields(variant)}
         unknown = sorted(set(values) - known)
         if unknown and not drop_unknown:
@@ -151,9 +149,7 @@ class CriticConfig:
         if not isinstance(cfg, Mapping):
             raise TypeError(f"a critic config must be a CriticConfig or a mapping, got {type(cfg).__name__}")
         name = cfg.get("name", CriticConfig.name)  # the schema's default variant where a mapping names none
-        if name not in VARIANTS:
-            raise ValueError(f"critic name must be one of {tuple(VARIANTS)}, got {name!r}")
-        return typed(VARIANTS[name], cfg)
+        return typed(variant_schema(name), cfg)
 
 
 @dataclass
@@ -245,8 +241,20 @@ class CQLLatentConfig(CriticConfig):
         if not 0.0 < self.tau <= 1.0:
             raise ValueError(f"critic tau must be in (0, 1], got {self.tau}")
 
+    def total_epochs(self) -> int:
+        """The VAE warm start's ``vae_epochs``, then the ``epochs`` of CQL."""
+        return self.vae_epochs + self.epochs
 
-VARIANTS: dict[str, type[CriticConfig]] = {"mc": MCConfig, "cql_latent": CQLLatentConfig}
+
+def variant_schema(name: str) -> type[CriticConfig]:
+    """The config schema of the trainable critic ``name`` (:data:`rl.critics.registry.CRITICS`); a
+    name that is not one is a ``ValueError`` naming those that are."""
+    from rl.critics.registry import CRITICS, trained_critics
+
+    part = CRITICS.get(name) if name in CRITICS else None
+    if part is None or part.config is None:
+        raise ValueError(f"critic name must be one of {tuple(trained_critics())}, got {name!r}")
+    return part.config
 
 
 @dataclass

@@ -57,3 +57,8 @@ class SB3QCritic:
         mean = qs.min(-1).values.reshape(b, n)
         std = (0.5 * (qs.max(-1).values - qs.min(-1).values)).reshape(b, n)
         return mean.cpu(), std.cpu()
+
+
+def base_q_critic(base: Any, seed: int) -> SB3QCritic:
+    """The ``sb3_q`` scorer (:mod:`rl.critics.registry`): the SB3 base policy's own Q networks (``seed`` unused: no draws)."""
+    return SB3QCritic(base)

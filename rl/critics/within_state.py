@@ -14,7 +14,7 @@ and states whose truth is constant (every candidate fails, say) are counted, not
 
 ``rerank-train-critic`` runs :func:`estimate` on a small budget of held-out states (default 20)
 in its own process; ``rerank-eval``'s branched mode runs the same selection and figures over
-its worker pool (:func:`rerank.evaluate.branched`). :func:`verdict` is the warning both print
+its worker pool (:func:`rerank.eval_branched.branched`). :func:`verdict` is the warning both print
 when the critic's within-state ranking is not better than random.
 """
 

@@ -71,16 +71,31 @@ class Backend(StrEnum):
 @dataclass
 class RayConfig:
     """The ``ray`` block of ``backend=ray`` commands: where Ray runs the workers and what each asks
-    of it. The commands' schema (:mod:`rl.schemas`) and :func:`check_ray_config` both use it."""
+    of it. The commands' schema (:mod:`rl.schemas`) and :func:`check_ray_config` both use it.
 
-    address: Optional[str] = None  # null: start Ray here for the command; auto: this node's cluster; HOST:PORT: that cluster
-    num_cpus: Optional[int] = None  # CPUs of a Ray started here (address null); null: all
+    Attributes:
+        address: ``null``: start Ray here for the command (with ``num_cpus`` CPUs); ``auto``: this
+            node's cluster; ``HOST:PORT``: the cluster whose head listens there.
+        num_cpus: CPUs of a Ray started here (``address: null``); ``null``: all.
+        cpus_per_worker: Ray's CPU resource per worker task.
+        memory_per_worker_mb: Ray's memory resource per worker (scheduling, not a hard limit).
+        resources_per_worker: custom resources per worker, e.g. ``{sim: 1}``.
+        max_retries: a worker whose process or node dies is re-run this many times (its episodes
+            are kept once).
+        shared_filesystem: collection: ``true`` when ``out`` is the same folder on every node; the
+            workers write their shards there and the driver publishes them.
+        progress_every_s: collection with progress: a worker reports its finished episodes to the
+            driver's bar at most this often (``0``: every episode, a message each for the driver).
+    """
+
+    address: Optional[str] = None
+    num_cpus: Optional[int] = None
     cpus_per_worker: float = 1.0
-    memory_per_worker_mb: Optional[int] = None  # Ray's memory resource per worker (scheduling, not a hard limit)
-    resources_per_worker: Dict[str, float] = field(default_factory=dict)  # custom resources, e.g. {sim: 1}
-    max_retries: int = 3  # a worker whose process or node dies is re-run this many times
-    shared_filesystem: bool = False  # collection: workers write shards to `out` (same path on every node), the driver publishes them
-    progress_every_s: float = 0.5  # collection with progress: a worker reports its finished episodes at most this often (0: each one)
+    memory_per_worker_mb: Optional[int] = None
+    resources_per_worker: Dict[str, float] = field(default_factory=dict)
+    max_retries: int = 3
+    shared_filesystem: bool = False
+    progress_every_s: float = 0.5
 
     AT_LEAST: ClassVar[dict[str, int]] = {"num_cpus": 1, "memory_per_worker_mb": 1, "max_retries": 0}
 

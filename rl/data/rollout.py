@@ -14,7 +14,7 @@ chunk, its executed length, per-decision diagnostics, the simulator state for br
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,7 +22,8 @@ import torch
 from tensordict import TensorDict
 
 from rl import keys
-from rl.data.returns import discounted_return_to_go, discounted_window_sums
+from rl.data.decisions import decision_rows
+from rl.data.returns import discounted_return_to_go
 from rl.envs.env import TaskEnv
 from rl.envs.gym_env import GymTaskEnv
 from rl.envs.registry import task_class
@@ -117,6 +118,49 @@ def _task_env(env) -> TaskEnv | GymTaskEnv:
     return base
 
 
+@dataclass
+class _Slots:
+    """What a rollout keeps per slot, and the circular step buffers ``[ring, B, ...]``: a step is recorded
+    batch-wide (one copy per key), an episode's rows cut out when it ends (per-slot TensorDict
+    indexing on every step cost more than the physics)."""
+
+    queue: Iterator[EpisodeSpec]
+    ring: int  # rows per buffer: more than an episode's steps
+    spec: list[EpisodeSpec | None]  # None: no episode in flight
+    decisions: list[list[dict]]
+    t: np.ndarray  # step of the slot's episode
+    g0: np.ndarray  # global step index at which the slot's episode began
+    digest: list[str]
+    chunk_pos: np.ndarray  # the next step of the slot's chunk
+    chunk: torch.Tensor | None = None  # [B, T, D] once the policy was first called
+    buf: dict[str, torch.Tensor] = field(default_factory=dict)
+    g: int = 0  # global step index
+
+    @classmethod
+    def of(cls, queue: Iterator[EpisodeSpec], b: int, ring: int) -> _Slots:
+        """``b`` slots with no episode yet."""
+        return cls(queue, ring, [None] * b, [[] for _ in range(b)], np.zeros(b, dtype=np.int64),
+                   np.zeros(b, dtype=np.int64), [""] * b, np.zeros(b, dtype=np.int64))
+
+    def idle(self) -> bool:
+        """No slot has an episode in flight."""
+        return all(s is None for s in self.spec)
+
+    def active(self) -> list[int]:
+        """The slots with an episode in flight."""
+        return [i for i in range(len(self.spec)) if self.spec[i] is not None]
+
+    def record(self, name: str, value: torch.Tensor) -> None:
+        """Step ``g``'s batch-wide ``value`` of column ``name``."""
+        if name not in self.buf:
+            self.buf[name] = torch.zeros(self.ring, *value.shape, dtype=value.dtype)
+        self.buf[name][self.g % self.ring] = value
+
+    def cut(self, i: int) -> dict[str, torch.Tensor]:
+        """Slot ``i``'s rows of its episode so far, per column."""
+        return {name: _ring_rows(t, int(self.g0[i]), self.g, i) for name, t in self.buf.items()}
+
+
 class RolloutRunner:
     """Runs episode specs on a batched env with a chunk policy.
 
@@ -173,51 +217,8 @@ class RolloutRunner:
         """Run every spec, yielding each episode as it finishes (in order of finishing)."""
         env, tenv = self.env, self.task_env
         b = tenv.num_envs
-        queue: Iterator[EpisodeSpec] = iter(specs)
-        slot_spec: list[EpisodeSpec | None] = [None] * b
-        slot_decisions: list[list[dict]] = [[] for _ in range(b)]
-        slot_t = np.zeros(b, dtype=np.int64)
-        slot_g0 = np.zeros(b, dtype=np.int64)  # global step index at which the slot's episode began
-        slot_digest: list[str] = [""] * b
-        chunk: torch.Tensor | None = None
-        chunk_pos = np.zeros(b, dtype=np.int64)
-        # Steps are recorded batch-wide into circular buffers (one copy per key per step); an
-        # episode's rows are cut out with one gather per key when it ends. Per-slot TensorDict
-        # indexing on every step cost more than the physics.
-        ring = tenv.task_cls.max_steps + 2
-        buf: dict[str, torch.Tensor] = {}
-        g = 0
-
-        def record(name: str, value: torch.Tensor) -> None:
-            if name not in buf:
-                buf[name] = torch.zeros(ring, *value.shape, dtype=value.dtype)
-            buf[name][g % ring] = value
-
-        def start(slots: list[int]) -> list[int]:
-            started = []
-            for i in slots:
-                spec = next(queue, None)
-                slot_spec[i] = spec
-                slot_decisions[i] = []
-                slot_t[i] = 0
-                slot_g0[i] = g
-                chunk_pos[i] = self.replan_every  # forces a decision
-                if spec is not None:
-                    started.append(i)
-            if started:
-                mask = torch.zeros(b, 1, dtype=torch.bool)
-                mask[started] = True
-                seeds = torch.tensor([s.seed if s else 0 for s in slot_spec], dtype=torch.int64)
-                variants = torch.tensor([s.variant if s else tenv.variants[0].id for s in slot_spec], dtype=torch.int64)
-                request = TensorDict({keys.RESET: mask, keys.RESET_SEED: seeds, keys.RESET_VARIANT: variants}, batch_size=[b])
-                check_start_echo(env.reset(request), started, seeds, variants)
-                for i in started:
-                    if slot_spec[i].state is not None:
-                        tenv.set_state(i, slot_spec[i].state)
-                    slot_digest[i] = start_digest(env, i)
-            return started
-
-        start(list(range(b)))
+        slots = _Slots.of(iter(specs), b, ring=tenv.task_cls.max_steps + 2)
+        self._start(slots, list(range(b)))
         self.policy.reset(b)
         obs = tenv.observation()
         obs_names = [k for k in OBS_NAMES if k in obs[keys.OBS].keys()]
@@ -226,91 +227,138 @@ class RolloutRunner:
         waiting: list[int] = []  # align_decisions: ended slots waiting for the next aligned step
         while True:
             if waiting:
-                if all(s is None for s in slot_spec):  # nothing in flight: skip straight to the aligned step
-                    g = -(-g // k_align) * k_align
-                if g % k_align == 0:
-                    start(waiting)
+                if slots.idle():  # nothing in flight: skip straight to the aligned step
+                    slots.g = -(-slots.g // k_align) * k_align
+                if slots.g % k_align == 0:
+                    self._start(slots, waiting)
                     waiting = []
                     obs = tenv.observation()
-            if all(s is None for s in slot_spec):
+            if slots.idle():
                 break
-            active = [i for i in range(b) if slot_spec[i] is not None]
-            deciding = [i for i in active if chunk_pos[i] >= self.replan_every]
+            active = slots.active()
+            deciding = [i for i in active if slots.chunk_pos[i] >= self.replan_every]
             if deciding:
-                sub = obs[deciding] if len(deciding) < b else obs
-                states = None
-                if self.record_sim_state or self.policy_reads_state:
-                    states = {i: torch.as_tensor(tenv.get_state(i)) for i in deciding}
-                if self.policy_reads_state:  # a policy that plans from the simulator (rl.policies.lookahead)
-                    sub = sub.copy()
-                    sub.set(keys.SIM_STATE, torch.stack([states[i] for i in deciding]))
-                if self.noise_seed is not None:
-                    sub = sub.copy()
-                    sub.set(keys.NOISE_SEED, torch.tensor(
-                        [mix(self.noise_seed, _noise_id(slot_spec[i]), slot_spec[i].seed, int(slot_t[i])) for i in deciding],
-                        dtype=torch.int64))
-                new = self.policy.sample(sub, 1)[:, 0]
-                info = getattr(self.policy, "last_decision_info", None)
-                if chunk is None:
-                    chunk = torch.zeros(b, *new.shape[1:])
-                new = new.clone()  # the decision rows keep views of it
-                for j, i in enumerate(deciding):
-                    spec = slot_spec[i]
-                    if slot_t[i] == 0 and spec.first_chunk is not None:
-                        new[j] = spec.first_chunk.to(new.dtype)
-                chunk[deciding] = new
-                chunk_pos[deciding] = 0
-                for j, i in enumerate(deciding):
-                    row = {keys.CHUNK: new[j], keys.DECISION_T: int(slot_t[i])}
-                    if info is not None:
-                        row[keys.DECISION_INFO] = info[j]
-                    if self.record_sim_state:
-                        row[keys.SIM_STATE] = states[i]
-                    slot_decisions[i].append(row)
-            idx = torch.as_tensor(chunk_pos.clip(0, chunk.shape[1] - 1))
-            target = chunk[torch.arange(b), idx]
-            inactive = [i for i in range(b) if slot_spec[i] is None]
-            td = obs.copy()
-            if chunk.shape[-1] == keys.POSE_DIM and pose_space:
-                if inactive:
-                    target[inactive] = obs[keys.POSE][inactive]
-                td.set(keys.POSE_ACTION, target)
-            else:
-                if inactive and "joints" in obs_names:  # (a GymTaskEnv ignores finished slots' actions)
-                    target[inactive] = obs[keys.JOINTS][inactive]
-                td.set(keys.ACTION, target)
-            if inactive:  # no episode left for these slots: hold them (no physics, no DIK)
-                held = torch.ones(b, 1, dtype=torch.bool)
-                held[inactive] = False
-                td.set(keys.STEP_MASK, held)
-            out = env.step(td)
-            nxt = out.get("next")
-            for name in obs_names:
-                record("obs." + name, obs[keys.OBS, name])
-                record("next.obs." + name, nxt[keys.OBS, name])
-            record(keys.TARGET, target)
-            for name in ("reward", "done", "terminated", "truncated", "success"):
-                record("next." + name, nxt[name])
-            for name in (keys.JOINT_COMMAND, keys.DIK_POSITION_ERROR, keys.DIK_ORIENTATION_ERROR):
-                if name in nxt.keys():
-                    record(name, nxt[name])
-            g += 1
+                self._decide(slots, obs, deciding)
+            td, target = self._action(slots, obs, obs_names, pose_space)
+            nxt = env.step(td).get("next")
+            self._record_step(slots, obs, nxt, obs_names, target)
+            slots.g += 1
             self.env_steps += len(active)
-            chunk_pos[active] += 1
-            slot_t[active] += 1
+            slots.chunk_pos[active] += 1
+            slots.t[active] += 1
             obs = nxt.select(keys.OBS)
             done_mask = nxt["done"].reshape(b).numpy()
             done_slots = [i for i in active if done_mask[i]]
             for i in done_slots:
-                cut = {name: _ring_rows(t, int(slot_g0[i]), g, i) for name, t in buf.items()}
-                yield self._finish(slot_spec[i], cut, slot_decisions[i], slot_digest[i])
+                yield self._finish(slots.spec[i], slots.cut(i), slots.decisions[i], slots.digest[i])
             if done_slots and self.align_decisions:
                 for i in done_slots:
-                    slot_spec[i] = None  # held until the next aligned step
+                    slots.spec[i] = None  # held until the next aligned step
                 waiting.extend(done_slots)
             elif done_slots:
-                start(done_slots)
+                self._start(slots, done_slots)
                 obs = tenv.observation()
+
+    # ------------------------------------------------------------------ the steps of a rollout
+    def _start(self, slots: _Slots, which: list[int]) -> list[int]:
+        """Give each slot of ``which`` the next spec (``None`` once they run out) and reset the slots that
+        got one, in one env reset whose echo is checked; returns those slots."""
+        tenv = self.task_env
+        started = []
+        for i in which:
+            spec = next(slots.queue, None)
+            slots.spec[i] = spec
+            slots.decisions[i] = []
+            slots.t[i] = 0
+            slots.g0[i] = slots.g
+            slots.chunk_pos[i] = self.replan_every  # forces a decision
+            if spec is not None:
+                started.append(i)
+        if started:
+            b = tenv.num_envs
+            mask = torch.zeros(b, 1, dtype=torch.bool)
+            mask[started] = True
+            seeds = torch.tensor([s.seed if s else 0 for s in slots.spec], dtype=torch.int64)
+            variants = torch.tensor([s.variant if s else tenv.variants[0].id for s in slots.spec], dtype=torch.int64)
+            request = TensorDict({keys.RESET: mask, keys.RESET_SEED: seeds, keys.RESET_VARIANT: variants}, batch_size=[b])
+            check_start_echo(self.env.reset(request), started, seeds, variants)
+            for i in started:
+                if slots.spec[i].state is not None:
+                    tenv.set_state(i, slots.spec[i].state)
+                slots.digest[i] = start_digest(self.env, i)
+        return started
+
+    def _decide(self, slots: _Slots, obs: TensorDict, deciding: list[int]) -> None:
+        """One policy call for the deciding slots: their new chunks (a spec's ``first_chunk`` at its first
+        decision) and a decision row each."""
+        tenv = self.task_env
+        sub = obs[deciding] if len(deciding) < tenv.num_envs else obs
+        states = None
+        if self.record_sim_state or self.policy_reads_state:
+            states = {i: torch.as_tensor(tenv.get_state(i)) for i in deciding}
+        if self.policy_reads_state:  # a policy that plans from the simulator (rl.policies.lookahead)
+            sub = sub.copy()
+            sub.set(keys.SIM_STATE, torch.stack([states[i] for i in deciding]))
+        if self.noise_seed is not None:
+            sub = sub.copy()
+            sub.set(keys.NOISE_SEED, torch.tensor(
+                [mix(self.noise_seed, _noise_id(slots.spec[i]), slots.spec[i].seed, int(slots.t[i])) for i in deciding],
+                dtype=torch.int64))
+        new = self.policy.sample(sub, 1)[:, 0]
+        info = getattr(self.policy, "last_decision_info", None)
+        if slots.chunk is None:
+            slots.chunk = torch.zeros(tenv.num_envs, *new.shape[1:])
+        new = new.clone()  # the decision rows keep views of it
+        for j, i in enumerate(deciding):
+            spec = slots.spec[i]
+            if slots.t[i] == 0 and spec.first_chunk is not None:
+                new[j] = spec.first_chunk.to(new.dtype)
+        slots.chunk[deciding] = new
+        slots.chunk_pos[deciding] = 0
+        for j, i in enumerate(deciding):
+            row = {keys.CHUNK: new[j], keys.DECISION_T: int(slots.t[i])}
+            if info is not None:
+                row[keys.DECISION_INFO] = info[j]
+            if self.record_sim_state:
+                row[keys.SIM_STATE] = states[i]
+            slots.decisions[i].append(row)
+
+    def _action(self, slots: _Slots, obs: TensorDict, obs_names: list[str],
+                pose_space: bool) -> tuple[TensorDict, torch.Tensor]:
+        """This step's input to ``env.step`` and its targets ``[B, D]``: each slot's next chunk step, a
+        slot without an episode holding still (its current pose or joints, and masked out)."""
+        b = self.task_env.num_envs
+        chunk = slots.chunk
+        idx = torch.as_tensor(slots.chunk_pos.clip(0, chunk.shape[1] - 1))
+        target = chunk[torch.arange(b), idx]
+        inactive = [i for i in range(b) if slots.spec[i] is None]
+        td = obs.copy()
+        if chunk.shape[-1] == keys.POSE_DIM and pose_space:
+            if inactive:
+                target[inactive] = obs[keys.POSE][inactive]
+            td.set(keys.POSE_ACTION, target)
+        else:
+            if inactive and "joints" in obs_names:  # (a GymTaskEnv ignores finished slots' actions)
+                target[inactive] = obs[keys.JOINTS][inactive]
+            td.set(keys.ACTION, target)
+        if inactive:  # no episode left for these slots: hold them (no physics, no DIK)
+            held = torch.ones(b, 1, dtype=torch.bool)
+            held[inactive] = False
+            td.set(keys.STEP_MASK, held)
+        return td, target
+
+    def _record_step(self, slots: _Slots, obs: TensorDict, nxt: TensorDict, obs_names: list[str],
+                     target: torch.Tensor) -> None:
+        """The step's batch-wide columns into the ring buffers (the step rows of every slot at once)."""
+        for name in obs_names:
+            slots.record("obs." + name, obs[keys.OBS, name])
+            slots.record("next.obs." + name, nxt[keys.OBS, name])
+        slots.record(keys.TARGET, target)
+        for name in ("reward", "done", "terminated", "truncated", "success"):
+            slots.record("next." + name, nxt[name])
+        for name in (keys.JOINT_COMMAND, keys.DIK_POSITION_ERROR, keys.DIK_ORIENTATION_ERROR):
+            if name in nxt.keys():
+                slots.record(name, nxt[name])
 
     # ------------------------------------------------------------------ episode assembly
     def _finish(self, spec: EpisodeSpec, cut: dict[str, torch.Tensor], decisions: list[dict], digest: str) -> EpisodeRecord:
@@ -348,40 +396,3 @@ class RolloutRunner:
         return EpisodeRecord(spec.episode, spec.variant, success, steps, dec, episode_return=float(rewards.double().sum()),
                              discounted_return=float(rtg[0]) if n else 0.0, start_digest=digest)
 
-
-def decision_rows(obs: TensorDict, next_obs: TensorDict, rewards: torch.Tensor, terminated: torch.Tensor,
-                  return_to_go: torch.Tensor, ts: list[int], chunks: torch.Tensor, *, success: bool, episode: int,
-                  variant: int, gamma: float, extras: Mapping[str, torch.Tensor | TensorDict] | None = None) -> TensorDict:
-    """The decision rows of one episode of ``n`` steps, one tensor per key.
-
-    ``obs`` / ``next_obs``: the step rows' observations and next observations ``[n]``; ``rewards``,
-    ``terminated``, ``return_to_go``: ``[n]``; ``ts``: the decision steps (ascending, ``ts[0] = 0``);
-    ``chunks``: ``[len(ts), T, D]``; ``extras``: further per-decision columns (``sim_state``, ``info``).
-    A decision executes its steps up to the next decision (the last one: to the episode's end); its
-    observation is the step row at its ``t`` (the step recorded the very observation the policy
-    saw), its ``next_obs`` the next-observation row of its last executed step. The collector and
-    the dataset importers (:mod:`rl.data.formats`) both build decision rows here, so an imported
-    dataset's rows are computed exactly as a collected one's.
-    """
-    n = int(rewards.shape[0])
-    nd = len(ts)
-    ends = list(ts[1:]) + [n]
-    t_idx = torch.tensor(ts, dtype=torch.int64)
-    last_idx = torch.tensor(ends, dtype=torch.int64) - 1
-    term_count = torch.cumsum(terminated.to(torch.int64), 0)
-    before = torch.where(t_idx > 0, term_count[(t_idx - 1).clamp_min(0)], torch.zeros_like(t_idx))
-    row = {
-        keys.OBS: TensorDict({k: v[t_idx] for k, v in obs.items()}, batch_size=[nd]),
-        keys.CHUNK: chunks,
-        keys.EXEC_LEN: torch.tensor([e - t for t, e in zip(ts, ends)], dtype=torch.int64),
-        keys.RETURN_TO_GO: return_to_go[t_idx],
-        keys.REWARD_K: torch.tensor(discounted_window_sums(rewards, ts, ends, gamma), dtype=torch.float32),
-        keys.NEXT_OBS: TensorDict({k: v[last_idx] for k, v in next_obs.items()}, batch_size=[nd]),
-        keys.DONE_K: (term_count[last_idx] - before) > 0,
-        keys.SUCCESS: torch.full((nd,), success, dtype=torch.bool),
-        keys.EPISODE: torch.full((nd,), episode, dtype=torch.int64),
-        keys.DECISION_T: t_idx,
-        keys.VARIANT: torch.full((nd,), variant, dtype=torch.int64),
-    }
-    row.update(extras or {})
-    return TensorDict(row, batch_size=[nd])

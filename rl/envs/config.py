@@ -15,7 +15,7 @@ from typing import Any, ClassVar, Optional, Union
 from omegaconf import MISSING
 
 from rl.config import typed
-from rl.envs.gym_names import GYM, METAWORLD, family_of, split_task_name
+from rl.envs.gym_names import family_of, split_task_name
 from rl.frames import ChunkFrame
 
 
@@ -36,8 +36,13 @@ class GymSuccess(StrEnum):
 class RobotTaskConfig:
     """A MuJoCo task of :mod:`rl.envs` (``configs/task/<name>.yaml``).
 
-    ``chunk_frame`` / ``object_block``: the frame in which this task's chunk positions are
-    learnable, used by critics and learned policies whose own setting is ``null``.
+    Attributes:
+        name: the task (``lift_cube``, ``reach``, ``fold_towel``, ...): each task's YAML sets it.
+        shaped_reward: add the task's shaping term to the success reward at every step.
+        chunk_frame, object_block: the frame in which this task's chunk positions are learnable
+            (``absolute``, ``relative`` to the current tool positions, or ``object``: relative to
+            the object whose state block is ``object_block``), used by critics and learned
+            policies whose own setting is ``null``.
     """
 
     name: str = MISSING
@@ -48,7 +53,18 @@ class RobotTaskConfig:
 
 @dataclass
 class GymTaskConfig:
-    """Any gymnasium environment (``configs/task/gym.yaml``, :mod:`rl.envs.gym_env`)."""
+    """Any gymnasium environment (``configs/task/gym.yaml``, :mod:`rl.envs.gym_env`).
+
+    Attributes:
+        name: ``gym`` (datasets and critics record the task as ``gym:<id>``).
+        id: a gymnasium id, e.g. ``Pendulum-v1``, or ``module:Id`` for another package's envs (required).
+        max_episode_steps: ``null``: the env's own ``TimeLimit`` (required when it has none).
+        success: ``auto``: ``info["is_success"]`` when the env reports it, else no success signal
+            (arms are judged by return); ``terminated``: reaching a terminal state before the time
+            limit (goal-reaching envs only); ``info``: ``info["is_success"]``, required; ``none``:
+            no success signal (:mod:`rl.envs.gym_env`).
+        shaped_reward: meaningless for gym envs, which keep their own reward.
+    """
 
     name: str = "gym"
     id: str = MISSING
@@ -62,11 +78,19 @@ class GymTaskConfig:
 @dataclass
 class MetaWorldTaskConfig:
     """A Meta-World v3 task (``configs/task/metaworld.yaml``, :mod:`rl.envs.metaworld`): seen goals are
-    MT1's training goals, unseen goals a second set drawn as ML1 draws its test goals."""
+    MT1's training goals, unseen goals a second set drawn as ML1 draws its test goals.
+
+    Attributes:
+        name: ``metaworld`` (recorded as ``metaworld:<id>``).
+        id: any Meta-World v3 task: ``assembly-v3``, ``pick-place-v3``, ``door-open-v3``, ... (required).
+        max_episode_steps: ``null``: Meta-World's 500.
+        terminate_on_success: end an episode at its first success (Meta-World itself runs on).
+        shaped_reward: Meta-World's dense reward instead of the success reward.
+    """
 
     name: str = "metaworld"
     id: str = MISSING
-    max_episode_steps: Optional[int] = None  # null: Meta-World's 500
+    max_episode_steps: Optional[int] = None
     terminate_on_success: bool = True
     shaped_reward: bool = False
 
@@ -77,14 +101,18 @@ TaskConfig = Union[RobotTaskConfig, GymTaskConfig, MetaWorldTaskConfig]
 
 
 def task_schema(name: str) -> type:
-    """The schema of a task config by its ``name``: a gymnasium-backed family's (``gym``,
-    ``metaworld``), else a robot task's."""
-    return {GYM: GymTaskConfig, METAWORLD: MetaWorldTaskConfig}.get(family_of(str(name)) or "", RobotTaskConfig)
+    """The schema of a task config by its ``name``: its family's (:data:`rl.envs.families.TASK_FAMILIES`:
+    ``gym``, ``metaworld``, else a robot task's)."""
+    from rl.envs.families import family_part
+
+    return family_part(str(name)).config
 
 
 def task_config(value: Any) -> TaskConfig:
     """A task config as its schema's instance (one given as a mapping is typed by its ``name``)."""
-    if isinstance(value, (RobotTaskConfig, GymTaskConfig, MetaWorldTaskConfig)):
+    from rl.envs.families import TASK_FAMILIES
+
+    if isinstance(value, tuple(p.config for p in TASK_FAMILIES)):
         return value
     if not isinstance(value, Mapping) or "name" not in value:
         raise ValueError(f"a task config needs a 'name' (a task, gym or metaworld), got {value!r}")

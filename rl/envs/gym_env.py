@@ -62,7 +62,7 @@ from torchrl.envs import EnvBase, GymEnv
 from rl import keys
 from rl.envs import metaworld  # imports Meta-World itself only when a Meta-World task is built
 from rl.envs.config import env_options, task_key  # noqa: F401
-from rl.envs.gym_names import FAMILIES, GYM, METAWORLD, PREFIX, family_of, is_gym_task, split_task_name  # noqa: F401
+from rl.envs.gym_names import GYM, METAWORLD, PREFIX, family_of, is_gym_task, split_task_name  # noqa: F401
 from rl.envs.gym_state import MJ_STATE_SPEC_NAME, STATE_LAYOUT, _mj_spec, _MujocoSlot  # noqa: F401
 from rl.envs.gym_task import (IS_SUCCESS, IS_SUCCESS_REPORTED, SUCCESS_RULES, GymTask, _make_slot, gym_supports_state,  # noqa: F401
                               gym_task, prepare_config, task_supports_state)

@@ -9,12 +9,19 @@ METAWORLD = "metaworld"
 
 
 # ----------------------------------------------------------------------------- task names
-#: the task families whose tasks are gymnasium envs run by GymTaskEnv: any registered gymnasium id,
-#: and Meta-World's Sawyer tasks (rl.envs.metaworld)
-FAMILIES = (GYM, METAWORLD)
-_ID_EXAMPLE = {GYM: "Pendulum-v1", METAWORLD: "assembly-v3"}
-#: the info key a family's envs report success under
-SUCCESS_INFO_KEY = {GYM: "is_success", METAWORLD: "success"}
+def families() -> tuple[str, ...]:
+    """The task families whose tasks are gymnasium envs run by GymTaskEnv (any registered gymnasium
+    id, Meta-World's Sawyer tasks, ...): the prefixed ones of :data:`rl.envs.families.TASK_FAMILIES`."""
+    from rl.envs.families import prefixed_families
+
+    return tuple(p.extra("prefix") for p in prefixed_families())
+
+
+def success_info_key(family: str) -> str:
+    """The ``info`` key a family's envs report success under (``is_success``; Meta-World: ``success``)."""
+    from rl.envs.families import TASK_FAMILIES
+
+    return str(TASK_FAMILIES.get(family).extra("success_key"))
 
 
 def is_gym_task(name: str) -> bool:
@@ -25,7 +32,7 @@ def is_gym_task(name: str) -> bool:
 def family_of(name: str) -> str | None:
     """The family of a task name (``"gym"``, ``"metaworld"``), or None for the robot tasks."""
     name = str(name)
-    for fam in FAMILIES:
+    for fam in families():
         if name == fam or name.startswith(fam + ":"):
             return fam
     return None
@@ -43,8 +50,10 @@ def split_task_name(name: str, gym_id: str | None = None) -> str:
             raise ValueError(f"task {name!r} names id {inner!r} but id={gym_id!r} was also given")
         gym_id = inner
     if not gym_id or gym_id == "???":
-        ex = _ID_EXAMPLE[fam]
-        what = "a gymnasium environment id" if fam == GYM else "a Meta-World task name"
+        from rl.envs.families import TASK_FAMILIES
+
+        part = TASK_FAMILIES.get(fam)
+        ex, what = part.extra("id_example"), part.extra("id_what")
         raise ValueError(f"task {fam!r} needs {what}: task={fam} task.id={ex} "
                          f"(in Python: make_env('{fam}:{ex}') or make_env('{fam}', gym_id='{ex}'))")
     return str(gym_id)

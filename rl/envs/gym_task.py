@@ -16,7 +16,7 @@ from torchrl.envs.gym_like import BaseInfoDictReader
 
 from rl.envs import metaworld  # imports Meta-World itself only when a Meta-World task is built
 from rl.envs.config import task_key
-from rl.envs.gym_names import FAMILIES, GYM, METAWORLD, PREFIX, SUCCESS_INFO_KEY, family_of, is_gym_task, split_task_name
+from rl.envs.gym_names import GYM, METAWORLD, PREFIX, families, family_of, is_gym_task, split_task_name, success_info_key
 from rl.envs.gym_state import _is_mujoco_env
 from rl.envs.sim import Variant
 
@@ -36,7 +36,7 @@ def _make_slot(gym_id: str, max_episode_steps: int | None, family: str = GYM) ->
             raise ValueError(f"Meta-World episodes last at most {metaworld.MAX_PATH_LENGTH} steps; "
                              f"task.max_episode_steps must be 1-{metaworld.MAX_PATH_LENGTH}, got {limit}")
         env = GymWrapper(TimeLimit(metaworld.make_env(gym_id), max_episode_steps=limit))
-        env.set_info_dict_reader(_SuccessReader(SUCCESS_INFO_KEY[METAWORLD]))
+        env.set_info_dict_reader(_SuccessReader(success_info_key(METAWORLD)))
         return env
     import gymnasium
 
@@ -50,7 +50,7 @@ def _make_slot(gym_id: str, max_episode_steps: int | None, family: str = GYM) ->
         ) from e
     except ModuleNotFoundError as e:
         raise ValueError(f"gymnasium environment {gym_id!r} needs a module that is not installed: {e}") from e
-    env.set_info_dict_reader(_SuccessReader(SUCCESS_INFO_KEY[GYM]))
+    env.set_info_dict_reader(_SuccessReader(success_info_key(GYM)))
     return env
 
 
@@ -67,8 +67,8 @@ class GymTask:
 
         if success not in SUCCESS_RULES:
             raise ValueError(f"task.success must be one of {SUCCESS_RULES}, got {success!r}")
-        if family not in FAMILIES:
-            raise ValueError(f"unknown task family {family!r}; the families are {FAMILIES}")
+        if family not in families():
+            raise ValueError(f"unknown task family {family!r}; the families are {families()}")
         if family == METAWORLD:
             metaworld.check_task_id(gym_id)  # a clear error before building anything
             success = "info"  # Meta-World's info["success"]
@@ -84,7 +84,7 @@ class GymTask:
             reports_success = False
             if success in ("auto", "info"):  # one step tells whether the env reports info["is_success"] (Meta-World: "success")
                 inner.reset(seed=0)
-                reports_success = SUCCESS_INFO_KEY[family] in inner.step(act_space.sample())[-1]
+                reports_success = success_info_key(family) in inner.step(act_space.sample())[-1]
         finally:
             probe.close()
         if success == "info" and not reports_success:

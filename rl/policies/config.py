@@ -1,21 +1,21 @@
-"""The policy configs (``configs/policy/*.yaml``): scripted, flow, an SB3 agent, and a reranked
-policy (built by :mod:`rerank.policy`, named by its ``_target_`` so that ``rl`` never imports ``rerank``).
+"""The policy configs (``configs/policy/*.yaml``): scripted and an SB3 agent. The flow's
+(:class:`~rl.policies.flow.config.FlowPolicyConfig`) is beside its training config, and ``rerank``
+adds its reranked policy's (:class:`rerank.config.RerankedPolicyConfig`).
 
-Torch-free, for the commands' front door. :data:`POLICY_SCHEMAS` maps a policy config's ``name``
-to its schema; :func:`policy_config` types a recorded one.
+Torch-free, for the commands' front door. :func:`policy_schema` gives the schema a policy config's
+``name`` selects (:data:`rl.policies.registry.POLICIES`); :func:`policy_config` types a recorded one.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, is_dataclass
 from enum import StrEnum
 from typing import Any, ClassVar, Optional
 
 from omegaconf import MISSING
 
 from rl.config import typed
-from rl.policies.flow.config import FlowConfig
 
 
 
@@ -28,12 +28,22 @@ class SB3Algo(StrEnum):
 
 @dataclass
 class ScriptedPolicyConfig:
+    """``policy=scripted`` (``configs/policy/scripted.yaml``): the task's scripted stochastic chunk
+    policy (:func:`rl.policies.scripted.make_scripted`, which ``_target_`` names for Hydra's ``instantiate``).
+
+    Attributes:
+        task_name: the task whose scripted policy this is (the composed config's ``task.name``).
+        noise: the scale of each decision's random draws (grasp offsets, heights, timing; 0: none).
+        chunk_len: steps per chunk.
+        task_id, noise_hold: Meta-World's experts (:mod:`rl.policies.lookahead`): the task id
+            (``task.id``), and how many steps a noise draw is held (1 .. ``chunk_len``).
+    """
+
     name: str = "scripted"
     _target_: str = "rl.policies.scripted.make_scripted"
     task_name: str = "${task.name}"
     noise: float = 1.0
     chunk_len: int = 16
-    # Meta-World's experts (rl.policies.lookahead): the task id, and how many steps a noise draw is held
     task_id: Optional[str] = "${oc.select:task.id,null}"
     noise_hold: int = 1
 
@@ -41,18 +51,17 @@ class ScriptedPolicyConfig:
 
 
 @dataclass
-class FlowPolicyConfig(FlowConfig):
-    """:class:`~rl.policies.flow.config.FlowConfig` (training and sampling) plus the checkpoint to load.
-
-    Loading a checkpoint takes its trained fields from it; ``temperature`` and ``device`` given
-    here apply (``temperature: 1.0`` unless set)."""
-
-    name: str = "flow"
-    checkpoint: Optional[str] = None
-
-
-@dataclass
 class SB3PolicyConfig:
+    """``policy=sb3`` (``configs/policy/sb3.yaml``): a Stable-Baselines3 agent (:mod:`rl.policies.sb3`)
+    as a chunk policy of length 1.
+
+    Attributes:
+        path: the ``.zip`` written by ``model.save()`` (required).
+        algo: ``ppo``, ``a2c``, ``sac`` or ``td3``; ``null``: detected from the zip.
+        td3_noise_std: TD3/DDPG exploration std in the ``[-1, 1]`` action scale.
+        device: the torch device the agent runs on.
+    """
+
     name: str = "sb3"
     path: str = MISSING
     algo: Optional[SB3Algo] = None
@@ -60,43 +69,30 @@ class SB3PolicyConfig:
     device: str = "cpu"
 
 
-@dataclass
-class RerankedPolicyConfig:
-    name: str = "reranked"
-    _target_: str = "rerank.policy.build_reranked"
-    _recursive_: bool = False
-    base: Any = field(default_factory=lambda: {"name": "scripted", "task_name": "${task.name}", "noise": 1.0, "chunk_len": 16})
-    critic_path: str = MISSING
-    n: int = 16
-    selector: Any = "safe"
-    proposal: str = "base"
-    include_mode: bool = False
-    record_candidates: bool = False
-    chunk_len: int = 16
-
-    AT_LEAST: ClassVar[dict[str, int]] = {"n": 1, "chunk_len": 1}
-
-
-#: each policy option's schema, by the option's ``name``
-POLICY_SCHEMAS: dict[str, type] = {"scripted": ScriptedPolicyConfig, "flow": FlowPolicyConfig, "sb3": SB3PolicyConfig,
-                                   "reranked": RerankedPolicyConfig}
-
-
 def policy_schema(name: str) -> type:
-    """The schema of policy option ``name``; an unknown one is a ``ValueError`` naming the valid ones."""
-    if name not in POLICY_SCHEMAS:
-        from rl.suggest import did_you_mean
+    """The schema of policy option ``name`` (:data:`rl.policies.registry.POLICIES`); an unknown one is
+    a ``ValueError`` naming the registered ones. Only that schema's module is imported."""
+    from rl.policies.registry import POLICIES
+    from rl.suggest import did_you_mean
 
-        hint = did_you_mean(name, list(POLICY_SCHEMAS))
-        raise ValueError(f"unknown policy {name!r}; the policy names are {', '.join(sorted(POLICY_SCHEMAS))}"
+    names = [p.name for p in POLICIES if p.config_ref is not None]
+    if name not in names:
+        hint = did_you_mean(name, names)
+        raise ValueError(f"unknown policy {name!r}; the policy names are {', '.join(sorted(names))}"
                          + (f": {hint}" if hint else ""))
-    return POLICY_SCHEMAS[name]
+    return POLICIES.get(name).config
 
 
 def policy_config(value: Any) -> Any:
     """A policy config as its schema's instance (one given as a mapping is typed by its ``name``)."""
-    if isinstance(value, tuple(POLICY_SCHEMAS.values())):
+    if is_dataclass(value) and not isinstance(value, type):
+        schema = policy_schema(str(getattr(value, "name", "")))
+        if not isinstance(value, schema):
+            raise TypeError(f"a policy config named {value.name!r} must be a {schema.__name__}, got a {type(value).__name__}")
         return value
     if not isinstance(value, Mapping) or "name" not in value:
-        raise ValueError(f"a policy config needs a 'name' (one of {', '.join(sorted(POLICY_SCHEMAS))}), got {value!r}")
+        from rl.policies.registry import POLICIES
+
+        names = [p.name for p in POLICIES if p.config_ref is not None]
+        raise ValueError(f"a policy config needs a 'name' (one of {', '.join(sorted(names))}), got {value!r}")
     return typed(policy_schema(str(value["name"])), value)

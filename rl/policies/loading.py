@@ -29,52 +29,77 @@ from typing import Any
 
 from rl.policies.base import ChunkPolicy, ModePolicy
 
-POLICY_NAMES = ("flow", "sb3", "scripted")
-FLOW_SUFFIXES = (".pt", ".pth")
-SB3_SUFFIXES = (".zip",)
-
-
 def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw: Any) -> ChunkPolicy:
     """Build the policy a path or a config names (see the module docstring)."""
+    from rl.policies.config import policy_config
+    from rl.policies.registry import POLICIES
+
     if isinstance(path_or_config, (str, os.PathLike)):
         return _load_path(os.fspath(path_or_config), kw)
     cfg = {k: v for k, v in _as_dict(path_or_config).items() if not _is_hydra_key(k)}
     cfg.update(kw)
-    name = cfg.pop("name", None)
-    if name is None:
-        raise ValueError(f"policy config needs a 'name' (one of {POLICY_NAMES}); got keys {sorted(cfg)}")
-    if name == "flow":
-        return _load_flow_config(cfg)
-    if name == "sb3":
-        return _load_sb3_config(cfg)
-    if name == "scripted":
-        return _load_scripted(cfg)
-    raise ValueError(f"unknown policy name {name!r}; valid names are {list(POLICY_NAMES)}")
+    seed = cfg.pop("seed", None)  # not a config field: the built policy is seeded
+    if "name" not in cfg:
+        raise ValueError(f"policy config needs a 'name' (one of {POLICIES.names()}); got keys {sorted(cfg)}")
+    if cfg["name"] == "scripted":
+        if "task" in cfg:  # the loader's shorthand for the schema's task_name
+            cfg["task_name"] = cfg.pop("task")
+        if "task_name" not in cfg:
+            raise ValueError("policy 'scripted' needs 'task': the task name (e.g. 'reach')")
+    if cfg["name"] == "sb3" and cfg.get("path") is None:
+        raise ValueError("policy 'sb3' needs 'path': the .zip written by model.save()")
+    if cfg["name"] == "flow" and cfg.get("checkpoint") is None:
+        raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by rerank-train-policy")
+    expect = cfg.pop("expect_layout", None) if cfg["name"] == "flow" else None
+    flow_training = cfg["name"] == "flow"  # a flow config's training fields are the checkpoint's: not applied
+    policy = POLICIES.get(str(cfg["name"])).build(policy_config(_sampling_only(cfg) if flow_training else cfg))
+    if expect is not None:  # what the caller expects the checkpoint to have been trained on
+        policy.layout.check(_as_dict(expect), what=f"flow checkpoint {cfg['checkpoint']}")
+    if seed is not None and hasattr(policy, "seed"):
+        policy.seed(int(seed))
+    return policy
 
 
 def build_policy(policy_cfg: Any, seed: int, *, deterministic: bool = False) -> ChunkPolicy:
-    """A policy from its config (typed, or a recorded mapping typed by its ``name``), seeded where
-    it takes a seed.
-
-    The base policies (``name`` scripted, flow, sb3) load through :func:`rl.policies.load`;
-    anything else is built by its Hydra ``_target_`` (how ``policy=reranked`` reaches ``rerank``
-    without ``rl`` importing it). ``deterministic`` gives the policy's mode instead (every draw its
+    """A policy from its config (typed, or a recorded mapping typed by its ``name``), built by its
+    registered builder (:data:`rl.policies.registry.POLICIES`; ``policy=reranked`` is rerank's) and
+    seeded where it takes a seed. ``deterministic`` gives the policy's mode instead (every draw its
     most likely chunk, :class:`~rl.policies.base.ModePolicy`).
     """
-    from rl.config import plain
     from rl.policies.config import policy_config
+    from rl.policies.registry import POLICIES
 
     typed_cfg = policy_config(policy_cfg)
-    cfg = plain(typed_cfg)
-    if typed_cfg.name in POLICY_NAMES:
-        policy = load(cfg)
-    else:
-        from hydra.utils import instantiate
-
-        policy = instantiate({k: v for k, v in cfg.items() if k != "name"}, _convert_="all")
+    policy = POLICIES.get(typed_cfg.name).build(typed_cfg)
     if hasattr(policy, "seed"):
         policy.seed(seed)
     return ModePolicy(policy) if deterministic else policy
+
+
+def build_scripted(cfg: Any) -> ChunkPolicy:
+    """``policy=scripted``: the task's scripted policy (:func:`rl.policies.scripted.make_scripted`)."""
+    from rl.policies.scripted import make_scripted
+
+    return make_scripted(cfg.task_name, noise=cfg.noise, chunk_len=cfg.chunk_len, task_id=cfg.task_id,
+                         noise_hold=cfg.noise_hold)
+
+
+def build_flow(cfg: Any) -> ChunkPolicy:
+    """``policy=flow``: a trained checkpoint; its training fields come from it, the sampling ones
+    (``device``, ``temperature``, ``num_steps``) from ``cfg``."""
+    from rl.policies.flow import FlowChunkPolicy
+
+    if cfg.checkpoint is None:
+        raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by rerank-train-policy")
+    return FlowChunkPolicy.load(cfg.checkpoint, None, device=cfg.device, temperature=cfg.temperature, num_steps=cfg.num_steps)
+
+
+def build_sb3(cfg: Any) -> ChunkPolicy:
+    """``policy=sb3``: an SB3 agent's ``.zip``."""
+    from rl.policies.sb3 import SB3ChunkPolicy
+
+    algo = None if cfg.algo is None else str(cfg.algo)
+    return SB3ChunkPolicy.load(cfg.path, algo, td3_noise_std=cfg.td3_noise_std, device=cfg.device)
 
 
 def as_chunk_policy(policy: Any) -> ChunkPolicy:
@@ -97,20 +122,26 @@ def _is_hydra_key(key: str) -> bool:
     return len(key) > 2 and key.startswith("_") and key.endswith("_")
 
 
+def _sampling_only(cfg: dict[str, Any]) -> dict[str, Any]:
+    """A flow config without its training fields, which a loaded checkpoint holds (and which may
+    be any values: ``hidden: 999`` is not applied)."""
+    from rl.policies.flow.config import FlowPolicyConfig
+    from rl.policies.flow.config import FlowConfig
+
+    training = {f.name for f in dataclasses.fields(FlowConfig)} - {"device", "temperature", "num_steps"}
+    known = {f.name for f in dataclasses.fields(FlowPolicyConfig)}
+    return {k: v for k, v in cfg.items() if k not in training or k not in known}
+
+
 def _load_path(path: str, kw: dict[str, Any]) -> ChunkPolicy:
-    lower = path.lower()
-    if lower.endswith(FLOW_SUFFIXES):
-        from rl.policies.flow import FlowChunkPolicy
+    from rl.policies.registry import file_policy, file_suffixes
 
-        return FlowChunkPolicy.load(path, **kw)
-    if lower.endswith(SB3_SUFFIXES):
-        from rl.policies.sb3 import SB3ChunkPolicy
-
-        return SB3ChunkPolicy.load(path, **kw)
-    raise ValueError(
-        f"cannot tell the policy kind of {path!r} from its suffix: use {FLOW_SUFFIXES} for a flow checkpoint, "
-        f"{SB3_SUFFIXES} for an SB3 model, or pass a config with name in {list(POLICY_NAMES)}"
-    )
+    part = file_policy(path)
+    if part is None:
+        kinds = ", ".join(f"{suffixes} for {name}" for name, suffixes in file_suffixes().items())
+        raise ValueError(f"cannot tell the policy kind of {path!r} from its suffix: use {kinds}, "
+                         "or pass a config with a registered policy name")
+    return part.load(path, **kw)
 
 
 def _as_dict(cfg: Any) -> dict[str, Any]:
@@ -126,46 +157,3 @@ def _as_dict(cfg: Any) -> dict[str, Any]:
     raise TypeError(
         f"load() takes a path (str or os.PathLike) or a mapping/DictConfig with 'name', got {type(cfg).__name__}"
     )
-
-
-def _take(cfg: dict[str, Any], allowed: set[str], ignored: set[str], name: str) -> dict[str, Any]:
-    unknown = sorted(set(cfg) - allowed - ignored)
-    if unknown:
-        raise ValueError(f"unknown keys {unknown} for policy {name!r}; it takes {sorted(allowed)}")
-    return {k: v for k, v in cfg.items() if k in allowed and v is not None}
-
-
-def _load_flow_config(cfg: dict[str, Any]) -> ChunkPolicy:
-    from rl.policies.flow import FlowChunkPolicy, FlowConfig
-
-    sampling = {"device", "temperature", "num_steps"}  # applied to a loaded policy; its other fields are trained
-    training_fields = {f.name for f in dataclasses.fields(FlowConfig)} - sampling
-    args = _take(cfg, {"checkpoint", "expect_layout"} | sampling, training_fields, "flow")
-    if "checkpoint" not in args:
-        raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by rerank-train-policy")
-    expect = args.get("expect_layout")
-    return FlowChunkPolicy.load(args["checkpoint"], None if expect is None else _as_dict(expect),
-                                device=args.get("device", FlowConfig.device), temperature=args.get("temperature"),
-                                num_steps=args.get("num_steps"))
-
-
-def _load_sb3_config(cfg: dict[str, Any]) -> ChunkPolicy:
-    from rl.policies.sb3 import SB3ChunkPolicy
-
-    args = _take(cfg, {"path", "algo", "td3_noise_std", "device", "env_action_space"}, set(), "sb3")
-    if "path" not in args:
-        raise ValueError("policy 'sb3' needs 'path': the .zip written by model.save()")
-    path = args.pop("path")
-    algo = args.pop("algo", None)
-    return SB3ChunkPolicy.load(path, algo, **args)
-
-
-def _load_scripted(cfg: dict[str, Any]) -> ChunkPolicy:
-    from rl.policies.scripted import make_scripted
-
-    task = cfg.pop("task", None)
-    if task is None:
-        task = cfg.pop("task_name", None)
-    if task is None:
-        raise ValueError("policy 'scripted' needs 'task': the task name (e.g. 'reach')")
-    return make_scripted(task, **{k: v for k, v in cfg.items() if v is not None})

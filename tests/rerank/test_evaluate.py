@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from rerank.evaluate import ResultLog, summarise_online
+from rerank.eval_online import summarise_online
+from rerank.result_log import ResultLog
 
 
 def _rows(key, outcomes):
@@ -77,8 +78,9 @@ def test_evaluate_takes_its_schema_instance_or_a_mapping(form, tmp_path):
 def test_the_arms_policies_are_typed_configs_over_the_base():
     from rl.cli import compose
     from rl.config import plain
-    from rl.policies.config import RerankedPolicyConfig, ScriptedPolicyConfig
-    from rerank.evaluate import arm_policy
+    from rerank.config import RerankedPolicyConfig
+    from rl.policies.config import ScriptedPolicyConfig
+    from rerank.arms import arm_policy
 
     cfg = compose("evaluate", ["task=lift_cube", "policy=scripted", "critic_path=c.pt", "selector={name:lcb,kappa:2.0}"])
     base, mode = arm_policy(cfg, "base", 1, chunk_len=16), arm_policy(cfg, "mode", 1, chunk_len=16)

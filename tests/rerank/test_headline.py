@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from rl.outputs import json_safe
-from rerank.evaluate import summarise_online
+from rerank.eval_online import summarise_online
 from rerank.headline import ALPHA, GATE_MARK, headline, verdict
 from rerank.report import write_report
 from rerank.report_tables import fmt, fmt_p, pct

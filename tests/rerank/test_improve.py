@@ -219,7 +219,8 @@ def test_a_refused_config_names_the_nested_leaves_that_changed(tmp_path):
     from dataclasses import replace
 
     from rl.cli import compose
-    from rerank.improve import RunFolder, check_run_folder
+    from rerank.improve import check_run_folder
+    from rerank.improve_run import RunFolder
 
     (tmp_path / "policy.pt").write_bytes(b"base")
     (tmp_path / "critic.pt").write_bytes(b"critic")
@@ -268,7 +269,8 @@ def test_the_stages_run_their_commands_composed_configs(inputs, uninterrupted):
     from rl.critics.train_config import TrainCriticConfig
     from rl.data.config import CollectConfig, TrainPolicyConfig
     from rerank.config import EvaluateConfig
-    from rerank.improve import RunFolder, collect_config, critic_config, eval_config, finetune_config
+    from rerank.improve_round_configs import collect_config, critic_config, eval_config, finetune_config
+    from rerank.improve_run import RunFolder
 
     cfg = compose("improve", _overrides(inputs, uninterrupted))
     run = RunFolder(uninterrupted)
@@ -386,7 +388,8 @@ def test_critic_overrides_as_documented_compose_and_are_checked_against_the_crit
 
     from rl.cli import compose
     from rl.critics.config import MCConfig
-    from rerank.improve import identity, retrained_critic_config
+    from rerank.improve import identity
+    from rerank.improve_round_configs import retrained_critic_config
 
     for name in ("b.pt", "c.pt"):
         (tmp_path / name).write_bytes(b"checkpoint")

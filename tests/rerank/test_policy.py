@@ -300,7 +300,7 @@ def test_build_reranked_takes_exactly_the_schemas_fields_and_a_seed():
     import inspect
     from dataclasses import fields
 
-    from rl.policies.config import RerankedPolicyConfig
+    from rerank.config import RerankedPolicyConfig
     from rerank.policy import build_reranked
 
     params = inspect.signature(build_reranked).parameters
@@ -309,7 +309,7 @@ def test_build_reranked_takes_exactly_the_schemas_fields_and_a_seed():
 
 
 def test_a_reranked_config_is_built_typed_or_from_a_mapping_and_an_unknown_key_is_refused():
-    from rl.policies.config import RerankedPolicyConfig
+    from rerank.config import RerankedPolicyConfig
     from rl.policies.loading import build_policy
 
     base = {"name": "scripted", "task_name": "lift_cube", "noise": 0.5}

@@ -3,7 +3,8 @@
 import pytest
 import torch
 
-from rerank.select import SELECTORS, ArgmaxSelector, SafeSelector, make_selector
+from rerank.parts import SELECTORS
+from rerank.select import ArgmaxSelector, SafeSelector, make_selector
 
 
 def test_safe_takes_a_clear_advantage_and_keeps_the_base_on_a_doubtful_one():

@@ -15,8 +15,9 @@ from rl.envs.env import make_env
 from rl.policies.scripted import make_scripted
 from rerank.policy import RerankedPolicy
 from rerank.random_critic import RandomCritic
-from rerank.videos import (VideoSettings, compose_frame, evaluation_videos, label_view, load_recording, paired_video,
-                           recording_from_episode, recording_path, render_recording, save_recording, video_name, write_mp4)
+from rerank.video_labels import label_view
+from rerank.videos import (VideoSettings, compose_frame, evaluation_videos, load_recording, paired_video, recording_from_episode,
+                           recording_path, render_recording, save_recording, video_name, write_mp4)
 
 
 def test_a_written_mp4_decodes_to_its_frames_and_size(tmp_path):
@@ -119,10 +120,10 @@ def test_video_settings_from_the_typed_config():
 
 
 def test_the_footer_fits_any_width():
-    from rerank.videos import _legend
+    from rerank.video_labels import legend
 
     for width in (40, 66, 128, 300, 1200):  # a strip of one cell is as narrow as one frame
-        panel = _legend(width, 9, "same start in every arm: state 0123abcd (digests match)")
+        panel = legend(width, 9, "same start in every arm: state 0123abcd (digests match)")
         assert panel.shape[1] == width and panel.shape[2] == 3
 
 

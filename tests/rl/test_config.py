@@ -11,7 +11,8 @@ import pytest
 from rl.config import plain, typed
 from rl.data.config import CollectConfig
 from rl.envs.config import GymTaskConfig, MetaWorldTaskConfig, RobotTaskConfig, task_config, task_key
-from rl.policies.config import RerankedPolicyConfig, SB3PolicyConfig, ScriptedPolicyConfig, policy_config
+from rerank.config import RerankedPolicyConfig
+from rl.policies.config import SB3PolicyConfig, ScriptedPolicyConfig, policy_config
 
 LIFT = {"task": {"name": "lift_cube"}, "policy": {"name": "scripted", "task_name": "lift_cube"}, "out": "x"}
 

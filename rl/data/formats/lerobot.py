@@ -66,7 +66,7 @@ from rl.data.formats.columns import ColumnSpec, Key, column_name, from_arrow, le
 from rl.data.formats.config import ExportConfig
 from rl.data.formats.importing import Source, check_out
 from rl.data.formats.rebuild import DERIVED_STEP_KEYS, Report
-from rl.envs.gym_names import is_gym_task
+from rl.envs.families import family_part
 from rl.robot.model import ARMS, JOINT_NAMES
 
 CODEBASE_VERSION = "v3.0"
@@ -91,7 +91,7 @@ def _names(key: Key, size: int, manifest: dict) -> list[str] | None:
         return names if len(names) == size else None
     if key in (keys.POSE, (keys.TARGET,)) and size == len(POSE_NAMES):
         return POSE_NAMES
-    if key in (keys.JOINTS, (keys.ACTION,)) and size == len(JOINT_NAMES) and not is_gym_task(str(manifest.get("task", ""))):
+    if key in (keys.JOINTS, (keys.ACTION,)) and size == len(JOINT_NAMES) and family_part(str(manifest.get("task", ""))).extra("joint_names", False):
         return list(JOINT_NAMES)
     if key in ((keys.DIK_POSITION_ERROR,), (keys.DIK_ORIENTATION_ERROR,)) and size == len(ARMS):
         return list(ARMS)
@@ -152,35 +152,11 @@ def export(ds, out: Path, cfg: ExportConfig, *, side: bool = True) -> dict:
     if n == 0:
         raise ValueError(f"{ds.root} holds no episodes; nothing to export")
     fps = _fps(str(manifest["task"]), opts.fps)
-    derived = {k for k, _ in leaves(steps) if any(k[:len(d)] == d for d in DERIVED_STEP_KEYS)} | {(keys.EPISODE,), (keys.STEP,)}
-    frame_keys = [k for k, v in leaves(steps) if k not in derived
-                  and not (k == (keys.TARGET,) and same_leaf(v, steps.get(keys.ACTION)))]
-    columns = [ColumnSpec.of(k, steps.get(k), column=feature_name(k)) for k in frame_keys]
-    # frame_index holds the step (LeRobot's own column, so not among the feature columns)
-    plan = side_data.plan(ds, [*frame_keys, (keys.STEP,)], columns, final_obs_in_format=False)
+    columns, plan = _frame_plan(ds, steps)
     lengths = np.array(plan.lengths, dtype=np.int64)
     starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
     n_eps = len(lengths)
-
-    cols: dict[str, pa.Array] = {}
-    features: dict[str, dict] = {}
-    raw: dict[str, np.ndarray] = {}  # what the stats are computed on
-    for spec in columns:
-        v = steps.get(spec.key)
-        flat = v.reshape(n) if v.shape[1:] == (1,) else v.reshape(n, -1)
-        cols[spec.column] = to_arrow(flat)
-        size = int(np.prod(v.shape[1:])) if v.dim() > 1 else 1
-        features[spec.column] = {"dtype": _dtype(v), "shape": [size], "names": _names(spec.key, size, manifest)}
-        raw[spec.column] = flat.numpy().reshape(n, -1)
-    frame_index = steps.get(keys.STEP).numpy().astype(np.int64)
-    episode_index = np.repeat(np.arange(n_eps, dtype=np.int64), lengths)
-    own = {"timestamp": (frame_index / fps).astype(np.float32), "frame_index": frame_index, "episode_index": episode_index,
-           "index": np.arange(n, dtype=np.int64), "task_index": np.zeros(n, dtype=np.int64)}
-    for name, arr in own.items():
-        cols[name] = pa.array(arr)
-        features[name] = {"dtype": str(arr.dtype), "shape": [1], "names": None}
-        raw[name] = arr.reshape(n, 1)
-    table = pa.table(cols)
+    table, features, raw = _frames(steps, columns, manifest, lengths, fps)
 
     tmp = out.parent / f".tmp-{out.name}-{uuid.uuid4().hex[:8]}"
     (tmp / "meta").mkdir(parents=True)
@@ -188,43 +164,17 @@ def export(ds, out: Path, cfg: ExportConfig, *, side: bool = True) -> dict:
         size_mb = float(opts.data_files_size_in_mb)
         size_mb = int(size_mb) if size_mb.is_integer() else size_mb
         chunks_size = int(opts.chunks_size)
-        rows_per_file = max(1, int(size_mb * 1e6 / max(1.0, table.nbytes / n)))
-        file_of = np.zeros(n_eps, dtype=np.int64)  # the data file of each episode
-        f, rows = 0, 0
-        for i, length in enumerate(lengths.tolist()):
-            if rows and rows + length > rows_per_file:
-                f, rows = f + 1, 0
-            file_of[i], rows = f, rows + length
-        for f in range(int(file_of[-1]) + 1):
-            eps = np.nonzero(file_of == f)[0]
-            lo, hi = int(starts[eps[0]]), int(starts[eps[-1]] + lengths[eps[-1]])
-            path = tmp / DATA_PATH.format(chunk_index=f // chunks_size, file_index=f % chunks_size)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            pq.write_table(table.slice(lo, hi - lo), path)
-
+        file_of = _write_data(tmp, table, starts, lengths, size_mb, chunks_size)
         task = str(opts.task or manifest["task"])
-        ep_cols: dict[str, pa.Array] = {
-            "episode_index": pa.array(np.arange(n_eps, dtype=np.int64)),
-            "tasks": pa.array([[task]] * n_eps, pa.list_(pa.string())),
-            "length": pa.array(lengths),
-            "data/chunk_index": pa.array(file_of // chunks_size), "data/file_index": pa.array(file_of % chunks_size),
-            "dataset_from_index": pa.array(starts), "dataset_to_index": pa.array(starts + lengths),
-            "meta/episodes/chunk_index": pa.array(np.zeros(n_eps, dtype=np.int64)),
-            "meta/episodes/file_index": pa.array(np.zeros(n_eps, dtype=np.int64)),
-        }
-        stats = {}
-        for name, x in raw.items():
-            for stat, values in _stats(x, starts, lengths).items():
-                ep_cols[f"stats/{name}/{stat}"] = to_arrow(values)
-            stats[name] = _global_stats(x)
+        episodes, stats = _episodes(task, raw, starts, lengths, file_of, chunks_size)
         path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
         path.parent.mkdir(parents=True)
-        pq.write_table(pa.table(ep_cols), path)
+        pq.write_table(episodes, path)
         pq.write_table(_tasks_table([task]), tmp / TASKS)
         (tmp / STATS).write_text(json.dumps(stats, indent=1))
         info = {
             "codebase_version": CODEBASE_VERSION,
-            "robot_type": opts.robot_type or (None if is_gym_task(str(manifest["task"])) else "dual_so101_sim"),
+            "robot_type": opts.robot_type or family_part(str(manifest["task"])).extra("robot_type"),
             "total_episodes": n_eps, "total_frames": n, "total_tasks": 1,
             "chunks_size": chunks_size, "data_files_size_in_mb": size_mb, "video_files_size_in_mb": 200,
             "fps": fps, "splits": {"train": f"0:{n_eps}"}, "data_path": DATA_PATH, "video_path": None,
@@ -242,6 +192,85 @@ def export(ds, out: Path, cfg: ExportConfig, *, side: bool = True) -> dict:
         raise
     return {"format": "lerobot", "out": str(out), "episodes": n_eps, "frames": n, "data_files": int(file_of[-1]) + 1,
             "features": list(features), "side_data": side, "dropped": [] if side else side_data.dropped_without(plan)}
+
+
+def _frame_plan(ds, steps: TensorDict) -> tuple[list[ColumnSpec], side_data.SideData]:
+    """The step columns stored as features (not those the import rebuilds, nor a target equal to the
+    action) and the side data's plan for what they do not bring back."""
+    derived = {k for k, _ in leaves(steps) if any(k[:len(d)] == d for d in DERIVED_STEP_KEYS)} | {(keys.EPISODE,), (keys.STEP,)}
+    frame_keys = [k for k, v in leaves(steps) if k not in derived
+                  and not (k == (keys.TARGET,) and same_leaf(v, steps.get(keys.ACTION)))]
+    columns = [ColumnSpec.of(k, steps.get(k), column=feature_name(k)) for k in frame_keys]
+    # frame_index holds the step (LeRobot's own column, so not among the feature columns)
+    return columns, side_data.plan(ds, [*frame_keys, (keys.STEP,)], columns, final_obs_in_format=False)
+
+
+def _frames(steps: TensorDict, columns: list[ColumnSpec], manifest: dict, lengths: np.ndarray,
+            fps: int) -> tuple[pa.Table, dict[str, dict], dict[str, np.ndarray]]:
+    """The frame table (the feature columns, then LeRobot's own), each column's feature entry, and
+    the ``[N, d]`` arrays its statistics are computed on."""
+    n = steps.shape[0]
+    cols: dict[str, pa.Array] = {}
+    features: dict[str, dict] = {}
+    raw: dict[str, np.ndarray] = {}  # what the stats are computed on
+    for spec in columns:
+        v = steps.get(spec.key)
+        flat = v.reshape(n) if v.shape[1:] == (1,) else v.reshape(n, -1)
+        cols[spec.column] = to_arrow(flat)
+        size = int(np.prod(v.shape[1:])) if v.dim() > 1 else 1
+        features[spec.column] = {"dtype": _dtype(v), "shape": [size], "names": _names(spec.key, size, manifest)}
+        raw[spec.column] = flat.numpy().reshape(n, -1)
+    frame_index = steps.get(keys.STEP).numpy().astype(np.int64)
+    episode_index = np.repeat(np.arange(len(lengths), dtype=np.int64), lengths)
+    own = {"timestamp": (frame_index / fps).astype(np.float32), "frame_index": frame_index, "episode_index": episode_index,
+           "index": np.arange(n, dtype=np.int64), "task_index": np.zeros(n, dtype=np.int64)}
+    for name, arr in own.items():
+        cols[name] = pa.array(arr)
+        features[name] = {"dtype": str(arr.dtype), "shape": [1], "names": None}
+        raw[name] = arr.reshape(n, 1)
+    return pa.table(cols), features, raw
+
+
+def _write_data(tmp: Path, table: pa.Table, starts: np.ndarray, lengths: np.ndarray, size_mb: float,
+                chunks_size: int) -> np.ndarray:
+    """Write the frames as ``data/`` files of whole episodes (a new file once ``size_mb`` of in-memory
+    columns is reached, a new chunk every ``chunks_size`` files); returns each episode's file."""
+    rows_per_file = max(1, int(size_mb * 1e6 / max(1.0, table.nbytes / table.num_rows)))
+    file_of = np.zeros(len(lengths), dtype=np.int64)  # the data file of each episode
+    f, rows = 0, 0
+    for i, length in enumerate(lengths.tolist()):
+        if rows and rows + length > rows_per_file:
+            f, rows = f + 1, 0
+        file_of[i], rows = f, rows + length
+    for f in range(int(file_of[-1]) + 1):
+        eps = np.nonzero(file_of == f)[0]
+        lo, hi = int(starts[eps[0]]), int(starts[eps[-1]] + lengths[eps[-1]])
+        path = tmp / DATA_PATH.format(chunk_index=f // chunks_size, file_index=f % chunks_size)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(table.slice(lo, hi - lo), path)
+    return file_of
+
+
+def _episodes(task: str, raw: dict[str, np.ndarray], starts: np.ndarray, lengths: np.ndarray, file_of: np.ndarray,
+              chunks_size: int) -> tuple[pa.Table, dict[str, dict]]:
+    """``meta/episodes``' table (where each episode's frames are, its per-feature statistics) and the
+    dataset's statistics (``meta/stats.json``)."""
+    n_eps = len(lengths)
+    ep_cols: dict[str, pa.Array] = {
+        "episode_index": pa.array(np.arange(n_eps, dtype=np.int64)),
+        "tasks": pa.array([[task]] * n_eps, pa.list_(pa.string())),
+        "length": pa.array(lengths),
+        "data/chunk_index": pa.array(file_of // chunks_size), "data/file_index": pa.array(file_of % chunks_size),
+        "dataset_from_index": pa.array(starts), "dataset_to_index": pa.array(starts + lengths),
+        "meta/episodes/chunk_index": pa.array(np.zeros(n_eps, dtype=np.int64)),
+        "meta/episodes/file_index": pa.array(np.zeros(n_eps, dtype=np.int64)),
+    }
+    stats = {}
+    for name, x in raw.items():
+        for stat, values in _stats(x, starts, lengths).items():
+            ep_cols[f"stats/{name}/{stat}"] = to_arrow(values)
+        stats[name] = _global_stats(x)
+    return pa.table(ep_cols), stats
 
 
 # ----------------------------------------------------------------------------- reading

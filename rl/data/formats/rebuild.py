@@ -4,7 +4,7 @@ A LeRobot or Minari dataset holds frames: per step an observation, an action, a 
 done flags. From those (plus our side data where there is some, :mod:`rl.data.formats.side`)
 :func:`complete_steps` rebuilds the step rows as :class:`rl.data.rollout.RolloutRunner` writes
 them (next observations, ``return_to_go``, ``variant``, ...) and :func:`build_decisions` the
-decision rows, through the collector's own :func:`rl.data.rollout.decision_rows` and
+decision rows, through the collector's own :func:`rl.data.decisions.decision_rows` and
 :func:`rl.data.returns.discounted_return_to_go`, so that an imported dataset's rows are computed
 exactly as a collected one's. The exporters run the same rebuild on the frames they write and
 compare it with the original tables bit for bit: whatever it does not reproduce is stored in the
@@ -24,8 +24,8 @@ import torch
 from tensordict import TensorDict
 
 from rl import keys
+from rl.data.decisions import decision_rows
 from rl.data.returns import discounted_return_to_go
-from rl.data.rollout import decision_rows
 
 #: decision columns rebuilt from the step rows (the others come from side data, or do not exist)
 DERIVED_DECISION_KEYS = (keys.OBS, keys.EXEC_LEN, keys.RETURN_TO_GO, keys.REWARD_K, keys.NEXT_OBS, keys.DONE_K,

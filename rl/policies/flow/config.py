@@ -104,7 +104,7 @@ class FlowConfig:
     @classmethod
     def of(cls, cfg: FlowConfig | Mapping[str, Any]) -> FlowConfig:
         """A :class:`FlowConfig` itself: a ``FlowConfig`` as is; an instance of a subclass (the policy
-        group's :class:`~rl.policies.config.FlowPolicyConfig`, which adds ``name`` and ``checkpoint``)
+        group's :class:`FlowPolicyConfig`, which adds ``name`` and ``checkpoint``)
         as a ``FlowConfig`` of its fields; a mapping through :meth:`from_mapping`."""
         if type(cfg) is cls:
             return cfg
@@ -128,3 +128,14 @@ class FlowConfig:
         if unknown:
             raise ValueError(f"unknown FlowConfig keys {unknown}; valid keys are {sorted(fields)}")
         return cls(**{k: v for k, v in cfg.items() if k in fields})
+
+
+@dataclass
+class FlowPolicyConfig(FlowConfig):
+    """:class:`~rl.policies.flow.config.FlowConfig` (training and sampling) plus the checkpoint to load.
+
+    Loading a checkpoint takes its trained fields from it; ``temperature`` and ``device`` given
+    here apply (``temperature: 1.0`` unless set)."""
+
+    name: str = "flow"
+    checkpoint: Optional[str] = None

@@ -16,6 +16,7 @@ would start from a different function than the policy being improved. Weighted b
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Mapping
@@ -110,60 +111,21 @@ def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weig
     _check_rows(train_td, "train_td")
     device = resolve_device(cfg.device)
     names = [f"{n}[{i}]" for n, size in TASKS[task].state_layout for i in range(size)] if task in TASKS else None
-    layout = ObsLayout.from_decisions(train_td, task=task or "unknown", state_names=names)
-    torch.manual_seed(cfg.seed)
-    gen = torch.Generator().manual_seed(cfg.seed)
-    if init is not None:
-        init.layout.check(layout, what="the policy to fine-tune (init)")
-        layout = init.layout
-        policy = FlowChunkPolicy(cfg, layout)
-        policy.load_state_dict({k: v.detach().cpu() for k, v in init.state_dict().items()})  # normalisers included
-    else:
-        policy = FlowChunkPolicy(cfg, layout)
-        policy.features.fit(train_td.to("cpu"))
+    policy, gen = _initial_policy(cfg, ObsLayout.from_decisions(train_td, task=task or "unknown", state_names=names),
+                                  train_td, init)
     policy.to(device)
     x_train, y_train = (t.to(device) for t in policy.features.decision_features(train_td.to(device)))
     w_train = _check_weights(weights, x_train.shape[0], "weights")
     w_train = None if w_train is None else w_train.to(device)
-
-    val = None
-    if val_td is not None and val_td.shape[0] > 0:
-        _check_rows(val_td, "val_td")
-        ObsLayout.from_decisions(val_td, task=layout.task, state_names=names).check(layout, what="val_td")
-        vx, vy = policy.features.decision_features(val_td.to(device))
-        vgen = torch.Generator().manual_seed(cfg.seed + 1)
-        val = (vx, vy, torch.randn(vy.shape, generator=vgen).to(device), sample_time(vy.shape[0], cfg.time_sampling, vgen).to(device))
-        w_val = _check_weights(val_weights, vy.shape[0], "val_weights")
-        if w_val is not None:
-            val = (*val, w_val.to(device))
-
-    # EMA with warm-up: decay_k = min(ema, (1 + k) / (10 + k)) after k updates, so that a short
-    # run (a few hundred steps on a small dataset) averages over its own steps, not over its
-    # initial weights (with a fixed 0.999 a 700-step run kept most of its random start)
-    def ema_avg(averaged: torch.Tensor, current: torch.Tensor, updates: torch.Tensor) -> torch.Tensor:
-        decay = min(cfg.ema, (1.0 + float(updates)) / (10.0 + float(updates)))
-        return averaged * decay + current * (1.0 - decay)
-
-    ema = AveragedModel(policy.net, avg_fn=ema_avg) if cfg.ema > 0 else None
-
-    def val_loss() -> float:
-        net = policy.net
-        if ema is not None:
-            policy.net = ema.module  # evaluate the weights that will be sampled with
-        try:
-            with torch.no_grad():
-                rows = val[1].shape[0]
-                return float(sum(policy.flow_loss(*(v[i : i + 4096] for v in val)) * min(4096, rows - i)
-                                 for i in range(0, rows, 4096)) / rows)
-        finally:
-            policy.net = net
+    val = _held_out(policy, val_td, names, cfg, device, val_weights)
+    ema = AveragedModel(policy.net, avg_fn=functools.partial(_ema_avg, ema=cfg.ema)) if cfg.ema > 0 else None
 
     opt = torch.optim.AdamW(policy.net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     n_rows = x_train.shape[0]
     batch = min(cfg.batch_size, n_rows)
     steps_per_epoch = math.ceil(n_rows / batch)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs * steps_per_epoch)
-    metrics: dict[str, Any] = {"train_loss": [], "val_loss": [], "initial_val_loss": val_loss() if val else None,
+    metrics: dict[str, Any] = {"train_loss": [], "val_loss": [], "initial_val_loss": _val_loss(policy, ema, val) if val else None,
                                "steps": 0, "num_train": n_rows, "num_val": 0 if val is None else val[1].shape[0]}
     start = time.perf_counter()
     bar = tqdm(total=cfg.epochs * steps_per_epoch, desc="train flow", disable=not progress, dynamic_ncols=True)
@@ -173,23 +135,12 @@ def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weig
         total = 0.0
         for i in range(steps_per_epoch):
             idx = perm[i * batch : (i + 1) * batch]
-            x0 = torch.randn(idx.shape[0], y_train.shape[1], generator=gen).to(device)
-            t = sample_time(idx.shape[0], cfg.time_sampling, gen).to(device)
-            loss = policy.flow_loss(x_train[idx], y_train[idx], x0, t, None if w_train is None else w_train[idx])
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.grad_clip > 0:
-                nn.utils.clip_grad_norm_(policy.net.parameters(), cfg.grad_clip)
-            opt.step()
-            sched.step()
-            if ema is not None:
-                ema.update_parameters(policy.net)
-            total += loss.item() * idx.shape[0]
+            total += _step(policy, opt, sched, ema, cfg, gen, x_train[idx], y_train[idx], None if w_train is None else w_train[idx])
             metrics["steps"] += 1
             bar.update(1)
         metrics["train_loss"].append(total / n_rows)
         if val is not None:
-            metrics["val_loss"].append(val_loss())
+            metrics["val_loss"].append(_val_loss(policy, ema, val))
             bar.set_postfix(epoch=epoch + 1, loss=f"{metrics['train_loss'][-1]:.4f}", val=f"{metrics['val_loss'][-1]:.4f}")
     bar.close()
     if ema is not None:
@@ -198,3 +149,76 @@ def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weig
     metrics["config"] = {k: v for k, v in vars(cfg).items()}
     metrics["fine_tuned"] = init is not None
     return policy.eval(), metrics
+
+
+def _initial_policy(cfg: FlowConfig, layout: ObsLayout, train_td: TensorDictBase,
+                    init: FlowChunkPolicy | None) -> tuple[FlowChunkPolicy, torch.Generator]:
+    """The policy to train, seeded (``cfg.seed``: its initial weights, then the training draws'
+    generator): ``init``'s weights and normalisers, or new weights with normalisers fitted on the rows."""
+    torch.manual_seed(cfg.seed)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    if init is not None:
+        init.layout.check(layout, what="the policy to fine-tune (init)")
+        policy = FlowChunkPolicy(cfg, init.layout)
+        policy.load_state_dict({k: v.detach().cpu() for k, v in init.state_dict().items()})  # normalisers included
+    else:
+        policy = FlowChunkPolicy(cfg, layout)
+        policy.features.fit(train_td.to("cpu"))
+    return policy, gen
+
+
+def _held_out(policy: FlowChunkPolicy, val_td: TensorDictBase | None, names: list[str] | None, cfg: FlowConfig,
+              device: torch.device, val_weights: torch.Tensor | None) -> tuple[torch.Tensor, ...] | None:
+    """The held-out rows as ``(features, targets, x_0, t[, weights])``, with one fixed draw of
+    ``(x_0, t)`` per row (seed ``cfg.seed + 1``) so the loss curve is not blurred by fresh noise;
+    ``None`` without held-out rows."""
+    if val_td is None or val_td.shape[0] == 0:
+        return None
+    _check_rows(val_td, "val_td")
+    layout = policy.layout
+    ObsLayout.from_decisions(val_td, task=layout.task, state_names=names).check(layout, what="val_td")
+    vx, vy = policy.features.decision_features(val_td.to(device))
+    vgen = torch.Generator().manual_seed(cfg.seed + 1)
+    val = (vx, vy, torch.randn(vy.shape, generator=vgen).to(device), sample_time(vy.shape[0], cfg.time_sampling, vgen).to(device))
+    w_val = _check_weights(val_weights, vy.shape[0], "val_weights")
+    return val if w_val is None else (*val, w_val.to(device))
+
+
+def _ema_avg(averaged: torch.Tensor, current: torch.Tensor, updates: torch.Tensor, *, ema: float) -> torch.Tensor:
+    """EMA with warm-up: decay_k = min(ema, (1 + k) / (10 + k)) after k updates, so that a short run
+    (a few hundred steps on a small dataset) averages over its own steps, not over its initial
+    weights (with a fixed 0.999 a 700-step run kept most of its random start)."""
+    decay = min(ema, (1.0 + float(updates)) / (10.0 + float(updates)))
+    return averaged * decay + current * (1.0 - decay)
+
+
+def _val_loss(policy: FlowChunkPolicy, ema: AveragedModel | None, val: tuple[torch.Tensor, ...]) -> float:
+    """The held-out loss of the weights that will be sampled with (the EMA's, where there is one)."""
+    net = policy.net
+    if ema is not None:
+        policy.net = ema.module
+    try:
+        with torch.no_grad():
+            rows = val[1].shape[0]
+            return float(sum(policy.flow_loss(*(v[i : i + 4096] for v in val)) * min(4096, rows - i)
+                             for i in range(0, rows, 4096)) / rows)
+    finally:
+        policy.net = net
+
+
+def _step(policy: FlowChunkPolicy, opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler,
+          ema: AveragedModel | None, cfg: FlowConfig, gen: torch.Generator, x: torch.Tensor, y: torch.Tensor,
+          w: torch.Tensor | None) -> float:
+    """One optimiser step on a minibatch, its ``(x_0, t)`` drawn from ``gen``; returns the batch's summed loss."""
+    x0 = torch.randn(x.shape[0], y.shape[1], generator=gen).to(x.device)
+    t = sample_time(x.shape[0], cfg.time_sampling, gen).to(x.device)
+    loss = policy.flow_loss(x, y, x0, t, w)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    if cfg.grad_clip > 0:
+        nn.utils.clip_grad_norm_(policy.net.parameters(), cfg.grad_clip)
+    opt.step()
+    sched.step()
+    if ema is not None:
+        ema.update_parameters(policy.net)
+    return loss.item() * x.shape[0]

@@ -97,7 +97,7 @@ def test_device_resolution() -> None:
 
 def test_early_stopping_restores_the_best_stopping_set_epoch(smooth_split) -> None:
     from rl import keys
-    from rl.critics.train import _stopping_split
+    from rl.critics.train_mc import stopping_held
 
     train, val = smooth_split
     cfg = MCConfig(hidden_sizes=[64, 64], lr=3e-3, batch_size=128, epochs=60, ensemble_size=2,
@@ -107,7 +107,8 @@ def test_early_stopping_restores_the_best_stopping_set_epoch(smooth_split) -> No
     assert metrics["best_epoch"] == 1 + min(range(len(losses)), key=losses.__getitem__)
     assert len(losses) - metrics["best_epoch"] <= cfg.patience  # stopped within patience of the best
     # the stopping set is whole training episodes, disjoint from the rows fitted and from validation
-    fit, stop = _stopping_split(train, cfg.stop_fraction, cfg.seed)
+    held = stopping_held(train[keys.EPISODE].reshape(-1), cfg.stop_fraction, cfg.seed)
+    fit, stop = train[~held], train[held]
     fit_eps, stop_eps = set(fit[keys.EPISODE].tolist()), set(stop[keys.EPISODE].tolist())
     assert stop_eps and not (stop_eps & fit_eps) and not (stop_eps & set(val[keys.EPISODE].tolist()))
     # the returned critic carries the best epoch's weights: its stopping-set loss is the minimum

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from rl import keys
-from rl.critics import train as train_mod
+from rl.critics import train_mc
 from rl.critics.fit import choose_split, choose_split_rows, train_critic_from_config
 from rl.critics.train import train_critic, train_critic_stream
 from rl.data.dataset import EpisodeDataset, open_datasets
@@ -109,13 +109,13 @@ def test_streaming_reads_batches_of_a_file_backed_table(datasets, monkeypatch):
     table = decision_table(ds)
     assert is_file_backed(table)
     reads: list[tuple[bool, int]] = []
-    real_gather = train_mod.gather
+    real_gather = train_mc.gather
 
     def spy(t, rows):
         reads.append((is_file_backed(t), int(rows.numel())))
         return real_gather(t, rows)
 
-    monkeypatch.setattr(train_mod, "gather", spy)
+    monkeypatch.setattr(train_mc, "gather", spy)
     train_rows, val_rows, _, _ = choose_split_rows(table, "episode", 0.25, 2)
     train_critic_stream(CRITIC, table, train_rows, val_rows, progress=False, task="synthetic_reach", stats_rows=80)
     assert len(reads) > 10 and all(backed for backed, _ in reads)

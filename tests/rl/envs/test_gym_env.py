@@ -175,7 +175,7 @@ def test_replanning_follows_the_policy():
     import dataclasses
 
     from rl.cli import compose
-    from rl.policies.config import RerankedPolicyConfig
+    from rerank.config import RerankedPolicyConfig
 
     evaluate = ["critic_path=c", "replan_every=8", "modes=[online,branched]"]
     cfg = prepare_config(compose("evaluate", ["task=gym", "task.id=Pendulum-v1", "policy=sb3", "policy.path=ppo.zip", *evaluate]))

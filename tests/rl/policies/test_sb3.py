@@ -17,7 +17,7 @@ from tensordict import TensorDict
 
 from rl import keys
 from rl.policies.base import ChunkPolicy
-from rl.policies.loading import POLICY_NAMES, load
+from rl.policies.loading import load
 from rl.policies.sb3 import SB3ChunkPolicy, detect_algo
 
 ENV = "Pendulum-v1"  # obs [3], action Box(-2, 2, (1,))
@@ -196,7 +196,7 @@ def test_detect_and_load_from_zip(zips, ppo):
 def test_loader_errors(tmp_path):
     with pytest.raises(ValueError) as e:
         load({"name": "vla"})
-    assert all(name in str(e.value) for name in POLICY_NAMES)
+    assert all(name in str(e.value) for name in ("flow", "sb3", "scripted"))  # the registered ones, listed
     with pytest.raises(ValueError, match="suffix"):
         load(str(tmp_path / "policy.bin"))
     with pytest.raises(FileNotFoundError):

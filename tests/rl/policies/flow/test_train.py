@@ -6,7 +6,7 @@ from tensordict import TensorDict
 
 from rl.cli import compose
 from rl.config import plain
-from rl.policies.config import FlowPolicyConfig
+from rl.policies.flow.config import FlowPolicyConfig
 from rl.policies.flow import FlowConfig, train_flow
 
 
