@@ -53,24 +53,40 @@ CORES = (1, 64, 1024)
 
 def collection_config(task: str, episodes: int, out: str, shard_episodes: int | None) -> CollectConfig:
     """``rerank-collect task=TASK workers=1`` (the scripted base) as composed from configs/collect.yaml."""
-    return compose("collect", [f"task={task}", f"episodes={episodes}", "workers=1", f"out={out}", "progress=false",
-                               *([f"shard_episodes={shard_episodes}"] if shard_episodes else [])])
+    return compose(
+        "collect",
+        [
+            f"task={task}",
+            f"episodes={episodes}",
+            "workers=1",
+            f"out={out}",
+            "progress=false",
+            *([f"shard_episodes={shard_episodes}"] if shard_episodes else []),
+        ],
+    )
 
 
 def driver_cpu_per_episode(cfg: CollectConfig, episodes: int, shared_filesystem: bool) -> float:
     """CPU seconds the driver process (all its threads, Ray's included) spends per episode of a
     one-worker Ray collection: receiving, unpickling and committing shards, the manifest, progress."""
     with tempfile.TemporaryDirectory() as tmp:
-        run = dataclasses.replace(cfg, episodes=episodes, out=f"{tmp}/d", backend=Backend.ray,
-                                  ray=RayConfig(shared_filesystem=shared_filesystem))
+        run = dataclasses.replace(
+            cfg, episodes=episodes, out=f"{tmp}/d", backend=Backend.ray, ray=RayConfig(shared_filesystem=shared_filesystem)
+        )
         t = time.process_time()
         with contextlib.redirect_stdout(sys.stderr):
             collect(run)
         return (time.process_time() - t) / episodes
 
 
-def projection(per_core_per_s: float, bytes_per_episode: float, driver_s: float, driver_s_shared: float,
-               link_bytes_per_s: float, shared_fs_bytes_per_s: float) -> dict:
+def projection(
+    per_core_per_s: float,
+    bytes_per_episode: float,
+    driver_s: float,
+    driver_s_shared: float,
+    link_bytes_per_s: float,
+    shared_fs_bytes_per_s: float,
+) -> dict:
     ceilings = {
         "driver_commits": {"driver": 1.0 / driver_s, "driver_link": link_bytes_per_s / bytes_per_episode},
         "shared_filesystem": {"driver": 1.0 / driver_s_shared, "filesystem": shared_fs_bytes_per_s / bytes_per_episode},
@@ -83,8 +99,15 @@ def projection(per_core_per_s: float, bytes_per_episode: float, driver_s: float,
             cap = min(limits.values())
             bottleneck = min(limits, key=limits.get) if demand > cap else "none (the workers)"
             rate = min(demand, cap)
-            rows.append({"cores": cores, "episodes_per_s": rate, "episodes_per_hour": 3600 * rate,
-                         "bottleneck": bottleneck, "cores_at_which_it_binds": cap / per_core_per_s})
+            rows.append(
+                {
+                    "cores": cores,
+                    "episodes_per_s": rate,
+                    "episodes_per_hour": 3600 * rate,
+                    "bottleneck": bottleneck,
+                    "cores_at_which_it_binds": cap / per_core_per_s,
+                }
+            )
         out[mode] = {"ceilings_episodes_per_s": limits, "by_cores": rows}
     return out
 
@@ -123,18 +146,36 @@ def main() -> None:
         per_s = manifest["episodes"] / wall
         bytes_per_episode = disk / manifest["episodes"]
         tasks[task] = {
-            "episodes": manifest["episodes"], "seconds": wall, "env_steps": manifest["env_steps"],
-            "episodes_per_core_hour": 3600 * per_s, "env_steps_per_core_s": manifest["env_steps"] / wall,
-            "bytes_per_episode": bytes_per_episode, "driver_seconds_per_episode": driver_s,
+            "episodes": manifest["episodes"],
+            "seconds": wall,
+            "env_steps": manifest["env_steps"],
+            "episodes_per_core_hour": 3600 * per_s,
+            "env_steps_per_core_s": manifest["env_steps"] / wall,
+            "bytes_per_episode": bytes_per_episode,
+            "driver_seconds_per_episode": driver_s,
             "driver_seconds_per_episode_shared_fs": driver_s_shared,
-            "projection": projection(per_s, bytes_per_episode, driver_s, driver_s_shared,
-                                     args.link_gbit * 1e9 / 8, args.shared_fs_gbyte * 1e9),
+            "projection": projection(
+                per_s, bytes_per_episode, driver_s, driver_s_shared, args.link_gbit * 1e9 / 8, args.shared_fs_gbyte * 1e9
+            ),
         }
         print(f"{task}: {3600 * per_s:,.0f} episodes per core-hour", file=sys.stderr)
-    print(json.dumps({"tasks": tasks, "assumptions": {"link_gbit": args.link_gbit, "shared_fs_gbyte_per_s": args.shared_fs_gbyte,
-                                                      "one_worker_per_core": True},
-                      "envs_per_worker": cfg.envs_per_worker, "shard_episodes": cfg.shard_episodes,
-                      "cpu_count": os.cpu_count(), "load_average_1min_at_end": os.getloadavg()[0]}, indent=2))
+    print(
+        json.dumps(
+            {
+                "tasks": tasks,
+                "assumptions": {
+                    "link_gbit": args.link_gbit,
+                    "shared_fs_gbyte_per_s": args.shared_fs_gbyte,
+                    "one_worker_per_core": True,
+                },
+                "envs_per_worker": cfg.envs_per_worker,
+                "shard_episodes": cfg.shard_episodes,
+                "cpu_count": os.cpu_count(),
+                "load_average_1min_at_end": os.getloadavg()[0],
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -65,7 +65,6 @@ from rl.envs.registry import TASKS, task_class  # noqa: E402
 from rl.robot.model import HOME_JOINTS  # noqa: E402
 
 
-
 def resting_sim(task: str):
     """A task simulator in its resting scene: first seen variant, arms holding the home pose,
     100 steps settled."""
@@ -143,9 +142,12 @@ class References:
         self.bursts += 1
 
     def rates(self) -> dict:
-        return {"replay_steps_per_s": self.totals["replay"][0] / self.totals["replay"][1],
-                "resting_steps_per_s": self.totals["resting"][0] / self.totals["resting"][1],
-                "bursts": self.bursts, "replay_max_joint_error": self.worst_joint_error}
+        return {
+            "replay_steps_per_s": self.totals["replay"][0] / self.totals["replay"][1],
+            "resting_steps_per_s": self.totals["resting"][0] / self.totals["resting"][1],
+            "bursts": self.bursts,
+            "replay_max_joint_error": self.worst_joint_error,
+        }
 
 
 @contextlib.contextmanager
@@ -175,14 +177,34 @@ def timed_mj_step(refs: References | None = None, every: float = 4.0, burst: flo
         mujoco.mj_step = orig
 
 
-def collection_config(task: str, workers: int, episodes: int, envs_per_worker: int, out: str, backend: str = "local") -> CollectConfig:
+def collection_config(
+    task: str, workers: int, episodes: int, envs_per_worker: int, out: str, backend: str = "local"
+) -> CollectConfig:
     """``rerank-collect task=TASK`` (the scripted base) as composed from configs/collect.yaml, at these sizes."""
-    return compose("collect", [f"task={task}", f"workers={workers}", f"episodes={episodes}", f"envs_per_worker={envs_per_worker}",
-                               f"out={out}", "progress=false", f"backend={backend}"])
+    return compose(
+        "collect",
+        [
+            f"task={task}",
+            f"workers={workers}",
+            f"episodes={episodes}",
+            f"envs_per_worker={envs_per_worker}",
+            f"out={out}",
+            "progress=false",
+            f"backend={backend}",
+        ],
+    )
 
 
-def collector_steps_per_s(task: str, workers: int, episodes: int, envs_per_worker: int, refs: References | None = None,
-                          every: float = 4.0, burst: float = 0.4, backend: str = "local") -> dict:
+def collector_steps_per_s(
+    task: str,
+    workers: int,
+    episodes: int,
+    envs_per_worker: int,
+    refs: References | None = None,
+    every: float = 4.0,
+    burst: float = 0.4,
+    backend: str = "local",
+) -> dict:
     if refs is not None:
         refs.reset_totals()
     with tempfile.TemporaryDirectory() as tmp:
@@ -194,9 +216,15 @@ def collector_steps_per_s(task: str, workers: int, episodes: int, envs_per_worke
             wall = time.perf_counter() - t - phys["excluded"]
         manifest = json.load(open(f"{tmp}/d/manifest.json"))
     substeps = task_class(task)().substeps
-    out = {"workers": workers, "episodes": episodes, "envs_per_worker": envs_per_worker, "env_steps": manifest["env_steps"],
-           "seconds": wall, "control_steps_per_s": manifest["env_steps"] / wall,
-           "physics_steps_per_s": manifest["env_steps"] * substeps / wall}
+    out = {
+        "workers": workers,
+        "episodes": episodes,
+        "envs_per_worker": envs_per_worker,
+        "env_steps": manifest["env_steps"],
+        "seconds": wall,
+        "control_steps_per_s": manifest["env_steps"] / wall,
+        "physics_steps_per_s": manifest["env_steps"] * substeps / wall,
+    }
     if workers == 1 and phys["steps"]:  # the only worker ran in this process (not on Ray), so its mj_step calls were timed
         out["physics_only_steps_per_s"] = phys["steps"] / phys["seconds"]
         out["physics_share_of_wall"] = phys["seconds"] / wall
@@ -229,15 +257,21 @@ def ray_scaling(task: str, episodes: int, envs_per_worker: int) -> dict:
     finally:
         ray.shutdown()
     return {
-        "task": task, "episodes_per_worker": episodes, "envs_per_worker": envs_per_worker,
-        "one_local_worker": one_local, "one_ray_worker": one_ray, "two_ray_workers": two_ray,
+        "task": task,
+        "episodes_per_worker": episodes,
+        "envs_per_worker": envs_per_worker,
+        "one_local_worker": one_local,
+        "one_ray_worker": one_ray,
+        "two_ray_workers": two_ray,
         "two_ray_over_one_local": two_ray["physics_steps_per_s"] / one_local["physics_steps_per_s"],
         "one_ray_over_one_local": one_ray["physics_steps_per_s"] / one_local["physics_steps_per_s"],
         "ray_overhead_ms_per_episode": 1e3 * (one_ray["seconds"] - one_local["seconds"]) / episodes,
         "local_ms_per_episode": 1e3 * one_local["seconds"] / episodes,
-        "ray_init_seconds": ray_start, "ray_warmup_collection_seconds": cold_seconds,  # 4 episodes on 2 fresh Ray workers: their start-up
+        "ray_init_seconds": ray_start,
+        "ray_warmup_collection_seconds": cold_seconds,  # 4 episodes on 2 fresh Ray workers: their start-up
         "goals": {"two_ray_over_one_local": 1.7},
-        "cpu_count": os.cpu_count(), "load_average_1min_at_end": os.getloadavg()[0],
+        "cpu_count": os.cpu_count(),
+        "load_average_1min_at_end": os.getloadavg()[0],
     }
 
 
@@ -266,10 +300,23 @@ def metaworld_throughput(task: str, episodes: int, envs_per_worker: int) -> dict
     loop = n * int(env.frame_skip) / (time.perf_counter() - t)
     chunk_len = 8
     with tempfile.TemporaryDirectory() as tmp:
-        cfg = compose("collect", ["task=metaworld", f"task.id={task_id}", "task.max_episode_steps=200", "policy=scripted",
-                                  "policy.noise=0.4", f"policy.chunk_len={chunk_len}", f"replan_every={chunk_len}",
-                                  f"episodes={episodes}", "workers=1", f"envs_per_worker={envs_per_worker}",
-                                  f"out={tmp}/data", "progress=false"])
+        cfg = compose(
+            "collect",
+            [
+                "task=metaworld",
+                f"task.id={task_id}",
+                "task.max_episode_steps=200",
+                "policy=scripted",
+                "policy.noise=0.4",
+                f"policy.chunk_len={chunk_len}",
+                f"replan_every={chunk_len}",
+                f"episodes={episodes}",
+                "workers=1",
+                f"envs_per_worker={envs_per_worker}",
+                f"out={tmp}/data",
+                "progress=false",
+            ],
+        )
         t0 = time.perf_counter()
         with contextlib.redirect_stdout(sys.stderr):
             collect(cfg)
@@ -281,15 +328,24 @@ def metaworld_throughput(task: str, episodes: int, envs_per_worker: int) -> dict
         private = int(ds.decisions().shape[0]) * (chunk_len - 1)
     skip = int(env.frame_skip)
     collector = env_steps * skip / wall
-    return {"task": task, "raw_physics_steps_per_s": raw, "metaworld_loop_physics_steps_per_s": loop,
-            "metaworld_loop_fraction_of_raw": loop / raw, "frame_skip": skip, "episodes": episodes,
-            "env_steps": env_steps, "wall_s": wall, "collector_env_physics_steps_per_s": collector,
-            "private_expert_steps": private,
-            "collector_all_physics_steps_per_s": (env_steps + private) * skip / wall,
-            "env_physics_fraction_of_raw": collector / raw,
-            "all_physics_fraction_of_raw": (env_steps + private) * skip / wall / raw,
-            "all_physics_fraction_of_metaworld_loop": (env_steps + private) * skip / wall / loop,
-            "cpu_count": os.cpu_count(), "load_average_1min_at_end": os.getloadavg()[0]}
+    return {
+        "task": task,
+        "raw_physics_steps_per_s": raw,
+        "metaworld_loop_physics_steps_per_s": loop,
+        "metaworld_loop_fraction_of_raw": loop / raw,
+        "frame_skip": skip,
+        "episodes": episodes,
+        "env_steps": env_steps,
+        "wall_s": wall,
+        "collector_env_physics_steps_per_s": collector,
+        "private_expert_steps": private,
+        "collector_all_physics_steps_per_s": (env_steps + private) * skip / wall,
+        "env_physics_fraction_of_raw": collector / raw,
+        "all_physics_fraction_of_raw": (env_steps + private) * skip / wall / raw,
+        "all_physics_fraction_of_metaworld_loop": (env_steps + private) * skip / wall / loop,
+        "cpu_count": os.cpu_count(),
+        "load_average_1min_at_end": os.getloadavg()[0],
+    }
 
 
 def main() -> None:
@@ -302,8 +358,12 @@ def main() -> None:
     ap.add_argument("--every", type=float, default=4.0, help="seconds of collection between reference bursts")
     ap.add_argument("--burst", type=float, default=0.4, help="seconds of each reference (replayed, then resting) per burst")
     ap.add_argument("--task", default=None, help="metaworld:<task>: the Meta-World comparison (module doc)")
-    ap.add_argument("--backend", choices=["local", "ray"], default="local",
-                    help="local: the raw-physics comparison; ray: one local worker against one and two Ray workers")
+    ap.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local: the raw-physics comparison; ray: one local worker against one and two Ray workers",
+    )
     args = ap.parse_args()
     episodes = args.episodes if args.episodes is not None else 8 * args.envs_per_worker
     torch.set_num_threads(1)
@@ -329,8 +389,15 @@ def main() -> None:
     one_mean = 0.5 * (one["physics_steps_per_s"] + one_again["physics_steps_per_s"])
     out = {
         "raw_physics_steps_per_s": raw,
-        "collector": {"task": task, "align_decisions": defaults.align_decisions, "worker_start": str(defaults.worker_start),
-                      "shard_episodes": defaults.shard_episodes, "one_worker": one, "two_workers": two, "one_worker_again": one_again},
+        "collector": {
+            "task": task,
+            "align_decisions": defaults.align_decisions,
+            "worker_start": str(defaults.worker_start),
+            "shard_episodes": defaults.shard_episodes,
+            "one_worker": one,
+            "two_workers": two,
+            "one_worker_again": one_again,
+        },
         # each 1-worker run against the references interleaved with it
         "one_worker_fraction_of_raw_replay": float(np.mean([r["fraction_of_raw_replay"] for r in runs])),
         "one_worker_fraction_of_raw_resting": float(np.mean([r["fraction_of_raw_resting"] for r in runs])),

@@ -80,8 +80,10 @@ def collection_config(episodes: int, workers: int, out: Path) -> Any:
     :class:`~rl.data.config.CollectConfig`)."""
     from rl.cli import compose
 
-    return compose("collect", ["task=lift_cube", "policy=scripted", f"episodes={episodes}", f"workers={workers}",
-                               f"out={out}", "progress=false"])
+    return compose(
+        "collect",
+        ["task=lift_cube", "policy=scripted", f"episodes={episodes}", f"workers={workers}", f"out={out}", "progress=false"],
+    )
 
 
 def collect_real(episodes: int, workers: int, out: Path) -> float:
@@ -123,8 +125,13 @@ def synthesize(base: Path, episodes: int, out: Path, seed: int = 0) -> int:
         log(f"  synthetic {out.name}: copy {r + 1}/{copies}")
     manifest = json.loads((base / store.MANIFEST).read_text())
     all_metas = [store.read_meta(s) for s in store.committed_shards(out)]
-    manifest.update(episodes=n, episodes_requested=n, env_steps=sum(m["steps"] for m in all_metas),
-                    success_rate=sum(sum(m["success"]) for m in all_metas) / n, synthetic_copies_of=str(base))
+    manifest.update(
+        episodes=n,
+        episodes_requested=n,
+        env_steps=sum(m["steps"] for m in all_metas),
+        success_rate=sum(sum(m["success"]) for m in all_metas) / n,
+        synthetic_copies_of=str(base),
+    )
     store.write_json_atomic(out / store.MANIFEST, manifest)
     return n
 
@@ -139,8 +146,10 @@ def train_child(dataset: str, mode: str, out: str) -> None:
     from rl.data.dataset import EpisodeDataset
     from rl.data.table import decision_table
 
-    cfg = compose("train_critic", [f"dataset={dataset}", "critic=mc", "critic.epochs=1", "logger=none", "progress=false", "torch_threads=2",
-                                   f"out={out}"])  # rerank-train-critic's default config, one epoch
+    cfg = compose(
+        "train_critic",
+        [f"dataset={dataset}", "critic=mc", "critic.epochs=1", "logger=none", "progress=false", "torch_threads=2", f"out={out}"],
+    )  # rerank-train-critic's default config, one epoch
     start = time.perf_counter()
     build_s = None
     if mode == "stream":
@@ -158,18 +167,35 @@ def train_child(dataset: str, mode: str, out: str) -> None:
         frame = {k: collected[k] for k in ("chunk_frame", "object_block") if collected.get(k)} or None
         _, metrics = train_critic(critic_cfg, split.train, split.val, progress=False, task=ds.task, task_frame=frame)
     status = Path("/proc/self/status")
-    hwm = next((int(line.split()[1]) for line in status.read_text().splitlines() if line.startswith("VmHWM")), None) \
-        if status.exists() else None
-    print(json.dumps({"epoch_s": metrics["train_time_s"], "train_rows": metrics["train_rows"], "val_rows": metrics["val_rows"],
-                      "table_build_s": build_s, "val_spearman": metrics["val_spearman"], "vm_hwm_kib": hwm,
-                      "child_s": time.perf_counter() - start}))
+    hwm = (
+        next((int(line.split()[1]) for line in status.read_text().splitlines() if line.startswith("VmHWM")), None)
+        if status.exists()
+        else None
+    )
+    print(
+        json.dumps(
+            {
+                "epoch_s": metrics["train_time_s"],
+                "train_rows": metrics["train_rows"],
+                "val_rows": metrics["val_rows"],
+                "table_build_s": build_s,
+                "val_spearman": metrics["val_spearman"],
+                "vm_hwm_kib": hwm,
+                "child_s": time.perf_counter() - start,
+            }
+        )
+    )
 
 
 def run_child(dataset: Path, mode: str, out: Path) -> dict:
     """The training child in a fresh process: its figures plus its own peak RSS (``wait4``)."""
     start = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, __file__, "--train-child", str(dataset), "--mode", mode, "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, __file__, "--train-child", str(dataset), "--mode", mode, "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+    )
     stdout = proc.stdout.read() if proc.stdout else ""
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
@@ -226,8 +252,12 @@ def measure(sizes: list[int], workers: int, old_max: int, work: Path) -> dict:
             log(f"building a synthetic {size}-episode dataset")
             synthesize(base, size, path)
         episodes = json.loads((path / store.MANIFEST).read_text())["episodes"]
-        row = {"episodes": episodes, "collect_s": collect_s if size == sizes[0] else episodes / eps_per_s,
-               "collect_measured": size == sizes[0], "disk_bytes": folder_bytes(path, skip=("cache",))}
+        row = {
+            "episodes": episodes,
+            "collect_s": collect_s if size == sizes[0] else episodes / eps_per_s,
+            "collect_measured": size == sizes[0],
+            "disk_bytes": folder_bytes(path, skip=("cache",)),
+        }
         log(f"training (streaming) on {episodes} episodes")
         row["stream"] = run_child(path, "stream", work / f"run_stream_{size}")
         row["table_bytes"] = folder_bytes(path / "cache")
@@ -239,14 +269,20 @@ def measure(sizes: list[int], workers: int, old_max: int, work: Path) -> dict:
         if path != base:
             shutil.rmtree(path, ignore_errors=True)  # the disk is shared: one large dataset at a time
     first = rows[0]
-    growth = {str(r["episodes"]): {
-        "episodes": r["episodes"] / first["episodes"],
-        "peak_rss": r["stream"]["peak_rss_bytes"] / first["stream"]["peak_rss_bytes"],
-        "peak_rss_old_in_memory": (r["old_in_memory"]["peak_rss_bytes"] / first["old_in_memory"]["peak_rss_bytes"]
-                                   if "old_in_memory" in r and "old_in_memory" in first else None),
-        "disk": r["disk_bytes"] / first["disk_bytes"],
-        "epoch_s": r["stream"]["epoch_s"] / first["stream"]["epoch_s"],
-    } for r in rows}
+    growth = {
+        str(r["episodes"]): {
+            "episodes": r["episodes"] / first["episodes"],
+            "peak_rss": r["stream"]["peak_rss_bytes"] / first["stream"]["peak_rss_bytes"],
+            "peak_rss_old_in_memory": (
+                r["old_in_memory"]["peak_rss_bytes"] / first["old_in_memory"]["peak_rss_bytes"]
+                if "old_in_memory" in r and "old_in_memory" in first
+                else None
+            ),
+            "disk": r["disk_bytes"] / first["disk_bytes"],
+            "epoch_s": r["stream"]["epoch_s"] / first["stream"]["epoch_s"],
+        }
+        for r in rows
+    }
     last = growth[str(rows[-1]["episodes"])]
     old = [r for r in rows if "old_in_memory" in r]
 
@@ -255,13 +291,22 @@ def measure(sizes: list[int], workers: int, old_max: int, work: Path) -> dict:
 
     return {
         "command": " ".join(["python", "benchmarks/cost_growth.py", *sys.argv[1:]]),
-        "task": "lift_cube", "policy": "scripted", "workers": workers, "critic": "mc (configs/train_critic.yaml defaults, epochs=1)",
-        "collect_episodes_per_s": eps_per_s, "collect_s_larger_sizes": "projected from collect_episodes_per_s",
-        "epoch_s": "one whole epoch's optimiser time, measured", "torch_threads": 2, "sizes": rows, "growth_vs_smallest": growth,
+        "task": "lift_cube",
+        "policy": "scripted",
+        "workers": workers,
+        "critic": "mc (configs/train_critic.yaml defaults, epochs=1)",
+        "collect_episodes_per_s": eps_per_s,
+        "collect_s_larger_sizes": "projected from collect_episodes_per_s",
+        "epoch_s": "one whole epoch's optimiser time, measured",
+        "torch_threads": 2,
+        "sizes": rows,
+        "growth_vs_smallest": growth,
         "rss_sublinear": bool(len(rows) > 1 and last["peak_rss"] < last["episodes"] ** 0.5),
         "rss_sublinear_rule": "peak RSS ratio of the largest to the smallest size < sqrt(their episode ratio)",
-        "rss_bytes_per_extra_episode": {"stream": slope(rows[0], rows[-1], "stream"),
-                                        "old_in_memory": slope(old[0], old[-1], "old_in_memory") if old else None},
+        "rss_bytes_per_extra_episode": {
+            "stream": slope(rows[0], rows[-1], "stream"),
+            "old_in_memory": slope(old[0], old[-1], "old_in_memory") if old else None,
+        },
     }
 
 

@@ -38,13 +38,16 @@ def synthetic_decisions(rows: int, state_dim: int, chunk_len: int, action_dim: i
     pose = torch.randn(rows, keys.POSE_DIM, generator=g) * 0.1
     chunk = pose[:, None, :action_dim] + 0.05 * torch.randn(rows, chunk_len, action_dim, generator=g).cumsum(1)
     rtg = torch.tanh(state[:, :4].sum(-1)) + (chunk[:, -1, :3] - pose[:, None, :3].squeeze(1)).norm(dim=-1)
-    return TensorDict({
-        keys.OBS: {"state": state, "pose": pose, "joints": torch.randn(rows, keys.JOINT_DIM, generator=g)},
-        keys.CHUNK: chunk,
-        keys.RETURN_TO_GO: rtg,
-        keys.SUCCESS: rtg > rtg.median(),
-        keys.EPISODE: torch.arange(rows) // 20,
-    }, batch_size=[rows])
+    return TensorDict(
+        {
+            keys.OBS: {"state": state, "pose": pose, "joints": torch.randn(rows, keys.JOINT_DIM, generator=g)},
+            keys.CHUNK: chunk,
+            keys.RETURN_TO_GO: rtg,
+            keys.SUCCESS: rtg > rtg.median(),
+            keys.EPISODE: torch.arange(rows) // 20,
+        },
+        batch_size=[rows],
+    )
 
 
 def score_latency(critic: OfflineCritic, obs: TensorDict, n: int, iters: int) -> dict[str, float]:
@@ -81,8 +84,12 @@ def main() -> None:
     data = synthetic_decisions(args.rows + 2_000, args.state_dim, args.chunk_len, args.action_dim)
     train, val = data[: args.rows], data[args.rows :]
     base = dict(
-        ensemble_size=args.ensemble, hidden_sizes=args.hidden, loss=args.loss,
-        batch_size=args.batch_size, device="cpu", lr=1e-3,
+        ensemble_size=args.ensemble,
+        hidden_sizes=args.hidden,
+        loss=args.loss,
+        batch_size=args.batch_size,
+        device="cpu",
+        lr=1e-3,
     )
     # one short epoch to size the run, then enough epochs to fill --seconds
     _, probe = train_critic(MCConfig(**base, epochs=1), train[:4096], val, progress=False)
@@ -97,30 +104,34 @@ def main() -> None:
     latent.eval()
     latent_latency = {str(n): score_latency(latent, obs, n, args.latency_iters) for n in (4, 16, 64)}
 
-    print(json.dumps({
-        "critic": "mc",
-        "ensemble": args.ensemble,
-        "loss": args.loss,
-        "hidden_sizes": args.hidden,
-        "rows": args.rows,
-        "state_dim": args.state_dim,
-        "chunk_len": args.chunk_len,
-        "action_dim": args.action_dim,
-        "batch_size": args.batch_size,
-        "threads": args.threads,
-        "epochs": epochs,
-        "train_seconds": round(metrics["train_time_s"], 3),
-        "samples_per_s": round(metrics["train_samples_per_s"], 1),
-        "val_r2": round(metrics["val_r2"], 4),
-        "score_threads": 1,
-        "score_latency_ms": latency,
-        "cql_latent_score_latency_ms": latent_latency,
-        "torch": str(torch.__version__),
-        "device": "cpu",
-        "cpu_count": os.cpu_count(),
-        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
-        "loadavg_1min_at_end": round(os.getloadavg()[0], 2),  # shared machine: read the numbers with this
-    }))
+    print(
+        json.dumps(
+            {
+                "critic": "mc",
+                "ensemble": args.ensemble,
+                "loss": args.loss,
+                "hidden_sizes": args.hidden,
+                "rows": args.rows,
+                "state_dim": args.state_dim,
+                "chunk_len": args.chunk_len,
+                "action_dim": args.action_dim,
+                "batch_size": args.batch_size,
+                "threads": args.threads,
+                "epochs": epochs,
+                "train_seconds": round(metrics["train_time_s"], 3),
+                "samples_per_s": round(metrics["train_samples_per_s"], 1),
+                "val_r2": round(metrics["val_r2"], 4),
+                "score_threads": 1,
+                "score_latency_ms": latency,
+                "cql_latent_score_latency_ms": latent_latency,
+                "torch": str(torch.__version__),
+                "device": "cpu",
+                "cpu_count": os.cpu_count(),
+                "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+                "loadavg_1min_at_end": round(os.getloadavg()[0], 2),  # shared machine: read the numbers with this
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

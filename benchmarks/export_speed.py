@@ -34,7 +34,9 @@ def _mb(paths) -> float:
     total = 0
     for p in paths:
         p = Path(p)
-        total += sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.is_dir() else (p.stat().st_size if p.exists() else 0)
+        total += (
+            sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.is_dir() else (p.stat().st_size if p.exists() else 0)
+        )
     return round(total / 1e6, 2)
 
 
@@ -60,9 +62,15 @@ def main() -> None:
         ds = EpisodeDataset.open(args.dataset)
         if args.episodes is not None and args.episodes < ds.num_episodes:
             ds = _subset(ds, args.episodes, scratch / "subset")
-        result = {"dataset": str(Path(args.dataset).resolve()), "task": ds.task, "episodes": ds.num_episodes,
-                  "frames": int(ds.steps().shape[0]), "decisions": int(ds.decisions().shape[0]),
-                  "project_dataset_mb": _mb([p for p in ds.root.iterdir()]), "formats": {}}
+        result = {
+            "dataset": str(Path(args.dataset).resolve()),
+            "task": ds.task,
+            "episodes": ds.num_episodes,
+            "frames": int(ds.steps().shape[0]),
+            "decisions": int(ds.decisions().shape[0]),
+            "project_dataset_mb": _mb([p for p in ds.root.iterdir()]),
+            "formats": {},
+        }
         os.environ["MINARI_DATASETS_PATH"] = str(scratch / "minari")
         for fmt in ("lerobot", "minari"):
             out = scratch / "lerobot" if fmt == "lerobot" else scratch / "minari"
@@ -76,9 +84,14 @@ def main() -> None:
             back = EpisodeDataset.open(import_dataset({"format": fmt, "path": str(written), "out": str(scratch / f"back_{fmt}")}))
             t_import = time.perf_counter() - t0
             same = all(not differing_keys(getattr(ds, t)(), getattr(back, t)()) for t in ("steps", "decisions"))
-            result["formats"][fmt] = {"export_s": round(t_export, 2), "import_s": round(t_import, 2),
-                                      "size_mb": _mb([written]), "format_files_mb": round(_mb([written]) - side_mb, 2),
-                                      "side_file_mb": side_mb, "round_trip_identical": same}
+            result["formats"][fmt] = {
+                "export_s": round(t_export, 2),
+                "import_s": round(t_import, 2),
+                "size_mb": _mb([written]),
+                "format_files_mb": round(_mb([written]) - side_mb, 2),
+                "side_file_mb": side_mb,
+                "round_trip_identical": same,
+            }
             shutil.rmtree(scratch / f"back_{fmt}")
         print(json.dumps(result, indent=2))
     finally:

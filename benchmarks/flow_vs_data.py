@@ -53,14 +53,20 @@ def compare(flow, data_policy, rows, n: int, step: int, seed: int, r_wc, o_wc, t
         learned = flow.sample(with_row_seeds(obs, [(seed + 1) * 10**6 + i for i in ids]), n)
     div_data = np.array([mean_pairwise_distance(data[i]) for i in ids])
     div_flow = np.array([mean_pairwise_distance(learned[i]) for i in ids])
-    out = {"states": len(ids), "mean_pairwise_distance_data": float(div_data.mean()),
-           "mean_pairwise_distance_flow": float(div_flow.mean()), "diversity_ratio": float(div_flow.mean() / div_data.mean())}
+    out = {
+        "states": len(ids),
+        "mean_pairwise_distance_data": float(div_data.mean()),
+        "mean_pairwise_distance_flow": float(div_flow.mean()),
+        "diversity_ratio": float(div_flow.mean() / div_data.mean()),
+    }
     if task != "lift_cube":
         return out
     phase = lift_phases(obs, r_wc, o_wc)
     cube = state_block(LiftCubeSim, obs[keys.STATE].double(), "cube_pos")
-    ends = {name: camera_to_world_position(r_wc, o_wc, c[:, :, step - 1, :3].double()) - cube[:, None]
-            for name, c in (("data", data), ("flow", learned))}
+    ends = {
+        name: camera_to_world_position(r_wc, o_wc, c[:, :, step - 1, :3].double()) - cube[:, None]
+        for name, c in (("data", data), ("flow", learned))
+    }
     for p, name in enumerate(PHASES):
         m = phase == p
         if not m.any():

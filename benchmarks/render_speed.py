@@ -78,10 +78,18 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     sim, states, traces = _states(args.frames)
-    out = {"task": "lift_cube", "gl_backend": gl_backend(), "frames_per_run": len(states), "repeats": args.repeats,
-           "candidate_traces": len(traces), "trace_segments": int(sum(len(t.points) - 1 for t in traces)),
-           "machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
-           "load_average_at_start": [round(x, 2) for x in os.getloadavg()], "ms_per_frame": {}}
+    out = {
+        "task": "lift_cube",
+        "gl_backend": gl_backend(),
+        "frames_per_run": len(states),
+        "repeats": args.repeats,
+        "candidate_traces": len(traces),
+        "trace_segments": int(sum(len(t.points) - 1 for t in traces)),
+        "machine": platform.processor() or platform.machine(),
+        "cpus": os.cpu_count(),
+        "load_average_at_start": [round(x, 2) for x in os.getloadavg()],
+        "ms_per_frame": {},
+    }
     for size in (128, 256):
         row = {}
         for shadows in (False, True):

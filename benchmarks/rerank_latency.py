@@ -43,13 +43,30 @@ NAMES = [f"{n}[{i}]" for n, size in LiftCubeSim.state_layout for i in range(size
 
 def synthetic_decisions(n: int = 512) -> TensorDict:
     g = torch.Generator().manual_seed(0)
-    obs = TensorDict({"state": torch.randn(n, S, generator=g), "pose": torch.randn(n, D, generator=g),
-                      "joints": torch.randn(n, 12, generator=g)}, [n])
-    return TensorDict({keys.OBS: obs, keys.NEXT_OBS: obs.clone(), keys.CHUNK: torch.randn(n, T, D, generator=g),
-                       keys.RETURN_TO_GO: torch.rand(n, generator=g), keys.REWARD_K: torch.rand(n, generator=g),
-                       keys.EXEC_LEN: torch.full((n,), 8), keys.DONE_K: torch.zeros(n, dtype=torch.bool),
-                       keys.SUCCESS: torch.rand(n, generator=g) > 0.5, keys.EPISODE: torch.arange(n) // 10,
-                       keys.DECISION_T: (torch.arange(n) % 10) * 8, keys.VARIANT: torch.zeros(n, dtype=torch.long)}, [n])
+    obs = TensorDict(
+        {
+            "state": torch.randn(n, S, generator=g),
+            "pose": torch.randn(n, D, generator=g),
+            "joints": torch.randn(n, 12, generator=g),
+        },
+        [n],
+    )
+    return TensorDict(
+        {
+            keys.OBS: obs,
+            keys.NEXT_OBS: obs.clone(),
+            keys.CHUNK: torch.randn(n, T, D, generator=g),
+            keys.RETURN_TO_GO: torch.rand(n, generator=g),
+            keys.REWARD_K: torch.rand(n, generator=g),
+            keys.EXEC_LEN: torch.full((n,), 8),
+            keys.DONE_K: torch.zeros(n, dtype=torch.bool),
+            keys.SUCCESS: torch.rand(n, generator=g) > 0.5,
+            keys.EPISODE: torch.arange(n) // 10,
+            keys.DECISION_T: (torch.arange(n) % 10) * 8,
+            keys.VARIANT: torch.zeros(n, dtype=torch.long),
+        },
+        [n],
+    )
 
 
 def timed_blocks(fns: dict, repeats: int, rounds: int, warmup: int = 20) -> dict:
@@ -115,16 +132,35 @@ def main() -> None:
     base = p50[("none", 1)]
     rows = []
     for (name, n), (wall, cpu) in times.items():
-        row = {"critic": name, "n": n, "p50_ms": p50[(name, n)], "p99_ms": float(np.percentile(wall, 99)),
-               "ratio_to_base": p50[(name, n)] / base, "cpu_p50_ms": float(np.percentile(cpu, 50))}
+        row = {
+            "critic": name,
+            "n": n,
+            "p50_ms": p50[(name, n)],
+            "p99_ms": float(np.percentile(wall, 99)),
+            "ratio_to_base": p50[(name, n)] / base,
+            "cpu_p50_ms": float(np.percentile(cpu, 50)),
+        }
         if name != "none":
             row["sample_p50_ms"] = float(np.percentile(part_times[("sample", n)][0], 50))
             row["score_p50_ms"] = float(np.percentile(part_times[("score", name, n)][0], 50))
         rows.append(row)
-    print(json.dumps({"rows": rows, "threads": 1, "base": args.policy or "flow (FlowConfig(), object frame)",
-                      "flow": {"hidden": flow.cfg.hidden, "blocks": flow.cfg.blocks, "num_steps": flow.cfg.num_steps,
-                               "params": sum(p.numel() for p in flow.net.parameters())},
-                      "goal": {"reranked_n16_p99_ms": 5.0}}, indent=2))
+    print(
+        json.dumps(
+            {
+                "rows": rows,
+                "threads": 1,
+                "base": args.policy or "flow (FlowConfig(), object frame)",
+                "flow": {
+                    "hidden": flow.cfg.hidden,
+                    "blocks": flow.cfg.blocks,
+                    "num_steps": flow.cfg.num_steps,
+                    "params": sum(p.numel() for p in flow.net.parameters()),
+                },
+                "goal": {"reranked_n16_p99_ms": 5.0},
+            },
+            indent=2,
+        )
+    )
 
 
 if __name__ == "__main__":

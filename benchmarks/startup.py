@@ -71,9 +71,15 @@ def main() -> None:
         "repeats": args.repeats,
         "python": platform.python_version(),
         "cpus": os.cpu_count(),
-        "probes": {label: {"median_s": round(statistics.median(t), 3), "runs_s": [round(x, 3) for x in t],
-                           "ratio_to_import_torch": round(statistics.median(t) / torch_s, 3), "exit_code": codes[label]}
-                   for label, t in times.items()},
+        "probes": {
+            label: {
+                "median_s": round(statistics.median(t), 3),
+                "runs_s": [round(x, 3) for x in t],
+                "ratio_to_import_torch": round(statistics.median(t) / torch_s, 3),
+                "exit_code": codes[label],
+            }
+            for label, t in times.items()
+        },
     }
     print(json.dumps(out, indent=2))
 

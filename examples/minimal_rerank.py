@@ -70,8 +70,10 @@ def main() -> None:
     held_out = torch.isin(decisions[keys.EPISODE], torch.arange(0, args.episodes, 5))
     train, val = decisions[~held_out], decisions[held_out]
     critic, report = train_critic(MCConfig(epochs=args.epochs, seed=args.seed), train, val, task=TASK, progress=False)
-    print(f"[2] critic on {int(held_out.sum())} held-out decisions: Spearman {report['val_spearman']:.3f} "
-          f"(ties allow at most {report['val_spearman_ceiling']:.3f}), success AUROC {report['val_auroc']:.3f}")
+    print(
+        f"[2] critic on {int(held_out.sum())} held-out decisions: Spearman {report['val_spearman']:.3f} "
+        f"(ties allow at most {report['val_spearman_ceiling']:.3f}), success AUROC {report['val_auroc']:.3f}"
+    )
 
     # 3. The reranked policy is itself a chunk policy: N candidates; the default safe selector
     #    executes the critic's pick where it is confidently better than the base's own draw.
@@ -91,8 +93,9 @@ def main() -> None:
         lo, hi = metrics.wilson_interval(int(s.sum()), len(s))
         print(f"    {name:<14} success {s.mean():.3f}  95% CI [{lo:.3f}, {hi:.3f}]")
     test = metrics.mcnemar(s_base, s_rer)
-    print(f"    difference {s_rer.mean() - s_base.mean():+.3f}, McNemar p {test['p_value']:.2g} "
-          f"({time.time() - t0:.0f} s in all)")
+    print(
+        f"    difference {s_rer.mean() - s_base.mean():+.3f}, McNemar p {test['p_value']:.2g} ({time.time() - t0:.0f} s in all)"
+    )
 
 
 if __name__ == "__main__":

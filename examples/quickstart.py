@@ -46,8 +46,12 @@ class MyPolicy:
 # 1. rewarded episodes of the base policy on seen variants, written as a dataset folder
 collect(compose("collect", [f"task={TASK}", "policy=scripted", f"episodes={EPISODES}", f"out={DATA}", "progress=false"]))
 # 2. a Monte Carlo return critic, validated on held-out whole episodes
-train_critic_from_config(compose("train_critic", ["critic=mc", f"dataset={DATA}", f"out={RUN}", f"critic.epochs={EPOCHS}",
-                                                  "within_state.states=0", "progress=false"]))
+train_critic_from_config(
+    compose(
+        "train_critic",
+        ["critic=mc", f"dataset={DATA}", f"out={RUN}", f"critic.epochs={EPOCHS}", "within_state.states=0", "progress=false"],
+    )
+)
 critic = load_critic(f"{RUN}/critic.pt")
 
 # 3. the reranked policy: 16 candidates per decision; the default selector (safe) executes the
@@ -79,5 +83,7 @@ def success_rate(policy, starts: int) -> float:
     return success.float().mean().item()
 
 
-print(f"base success {success_rate(base, EVAL_STARTS):.2f}, "
-      f"reranked-of-16 success {success_rate(reranked, EVAL_STARTS):.2f} on {EVAL_STARTS} unseen starts")
+print(
+    f"base success {success_rate(base, EVAL_STARTS):.2f}, "
+    f"reranked-of-16 success {success_rate(reranked, EVAL_STARTS):.2f} on {EVAL_STARTS} unseen starts"
+)

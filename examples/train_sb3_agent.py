@@ -32,8 +32,19 @@ def main() -> None:
     model.learn(args.steps)
     model.save(args.out)
     mean, std = evaluate_policy(model, gym.make(args.env), n_eval_episodes=20, deterministic=True)
-    print(json.dumps({"algo": args.algo, "env": args.env, "steps": args.steps, "seconds": round(time.time() - t0, 1),
-                      "deterministic_return_mean": mean, "deterministic_return_std": std, "out": args.out}))
+    print(
+        json.dumps(
+            {
+                "algo": args.algo,
+                "env": args.env,
+                "steps": args.steps,
+                "seconds": round(time.time() - t0, 1),
+                "deterministic_return_mean": mean,
+                "deterministic_return_std": std,
+                "out": args.out,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

@@ -28,8 +28,9 @@ class ArmPolicy:
     deterministic: bool = False
 
 
-def arm_policy(cfg: EvaluateConfig, arm: str, n: int, chunk_len: int, critic: str | None = None, include_mode: bool = False,
-               selector=None) -> ArmPolicy:
+def arm_policy(
+    cfg: EvaluateConfig, arm: str, n: int, chunk_len: int, critic: str | None = None, include_mode: bool = False, selector=None
+) -> ArmPolicy:
     """The policy of an arm: ``base``, ``mode`` (the base's deterministic chunk), ``random``
     (random-of-N) or ``reranked`` (by ``critic``, default the main one; ``include_mode``: the
     base's mode joins the N candidates; ``selector``: default the config's). ``chunk_len``: the
@@ -38,10 +39,16 @@ def arm_policy(cfg: EvaluateConfig, arm: str, n: int, chunk_len: int, critic: st
         return ArmPolicy(cfg.policy)
     if arm == "mode":
         return ArmPolicy(cfg.policy, deterministic=True)
-    return ArmPolicy(RerankedPolicyConfig(
-        base=plain(cfg.policy), critic_path="random" if arm == "random" else (critic or cfg.critic_path), n=int(n),
-        selector="argmax" if arm == "random" else (cfg.selector if selector is None else selector),
-        chunk_len=int(chunk_len), include_mode=include_mode))
+    return ArmPolicy(
+        RerankedPolicyConfig(
+            base=plain(cfg.policy),
+            critic_path="random" if arm == "random" else (critic or cfg.critic_path),
+            n=int(n),
+            selector="argmax" if arm == "random" else (cfg.selector if selector is None else selector),
+            chunk_len=int(chunk_len),
+            include_mode=include_mode,
+        )
+    )
 
 
 def selector_label(selector) -> str:

@@ -22,7 +22,6 @@ from rl.policies.config import policy_schema
 from rerank.improve_config import ImproveConfig
 
 
-
 @dataclass
 class RerankedPolicyConfig:
     """``policy=reranked`` (:func:`rerank.policy.build_reranked`): a base policy config (typed by its
@@ -220,7 +219,7 @@ class RenderConfig:
 @dataclass
 class DemoCollectConfig:
     """Attributes:
-        episodes: scripted episodes collected, on seen variants.
+    episodes: scripted episodes collected, on seen variants.
     """
 
     episodes: int = 800
@@ -231,10 +230,10 @@ class DemoCollectConfig:
 @dataclass
 class DemoTrainConfig:
     """Attributes:
-        critic: the critic trained (a ``critic`` group option: ``mc``, ``cql_latent``).
-        epochs: its training epochs.
-        overrides: critic fields, e.g. ``train.overrides={hidden_sizes: [64, 64]}``, over the critic
-            config's (the task's frame and HL-Gauss by default).
+    critic: the critic trained (a ``critic`` group option: ``mc``, ``cql_latent``).
+    epochs: its training epochs.
+    overrides: critic fields, e.g. ``train.overrides={hidden_sizes: [64, 64]}``, over the critic
+        config's (the task's frame and HL-Gauss by default).
     """
 
     critic: str = "mc"
@@ -248,10 +247,10 @@ class DemoTrainConfig:
 @dataclass
 class DemoEvalConfig:
     """Attributes:
-        episodes: paired start states, on unseen variants.
-        n: the N of the random-of-N, reranked-of-N and best-of-N arms.
-        oracle_samples: base episodes per start for best-of-N.
-        modes: which of ``online``, ``offline`` and ``branched`` run.
+    episodes: paired start states, on unseen variants.
+    n: the N of the random-of-N, reranked-of-N and best-of-N arms.
+    oracle_samples: base episodes per start for best-of-N.
+    modes: which of ``online``, ``offline`` and ``branched`` run.
     """
 
     episodes: int = 100
@@ -297,8 +296,12 @@ class DemoConfig(PoolConfig):
 
 
 #: rerank's command schemas, by their ConfigStore names (each ``configs/<command>.yaml`` names its own first)
-COMMANDS: dict[str, type] = {"evaluate_schema": EvaluateConfig, "demo_schema": DemoConfig, "render_schema": RenderConfig,
-                             "improve_schema": ImproveConfig}
+COMMANDS: dict[str, type] = {
+    "evaluate_schema": EvaluateConfig,
+    "demo_schema": DemoConfig,
+    "render_schema": RenderConfig,
+    "improve_schema": ImproveConfig,
+}
 
 
 def register() -> dict[str, type]:

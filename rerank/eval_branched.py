@@ -34,8 +34,9 @@ def branched(cfg: EvaluateConfig, out: Path, critics: dict, log: ResultLog) -> d
         decisions = store.cat_tables([store.load_table(s, "decisions") for s in shards])
         order = torch.argsort(decisions[keys.EPISODE] * 10_000 + decisions[keys.DECISION_T])  # shard order is arrival order
         base = build_policy(cfg.policy, seed=int(cfg.seed) + 17)
-        states, cands, selection = WS.informative_states(base, decisions[order], m_states, n_cand, int(cfg.seed),
-                                                         float(bcfg.min_candidate_spread))
+        states, cands, selection = WS.informative_states(
+            base, decisions[order], m_states, n_cand, int(cfg.seed), float(bcfg.min_candidate_spread)
+        )
         torch.save({"states": states, "candidates": cands, "selection": selection}, cand_path)
     m_states = states.shape[0]
     if m_states == 0:
@@ -45,8 +46,15 @@ def branched(cfg: EvaluateConfig, out: Path, critics: dict, log: ResultLog) -> d
     run_jobs(cfg, [("branch", ArmPolicy(cfg.policy), specs)], log.append, "branched rollouts")
     truth = WS.truth_matrix({r["episode"]: r["return"] for r in log.rows if r["key"] == "branch"}, m_states, n_cand, reps)
     informative = truth.max(1) > truth.min(1)  # some candidate's truth differs from another's
-    result = {"states": m_states, "n": n_cand, "rollouts": reps, "common_noise": common, **selection,
-              "informative_states": int(informative.sum()), "constant_truth_states": int((~informative).sum())}
+    result = {
+        "states": m_states,
+        "n": n_cand,
+        "rollouts": reps,
+        "common_noise": common,
+        **selection,
+        "informative_states": int(informative.sum()),
+        "constant_truth_states": int((~informative).sum()),
+    }
     per = {}
     for name, critic in critics.items():
         per[name] = WS.ranking_figures(critic, states, cands, truth, seed=int(cfg.seed))
@@ -56,11 +64,12 @@ def branched(cfg: EvaluateConfig, out: Path, critics: dict, log: ResultLog) -> d
     return result
 
 
-
 def gated_line(name: str, critic) -> str:
     """The line said of a critic whose saved within-state estimate is no better than random."""
     ws = critic.within_state
     rr = ws.get("regret_ratio_ci") or [float("nan")] * 2
-    return (f"WARNING: critic {name} was not better than random at ranking candidates at one state when trained "
-            f"(regret ratio {ws.get('regret_ratio', float('nan')):.2f} [{rr[0]:.2f}, {rr[1]:.2f}] on "
-            f"{ws.get('informative_states')} held-out states): the safe selector executes the base's own draw with it")
+    return (
+        f"WARNING: critic {name} was not better than random at ranking candidates at one state when trained "
+        f"(regret ratio {ws.get('regret_ratio', float('nan')):.2f} [{rr[0]:.2f}, {rr[1]:.2f}] on "
+        f"{ws.get('informative_states')} held-out states): the safe selector executes the base's own draw with it"
+    )

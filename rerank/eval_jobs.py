@@ -30,19 +30,36 @@ def _worker(cfg: EvaluateConfig, worker: int, jobs: list[tuple[str, ArmPolicy, l
         # episodes to record for a video (their commands, decisions and candidates; see rerank.videos)
         record = {s["episode"]: s["seed"] for s in specs if s.get("record")}
         specs = [{k: v for k, v in s.items() if k != "record"} for s in specs]
-        env = make_env(task_key(cfg.task), num_envs=min(int(cfg.envs_per_worker), len(specs)),
-                       variant_set=str(cfg.variants), shaped_reward=bool(cfg.task.shaped_reward), **env_options(cfg.task))
+        env = make_env(
+            task_key(cfg.task),
+            num_envs=min(int(cfg.envs_per_worker), len(specs)),
+            variant_set=str(cfg.variants),
+            shaped_reward=bool(cfg.task.shaped_reward),
+            **env_options(cfg.task),
+        )
         # the policy's own generator (used only where an observation carries no noise seed) is
         # seeded per worker too, so no two workers ever draw the same stream
         policy = build_policy(arm.config, seed=mix(int(cfg.seed), digest(key), worker), deterministic=arm.deterministic)
         full = key == "base#0"
-        runner = RolloutRunner(env, policy, replan_every=int(cfg.replan_every), gamma=float(cfg.gamma),
-                               record_sim_state=full, noise_seed=arm_noise_seed(cfg, key))
+        runner = RolloutRunner(
+            env,
+            policy,
+            replan_every=int(cfg.replan_every),
+            gamma=float(cfg.gamma),
+            record_sim_state=full,
+            noise_seed=arm_noise_seed(cfg, key),
+        )
 
         for rec in runner.episodes([EpisodeSpec(**s) for s in specs]):
-            out = {"key": key, "episode": rec.episode, "success": bool(rec.success), "return": rec.episode_return,
-                   "discounted_return": rec.discounted_return, "start_digest": rec.start_digest,
-                   "steps": int(rec.steps.shape[0])}
+            out = {
+                "key": key,
+                "episode": rec.episode,
+                "success": bool(rec.success),
+                "return": rec.episode_return,
+                "discounted_return": rec.discounted_return,
+                "start_digest": rec.start_digest,
+                "steps": int(rec.steps.shape[0]),
+            }
             if full:
                 out["decisions"] = rec.decisions.exclude(keys.DECISION_INFO)
             if keys.DECISION_INFO in rec.decisions.keys():
@@ -54,12 +71,13 @@ def _worker(cfg: EvaluateConfig, worker: int, jobs: list[tuple[str, ArmPolicy, l
                     out["kept_base"] = int(info["kept_base"].sum())
                 out["chose_base"] = int((info["chosen_index"] == 0).sum())
             if rec.episode in record:
-                out["recording"] = recording_from_episode(rec, task_key(cfg.task), key, arm_label(key),
-                                                          record[rec.episode])
+                out["recording"] = recording_from_episode(rec, task_key(cfg.task), key, arm_label(key), record[rec.episode])
             yield "episode", out
 
 
-def run_jobs(cfg: EvaluateConfig, jobs: list[tuple[str, ArmPolicy, list[dict]]], on_result, progress_desc: str = "episodes") -> None:
+def run_jobs(
+    cfg: EvaluateConfig, jobs: list[tuple[str, ArmPolicy, list[dict]]], on_result, progress_desc: str = "episodes"
+) -> None:
     """Spread jobs over ``workers`` processes or Ray tasks (``backend``; each job's specs split round-robin)."""
     total = sum(len(s) for _, _, s in jobs)
     if total == 0:

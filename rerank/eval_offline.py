@@ -31,7 +31,9 @@ def offline(cfg: EvaluateConfig, out: Path, critics: dict) -> dict:
     if not shards:
         return {}
     decisions = store.cat_tables([store.load_table(s, "decisions") for s in shards])
-    decisions = decisions[torch.argsort(decisions[keys.EPISODE] * 10_000 + decisions[keys.DECISION_T])]  # arrival order -> canonical
+    decisions = decisions[
+        torch.argsort(decisions[keys.EPISODE] * 10_000 + decisions[keys.DECISION_T])
+    ]  # arrival order -> canonical
     observed = decisions[keys.RETURN_TO_GO].numpy().astype(float)
     success = decisions[keys.SUCCESS].numpy().astype(bool)
     result = {}
@@ -40,11 +42,17 @@ def offline(cfg: EvaluateConfig, out: Path, critics: dict) -> dict:
         cal = M.return_calibration(pred, observed, n_bins=10)
         first = decisions[keys.DECISION_T].numpy() == 0
         row = {
-            "mse": M.mse(pred, observed), "r2": M.r2(pred, observed), "spearman": M.spearman(pred, observed),
-            "spearman_ceiling": M.spearman_ceiling(observed), "kendall": M.kendall(pred, observed), "auroc": M.auroc(pred, success),
+            "mse": M.mse(pred, observed),
+            "r2": M.r2(pred, observed),
+            "spearman": M.spearman(pred, observed),
+            "spearman_ceiling": M.spearman_ceiling(observed),
+            "kendall": M.kendall(pred, observed),
+            "auroc": M.auroc(pred, success),
             "auroc_initial_state": M.auroc(pred[first], success[first]) if first.any() else float("nan"),
-            "ece": cal["error"], "ece_kind": "binned return calibration (mean |predicted - observed| over 10 bins)",
-            "soft_opc": M.soft_opc(pred, success), "n_decisions": int(len(pred)),
+            "ece": cal["error"],
+            "ece_kind": "binned return calibration (mean |predicted - observed| over 10 bins)",
+            "soft_opc": M.soft_opc(pred, success),
+            "n_decisions": int(len(pred)),
             "n_episodes": int(len(np.unique(decisions[keys.EPISODE].numpy()))),
         }
         rng = np.random.default_rng(0)

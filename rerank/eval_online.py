@@ -78,8 +78,10 @@ def online(cfg: EvaluateConfig, out: Path, log: ResultLog, chunk_len: int) -> di
                 label = extra_critic_label(path)
                 add(f"reranked[{label}]@{n}", arm_policy(cfg, "reranked", n, chunk_len, critic=path))
                 for sel in cfg.extra_selectors:  # every online critic under every selector
-                    add(f"reranked[{label}]/{selector_label(sel)}@{n}",
-                        arm_policy(cfg, "reranked", n, chunk_len, critic=path, selector=sel))
+                    add(
+                        f"reranked[{label}]/{selector_label(sel)}@{n}",
+                        arm_policy(cfg, "reranked", n, chunk_len, critic=path, selector=sel),
+                    )
     for j in range(1, max(1, m)):
         add(f"base#{j}", arm_policy(cfg, "base", 1, chunk_len))
     dec_dir = out / "base_decisions"
@@ -92,8 +94,13 @@ def online(cfg: EvaluateConfig, out: Path, log: ResultLog, chunk_len: int) -> di
             if row["episode"] in log.done(row["key"]):  # re-run only for its recording
                 return
         if decisions is not None:
-            store.commit_shard(dec_dir, f"e{row['episode']:07d}-{time.time_ns() % 10**9:09d}", TensorDict({}, [0]), decisions,
-                               {"episodes": [row["episode"]], "success": [row["success"]], "steps": row["steps"]})
+            store.commit_shard(
+                dec_dir,
+                f"e{row['episode']:07d}-{time.time_ns() % 10**9:09d}",
+                TensorDict({}, [0]),
+                decisions,
+                {"episodes": [row["episode"]], "success": [row["success"]], "steps": row["steps"]},
+            )
         log.append(row)
 
     run_jobs(cfg, jobs, on_result, "online episodes")
@@ -105,9 +112,18 @@ def _arm_row(arm: str, n: int, recs: list[dict], has_success: bool) -> dict:
     ret = np.array([r["return"] for r in recs], float)
     disc = np.array([r.get("discounted_return", np.nan) for r in recs], float)
     lo_r, hi_r = M.mean_interval(ret)
-    row = {"arm": arm, "n": n, "episodes": len(recs), "mean_return": float(ret.mean()), "return_ci_low": lo_r,
-           "return_ci_high": hi_r, "mean_discounted_return": float(disc.mean()), "success_rate": None,
-           "ci_low": None, "ci_high": None}
+    row = {
+        "arm": arm,
+        "n": n,
+        "episodes": len(recs),
+        "mean_return": float(ret.mean()),
+        "return_ci_low": lo_r,
+        "return_ci_high": hi_r,
+        "mean_discounted_return": float(disc.mean()),
+        "success_rate": None,
+        "ci_low": None,
+        "ci_high": None,
+    }
     if has_success:
         k = sum(bool(r["success"]) for r in recs)
         lo, hi = M.wilson_interval(k, len(recs))
@@ -130,8 +146,7 @@ def _pairing(rows: list[dict]) -> dict:
         digests[r["episode"]].add(r["start_digest"])
         keys_seen.add(r["key"])
     mismatched = sorted(e for e, d in digests.items() if len(d) > 1)
-    return {"paired": not mismatched, "checked_episodes": len(digests), "jobs": len(keys_seen),
-            "mismatched_episodes": mismatched}
+    return {"paired": not mismatched, "checked_episodes": len(digests), "jobs": len(keys_seen), "mismatched_episodes": mismatched}
 
 
 def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has_success: bool = True) -> dict:
@@ -153,9 +168,20 @@ def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has
                 p = np.array([M.pass_at_n(sum(bool(r[i]["success"]) for r in reps), m, n) for i in starts])
                 rate = float(p.mean())
                 lo, hi = M.wilson_interval(int(round(rate * len(p))), len(p))
-                arms.append({"arm": "oracle", "n": n, "episodes": len(p), "success_rate": rate, "ci_low": lo, "ci_high": hi,
-                             "mean_return": None, "return_ci_low": None, "return_ci_high": None,
-                             "mean_discounted_return": None})
+                arms.append(
+                    {
+                        "arm": "oracle",
+                        "n": n,
+                        "episodes": len(p),
+                        "success_rate": rate,
+                        "ci_low": lo,
+                        "ci_high": hi,
+                        "mean_return": None,
+                        "return_ci_low": None,
+                        "return_ci_high": None,
+                        "mean_discounted_return": None,
+                    }
+                )
                 oracle_rates[n] = rate
         # every other arm at this N: random, reranked, reranked+mode, reranked[<critic>], mode (N = 1)
         for key in sorted(k for k in by_key if "@" in k and int(k.rsplit("@", 1)[1]) == n):
@@ -165,9 +191,18 @@ def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has
                 continue
             arms.append(_arm_row(arm, n, [res[i] for i in common], has_success))
             diff = M.paired_difference([res[i]["return"] for i in common], [base[i]["return"] for i in common])
-            cmp = {"arm": arm, "n": n, "episodes": len(common), "return_difference": diff["mean"],
-                   "return_diff_ci_low": diff["ci_low"], "return_diff_ci_high": diff["ci_high"],
-                   "return_diff_p": diff["p_value"], "success_difference": None, "mcnemar_p": None, "mcnemar_test": None}
+            cmp = {
+                "arm": arm,
+                "n": n,
+                "episodes": len(common),
+                "return_difference": diff["mean"],
+                "return_diff_ci_low": diff["ci_low"],
+                "return_diff_ci_high": diff["ci_high"],
+                "return_diff_p": diff["p_value"],
+                "success_difference": None,
+                "mcnemar_p": None,
+                "mcnemar_test": None,
+            }
             if has_success:
                 s = np.array([res[i]["success"] for i in common], bool)
                 b = np.array([base[i]["success"] for i in common], bool)
@@ -178,9 +213,18 @@ def summarise_online(rows: list[dict], episodes: int, ns: list[int], m: int, has
                     if n in oracle_rates and oracle_rates[n] != b.mean():
                         headroom[str(n)] = M.headroom_captured(float(s.mean()), float(b.mean()), oracle_rates[n])
             vs_base.append(cmp)
-    return {"episodes": episodes, "has_success": has_success, "arms": arms, "vs_base": vs_base,
-            "headroom_captured": headroom, "mcnemar_p": mcnemar, "oracle_samples": m, "pairing": _pairing(rows),
-            "start_digests": _start_digests(by_key, ids), "per_episode": _per_episode(by_key, ids)}
+    return {
+        "episodes": episodes,
+        "has_success": has_success,
+        "arms": arms,
+        "vs_base": vs_base,
+        "headroom_captured": headroom,
+        "mcnemar_p": mcnemar,
+        "oracle_samples": m,
+        "pairing": _pairing(rows),
+        "start_digests": _start_digests(by_key, ids),
+        "per_episode": _per_episode(by_key, ids),
+    }
 
 
 def _start_digests(by_key: dict[str, dict[int, dict]], ids: list[int]) -> dict[str, list[str | None]]:
@@ -198,7 +242,14 @@ def _per_episode(by_key: dict[str, dict[int, dict]], ids: list[int]) -> list[dic
         if not got:
             continue
         digest = next((r.get("start_digest") for r in got.values() if r.get("start_digest")), None)
-        out.append({"episode": i, "start_digest": digest,
-                    "outcomes": {a: {"success": bool(r["success"]), "return": float(r["return"]), "steps": int(r.get("steps", 0))}
-                                 for a, r in got.items()}})
+        out.append(
+            {
+                "episode": i,
+                "start_digest": digest,
+                "outcomes": {
+                    a: {"success": bool(r["success"]), "return": float(r["return"]), "steps": int(r.get("steps", 0))}
+                    for a, r in got.items()
+                },
+            }
+        )
     return out

@@ -94,11 +94,17 @@ def check_compatible(cfg: EvaluateConfig, critics: dict, critic_paths: dict) -> 
         have = layout if isinstance(layout, dict) else (layout.to_dict() if layout is not None else None)
         if have is None:
             continue
-        diffs = [f"{k} {have[k]!r} (evaluation: {v!r})" for k, v in want.items()
-                 if k in have and have[k] not in (None, "", "unknown") and have[k] != v]
+        diffs = [
+            f"{k} {have[k]!r} (evaluation: {v!r})"
+            for k, v in want.items()
+            if k in have and have[k] not in (None, "", "unknown") and have[k] != v
+        ]
         if diffs:
-            raise ValueError(f"{what} does not fit this evaluation of {name}: it was trained with " + ", ".join(diffs)
-                             + "; pass one trained on this task's data")
+            raise ValueError(
+                f"{what} does not fit this evaluation of {name}: it was trained with "
+                + ", ".join(diffs)
+                + "; pass one trained on this task's data"
+            )
     return want
 
 
@@ -138,8 +144,10 @@ def evaluate(cfg: EvaluateConfig | Mapping[str, Any]) -> Path:
         if "online" not in modes:
             raise ValueError("videos=K shows online episodes: add online to modes")
         if not supports_state(task_key(cfg.task)):
-            raise ValueError(f"videos=K replays episodes in their simulator; {task_key(cfg.task)} is not MuJoCo-backed "
-                             "and has none to replay (videos need a robot task, a MuJoCo gym env or Meta-World)")
+            raise ValueError(
+                f"videos=K replays episodes in their simulator; {task_key(cfg.task)} is not MuJoCo-backed "
+                "and has none to replay (videos need a robot task, a MuJoCo gym env or Meta-World)"
+            )
         video_arms(cfg)
         VideoSettings.from_config(cfg.video)
         from rl.envs.render import check_renderer
@@ -147,8 +155,12 @@ def evaluate(cfg: EvaluateConfig | Mapping[str, Any]) -> Path:
         check_renderer()
     main_name = next(iter(critics))
     log = ResultLog(out / "episodes.jsonl")
-    report: dict = {"config": plain(cfg), "hashes": {n: (p if is_scorer(p) else hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16])
-                                              for n, p in critic_paths.items()}}
+    report: dict = {
+        "config": plain(cfg),
+        "hashes": {
+            n: (p if is_scorer(p) else hashlib.sha256(Path(p).read_bytes()).hexdigest()[:16]) for n, p in critic_paths.items()
+        },
+    }
     report["hashes"]["critic_dataset"] = getattr(critics[main_name], "dataset_hash", "")
     report["warnings"] = list(distrusted)
     # which critics the gate turned off, by name (the verdict reads this, not the warning's wording)
@@ -172,20 +184,28 @@ def evaluate(cfg: EvaluateConfig | Mapping[str, Any]) -> Path:
     return out
 
 
-def run_modes(cfg: EvaluateConfig, out: Path, modes: set[str], critics: dict, log: ResultLog, report: dict,
-              chunk_len: int) -> None:
+def run_modes(
+    cfg: EvaluateConfig, out: Path, modes: set[str], critics: dict, log: ResultLog, report: dict, chunk_len: int
+) -> None:
     """The evaluation's parts (online, its videos, offline, branched), each into ``report``;
     ``chunk_len``: the built base policy's."""
     main_name = next(iter(critics))
     report["online"] = online(cfg, out, log, chunk_len) if "online" in modes else {}
     report["online"]["variants"] = str(cfg.variants)
     if int(cfg.videos) > 0 and "online" in modes:
-        report["videos"] = evaluation_videos(out, video_arms(cfg), min(int(cfg.videos), int(cfg.episodes)),
-                                             VideoSettings.from_config(cfg.video), labels=[arm_label(k) for k in video_arms(cfg)])
+        report["videos"] = evaluation_videos(
+            out,
+            video_arms(cfg),
+            min(int(cfg.videos), int(cfg.episodes)),
+            VideoSettings.from_config(cfg.video),
+            labels=[arm_label(k) for k in video_arms(cfg)],
+        )
     if "offline" in modes:
         off = offline(cfg, out, critics)
         report["offline"] = off.get(main_name, {})
-        report["offline_by_critic"] = {k: {kk: vv for kk, vv in v.items() if kk not in ("scatter", "calibration")} for k, v in off.items()}
+        report["offline_by_critic"] = {
+            k: {kk: vv for kk, vv in v.items() if kk not in ("scatter", "calibration")} for k, v in off.items()
+        }
     if "branched" in modes:
         br = branched(cfg, out, critics, log)
         if br:

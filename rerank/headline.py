@@ -127,8 +127,9 @@ def _rank_key(row: Mapping[str, Any], cmp: Mapping[str, Any] | None, has_success
     return (_value(row, has_success), -(p if p is not None else 1.0), -int(row["n"]))
 
 
-def _best(rows: Sequence[Mapping[str, Any]], vs: Mapping[tuple[str, int], Mapping[str, Any]],
-          has_success: bool) -> Mapping[str, Any] | None:
+def _best(
+    rows: Sequence[Mapping[str, Any]], vs: Mapping[tuple[str, int], Mapping[str, Any]], has_success: bool
+) -> Mapping[str, Any] | None:
     ranked = [r for r in rows if _value(r, has_success) is not None]
     if not ranked:
         return None
@@ -153,20 +154,25 @@ def _subject(arm: str, n: int, first: bool = True) -> str:
     return f"{'R' if first else 'r'}eranking of {int(n)}"
 
 
-def _change(row: Mapping[str, Any], cmp: Mapping[str, Any], base: Mapping[str, Any], has_success: bool,
-            verb: str, first: bool = True) -> str:
+def _change(
+    row: Mapping[str, Any], cmp: Mapping[str, Any], base: Mapping[str, Any], has_success: bool, verb: str, first: bool = True
+) -> str:
     """``Reranking of 16 raised success from 43.0% to 90.0% (paired McNemar p = 1.1e-09)``."""
     metric = "success" if has_success else "the mean return"
     _, p = _comparison(cmp, has_success)
-    return (f"{_subject(str(row['arm']), int(row['n']), first)} {verb} {metric} from {_shown(_value(base, has_success), has_success)} "
-            f"to {_shown(_value(row, has_success), has_success)} (paired {_test_name(cmp, has_success)} p = {fmt_p(p)})")
+    return (
+        f"{_subject(str(row['arm']), int(row['n']), first)} {verb} {metric} from {_shown(_value(base, has_success), has_success)} "
+        f"to {_shown(_value(row, has_success), has_success)} (paired {_test_name(cmp, has_success)} p = {fmt_p(p)})"
+    )
 
 
 def _standing(row: Mapping[str, Any], cmp: Mapping[str, Any], base: Mapping[str, Any], has_success: bool) -> str:
     """``reranked-of-16 at 47.0% against 45.0%, paired McNemar p = 0.61``."""
     _, p = _comparison(cmp, has_success)
-    return (f"{arm_name(str(row['arm']), int(row['n']))} at {_shown(_value(row, has_success), has_success)} against "
-            f"{_shown(_value(base, has_success), has_success)}, paired {_test_name(cmp, has_success)} p = {fmt_p(p)}")
+    return (
+        f"{arm_name(str(row['arm']), int(row['n']))} at {_shown(_value(row, has_success), has_success)} against "
+        f"{_shown(_value(base, has_success), has_success)}, paired {_test_name(cmp, has_success)} p = {fmt_p(p)}"
+    )
 
 
 def _gated(report: Mapping[str, Any], reranked: Sequence[Mapping[str, Any]]) -> str | None:
@@ -183,16 +189,22 @@ def _gated(report: Mapping[str, Any], reranked: Sequence[Mapping[str, Any]]) -> 
     always_base = bool(fractions) and all(not is_missing(f) and float(f) >= 1.0 for f in fractions)
     if main_gated:
         how = " at every decision" if always_base else ""
-        return ("Warning: the critic was gated off as untrusted (its ranking at one state was no better than random): "
-                f"the reranked arms executed the base's own draw{how}.")
+        return (
+            "Warning: the critic was gated off as untrusted (its ranking at one state was no better than random): "
+            f"the reranked arms executed the base's own draw{how}."
+        )
     if names:
         listed = ", ".join(str(n) for n in names)
-        return (f"Warning: {'critic' if len(names) == 1 else 'critics'} {listed} {'was' if len(names) == 1 else 'were'} "
-                "gated off as untrusted (ranking at one state no better than random): "
-                f"{'its' if len(names) == 1 else 'their'} safe arms executed the base's own draw.")
+        return (
+            f"Warning: {'critic' if len(names) == 1 else 'critics'} {listed} {'was' if len(names) == 1 else 'were'} "
+            "gated off as untrusted (ranking at one state no better than random): "
+            f"{'its' if len(names) == 1 else 'their'} safe arms executed the base's own draw."
+        )
     if always_base:  # no gate, but the numbers show the same: the safe selector never trusted the critic's pick
-        return ("Warning: every reranked arm executed the base's own draw at every decision (the critic gated off as "
-                "untrusted, or never confident enough for the safe selector): reranking changed nothing.")
+        return (
+            "Warning: every reranked arm executed the base's own draw at every decision (the critic gated off as "
+            "untrusted, or never confident enough for the safe selector): reranking changed nothing."
+        )
     return None
 
 
@@ -242,9 +254,12 @@ def verdict(report: Mapping[str, Any], alpha: float = ALPHA) -> Verdict:
         detail = f" (best: {_standing(best, cmp(best), base, has_success)})" if best is not None else ""
         sentences.append(("No arm differs significantly from the base" + detail + ".", "none"))
     for r in sorted(losses, key=lambda r: _comparison(cmp(r), has_success)[1]):
-        sentences.append((f"Warning: {_change(r, cmp(r), base, has_success, 'lowered', first=False)}: "
-                          "significantly worse than the base.",
-                          "loss"))
+        sentences.append(
+            (
+                f"Warning: {_change(r, cmp(r), base, has_success, 'lowered', first=False)}: significantly worse than the base.",
+                "loss",
+            )
+        )
     pairing = online.get("pairing") or {}
     if pairing and not pairing.get("paired", True):
         sentences.append(("Warning: start states differ between arms in some episodes: the comparison is not paired.", "warning"))
@@ -294,8 +309,15 @@ def headline_cells(h: Headline) -> list[Cell]:
     """The headline's figures in order: base, best reranked arm, oracle (where measured), headroom
     captured (where measured), the paired p-value of the best arm against the base."""
     what = "success" if h.has_success else "mean return"
-    cells = [Cell("base", f"Base {what} (N=1)", _shown(_value(h.base, h.has_success), h.has_success),
-                  _interval(h.base, h.has_success), _value(h.base, h.has_success))]
+    cells = [
+        Cell(
+            "base",
+            f"Base {what} (N=1)",
+            _shown(_value(h.base, h.has_success), h.has_success),
+            _interval(h.base, h.has_success),
+            _value(h.base, h.has_success),
+        )
+    ]
     if h.best is None:
         return cells
     name = arm_name(str(h.best["arm"]), int(h.best["n"]))
@@ -304,14 +326,36 @@ def headline_cells(h: Headline) -> list[Cell]:
     if diff is not None:
         change = f"{100 * diff:+.1f} points" if h.has_success else f"{diff:+.2f}"
     detail = ", ".join(x for x in (change, _interval(h.best, h.has_success)) if x)
-    cells.append(Cell("best", f"Best: {name}", _shown(_value(h.best, h.has_success), h.has_success), detail,
-                      _value(h.best, h.has_success)))
+    cells.append(
+        Cell("best", f"Best: {name}", _shown(_value(h.best, h.has_success), h.has_success), detail, _value(h.best, h.has_success))
+    )
     if h.oracle is not None:
-        cells.append(Cell("oracle", f"Oracle (best of {int(h.oracle['n'])})", _shown(_value(h.oracle, True), True),
-                          "pass@N over base replicates of each start", _value(h.oracle, True)))
+        cells.append(
+            Cell(
+                "oracle",
+                f"Oracle (best of {int(h.oracle['n'])})",
+                _shown(_value(h.oracle, True), True),
+                "pass@N over base replicates of each start",
+                _value(h.oracle, True),
+            )
+        )
     if h.headroom is not None and math.isfinite(h.headroom):
-        cells.append(Cell("headroom", "Headroom captured", f"{100 * h.headroom:.0f}%", "of the oracle's gain over the base, same N",
-                          h.headroom))
-    cells.append(Cell("p", "Paired p, best vs base", fmt_p(p), _test_name(h.best_vs_base, h.has_success, method=True)
-                      + (" on success" if h.has_success else " on return"), p))
+        cells.append(
+            Cell(
+                "headroom",
+                "Headroom captured",
+                f"{100 * h.headroom:.0f}%",
+                "of the oracle's gain over the base, same N",
+                h.headroom,
+            )
+        )
+    cells.append(
+        Cell(
+            "p",
+            "Paired p, best vs base",
+            fmt_p(p),
+            _test_name(h.best_vs_base, h.has_success, method=True) + (" on success" if h.has_success else " on return"),
+            p,
+        )
+    )
     return cells

@@ -23,8 +23,18 @@ from pathlib import Path
 from typing import Any
 
 from rerank.headline import ALPHA, headline, headline_cells
-from rerank.report_tables import (BRANCHED_NOTE, VS_BASE_NOTE, Table, arms_table, branched_table, headroom_line, offline_table,
-                           online_meta, video_caption, vs_base_table)
+from rerank.report_tables import (
+    BRANCHED_NOTE,
+    VS_BASE_NOTE,
+    Table,
+    arms_table,
+    branched_table,
+    headroom_line,
+    offline_table,
+    online_meta,
+    video_caption,
+    vs_base_table,
+)
 
 _CSS = """
 body { font-family: system-ui, -apple-system, "DejaVu Sans", sans-serif; margin: 0; color: #1d1f23; background: #f6f6f4; }
@@ -81,7 +91,11 @@ def _table(table: Table | None, cls: str = "") -> list[str]:
         return []
     header, rows, align = table
     al = lambda i: ' class="r"' if i < len(align) and align[i] == "r" else ""  # noqa: E731
-    out = [f'<table class="{cls}"><thead><tr>' + "".join(f"<th{al(i)}>{_e(h)}</th>" for i, h in enumerate(header)) + "</tr></thead><tbody>"]
+    out = [
+        f'<table class="{cls}"><thead><tr>'
+        + "".join(f"<th{al(i)}>{_e(h)}</th>" for i, h in enumerate(header))
+        + "</tr></thead><tbody>"
+    ]
     out += ["<tr>" + "".join(f"<td{al(i)}>{_e(c)}</td>" for i, c in enumerate(r)) + "</tr>" for r in rows]
     return out + ["</tbody></table>"]
 
@@ -114,13 +128,19 @@ def _headline(report: Mapping[str, Any], plots: Sequence[Path]) -> list[str]:
     figs = []
     for c in headline_cells(h):
         raw = "" if c.raw is None else f' data-value="{_e(repr(float(c.raw)))}"'
-        figs.append(f'<div class="fig" data-key="{_e(c.key)}"{raw}><div class="k">{_e(c.label)}</div>'
-                    f'<div class="v">{_e(c.value)}</div><div class="d">{_e(c.detail)}</div></div>')
-    out = ['<section class="headline" id="headline"><div class="summary">',
-           f'<p class="verdict {_e(h.verdict.level)}" data-level="{_e(h.verdict.level)}">{_e(h.verdict.text)}</p>',
-           '<div class="figs">', *figs, "</div>",
-           f'<p class="note">Significant: paired p &lt; {ALPHA:g} against the base on the same starts (every arm in the '
-           'tables below).</p></div>']
+        figs.append(
+            f'<div class="fig" data-key="{_e(c.key)}"{raw}><div class="k">{_e(c.label)}</div>'
+            f'<div class="v">{_e(c.value)}</div><div class="d">{_e(c.detail)}</div></div>'
+        )
+    out = [
+        '<section class="headline" id="headline"><div class="summary">',
+        f'<p class="verdict {_e(h.verdict.level)}" data-level="{_e(h.verdict.level)}">{_e(h.verdict.text)}</p>',
+        '<div class="figs">',
+        *figs,
+        "</div>",
+        f'<p class="note">Significant: paired p &lt; {ALPHA:g} against the base on the same starts (every arm in the '
+        "tables below).</p></div>",
+    ]
     plot = next((p for p in plots if p.name == "success_vs_n.png"), None)
     if plot is not None:
         out.append(f'<div><img class="headline-plot" src="{_e(plot.name)}" alt="success rate vs N"></div>')
@@ -131,18 +151,23 @@ def _video_footer(v: Mapping[str, Any]) -> str:
     """The footer the frames of a report's video leave out: its start digest and what the colours mean."""
     if not v.get("footer"):
         return ""
-    scale = ('critic score: low <span class="scale"></span> high, thick = chosen' if v.get("scores", True)
-             else "white path: the chunk being executed")
+    scale = (
+        'critic score: low <span class="scale"></span> high, thick = chosen'
+        if v.get("scores", True)
+        else "white path: the chunk being executed"
+    )
     return f'<div class="video-footer">{_e(v["footer"])}<br>{scale}</div>'
 
 
 def _videos(videos: Sequence[Mapping[str, Any]]) -> list[str]:
-    out = ['<h2 id="videos">Episode videos</h2>',
-           '<p class="note">Base and reranked from the same start (digest checked), replayed from their recorded joint '
-           "commands. At each decision of the reranked arm its N candidate tool paths are drawn into the scene coloured "
-           "by the critic's score (red low, green high), the chosen one thicker; the base shows the chunk it executes, "
-           "white. Top: the task camera (the policy frame), zoomed on the workspace; below: the overview camera; each "
-           "view is labelled with its camera. Under each player: the start digest and the colour scale.</p>"]
+    out = [
+        '<h2 id="videos">Episode videos</h2>',
+        '<p class="note">Base and reranked from the same start (digest checked), replayed from their recorded joint '
+        "commands. At each decision of the reranked arm its N candidate tool paths are drawn into the scene coloured "
+        "by the critic's score (red low, green high), the chosen one thicker; the base shows the chunk it executes, "
+        "white. Top: the task camera (the policy frame), zoomed on the workspace; below: the overview camera; each "
+        "view is labelled with its camera. Under each player: the start digest and the colour scale.</p>",
+    ]
     out.append('<div class="row">')
     for v in videos:
         cap = video_caption(v)
@@ -152,15 +177,20 @@ def _videos(videos: Sequence[Mapping[str, Any]]) -> list[str]:
         fallback = f'<img src="{_e(v["gif"])}" alt="{_e(cap)}">' if v.get("gif") else _e(cap)
         links = [f'<a href="{_e(v["mp4"])}">MP4</a>'] + ([f'<a href="{_e(v["gif"])}">GIF</a>'] if v.get("gif") else [])
         style = f' style="max-width: {w}px"' if w else ""
-        out += [f'<figure class="video" id="video-{int(v["episode"])}"{style}>',
-                f'<video controls muted loop preload="metadata"{width}{poster}><source src="{_e(v["mp4"])}" type="video/mp4">'
-                f"{fallback}</video>", _video_footer(v),
-                f"<figcaption>{_e(cap)} ({' · '.join(links)})</figcaption></figure>"]
+        out += [
+            f'<figure class="video" id="video-{int(v["episode"])}"{style}>',
+            f'<video controls muted loop preload="metadata"{width}{poster}><source src="{_e(v["mp4"])}" type="video/mp4">'
+            f"{fallback}</video>",
+            _video_footer(v),
+            f"<figcaption>{_e(cap)} ({' · '.join(links)})</figcaption></figure>",
+        ]
     out.append("</div>")
     for v in videos:  # the frame strips, full width: the decisions and the outcome at a glance
         if v.get("strip"):
-            out += [f'<figure class="strip"><img class="strip" src="{_e(v["strip"])}" alt="frames of episode {int(v["episode"])}">',
-                    f"<figcaption>Frames of episode {int(v['episode'])} at the reranked arm's decisions and its end.</figcaption></figure>"]
+            out += [
+                f'<figure class="strip"><img class="strip" src="{_e(v["strip"])}" alt="frames of episode {int(v["episode"])}">',
+                f"<figcaption>Frames of episode {int(v['episode'])} at the reranked arm's decisions and its end.</figcaption></figure>",
+            ]
     return out
 
 
@@ -173,11 +203,14 @@ def _episodes(online: Mapping[str, Any], videos: Sequence[Mapping[str, Any]]) ->
     for r in rows:
         arms += [a for a in r.get("outcomes", {}) if a not in arms]
     linked = {int(v["episode"]): v for v in videos}
-    out = ['<h2 id="episodes">Episodes</h2>',
-           '<p class="note">One row per start: the digest of its simulator state (every arm started from it) and each '
-           "arm's outcome" + (" (success, or failure; the step it ended at)" if has_success else " (return)") + ".</p>",
-           '<table class="episodes"><thead><tr><th class="r">Episode</th><th>Start state</th>'
-           + "".join(f"<th>{_e(a)}</th>" for a in arms) + "<th>Video</th></tr></thead><tbody>"]
+    out = [
+        '<h2 id="episodes">Episodes</h2>',
+        '<p class="note">One row per start: the digest of its simulator state (every arm started from it) and each '
+        "arm's outcome" + (" (success, or failure; the step it ended at)" if has_success else " (return)") + ".</p>",
+        '<table class="episodes"><thead><tr><th class="r">Episode</th><th>Start state</th>'
+        + "".join(f"<th>{_e(a)}</th>" for a in arms)
+        + "<th>Video</th></tr></thead><tbody>",
+    ]
     for r in rows:
         e = int(r["episode"])
         cells = [f'<td class="r">{e}</td>', f"<td><code>{_e(str(r.get('start_digest') or '')[:16])}</code></td>"]
@@ -190,7 +223,9 @@ def _episodes(online: Mapping[str, Any], videos: Sequence[Mapping[str, Any]]) ->
                 cells.append(f'<td class="{cls}">{word} <small>({int(o.get("steps", 0))} steps)</small></td>')
             else:
                 cells.append(f'<td class="r">{float(o["return"]):.2f}</td>')
-        cells.append(f'<td><a href="#video-{e}">video</a> · <a href="{_e(linked[e]["mp4"])}">MP4</a></td>' if e in linked else "<td></td>")
+        cells.append(
+            f'<td><a href="#video-{e}">video</a> · <a href="{_e(linked[e]["mp4"])}">MP4</a></td>' if e in linked else "<td></td>"
+        )
         out.append("<tr>" + "".join(cells) + "</tr>")
     return out + ["</tbody></table>"]
 
@@ -206,15 +241,23 @@ def render_html(report: Mapping[str, Any], plots: Sequence[Path] = ()) -> str:
     """The page for ``report`` (sections it lacks are left out); ``plots``: the PNGs written beside it."""
     online, offline, branched = report.get("online") or {}, report.get("offline") or {}, report.get("branched") or {}
     videos = report.get("videos") or []
-    sections = [("headline", "Headline", headline(report) is not None), ("online", "Online", bool(online.get("arms"))),
-                ("videos", "Videos", bool(videos)),
-                ("episodes", "Episodes", bool(online.get("per_episode"))), ("offline", "Offline", bool(offline)),
-                ("branched", "Branched", bool(branched)), ("provenance", "Provenance", bool(report.get("hashes") or report.get("config")))]
+    sections = [
+        ("headline", "Headline", headline(report) is not None),
+        ("online", "Online", bool(online.get("arms"))),
+        ("videos", "Videos", bool(videos)),
+        ("episodes", "Episodes", bool(online.get("per_episode"))),
+        ("offline", "Offline", bool(offline)),
+        ("branched", "Branched", bool(branched)),
+        ("provenance", "Provenance", bool(report.get("hashes") or report.get("config"))),
+    ]
     opening = _headline(report, plots)
     body = opening + [f'<p class="note"><strong>{_e(w)}</strong></p>' for w in report.get("warnings") or []]  # said first
     if online.get("arms"):
-        body += ['<h2 id="online">Online evaluation</h2>', f'<p class="note">{_inline(online_meta(online))}</p>',
-                 '<div class="row"><div class="tables">']
+        body += [
+            '<h2 id="online">Online evaluation</h2>',
+            f'<p class="note">{_inline(online_meta(online))}</p>',
+            '<div class="row"><div class="tables">',
+        ]
         body += _table(arms_table(online), "arms")
         vs = vs_base_table(online)
         if vs:
@@ -237,15 +280,28 @@ def render_html(report: Mapping[str, Any], plots: Sequence[Path] = ()) -> str:
         if hashes:
             body += _table((["Item", "Hash"], [[str(k), str(v)] for k, v in hashes.items()], "ll"), "hashes")
         if report.get("config"):
-            body += ["<details><summary>Config</summary><pre>"
-                     + _e(json.dumps(report["config"], indent=2, sort_keys=True, default=str)) + "</pre></details>"]
+            body += [
+                "<details><summary>Config</summary><pre>"
+                + _e(json.dumps(report["config"], indent=2, sort_keys=True, default=str))
+                + "</pre></details>"
+            ]
     nav = " ".join(f'<a href="#{k}">{_e(t)}</a>' for k, t, shown in sections if shown)
-    return "\n".join([
-        "<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">',
-        '<meta name="viewport" content="width=device-width, initial-scale=1">',
-        "<title>chunk-rerank evaluation report</title>", f"<style>{_CSS}</style></head><body>",
-        "<header><h1>chunk-rerank evaluation report</h1>", f"<p>{_e(_subtitle(report))}</p>", f"<nav>{nav}</nav></header>",
-        "<main>", *body, "</main></body></html>", ""])
+    return "\n".join(
+        [
+            "<!DOCTYPE html>",
+            '<html lang="en"><head><meta charset="utf-8">',
+            '<meta name="viewport" content="width=device-width, initial-scale=1">',
+            "<title>chunk-rerank evaluation report</title>",
+            f"<style>{_CSS}</style></head><body>",
+            "<header><h1>chunk-rerank evaluation report</h1>",
+            f"<p>{_e(_subtitle(report))}</p>",
+            f"<nav>{nav}</nav></header>",
+            "<main>",
+            *body,
+            "</main></body></html>",
+            "",
+        ]
+    )
 
 
 def write_html(report: Mapping[str, Any], out_dir: Path, plots: Sequence[Path] = ()) -> Path:

@@ -65,8 +65,15 @@ from pathlib import Path
 from typing import Any
 
 from rerank.improve_config import ImproveConfig
-from rerank.improve_round_configs import (collect_config, critic_config, critic_datasets, critic_overrides, eval_config, finetune_config,
-                                    retrained_critic_config)
+from rerank.improve_round_configs import (
+    collect_config,
+    critic_config,
+    critic_datasets,
+    critic_overrides,
+    eval_config,
+    finetune_config,
+    retrained_critic_config,
+)
 from rerank.improve_run import RunFolder, sha256
 from rl.cli import hydra_command
 from rl.config import plain, typed
@@ -97,7 +104,9 @@ def check_inputs(cfg: ImproveConfig) -> dict:
         raise ValueError(f"eval.episodes must be >= 1, got {cfg.eval.episodes}")
     for what in ("base", "critic_path"):
         if getattr(cfg, what) in (None, "", "???"):
-            raise ValueError(f"rerank-improve needs {what}=PATH (the round-0 {'flow policy.pt' if what == 'base' else 'critic.pt'})")
+            raise ValueError(
+                f"rerank-improve needs {what}=PATH (the round-0 {'flow policy.pt' if what == 'base' else 'critic.pt'})"
+            )
         if not Path(getattr(cfg, what)).expanduser().is_file():
             raise FileNotFoundError(f"no {what.replace('_path', '')} checkpoint at {getattr(cfg, what)}")
     base = FlowChunkPolicy.load(Path(cfg.base).expanduser())
@@ -106,23 +115,34 @@ def check_inputs(cfg: ImproveConfig) -> dict:
     for what, path, obj in (("base", cfg.base, base), ("critic", cfg.critic_path, critic)):
         trained_on = obj.layout.task
         if trained_on != task:
-            raise ValueError(f"the {what} {path} was trained on {trained_on!r}, not on task={task!r}; pass one trained on this task")
+            raise ValueError(
+                f"the {what} {path} was trained on {trained_on!r}, not on task={task!r}; pass one trained on this task"
+            )
     if base.layout.state_dim != critic.layout.state_dim or base.layout.chunk_len != critic.layout.chunk_len:
-        raise ValueError(f"base {cfg.base} (state {base.layout.state_dim}, chunk {base.layout.chunk_len}) and critic "
-                         f"{cfg.critic_path} (state {critic.layout.state_dim}, chunk {critic.layout.chunk_len}) do not fit together")
+        raise ValueError(
+            f"base {cfg.base} (state {base.layout.state_dim}, chunk {base.layout.chunk_len}) and critic "
+            f"{cfg.critic_path} (state {critic.layout.state_dim}, chunk {critic.layout.chunk_len}) do not fit together"
+        )
     for path in cfg.initial_data:
         ds = EpisodeDataset.open(Path(path).expanduser())
         if ds.task != task:
             raise ValueError(f"initial_data {path} holds {ds.task!r} episodes, not {task!r}")
         # the evaluation's variants are never trained on; a mismatch would otherwise surface only in round 1's critic
         if ds.manifest.get("variant_set") == "unseen":
-            raise ValueError(f"initial_data {path} was collected on unseen variants, which the evaluation holds out; "
-                             "pass data collected on seen variants")
-        for key, want in (("gamma", float(cfg.gamma)), ("replan_every", int(cfg.replan_every)),
-                          ("chunk_len", int(base.layout.chunk_len))):
+            raise ValueError(
+                f"initial_data {path} was collected on unseen variants, which the evaluation holds out; "
+                "pass data collected on seen variants"
+            )
+        for key, want in (
+            ("gamma", float(cfg.gamma)),
+            ("replan_every", int(cfg.replan_every)),
+            ("chunk_len", int(base.layout.chunk_len)),
+        ):
             if ds.manifest.get(key) is not None and ds.manifest[key] != want:
-                raise ValueError(f"initial_data {path} has {key}={ds.manifest[key]!r}, this run {key}={want!r}; "
-                                 "collect it with the run's settings")
+                raise ValueError(
+                    f"initial_data {path} has {key}={ds.manifest[key]!r}, this run {key}={want!r}; "
+                    "collect it with the run's settings"
+                )
     return {"task": task, "chunk_len": int(base.layout.chunk_len)}
 
 
@@ -163,13 +183,14 @@ def check_run_folder(run: RunFolder, cfg: ImproveConfig) -> None:
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         if diff:
             more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
-            raise ValueError(f"{run.root} holds an improvement run started with a different config: "
-                             f"{', '.join(f'{k} {old.get(k, _UNSET)!r} -> {new.get(k, _UNSET)!r}' for k in diff[:4])}{more}; "
-                             "rerun with its settings, or choose another out=")
+            raise ValueError(
+                f"{run.root} holds an improvement run started with a different config: "
+                f"{', '.join(f'{k} {old.get(k, _UNSET)!r} -> {new.get(k, _UNSET)!r}' for k in diff[:4])}{more}; "
+                "rerun with its settings, or choose another out="
+            )
         return
     run.root.mkdir(parents=True, exist_ok=True)
     store.write_json_atomic(path, {"identity": ident, "config": plain(cfg)})
-
 
 
 # ----------------------------------------------------------------------------- the stages
@@ -179,8 +200,12 @@ def stage_init(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(Path(src).expanduser(), dst.with_name(dst.name + ".tmp"))
         dst.with_name(dst.name + ".tmp").replace(dst)
-    return {"base": str(Path(cfg.base).expanduser().resolve()), "critic": str(Path(cfg.critic_path).expanduser().resolve()),
-            "base_sha256": sha256(run.policy(0)), "critic_sha256": sha256(run.critic(0))}
+    return {
+        "base": str(Path(cfg.base).expanduser().resolve()),
+        "critic": str(Path(cfg.critic_path).expanduser().resolve()),
+        "base_sha256": sha256(run.policy(0)),
+        "critic_sha256": sha256(run.critic(0)),
+    }
 
 
 def stage_collect(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
@@ -192,8 +217,13 @@ def stage_collect(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dic
     ds = EpisodeDataset.open(run.data(k))
     if ds.num_episodes != int(cfg.episodes_per_round):
         raise RuntimeError(f"{run.data(k)} holds {ds.num_episodes} of {cfg.episodes_per_round} episodes; rerun to resume")
-    return {"dataset": str(run.data(k)), "episodes": ds.num_episodes, "success_rate": ds.success_rate(),
-            "seed": ccfg.seed, "policy": plain(ccfg.policy)}
+    return {
+        "dataset": str(run.data(k)),
+        "episodes": ds.num_episodes,
+        "success_rate": ds.success_rate(),
+        "seed": ccfg.seed,
+        "policy": plain(ccfg.policy),
+    }
 
 
 def stage_finetune(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
@@ -203,9 +233,17 @@ def stage_finetune(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> di
     path, metrics = train_policy_from_config(fcfg)
     bc = {key: v for key, v in metrics["bc"].items() if key != "train_episodes"}
     bc["episodes_trained"] = len(metrics["bc"]["train_episodes"])  # kept by the rule, less the held-out ones
-    return {"policy": str(path), "init": fcfg.init, "data": fcfg.dataset, "bc": bc, "num_train": metrics["num_train"],
-            "num_val": metrics["num_val"], "initial_val_loss": metrics.get("initial_val_loss"),
-            "final_val_loss": (metrics.get("val_loss") or [None])[-1], "train_seconds": metrics.get("seconds")}
+    return {
+        "policy": str(path),
+        "init": fcfg.init,
+        "data": fcfg.dataset,
+        "bc": bc,
+        "num_train": metrics["num_train"],
+        "num_val": metrics["num_val"],
+        "initial_val_loss": metrics.get("initial_val_loss"),
+        "final_val_loss": (metrics.get("val_loss") or [None])[-1],
+        "train_seconds": metrics.get("seconds"),
+    }
 
 
 def stage_critic(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
@@ -214,8 +252,10 @@ def stage_critic(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict
 
     ccfg = critic_config(cfg, run, k)
     path, metrics = train_critic_from_config(ccfg)
-    sources = [{"source": i, "dataset": p, "round": r, "policy": EpisodeDataset.open(p).manifest.get("policy")}
-               for i, (p, r) in enumerate(critic_datasets(cfg, run, k))]
+    sources = [
+        {"source": i, "dataset": p, "round": r, "policy": EpisodeDataset.open(p).manifest.get("policy")}
+        for i, (p, r) in enumerate(critic_datasets(cfg, run, k))
+    ]
     keep = ("val_spearman", "val_spearman_ceiling", "val_auroc", "val_r2", "epochs", "wall_time_s")
     return {"critic": str(path), "sources": sources, "metrics": {key: metrics.get(key) for key in keep}}
 
@@ -226,13 +266,20 @@ def stage_eval(cfg: ImproveConfig, run: RunFolder, k: int, info: dict) -> dict:
     out = evaluate(eval_config(cfg, run, k))
     report = json.loads((Path(out) / "report.json").read_text())
     arms = {(a["arm"], a["n"]): a for a in report["online"]["arms"]}
-    return {"report": str(Path(out) / "report.json"),
-            "base_success": arms.get(("base", 1), {}).get("success_rate"),
-            "reranked_success": arms.get(("reranked", int(cfg.n)), {}).get("success_rate")}
+    return {
+        "report": str(Path(out) / "report.json"),
+        "base_success": arms.get(("base", 1), {}).get("success_rate"),
+        "reranked_success": arms.get(("reranked", int(cfg.n)), {}).get("success_rate"),
+    }
 
 
-STAGE_FUNCTIONS = {"init": stage_init, "collect": stage_collect, "finetune": stage_finetune, "critic": stage_critic,
-                   "eval": stage_eval}
+STAGE_FUNCTIONS = {
+    "init": stage_init,
+    "collect": stage_collect,
+    "finetune": stage_finetune,
+    "critic": stage_critic,
+    "eval": stage_eval,
+}
 
 
 def run_stage(cfg: ImproveConfig, run: RunFolder, k: int, stage: str, info: dict) -> dict:
@@ -246,8 +293,14 @@ def run_stage(cfg: ImproveConfig, run: RunFolder, k: int, stage: str, info: dict
     run.round(k).mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     result = STAGE_FUNCTIONS[stage](cfg, run, k, info)
-    marker = {"stage": stage, "round": k, "seconds": time.perf_counter() - t0, "resumed": resumed,
-              "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), **result}
+    marker = {
+        "stage": stage,
+        "round": k,
+        "seconds": time.perf_counter() - t0,
+        "resumed": resumed,
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        **result,
+    }
     store.write_json_atomic(run.marker(k, stage), marker)  # last: the stage is done
     run.log("done", k, stage, seconds=marker["seconds"])
     return marker
@@ -274,13 +327,15 @@ def _run_improve(cfg: ImproveConfig) -> Path:
     run = RunFolder(Path(cfg.out).expanduser().resolve())
     check_run_folder(run, cfg)
     for k in range(int(cfg.rounds) + 1):
-        for stage in (("init", "eval") if k == 0 else STAGES):
+        for stage in ("init", "eval") if k == 0 else STAGES:
             run_stage(cfg, run, k, stage, info)
         write_improve_report(run.root, cfg)  # after every round: a long run can be read as it goes
     report = json.loads((run.root / "improve_report.json").read_text())
     for r in report["rounds"]:
-        print(f"round {r['round']}: base {fmt(r['base_success'])} {fmt_ci(r['base_ci'])}, reranked-of-{cfg.n} "
-              f"{fmt(r['reranked_success'])} {fmt_ci(r['reranked_ci'])}, McNemar p vs round 0 {fmt(r['mcnemar_p_vs_round0'], '.2g')}")
+        print(
+            f"round {r['round']}: base {fmt(r['base_success'])} {fmt_ci(r['base_ci'])}, reranked-of-{cfg.n} "
+            f"{fmt(r['reranked_success'])} {fmt_ci(r['reranked_ci'])}, McNemar p vs round 0 {fmt(r['mcnemar_p_vs_round0'], '.2g')}"
+        )
     print(f"report: {run.root / 'improve_report.md'}")
     return run.root
 

@@ -27,8 +27,8 @@ class DistilData(StrEnum):
 @dataclass
 class ImproveCollectConfig:
     """Attributes:
-        envs_per_worker: simulations stepped together in each worker of a round's collection.
-        shard_episodes: whole episodes committed per shard.
+    envs_per_worker: simulations stepped together in each worker of a round's collection.
+    shard_episodes: whole episodes committed per shard.
     """
 
     envs_per_worker: int = 128

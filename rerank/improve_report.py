@@ -124,13 +124,19 @@ def summarise(run: Path, cfg: ImproveConfig) -> dict:
             zero = (base, rer)
         base_rate, base_ci = _rate(base)
         rer_rate, rer_ci = _rate(rer)
-        row: dict[str, Any] = {"round": k, "base_success": base_rate, "reranked_success": rer_rate, "base_ci": base_ci,
-                               "reranked_ci": rer_ci, "mcnemar_p_vs_round0": None, "episodes": len(base)}
+        row: dict[str, Any] = {
+            "round": k,
+            "base_success": base_rate,
+            "reranked_success": rer_rate,
+            "base_ci": base_ci,
+            "reranked_ci": rer_ci,
+            "mcnemar_p_vs_round0": None,
+            "episodes": len(base),
+        }
         p_in, _, _ = paired_mcnemar(rer, base)
         row["reranked_vs_base_p"] = p_in
         row["base_vs_round0_reranked_p"], paired_target, _ = paired_mcnemar(base, zero[1])
-        row["base_vs_round0_reranked_difference"] = (None if base_rate is None or not zero[1] else
-                                                     base_rate - _rate(zero[1])[0])
+        row["base_vs_round0_reranked_difference"] = None if base_rate is None or not zero[1] else base_rate - _rate(zero[1])[0]
         if k > 0:
             row["mcnemar_p_vs_round0"], paired_r, _ = paired_mcnemar(rer, zero[1])
             row["base_mcnemar_p_vs_round0"], paired_b, _ = paired_mcnemar(base, zero[0])
@@ -149,8 +155,14 @@ def summarise(run: Path, cfg: ImproveConfig) -> dict:
         row["seconds"] = seconds
         rounds.append(row)
         k += 1
-    return {"task": cfg.task.name, "n": n, "eval_episodes": int(cfg.eval.episodes), "run": str(run),
-            "rounds": rounds, "timing": timing(rounds)}
+    return {
+        "task": cfg.task.name,
+        "n": n,
+        "eval_episodes": int(cfg.eval.episodes),
+        "run": str(run),
+        "rounds": rounds,
+        "timing": timing(rounds),
+    }
 
 
 def timing(rounds: Sequence[dict]) -> dict:
@@ -158,12 +170,24 @@ def timing(rounds: Sequence[dict]) -> dict:
     (fine-tuning and the critic) and evaluation in it."""
     later = [r["seconds"] for r in rounds if r["round"] > 0]
     if not later:
-        return {"round_seconds": [], "mean_round_seconds": None, "shares": {"collection": None, "training": None, "evaluation": None}}
+        return {
+            "round_seconds": [],
+            "mean_round_seconds": None,
+            "shares": {"collection": None, "training": None, "evaluation": None},
+        }
     total = sum(s["total"] for s in later)
     part = lambda *names: sum((s[x] or 0.0) for s in later for x in names)  # noqa: E731
-    return {"round_seconds": [s["total"] for s in later], "mean_round_seconds": total / len(later),
-            "shares": {"collection": part("collect") / total, "training": part("finetune", "critic") / total,
-                       "evaluation": part("eval") / total} if total > 0 else {"collection": None, "training": None, "evaluation": None}}
+    return {
+        "round_seconds": [s["total"] for s in later],
+        "mean_round_seconds": total / len(later),
+        "shares": {
+            "collection": part("collect") / total,
+            "training": part("finetune", "critic") / total,
+            "evaluation": part("eval") / total,
+        }
+        if total > 0
+        else {"collection": None, "training": None, "evaluation": None},
+    }
 
 
 # ----------------------------------------------------------------------------- markdown and plot
@@ -191,8 +215,10 @@ def plot_success_vs_round(report: dict, path: Path) -> Path | None:
     fig = Figure(figsize=(6.4, 4.4), dpi=120)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
-    for key, label, style, shift in (("base", "base (N=1)", {"color": "0.35", "marker": "s"}, -0.04),
-                                     ("reranked", f"reranked-of-{report['n']}", {"color": "tab:blue", "marker": "o"}, 0.04)):
+    for key, label, style, shift in (
+        ("base", "base (N=1)", {"color": "0.35", "marker": "s"}, -0.04),
+        ("reranked", f"reranked-of-{report['n']}", {"color": "tab:blue", "marker": "o"}, 0.04),
+    ):
         pts = [r for r in rounds if r[f"{key}_success"] is not None]
         x = np.array([r["round"] for r in pts], float) + shift
         y = np.array([r[f"{key}_success"] for r in pts])
@@ -217,40 +243,81 @@ def plot_success_vs_round(report: dict, path: Path) -> Path | None:
 def markdown(report: dict, plot: Path | None, cfg: ImproveConfig) -> str:
     n = report["n"]
     d = cfg.distil
-    lines = [f"# Self-improvement: {report['task']}", "",
-             f"Base and reranked-of-{n} on {report['eval_episodes']} unseen-variant starts, the same starts every round "
-             f"(paired with round 0 by episode id and start digest). Each round collects {cfg.episodes_per_round} "
-             f"reranked episodes on seen variants, fine-tunes the base on "
-             f"{'that round' if d.data == 'round' else 'every round so far'}'s data (filter `{d.filter}`, "
-             f"weighting `{d.weighting}`, {d.epochs} epochs at lr {d.lr}) and retrains the critic on all rollouts so far.", ""]
+    lines = [
+        f"# Self-improvement: {report['task']}",
+        "",
+        f"Base and reranked-of-{n} on {report['eval_episodes']} unseen-variant starts, the same starts every round "
+        f"(paired with round 0 by episode id and start digest). Each round collects {cfg.episodes_per_round} "
+        f"reranked episodes on seen variants, fine-tunes the base on "
+        f"{'that round' if d.data == 'round' else 'every round so far'}'s data (filter `{d.filter}`, "
+        f"weighting `{d.weighting}`, {d.epochs} epochs at lr {d.lr}) and retrains the critic on all rollouts so far.",
+        "",
+    ]
     if plot is not None:
         lines += [f"![success vs round]({plot.name})", ""]
-    header = ["round", "base (N=1)", f"reranked-of-{n}", "McNemar p reranked vs round 0", "p base vs round 0 base",
-              f"p base vs round-0 reranked-of-{n}", "collected (success)", "distilled episodes", "base spread (m)"]
+    header = [
+        "round",
+        "base (N=1)",
+        f"reranked-of-{n}",
+        "McNemar p reranked vs round 0",
+        "p base vs round 0 base",
+        f"p base vs round-0 reranked-of-{n}",
+        "collected (success)",
+        "distilled episodes",
+        "base spread (m)",
+    ]
     lines += ["| " + " | ".join(header) + " |", "| " + " | ".join([":---"] + ["---:"] * (len(header) - 1)) + " |"]
     for r in report["rounds"]:
         coll = "n/a" if r["collected_episodes"] is None else f"{r['collected_episodes']} ({_pct(r['collected_success'])})"
-        lines.append("| " + " | ".join([str(r["round"]), _pct(r["base_success"]) + _ci(r["base_ci"]),
-                                         _pct(r["reranked_success"]) + _ci(r["reranked_ci"]), fmt_p(r["mcnemar_p_vs_round0"]),
-                                         fmt_p(r.get("base_mcnemar_p_vs_round0")), fmt_p(r.get("base_vs_round0_reranked_p")), coll,
-                                         "n/a" if r["distilled_episodes"] is None else str(r["distilled_episodes"]),
-                                         "n/a" if r.get("base_spread") is None else f"{r['base_spread']:.3f}"]) + " |")
-    lines += ["", f"Base spread: mean pairwise distance of {SPREAD_SAMPLES} chunks the round's base samples at each of round 0's "
-              "evaluation start states (both tools' positions over the whole chunk, flattened); falling towards 0 means reranking has less left to choose from."]
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    str(r["round"]),
+                    _pct(r["base_success"]) + _ci(r["base_ci"]),
+                    _pct(r["reranked_success"]) + _ci(r["reranked_ci"]),
+                    fmt_p(r["mcnemar_p_vs_round0"]),
+                    fmt_p(r.get("base_mcnemar_p_vs_round0")),
+                    fmt_p(r.get("base_vs_round0_reranked_p")),
+                    coll,
+                    "n/a" if r["distilled_episodes"] is None else str(r["distilled_episodes"]),
+                    "n/a" if r.get("base_spread") is None else f"{r['base_spread']:.3f}",
+                ]
+            )
+            + " |"
+        )
+    lines += [
+        "",
+        f"Base spread: mean pairwise distance of {SPREAD_SAMPLES} chunks the round's base samples at each of round 0's "
+        "evaluation start states (both tools' positions over the whole chunk, flattened); falling towards 0 means reranking has less left to choose from.",
+    ]
     unpaired = [r["round"] for r in report["rounds"] if not r.get("paired_with_round0", True)]
     if unpaired:
-        lines += ["", f"**Rounds {unpaired} did not start from round 0's states: their comparisons with round 0 are not paired.**"]
-    lines += ["", "## Wall time per round (s)", "",
-              "| round | collect | fine-tune | critic | eval | total |", "| :--- | ---: | ---: | ---: | ---: | ---: |"]
+        lines += [
+            "",
+            f"**Rounds {unpaired} did not start from round 0's states: their comparisons with round 0 are not paired.**",
+        ]
+    lines += [
+        "",
+        "## Wall time per round (s)",
+        "",
+        "| round | collect | fine-tune | critic | eval | total |",
+        "| :--- | ---: | ---: | ---: | ---: | ---: |",
+    ]
     for r in report["rounds"]:
         s = r["seconds"]
-        lines.append(f"| {r['round']} | {_s(s['collect'])} | {_s(s['finetune'])} | {_s(s['critic'])} | {_s(s['eval'])} | {_s(s['total'])} |")
+        lines.append(
+            f"| {r['round']} | {_s(s['collect'])} | {_s(s['finetune'])} | {_s(s['critic'])} | {_s(s['eval'])} | {_s(s['total'])} |"
+        )
     t = report["timing"]
     if t["mean_round_seconds"] is not None:
         sh = t["shares"]
-        lines += ["", f"Rounds 1-{len(t['round_seconds'])}: {t['mean_round_seconds']:.0f} s per round on average; "
-                  f"collection {_pct(sh['collection'])}, training (fine-tune + critic) {_pct(sh['training'])}, "
-                  f"evaluation {_pct(sh['evaluation'])}. Seconds are those of the attempt that finished each stage."]
+        lines += [
+            "",
+            f"Rounds 1-{len(t['round_seconds'])}: {t['mean_round_seconds']:.0f} s per round on average; "
+            f"collection {_pct(sh['collection'])}, training (fine-tune + critic) {_pct(sh['training'])}, "
+            f"evaluation {_pct(sh['evaluation'])}. Seconds are those of the attempt that finished each stage.",
+        ]
     return "\n".join(lines) + "\n"
 
 

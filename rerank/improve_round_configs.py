@@ -38,19 +38,32 @@ def flow_config(cfg: ImproveConfig, checkpoint: Path) -> FlowPolicyConfig:
 
 
 def reranked_config(cfg: ImproveConfig, base: Path, critic: Path, chunk_len: int) -> RerankedPolicyConfig:
-    return RerankedPolicyConfig(base=plain(flow_config(cfg, base)), critic_path=str(critic), n=int(cfg.n), selector=cfg.selector,
-                                chunk_len=chunk_len)
+    return RerankedPolicyConfig(
+        base=plain(flow_config(cfg, base)), critic_path=str(critic), n=int(cfg.n), selector=cfg.selector, chunk_len=chunk_len
+    )
 
 
 def collect_config(cfg: ImproveConfig, run: RunFolder, k: int, chunk_len: int) -> CollectConfig:
-    return replace(compose("collect"), task=cfg.task, policy=reranked_config(cfg, run.policy(k - 1), run.critic(k - 1), chunk_len),
-                   episodes=cfg.episodes_per_round, workers=cfg.workers, envs_per_worker=cfg.collect.envs_per_worker,
-                   variant_set=VariantSet.seen,  # the loop's own: the evaluation holds the unseen variants out
-                   out=str(run.data(k)), seed=cfg.seed + COLLECT_SEED_STRIDE * k, gamma=cfg.gamma, replan_every=cfg.replan_every,
-                   shard_episodes=cfg.collect.shard_episodes, progress=cfg.progress,
-                   # this process trains with several torch threads between collections: its workers
-                   # run with 1 each, and forked ones would inherit a used thread pool (rl.data.pool), so they are spawned
-                   torch_threads=1, worker_start=WorkerStart.spawn, **backend_fields(cfg))
+    return replace(
+        compose("collect"),
+        task=cfg.task,
+        policy=reranked_config(cfg, run.policy(k - 1), run.critic(k - 1), chunk_len),
+        episodes=cfg.episodes_per_round,
+        workers=cfg.workers,
+        envs_per_worker=cfg.collect.envs_per_worker,
+        variant_set=VariantSet.seen,  # the loop's own: the evaluation holds the unseen variants out
+        out=str(run.data(k)),
+        seed=cfg.seed + COLLECT_SEED_STRIDE * k,
+        gamma=cfg.gamma,
+        replan_every=cfg.replan_every,
+        shard_episodes=cfg.collect.shard_episodes,
+        progress=cfg.progress,
+        # this process trains with several torch threads between collections: its workers
+        # run with 1 each, and forked ones would inherit a used thread pool (rl.data.pool), so they are spawned
+        torch_threads=1,
+        worker_start=WorkerStart.spawn,
+        **backend_fields(cfg),
+    )
 
 
 def finetune_config(cfg: ImproveConfig, run: RunFolder, k: int) -> TrainPolicyConfig:
@@ -59,9 +72,18 @@ def finetune_config(cfg: ImproveConfig, run: RunFolder, k: int) -> TrainPolicyCo
     dataset = data[0] if len(data) == 1 else data
     base = compose("train_policy", ["policy=flow", override("dataset", dataset)])
     training = {f: getattr(d, f) for f in ("epochs", "lr", "batch_size", "weight_decay", "grad_clip", "ema", "device")}
-    return replace(base, policy=replace(base.policy, **training), seed=cfg.seed + k, val_fraction=d.val_fraction,
-                   bc=BCConfig(**{f.name: getattr(d, f.name) for f in fields(BCConfig)}), init=str(run.policy(k - 1)), rows=d.rows,
-                   progress=cfg.progress, torch_threads=cfg.torch_threads, out=str(run.policy(k).parent))
+    return replace(
+        base,
+        policy=replace(base.policy, **training),
+        seed=cfg.seed + k,
+        val_fraction=d.val_fraction,
+        bc=BCConfig(**{f.name: getattr(d, f.name) for f in fields(BCConfig)}),
+        init=str(run.policy(k - 1)),
+        rows=d.rows,
+        progress=cfg.progress,
+        torch_threads=cfg.torch_threads,
+        out=str(run.policy(k).parent),
+    )
 
 
 def critic_datasets(cfg: ImproveConfig, run: RunFolder, k: int) -> list[tuple[str, int | None]]:
@@ -76,8 +98,9 @@ def critic_overrides(fit: ImproveCriticConfig) -> dict:
     if overrides is None:
         return {}
     if not isinstance(overrides, Mapping):
-        raise ValueError(f"critic_fit.overrides must be a dict of critic fields, e.g. critic_fit.overrides={{epochs: 30}}, "
-                         f"got {overrides!r}")
+        raise ValueError(
+            f"critic_fit.overrides must be a dict of critic fields, e.g. critic_fit.overrides={{epochs: 30}}, got {overrides!r}"
+        )
     return dict(overrides)
 
 
@@ -105,23 +128,45 @@ def critic_config(cfg: ImproveConfig, run: RunFolder, k: int) -> Any:
     fit = cfg.critic_fit
     critic = retrained_critic_config(load_critic(run.critic(0)).cfg.to_dict(), fit)
     base = compose("train_critic", [f"critic={critic.name}", override("dataset", [p for p, _ in critic_datasets(cfg, run, k)])])
-    return replace(base, critic=critic, seed=cfg.seed + k, split_by=fit.split_by, val_fraction=fit.val_fraction,
-                   logger=Logger.none,  # the loop's stage files are its record
-                   # no within-state estimate (rerank-train-critic's within_state.states): the loop's critics
-                   # have always been trained without one, and the safe selector reads it from the checkpoint
-                   within_state=replace(base.within_state, states=0),
-                   progress=cfg.progress, torch_threads=cfg.torch_threads, out=str(run.critic(k).parent))
+    return replace(
+        base,
+        critic=critic,
+        seed=cfg.seed + k,
+        split_by=fit.split_by,
+        val_fraction=fit.val_fraction,
+        logger=Logger.none,  # the loop's stage files are its record
+        # no within-state estimate (rerank-train-critic's within_state.states): the loop's critics
+        # have always been trained without one, and the safe selector reads it from the checkpoint
+        within_state=replace(base.within_state, states=0),
+        progress=cfg.progress,
+        torch_threads=cfg.torch_threads,
+        out=str(run.critic(k).parent),
+    )
 
 
 def eval_config(cfg: ImproveConfig, run: RunFolder, k: int) -> EvaluateConfig:
     e = cfg.eval
-    return replace(compose("evaluate", [override("critic_path", str(run.critic(k)))]), task=cfg.task,
-                   policy=flow_config(cfg, run.policy(k)), variants=VariantSet.unseen, episodes=e.episodes, n=[int(cfg.n)],
-                   oracle_samples=e.oracle_samples, random_arm=e.random_arm, modes=[Mode.online], selector=cfg.selector,
-                   workers=cfg.workers, envs_per_worker=e.envs_per_worker, replan_every=cfg.replan_every, gamma=cfg.gamma,
-                   seed=e.seed, out=str(run.eval(k)), progress=cfg.progress,
-                   torch_threads=1,  # 1 per worker, as in the collection: this process trains with several
-                   **backend_fields(cfg))
+    return replace(
+        compose("evaluate", [override("critic_path", str(run.critic(k)))]),
+        task=cfg.task,
+        policy=flow_config(cfg, run.policy(k)),
+        variants=VariantSet.unseen,
+        episodes=e.episodes,
+        n=[int(cfg.n)],
+        oracle_samples=e.oracle_samples,
+        random_arm=e.random_arm,
+        modes=[Mode.online],
+        selector=cfg.selector,
+        workers=cfg.workers,
+        envs_per_worker=e.envs_per_worker,
+        replan_every=cfg.replan_every,
+        gamma=cfg.gamma,
+        seed=e.seed,
+        out=str(run.eval(k)),
+        progress=cfg.progress,
+        torch_threads=1,  # 1 per worker, as in the collection: this process trains with several
+        **backend_fields(cfg),
+    )
 
 
 def backend_fields(cfg: ImproveConfig) -> dict:

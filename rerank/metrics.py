@@ -38,9 +38,27 @@ from rl.metrics import (  # noqa: F401  (re-exported: the offline measures)
 from rl.ranking import bootstrap_interval, regret_ratio, top1_agreement, within_state_spearman  # noqa: F401  (re-exported)
 
 __all__ = [
-    "CalibrationCurve", "auroc", "bootstrap_interval", "calibration_curve", "ece", "headroom_captured", "kendall",
-    "mcnemar", "mean_interval", "mse", "paired_difference", "pass_at_n", "r2", "regret_ratio", "return_calibration",
-    "soft_opc", "spearman", "spearman_ceiling", "top1_agreement", "wilson_interval", "within_state_spearman",
+    "CalibrationCurve",
+    "auroc",
+    "bootstrap_interval",
+    "calibration_curve",
+    "ece",
+    "headroom_captured",
+    "kendall",
+    "mcnemar",
+    "mean_interval",
+    "mse",
+    "paired_difference",
+    "pass_at_n",
+    "r2",
+    "regret_ratio",
+    "return_calibration",
+    "soft_opc",
+    "spearman",
+    "spearman_ceiling",
+    "top1_agreement",
+    "wilson_interval",
+    "within_state_spearman",
 ]
 
 # McNemar: below this many discordant pairs the exact binomial test is used, otherwise the

@@ -43,8 +43,17 @@ class RerankedPolicy(TensorDictModuleBase):
     in_keys = [keys.STATE, keys.POSE, keys.JOINTS, keys.NOISE_SEED]
     out_keys = [keys.CHUNK, keys.POSE_ACTION]
 
-    def __init__(self, base, critic, n: int = 16, selector=None, proposal: str = "base", seed: int = 0,
-                 include_mode: bool = False, record_candidates: bool = False):
+    def __init__(
+        self,
+        base,
+        critic,
+        n: int = 16,
+        selector=None,
+        proposal: str = "base",
+        seed: int = 0,
+        include_mode: bool = False,
+        record_candidates: bool = False,
+    ):
         super().__init__()
         if n < 1:
             raise ValueError(f"n (candidates per decision) must be >= 1, got {n}")
@@ -232,8 +241,17 @@ class RerankedPolicy(TensorDictModuleBase):
         return (action[0] if single else action), None
 
 
-def build_reranked(base: Mapping[str, Any], critic_path: str, n: int, selector: Mapping[str, Any] | str, proposal: str,
-                   include_mode: bool, record_candidates: bool, chunk_len: int, seed: int = 0) -> RerankedPolicy:
+def build_reranked(
+    base: Mapping[str, Any],
+    critic_path: str,
+    n: int,
+    selector: Mapping[str, Any] | str,
+    proposal: str,
+    include_mode: bool,
+    record_candidates: bool,
+    chunk_len: int,
+    seed: int = 0,
+) -> RerankedPolicy:
     """Hydra entry (``policy=reranked``, :class:`~rerank.config.RerankedPolicyConfig`'s fields,
     every one given: :func:`rl.policies.loading.build_policy` types the config first): a base policy
     config (typed by its ``name``, :func:`rl.policies.config.policy_config`) and a critic: a
@@ -252,8 +270,16 @@ def build_reranked(base: Mapping[str, Any], critic_path: str, n: int, selector: 
     else:
         critic_model = load_critic(critic_path)
     sel = make_selector(selector) if isinstance(selector, str) else make_selector(**dict(selector))
-    return RerankedPolicy(base_policy, critic_model, n=n, selector=sel, proposal=proposal, seed=seed, include_mode=include_mode,
-                          record_candidates=record_candidates)
+    return RerankedPolicy(
+        base_policy,
+        critic_model,
+        n=n,
+        selector=sel,
+        proposal=proposal,
+        seed=seed,
+        include_mode=include_mode,
+        record_candidates=record_candidates,
+    )
 
 
 def build_reranked_policy(cfg: Any) -> RerankedPolicy:

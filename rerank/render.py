@@ -34,8 +34,11 @@ def dataset_recording(ds: EpisodeDataset, episode: int) -> dict:
     dec = decisions[decisions[keys.EPISODE] == episode]
     if rows.shape[0] == 0:
         ids = ds.episode_ids()
-        raise ValueError(f"{ds.root} has no episode {episode} (it has {len(ids)} episodes, ids {ids[0]}..{ids[-1]})"
-                         if ids else f"{ds.root} has no episodes")
+        raise ValueError(
+            f"{ds.root} has no episode {episode} (it has {len(ids)} episodes, ids {ids[0]}..{ids[-1]})"
+            if ids
+            else f"{ds.root} has no episodes"
+        )
     m = ds.manifest
     spec = episode_spec(ds.task, m["variant_set"], int(m["seed"]), episode)
     variant = int(rows[keys.VARIANT][0])
@@ -44,14 +47,28 @@ def dataset_recording(ds: EpisodeDataset, episode: int) -> dict:
         state = dec[keys.SIM_STATE][0].numpy()
     info = dec[keys.DECISION_INFO] if keys.DECISION_INFO in dec.keys() else None
     policy = (m.get("policy") or {}).get("name", "policy")
-    return {"format": RECORDING_FORMAT, "task": ds.task, "key": policy, "label": f"{policy} ({ds.root.name})",
-            "episode": int(episode), "variant": variant, "seed": spec.seed, "state": state, "start_digest": "",
-            "success": bool(rows["next", "success"].any()), "return": float(rows["next", "reward"].sum()),
-            "steps": int(rows.shape[0]), "actions": rows[keys.ACTION], "first_observation": rows[keys.STATE][0].numpy(),
-            "decision_t": dec[keys.DECISION_T], "decision_pose": dec[keys.POSE] if keys.POSE in dec.keys(True) else None,
-            "chunks": dec[keys.CHUNK], "candidates": info["candidates"] if info is not None and "candidates" in info.keys() else None,
-            "scores": info["candidate_mean"] if info is not None else None,
-            "chosen": info["chosen_index"] if info is not None else None}
+    return {
+        "format": RECORDING_FORMAT,
+        "task": ds.task,
+        "key": policy,
+        "label": f"{policy} ({ds.root.name})",
+        "episode": int(episode),
+        "variant": variant,
+        "seed": spec.seed,
+        "state": state,
+        "start_digest": "",
+        "success": bool(rows["next", "success"].any()),
+        "return": float(rows["next", "reward"].sum()),
+        "steps": int(rows.shape[0]),
+        "actions": rows[keys.ACTION],
+        "first_observation": rows[keys.STATE][0].numpy(),
+        "decision_t": dec[keys.DECISION_T],
+        "decision_pose": dec[keys.POSE] if keys.POSE in dec.keys(True) else None,
+        "chunks": dec[keys.CHUNK],
+        "candidates": info["candidates"] if info is not None and "candidates" in info.keys() else None,
+        "scores": info["candidate_mean"] if info is not None else None,
+        "chosen": info["chosen_index"] if info is not None else None,
+    }
 
 
 def render_dataset(cfg: RenderConfig | Mapping[str, Any]) -> list[dict]:
@@ -62,8 +79,10 @@ def render_dataset(cfg: RenderConfig | Mapping[str, Any]) -> list[dict]:
     cfg = typed(RenderConfig, cfg)
     ds = EpisodeDataset.open(Path(cfg.dataset).expanduser())
     if not supports_state(ds.task):
-        raise ValueError(f"rerank-render replays episodes in their simulator; {ds.task} is not MuJoCo-backed and has "
-                         "none to replay (a robot task, a MuJoCo gym env or Meta-World)")
+        raise ValueError(
+            f"rerank-render replays episodes in their simulator; {ds.task} is not MuJoCo-backed and has "
+            "none to replay (a robot task, a MuJoCo gym env or Meta-World)"
+        )
     settings = VideoSettings.from_config(cfg.video)
     episodes = [int(e) for e in cfg.episodes]
     if not episodes:

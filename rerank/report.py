@@ -43,8 +43,18 @@ from typing import Any
 from rerank.headline import headline, headline_cells
 from rerank.html_report import write_html
 from rerank.report_plots import plot_calibration, plot_pred_vs_observed, plot_ranking_example, plot_success_vs_n
-from rerank.report_tables import (ARM_ORDER, BRANCHED_NOTE, VS_BASE_NOTE, arms_table, branched_table, headroom_line, offline_table,
-                                  online_meta, video_caption, vs_base_table)
+from rerank.report_tables import (
+    ARM_ORDER,
+    BRANCHED_NOTE,
+    VS_BASE_NOTE,
+    arms_table,
+    branched_table,
+    headroom_line,
+    offline_table,
+    online_meta,
+    video_caption,
+    vs_base_table,
+)
 
 __all__ = ["write_report", "report_pages", "ARM_ORDER", "REPORT_PAGES"]
 
@@ -120,10 +130,14 @@ def _branched_md(branched: Mapping[str, Any], plot: Path | None) -> list[str]:
 
 
 def _videos_md(videos: Sequence[Mapping[str, Any]]) -> list[str]:
-    lines = ["## Episode videos", "",
-             "Base and reranked from the same start, replayed from their recorded commands; at each decision the "
-             "reranked arm's N candidates are drawn coloured by the critic's score (red low, green high), the chosen "
-             "one thicker. The MP4s (full size) are linked; report.html plays them.", ""]
+    lines = [
+        "## Episode videos",
+        "",
+        "Base and reranked from the same start, replayed from their recorded commands; at each decision the "
+        "reranked arm's N candidates are drawn coloured by the critic's score (red low, green high), the chosen "
+        "one thicker. The MP4s (full size) are linked; report.html plays them.",
+        "",
+    ]
     for v in videos:
         lines += [f"**{video_caption(v)}** ([MP4]({v['mp4']}))", ""]
         if v.get("gif"):
@@ -150,8 +164,7 @@ def _provenance_md(report: Mapping[str, Any]) -> list[str]:
         lines += [""]
     config = _section(report, "config")
     if config:
-        lines += ["## Config", "", "```json",
-                  json.dumps(config, indent=2, sort_keys=True, default=str), "```", ""]
+        lines += ["## Config", "", "```json", json.dumps(config, indent=2, sort_keys=True, default=str), "```", ""]
     return lines
 
 
@@ -185,8 +198,7 @@ def write_report(report: dict, out_dir: Path) -> list[Path]:
     branched = _section(report, "branched")
 
     p_success = plot_success_vs_n(online, out_dir / "success_vs_n.png") if online else None
-    p_scatter = (plot_pred_vs_observed(offline, out_dir / "pred_vs_observed.png")
-                 if offline else None)
+    p_scatter = plot_pred_vs_observed(offline, out_dir / "pred_vs_observed.png") if offline else None
     p_calib = plot_calibration(offline, out_dir / "calibration.png") if offline else None
     p_rank = plot_ranking_example(branched, out_dir / "ranking_example.png") if branched else None
 

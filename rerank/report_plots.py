@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import FixedLocator, NullLocator, PercentFormatter
@@ -36,9 +37,7 @@ def _vector(sec: Mapping[str, Any], key: str, where: str) -> np.ndarray:
     return a
 
 
-def _paired_vectors(
-    sec: Mapping[str, Any], keys: Sequence[str], where: str
-) -> list[np.ndarray]:
+def _paired_vectors(sec: Mapping[str, Any], keys: Sequence[str], where: str) -> list[np.ndarray]:
     vecs = [_vector(sec, k, where) for k in keys]
     lengths = {k: v.size for k, v in zip(keys, vecs)}
     if len(set(lengths.values())) != 1:
@@ -68,8 +67,11 @@ def _rate_bounds(arm: Mapping[str, Any]) -> tuple[float, float, float]:
     return rate, lo, hi
 
 
-_LABELS = {"random": "random-of-N (uniform pick)", "reranked": "reranked-of-N (critic's pick)",
-           "oracle": "oracle (best of N base draws)"}
+_LABELS = {
+    "random": "random-of-N (uniform pick)",
+    "reranked": "reranked-of-N (critic's pick)",
+    "oracle": "oracle (best of N base draws)",
+}
 _FONT = {"title": 15, "label": 13, "tick": 12, "legend": 12, "note": 11}
 
 
@@ -96,13 +98,35 @@ def plot_success_vs_n(online: Mapping[str, Any], path: Path) -> Path | None:
     FigureCanvasAgg(fig)
     ax = fig.add_subplot()
     if base:
-        rate, lo, hi = _rate_bounds(base[0])  # protocol: one base arm, N = 1
-        style = _ARM_STYLE["base"]
-        ax.axhspan(lo, hi, color=style["color"], alpha=0.12, lw=0, label="base 95% CI")
-        ax.axhline(rate, color=style["color"], ls="--", lw=2.0, label=f"base (N=1): {rate:.1%}")
-        ax.annotate(f"base {rate:.1%}", (x_hi, rate), xytext=(-4, 4), textcoords="offset points", ha="right",
-                    va="bottom", fontsize=_FONT["note"], color=style["color"])
+        _draw_base_line(ax, base[0], x_hi)
+    _draw_arm_series(ax, others)
+    _set_success_axes(ax, online, ns, x_lo, x_hi)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(labels)), fontsize=_FONT["legend"], frameon=False)
+    fig.savefig(path, dpi=_DPI)  # constrained layout: no tight_layout
+    return path
 
+
+def _draw_base_line(ax: Axes, base: Mapping[str, Any], x_hi: float) -> None:
+    """The base arm (protocol: one, N = 1) as the reference every other arm is read against: its rate and interval band."""
+    rate, lo, hi = _rate_bounds(base)
+    style = _ARM_STYLE["base"]
+    ax.axhspan(lo, hi, color=style["color"], alpha=0.12, lw=0, label="base 95% CI")
+    ax.axhline(rate, color=style["color"], ls="--", lw=2.0, label=f"base (N=1): {rate:.1%}")
+    ax.annotate(
+        f"base {rate:.1%}",
+        (x_hi, rate),
+        xytext=(-4, 4),
+        textcoords="offset points",
+        ha="right",
+        va="bottom",
+        fontsize=_FONT["note"],
+        color=style["color"],
+    )
+
+
+def _draw_arm_series(ax: Axes, others: Sequence[Mapping[str, Any]]) -> None:
+    """Every other arm against N with its error bars, in the report's arm order; the reranked rates written out."""
     names = [n for n in ARM_ORDER if n != "base"]
     names += sorted({a["arm"] for a in others} - set(names))
     present = [n for n in names if any(a["arm"] == n for a in others)]
@@ -111,13 +135,34 @@ def plot_success_vs_n(online: Mapping[str, Any], path: Path) -> Path | None:
     for name in present:
         x, y, lo, hi = _arm_series([a for a in others if a["arm"] == name], offsets[name])
         style = _ARM_STYLE.get(name, {"marker": "D"})
-        ax.errorbar(x, y, yerr=np.vstack([y - lo, hi - y]), label=_LABELS.get(name, name), capsize=5, lw=2.2, ms=8,
-                    elinewidth=1.6, **style)
+        ax.errorbar(
+            x,
+            y,
+            yerr=np.vstack([y - lo, hi - y]),
+            label=_LABELS.get(name, name),
+            capsize=5,
+            lw=2.2,
+            ms=8,
+            elinewidth=1.6,
+            **style,
+        )
         if name == "reranked":  # the arm the report is about: its rates readable without the axis
             for xi, yi in zip(x, y):
-                ax.annotate(f"{yi:.0%}", (xi, yi), xytext=(7, -4), textcoords="offset points", ha="left", va="top",
-                            fontsize=_FONT["note"], color=style["color"], fontweight="bold")
+                ax.annotate(
+                    f"{yi:.0%}",
+                    (xi, yi),
+                    xytext=(7, -4),
+                    textcoords="offset points",
+                    ha="left",
+                    va="top",
+                    fontsize=_FONT["note"],
+                    color=style["color"],
+                    fontweight="bold",
+                )
 
+
+def _set_success_axes(ax: Axes, online: Mapping[str, Any], ns: Sequence[int], x_lo: float, x_hi: float) -> None:
+    """The axes a success rate is read on: N on a log2 scale at the evaluated Ns, the whole 0-100% range, the title."""
     ax.set_xscale("log", base=2)
     ax.set_xlim(x_lo, x_hi)
     ax.xaxis.set_major_locator(FixedLocator(ns))
@@ -129,18 +174,15 @@ def plot_success_vs_n(online: Mapping[str, Any], path: Path) -> Path | None:
     ax.set_xlabel("N (candidate chunks per decision, log₂ scale)", fontsize=_FONT["label"])
     ax.set_ylabel("Success rate (error bars: 95% Wilson CI)", fontsize=_FONT["label"])
     title = "Success rate vs N"
-    details = [f"{online['variants']} variants" if online.get("variants") else None,
-               f"{online['episodes']} episodes per arm" if online.get("episodes") else None]
+    details = [
+        f"{online['variants']} variants" if online.get("variants") else None,
+        f"{online['episodes']} episodes per arm" if online.get("episodes") else None,
+    ]
     details = [d for d in details if d]
     if details:
         title += " (" + ", ".join(details) + ")"
     ax.set_title(title, fontsize=_FONT["title"])
     ax.grid(True, alpha=0.3)
-    handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncols=min(3, len(labels)), fontsize=_FONT["legend"],
-               frameon=False)
-    fig.savefig(path, dpi=_DPI)  # constrained layout: no tight_layout
-    return path
 
 
 def _lim_with_margin(*arrays: np.ndarray) -> tuple[float, float]:
@@ -161,8 +203,7 @@ def plot_pred_vs_observed(offline: Mapping[str, Any], path: Path) -> Path | None
     fig = _new_figure(5.6, 5.2)
     ax = fig.add_subplot()
     alpha = float(np.clip(30.0 / math.sqrt(pred.size), 0.15, 0.8))
-    ax.scatter(observed, pred, s=12, alpha=alpha, color="tab:blue", edgecolors="none",
-               label=f"decisions (n={pred.size})")
+    ax.scatter(observed, pred, s=12, alpha=alpha, color="tab:blue", edgecolors="none", label=f"decisions (n={pred.size})")
     lo, hi = _lim_with_margin(pred, observed)
     ax.plot([lo, hi], [lo, hi], color="k", ls="--", lw=1, label="y = x")
     ax.set_xlim(lo, hi)
@@ -170,8 +211,7 @@ def plot_pred_vs_observed(offline: Mapping[str, Any], path: Path) -> Path | None
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlabel("Observed return-to-go")
     ax.set_ylabel("Predicted value (critic)")
-    stats = [f"{label} = {fmt(offline[k])}" for k, label in
-             (("spearman", "ρ"), ("r2", "R²")) if not is_missing(offline.get(k))]
+    stats = [f"{label} = {fmt(offline[k])}" for k, label in (("spearman", "ρ"), ("r2", "R²")) if not is_missing(offline.get(k))]
     title = "Critic prediction vs observed return"
     ax.set_title(title + ("\n" + ", ".join(stats) if stats else ""))
     ax.grid(True, alpha=0.3)
@@ -196,10 +236,16 @@ def plot_calibration(offline: Mapping[str, Any], path: Path) -> Path | None:
     ax = fig.add_subplot(gs[0])
     axc = fig.add_subplot(gs[1], sharex=ax)
     ax.plot([0, 1], [0, 1], color="k", ls="--", lw=1, label="perfect calibration")
-    ax.bar(centres[ok], observed[ok], width=0.9 * width, color="tab:blue", alpha=0.25,
-           edgecolor="tab:blue", label="observed frequency per bin")
-    ax.plot(predicted[ok], observed[ok], "o-", color="tab:blue", ms=5,
-            label="(mean predicted, observed)")
+    ax.bar(
+        centres[ok],
+        observed[ok],
+        width=0.9 * width,
+        color="tab:blue",
+        alpha=0.25,
+        edgecolor="tab:blue",
+        label="observed frequency per bin",
+    )
+    ax.plot(predicted[ok], observed[ok], "o-", color="tab:blue", ms=5, label="(mean predicted, observed)")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_ylabel("Observed success frequency")
@@ -237,19 +283,25 @@ def plot_ranking_example(branched: Mapping[str, Any], path: Path) -> Path | None
     fig = _new_figure(6.4, 5.2)
     ax = fig.add_subplot()
     ax.scatter(truth, pred, s=36, color="tab:blue", zorder=2, label="candidate")
-    ax.scatter(truth[best], pred[best], s=140, facecolors="none", edgecolors="tab:green", lw=2,
-               zorder=3, label="truly best")
-    ax.scatter([truth[pick]], [pred[pick]], s=220, marker="*", color="tab:red", zorder=4,
-               label="critic's pick")
+    ax.scatter(truth[best], pred[best], s=140, facecolors="none", edgecolors="tab:green", lw=2, zorder=3, label="truly best")
+    ax.scatter([truth[pick]], [pred[pick]], s=220, marker="*", color="tab:red", zorder=4, label="critic's pick")
     fontsize = 8 if pred.size <= 16 else 6
     for i in range(pred.size):
-        ax.annotate(f"{r_true[i]}/{r_pred[i]}", (truth[i], pred[i]), textcoords="offset points",
-                    xytext=(4, 4), fontsize=fontsize, color="0.2")
+        ax.annotate(
+            f"{r_true[i]}/{r_pred[i]}",
+            (truth[i], pred[i]),
+            textcoords="offset points",
+            xytext=(4, 4),
+            fontsize=fontsize,
+            color="0.2",
+        )
     ax.set_xlabel("True value (mean return over rollouts)")
     ax.set_ylabel("Predicted value (critic)")
     rho = metrics.spearman(pred, truth) if pred.size > 1 else math.nan
-    ax.set_title(f"One state's {pred.size} candidates (Spearman ρ = {fmt(rho)})\n"
-                 "labels: true rank / predicted rank, 1 = best", fontsize="medium")
+    ax.set_title(
+        f"One state's {pred.size} candidates (Spearman ρ = {fmt(rho)})\nlabels: true rank / predicted rank, 1 = best",
+        fontsize="medium",
+    )
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     return _save(fig, path)

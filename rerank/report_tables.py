@@ -42,7 +42,6 @@ BRANCHED_ROWS = (
 )
 
 
-
 # --------------------------------------------------------------------------------------------
 # number formatting
 # --------------------------------------------------------------------------------------------
@@ -84,14 +83,11 @@ def fmt_p(p: Any) -> str:
     return f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
 
 
-
 def sorted_arms(online: Mapping[str, Any]) -> list[Mapping[str, Any]]:
     arms = online.get("arms") or []
     for i, arm in enumerate(arms):
         if not isinstance(arm, Mapping) or "arm" not in arm or "n" not in arm:
-            raise ValueError(
-                f"online['arms'][{i}] must be a dict with at least 'arm' and 'n', got {arm!r}"
-            )
+            raise ValueError(f"online['arms'][{i}] must be a dict with at least 'arm' and 'n', got {arm!r}")
     rank = {name: i for i, name in enumerate(ARM_ORDER)}
     return sorted(arms, key=lambda a: (int(a["n"]), rank.get(a["arm"], len(rank)), a["arm"]))
 
@@ -107,7 +103,6 @@ def per_n(online: Mapping[str, Any], key: str) -> dict[int, Any]:
         raise ValueError(msg) from None
 
 
-
 def online_meta(online: Mapping[str, Any]) -> str:
     """The sentence above the online tables: variants, episodes, pairing, interval kinds."""
     meta = []
@@ -118,14 +113,18 @@ def online_meta(online: Mapping[str, Any]) -> str:
     has_success = online.get("has_success", True)
     pairing = online.get("pairing")
     if pairing:
-        meta.append("every arm and oracle replicate started episode e from the same simulator state (checked by digest)"
-                    if pairing.get("paired") else
-                    f"**start states differ** in episodes {pairing.get('mismatched_episodes')}: NOT a paired comparison")
+        meta.append(
+            "every arm and oracle replicate started episode e from the same simulator state (checked by digest)"
+            if pairing.get("paired")
+            else f"**start states differ** in episodes {pairing.get('mismatched_episodes')}: NOT a paired comparison"
+        )
     if not meta:
         return ""
-    return (", ".join(meta) + ". Success intervals are 95% Wilson, return intervals 95% Student t; "
-            "returns are undiscounted episode returns (the discounted return at t = 0 beside them)."
-            + ("" if has_success else " This task has no success signal: arms are compared by return."))
+    return (
+        ", ".join(meta) + ". Success intervals are 95% Wilson, return intervals 95% Student t; "
+        "returns are undiscounted episode returns (the discounted return at t = 0 beside them)."
+        + ("" if has_success else " This task has no success signal: arms are compared by return.")
+    )
 
 
 Table = tuple[list[str], list[list[str]], str]  # header, rows, alignment ('l'/'r' per column)
@@ -145,16 +144,17 @@ def arms_table(online: Mapping[str, Any]) -> Table | None:
         row = [str(a["arm"]), str(int(a["n"]))]
         if has_success:
             row += [pct(a.get("success_rate")), ci]
-        rows.append(row + [fmt(a.get("mean_return"), 2), rci, fmt(a.get("mean_discounted_return"), 3),
-                           fmt(a.get("episodes"))])
+        rows.append(row + [fmt(a.get("mean_return"), 2), rci, fmt(a.get("mean_discounted_return"), 3), fmt(a.get("episodes"))])
     header = ["Arm", "N"] + (["Success %", "95% CI (%)"] if has_success else [])
     header += ["Return", "95% CI", "Discounted return", "Episodes"]
     return header, rows, "l" + "r" * (len(header) - 1)
 
 
-VS_BASE_NOTE = ("Return difference: mean over starts of (arm − base), 95% t-interval; McNemar p: success on the same "
-                "starts, by the exact binomial test on the discordant starts when fewer than 25 differ (test: exact), "
-                "else chi-square with continuity correction (test: chi2_cc).")
+VS_BASE_NOTE = (
+    "Return difference: mean over starts of (arm − base), 95% t-interval; McNemar p: success on the same "
+    "starts, by the exact binomial test on the discordant starts when fewer than 25 differ (test: exact), "
+    "else chi-square with continuity correction (test: chi2_cc)."
+)
 
 
 def vs_base_table(online: Mapping[str, Any]) -> Table | None:
@@ -164,11 +164,19 @@ def vs_base_table(online: Mapping[str, Any]) -> Table | None:
     has_success = online.get("has_success", True)
     rows = []
     for c in vs:
-        row = [str(c["arm"]), str(int(c["n"])), fmt(c.get("return_difference"), 3),
-               f"[{fmt(c.get('return_diff_ci_low'), 3)}, {fmt(c.get('return_diff_ci_high'), 3)}]"]
+        row = [
+            str(c["arm"]),
+            str(int(c["n"])),
+            fmt(c.get("return_difference"), 3),
+            f"[{fmt(c.get('return_diff_ci_low'), 3)}, {fmt(c.get('return_diff_ci_high'), 3)}]",
+        ]
         if has_success:
             diff = c.get("success_difference")
-            row += ["n/a" if is_missing(diff) else f"{100 * diff:+.1f}", fmt_p(c.get("mcnemar_p")), str(c.get("mcnemar_test") or "n/a")]
+            row += [
+                "n/a" if is_missing(diff) else f"{100 * diff:+.1f}",
+                fmt_p(c.get("mcnemar_p")),
+                str(c.get("mcnemar_test") or "n/a"),
+            ]
         rows.append(row)
     header = ["Arm", "N", "Return − base", "95% CI"] + (["Success − base (points)", "McNemar p", "test"] if has_success else [])
     return header, rows, "l" + "r" * (len(header) - 1)
@@ -178,10 +186,11 @@ def headroom_line(online: Mapping[str, Any]) -> str:
     headroom = per_n(online, "headroom_captured")
     if not headroom:
         return ""
-    return ("Headroom captured = (reranked − base) / (oracle − base), at the same N: "
-            + ", ".join(f"N={n}: {pct(h)}" + ("" if is_missing(h) else "%") for n, h in sorted(headroom.items())) + ".")
-
-
+    return (
+        "Headroom captured = (reranked − base) / (oracle − base), at the same N: "
+        + ", ".join(f"N={n}: {pct(h)}" + ("" if is_missing(h) else "%") for n, h in sorted(headroom.items()))
+        + "."
+    )
 
 
 def metric_rows(sec: Mapping[str, Any], spec: Sequence[tuple[str, str]]) -> list[list[str]]:
@@ -193,11 +202,12 @@ def offline_table(offline: Mapping[str, Any]) -> Table | None:
     return (["Metric", "Value"], rows, "lr") if rows else None
 
 
-
-BRANCHED_NOTE = ("States are drawn where the base policy's candidates differ; metrics are over the informative "
-                 "states (some candidate's true return differs from another's), with bootstrap 95% intervals over "
-                 "states. Regret ratio: the critic pick's regret divided by a uniform random pick's "
-                 "(0 = always best, 1 = no better than random).")
+BRANCHED_NOTE = (
+    "States are drawn where the base policy's candidates differ; metrics are over the informative "
+    "states (some candidate's true return differs from another's), with bootstrap 95% intervals over "
+    "states. Regret ratio: the critic pick's regret divided by a uniform random pick's "
+    "(0 = always best, 1 = no better than random)."
+)
 
 
 def branched_table(branched: Mapping[str, Any]) -> Table | None:
@@ -211,7 +221,6 @@ def branched_table(branched: Mapping[str, Any]) -> Table | None:
             cell += f" [{fmt(ci[0])}, {fmt(ci[1])}]"
         rows.append([label, cell])
     return (["Metric", "Value"], rows, "lr") if rows else None
-
 
 
 def video_caption(item: Mapping[str, Any]) -> str:

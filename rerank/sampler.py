@@ -15,7 +15,9 @@ class CandidateSampler:
         if proposal not in ("base", "prior"):
             raise ValueError(f"proposal must be 'base' or 'prior', got {proposal!r}")
         if proposal == "prior" and not hasattr(critic, "propose"):
-            raise ValueError(f"proposal='prior' needs a critic with propose(obs, n) (the latent-plan critic); got {type(critic).__name__}")
+            raise ValueError(
+                f"proposal='prior' needs a critic with propose(obs, n) (the latent-plan critic); got {type(critic).__name__}"
+            )
         self.base, self.critic, self.proposal = base, critic, proposal
 
     def __call__(self, obs: TensorDictBase, n: int) -> torch.Tensor:

@@ -54,8 +54,13 @@ class _Selector:
     #: whether ``decide`` reads the ensemble members' values (the policy computes them only then)
     uses_members = False
 
-    def decide(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None,
-               members: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def decide(
+        self,
+        mean: torch.Tensor,
+        std: torch.Tensor,
+        generator: torch.Generator | RowNoise | None = None,
+        members: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         idx = self(mean, std, generator)
         return idx, torch.zeros_like(idx, dtype=torch.bool)
 
@@ -64,7 +69,9 @@ class _Selector:
 class ArgmaxSelector(_Selector):
     name: str = "argmax"
 
-    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
+    def __call__(
+        self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None
+    ) -> torch.Tensor:
         _check(mean, std)
         return mean.argmax(-1)
 
@@ -78,7 +85,9 @@ class SoftmaxSelector(_Selector):
         if self.temperature < 0:
             raise ValueError(f"softmax temperature must be >= 0, got {self.temperature}")
 
-    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
+    def __call__(
+        self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None
+    ) -> torch.Tensor:
         _check(mean, std)
         if self.temperature == 0:
             return mean.argmax(-1)
@@ -94,7 +103,9 @@ class LCBSelector(_Selector):
     kappa: float = 1.0
     name: str = "lcb"
 
-    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
+    def __call__(
+        self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None
+    ) -> torch.Tensor:
         _check(mean, std)
         return (mean - self.kappa * std).argmax(-1)
 
@@ -117,14 +128,24 @@ class SafeSelector(_Selector):
 
     def __post_init__(self):
         if self.kappa < 0 or self.margin < 0 or self.mode_kappa < 0:
-            raise ValueError(f"safe selector needs kappa, mode_kappa and margin >= 0, got kappa={self.kappa}, "
-                             f"mode_kappa={self.mode_kappa}, margin={self.margin}")
+            raise ValueError(
+                f"safe selector needs kappa, mode_kappa and margin >= 0, got kappa={self.kappa}, "
+                f"mode_kappa={self.mode_kappa}, margin={self.margin}"
+            )
 
-    def __call__(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None) -> torch.Tensor:
+    def __call__(
+        self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None
+    ) -> torch.Tensor:
         return self.decide(mean, std, generator)[0]
 
-    def decide(self, mean: torch.Tensor, std: torch.Tensor, generator: torch.Generator | RowNoise | None = None,
-               members: torch.Tensor | None = None, base_is_mode: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    def decide(
+        self,
+        mean: torch.Tensor,
+        std: torch.Tensor,
+        generator: torch.Generator | RowNoise | None = None,
+        members: torch.Tensor | None = None,
+        base_is_mode: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """``base_is_mode``: candidate 0 is the base's mode, so ``mode_kappa`` applies."""
         _check(mean, std)
         kappa = self.mode_kappa if base_is_mode else self.kappa

@@ -2,10 +2,11 @@
 
 Nothing is rendered while an evaluation runs. The episodes to show are *recorded* (their joint
 commands, and at each decision the chunk, and for a reranked arm all N candidates with the
-critic's scores: :func:`recording_from_episode`), and rendered afterwards by replaying those
-commands from the episode's start (:class:`rl.envs.render.EpisodeReplay`), which retraces the
-episode exactly; the replay checks that it started from the recorded start state (by digest) and
-reached the recorded outcome, so a video can never show another episode than the table counts.
+critic's scores: :func:`rerank.video_recordings.recording_from_episode`), and rendered afterwards
+by replaying those commands from the episode's start (:class:`rl.envs.render.EpisodeReplay`), which
+retraces the episode exactly; the replay checks that it started from the recorded start state (by
+digest) and reached the recorded outcome, so a video can never show another episode than the table
+counts.
 
 :func:`paired_video` puts several recordings of one start side by side (base and reranked in
 ``rerank-eval ... videos=K``; one recording in ``rerank-render``): one column per arm, one row
@@ -22,18 +23,15 @@ without candidates shows the chunk it executes, white.
 
 from __future__ import annotations
 
-import os
-import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from rl import keys
-from rl.data.rollout import EpisodeRecord, state_digest
+from rl.data.rollout import state_digest
 from rl.config import typed
 from rl.envs.families import family_part
 from rl.envs.registry import replay_sim
@@ -41,8 +39,14 @@ from rl.envs.render import TASK_VIEW, EpisodeReplay, SceneRenderer, ViewCrop, ch
 from rl.robot.model import CAMERA_NAME
 from rerank.config import VideoConfig
 from rerank.video_labels import FG, font_size, label_view, legend, outcome, text_panel, view_font_size
+from rerank.video_recordings import (  # re-exported: rerank.videos is the videos' public module
+    RECORDING_FORMAT,  # noqa: F401
+    load_recording,
+    recording_from_episode,  # noqa: F401
+    recording_path,
+    save_recording,  # noqa: F401
+)
 
-RECORDING_FORMAT = "chunk-rerank/recording"
 _MACRO = 16  # H.264 frames are coded in 16x16 blocks: frames are padded to multiples of it
 
 
@@ -92,52 +96,20 @@ class VideoSettings:
         """The settings of a ``video`` config (a mapping is typed, :func:`rl.config.typed`; ``None``:
         the defaults). Its ``n`` is the evaluation's choice of arm, not a rendering setting."""
         cfg = typed(VideoConfig, {} if cfg is None else cfg)
-        s = cls(width=cfg.width, height=cfg.height, stride=cfg.stride, cameras=tuple(str(c) for c in cfg.cameras), fps=cfg.fps,
-                gif=cfg.gif, gif_scale=cfg.gif_scale, shadows=cfg.shadows, traces=cfg.traces)
+        s = cls(
+            width=cfg.width,
+            height=cfg.height,
+            stride=cfg.stride,
+            cameras=tuple(str(c) for c in cfg.cameras),
+            fps=cfg.fps,
+            gif=cfg.gif,
+            gif_scale=cfg.gif_scale,
+            shadows=cfg.shadows,
+            traces=cfg.traces,
+        )
         if s.width < 16 or s.height < 16 or s.stride < 1 or s.fps <= 0 or not 0 < s.gif_scale <= 1:
             raise ValueError(f"video settings out of range: {s} (width, height >= 16, stride >= 1, fps > 0, 0 < gif_scale <= 1)")
         return s
-
-
-# ------------------------------------------------------------------------------------ recordings
-def recording_from_episode(rec: EpisodeRecord, task: str, key: str, label: str, seed: int,
-                           state: np.ndarray | None = None) -> dict:
-    """What a replay needs of a finished episode: its start, its joint commands, its decisions
-    (step, pose, chunk; and the candidates, their scores and the chosen index where the policy
-    recorded them), its outcome and start digest. Plain tensors, for ``torch.save``."""
-    d = rec.decisions
-    out = {"format": RECORDING_FORMAT, "task": task, "key": key, "label": label, "episode": int(rec.episode),
-           "variant": int(rec.variant), "seed": int(seed), "state": None if state is None else torch.as_tensor(state),
-           "start_digest": rec.start_digest, "success": bool(rec.success), "return": float(rec.episode_return),
-           "steps": int(rec.steps.shape[0]), "actions": rec.steps[keys.ACTION].to(torch.float32).clone(),
-           "decision_t": d[keys.DECISION_T].clone(), "decision_pose": d[keys.POSE].clone() if keys.POSE in d.keys(True) else None,
-           "chunks": d[keys.CHUNK].clone(), "candidates": None, "scores": None, "chosen": None}
-    if keys.DECISION_INFO in d.keys():
-        info = d[keys.DECISION_INFO]
-        if "candidates" in info.keys():
-            out["candidates"] = info["candidates"].clone()
-        out["scores"] = info["candidate_mean"].clone()
-        out["chosen"] = info["chosen_index"].clone()
-    return out
-
-
-def recording_path(folder: Path, key: str, episode: int) -> Path:
-    return Path(folder) / f"e{int(episode):05d}_{re.sub(r'[^A-Za-z0-9]+', '_', key).strip('_')}.pt"
-
-
-def save_recording(path: Path, recording: dict) -> None:
-    """Write atomically (a kill leaves the old file or none, never half of one)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp")
-    torch.save(recording, tmp)
-    os.replace(tmp, path)
-
-
-def load_recording(path: Path) -> dict:
-    rec = torch.load(path, weights_only=False)
-    if not isinstance(rec, dict) or rec.get("format") != RECORDING_FORMAT:
-        raise ValueError(f"{path} is not an episode recording ({RECORDING_FORMAT})")
-    return rec
 
 
 # ------------------------------------------------------------------------------------ rendering
@@ -169,24 +141,32 @@ def render_recording(recording: dict, settings: VideoSettings) -> list[tuple[int
     reach the recorded outcome."""
     sim = replay_sim(recording["task"])
     state = recording.get("state")
-    replay = EpisodeReplay(sim, recording["actions"], recording["variant"], recording["seed"],
-                           None if state is None else np.asarray(state))
+    replay = EpisodeReplay(
+        sim, recording["actions"], recording["variant"], recording["seed"], None if state is None else np.asarray(state)
+    )
     replay.reset()  # selects the variant (which may compile another model) before the renderer binds to it
     where = f"{recording['task']} episode {recording['episode']} ({recording.get('label', recording.get('key', ''))})"
     first = recording.get("first_observation")
     if first is not None and not np.array_equal(sim.state().astype(np.float32), np.asarray(first, dtype=np.float32)):
-        raise ValueError(f"replay of {where} does not start from the recorded first observation "
-                         "(the dataset's seed or variant does not give its start)")
-    with SceneRenderer(sim.model, settings.width, settings.height, settings.cameras, shadows=settings.shadows,
-                       crops=settings.crops()) as r:
+        raise ValueError(
+            f"replay of {where} does not start from the recorded first observation "
+            "(the dataset's seed or variant does not give its start)"
+        )
+    with SceneRenderer(
+        sim.model, settings.width, settings.height, settings.cameras, shadows=settings.shadows, crops=settings.crops()
+    ) as r:
         traces = _traces_at(recording, sim.model) if settings.traces else None
         frames = list(replay.frames(r, settings.stride, traces))
     if recording.get("start_digest") and state_digest(replay.start_state) != recording["start_digest"]:
-        raise ValueError(f"replay of {where} started from state {state_digest(replay.start_state)}, "
-                         f"not the recorded {recording['start_digest']}")
+        raise ValueError(
+            f"replay of {where} started from state {state_digest(replay.start_state)}, "
+            f"not the recorded {recording['start_digest']}"
+        )
     if replay.success != bool(recording["success"]):
-        raise ValueError(f"replay of {where} ended {'in success' if replay.success else 'without success'}, "
-                         f"the recording {'succeeded' if recording['success'] else 'did not'}")
+        raise ValueError(
+            f"replay of {where} ended {'in success' if replay.success else 'without success'}, "
+            f"the recording {'succeeded' if recording['success'] else 'did not'}"
+        )
     return frames
 
 
@@ -207,8 +187,13 @@ def _pad(frame: np.ndarray, multiple: int = _MACRO) -> np.ndarray:
     return np.pad(frame, ((0, -h % multiple), (0, -w % multiple), (0, 0)))
 
 
-def compose_frame(recordings: Sequence[dict], frames: Sequence[dict[str, np.ndarray]], steps: Sequence[int],
-                  settings: VideoSettings, footer: str | None) -> np.ndarray:
+def compose_frame(
+    recordings: Sequence[dict],
+    frames: Sequence[dict[str, np.ndarray]],
+    steps: Sequence[int],
+    settings: VideoSettings,
+    footer: str | None,
+) -> np.ndarray:
     """One video frame: per recording a column (label bar, then one labelled view per camera), and
     ``footer`` (the start digest and the score colour scale) below, unless it is ``None``."""
     size = font_size(settings.width)
@@ -218,8 +203,7 @@ def compose_frame(recordings: Sequence[dict], frames: Sequence[dict[str, np.ndar
         n = int(rec["steps"])
         step = f"step {t}/{n}" + ("  (ended)" if t >= n else "")
         head = text_panel(settings.width, [(rec["label"], FG), (f"episode {rec['episode']}: {word}", color), (step, FG)], size)
-        cols.append(np.concatenate([head] + _views(fr, settings, view_font_size(settings.width), rec.get("task", "")),
-                                   axis=0))
+        cols.append(np.concatenate([head] + _views(fr, settings, view_font_size(settings.width), rec.get("task", "")), axis=0))
     body = np.concatenate(cols, axis=1)
     if footer is None:
         return _pad(body)
@@ -245,8 +229,15 @@ def write_mp4(frames: Sequence[np.ndarray], path: Path, fps: float) -> Path:
     import imageio.v2 as iio
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    with iio.get_writer(path, fps=fps, codec="libx264", pixelformat="yuv420p", macro_block_size=_MACRO,
-                        ffmpeg_log_level="error", output_params=["-movflags", "+faststart"]) as w:
+    with iio.get_writer(
+        path,
+        fps=fps,
+        codec="libx264",
+        pixelformat="yuv420p",
+        macro_block_size=_MACRO,
+        ffmpeg_log_level="error",
+        output_params=["-movflags", "+faststart"],
+    ) as w:
         for f in frames:
             w.append_data(f)
     return path
@@ -259,14 +250,17 @@ def write_gif(frames: Sequence[np.ndarray], path: Path, fps: float, scale: float
     picked = frames[::2] if len(frames) > 2 else frames
     h, w = frames[0].shape[:2]
     size = (max(1, round(w * scale)), max(1, round(h * scale)))
-    imgs = [Image.fromarray(f).resize(size, Image.Resampling.LANCZOS).quantize(colors=128, method=Image.Quantize.MEDIANCUT)
-            for f in picked]
+    imgs = [
+        Image.fromarray(f).resize(size, Image.Resampling.LANCZOS).quantize(colors=128, method=Image.Quantize.MEDIANCUT)
+        for f in picked
+    ]
     imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(round(2000 / fps)), loop=0, optimize=True)
     return path
 
 
-def frame_strip(recordings: Sequence[dict], rendered: Sequence[list], settings: VideoSettings, count: int = 6,
-                camera: str | None = None) -> np.ndarray:
+def frame_strip(
+    recordings: Sequence[dict], rendered: Sequence[list], settings: VideoSettings, count: int = 6, camera: str | None = None
+) -> np.ndarray:
     """``count`` labelled frames of each recording (one row each) at the same steps: the decisions
     of the recording that drew candidates (else the longest), where its traces change, and its
     last step (the outcome), then steps spread over the longest recording; a recording that ended
@@ -292,8 +286,14 @@ def frame_strip(recordings: Sequence[dict], rendered: Sequence[list], settings: 
         cells = []
         for t in steps:
             shown, fr = max(((s, f) for s, f in frames if s <= t), key=lambda x: x[0])
-            head = text_panel(settings.width, [(f"{rec['label']}, step {shown}" + (" (ended)" if shown < t else ""), FG),
-                                                (f"episode {rec['episode']}: {word}", color)], size)
+            head = text_panel(
+                settings.width,
+                [
+                    (f"{rec['label']}, step {shown}" + (" (ended)" if shown < t else ""), FG),
+                    (f"episode {rec['episode']}: {word}", color),
+                ],
+                size,
+            )
             view = label_view(fr[camera], settings.camera_label(camera), view_font_size(settings.width))
             cells.append(np.pad(np.concatenate([head, view], axis=0), ((0, 0), (0, 2), (0, 0))))
         rows.append(np.pad(np.concatenate(cells, axis=1), ((0, 2), (0, 0), (0, 0))))
@@ -301,8 +301,9 @@ def frame_strip(recordings: Sequence[dict], rendered: Sequence[list], settings: 
     return np.concatenate([strip, legend(strip.shape[1], size, _footer(recordings), _has_scores(recordings))], axis=0)
 
 
-def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: Path, name: str,
-                 footer_in_frame: bool = True) -> dict:
+def paired_video(
+    recordings: Sequence[dict], settings: VideoSettings, out_dir: Path, name: str, footer_in_frame: bool = True
+) -> dict:
     """Render ``recordings`` (episodes of one start) side by side into ``out_dir/name.mp4`` (and
     ``name.gif``, ``name_strip.png``, ``name_poster.png``); returns their file names, the frame count
     and size, the ``footer`` text and whether candidates were scored (``scores``: the colour scale
@@ -318,8 +319,11 @@ def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: P
     video = []
     for i in range(length):
         picked = [r[min(i, len(r) - 1)] for r in rendered]  # an arm that ended holds its last frame
-        video.append(compose_frame(recordings, [f for _, f in picked], [t for t, _ in picked], settings,
-                                   footer if footer_in_frame else None))
+        video.append(
+            compose_frame(
+                recordings, [f for _, f in picked], [t for t, _ in picked], settings, footer if footer_in_frame else None
+            )
+        )
     files = {"mp4": write_mp4(video, out_dir / f"{name}.mp4", settings.fps).name}
     if settings.gif:
         files["gif"] = write_gif(video, out_dir / f"{name}.gif", settings.fps, settings.gif_scale).name
@@ -328,12 +332,19 @@ def paired_video(recordings: Sequence[dict], settings: VideoSettings, out_dir: P
     poster = out_dir / f"{name}_poster.png"
     Image.fromarray(video[0]).save(poster)  # the first decision: every candidate drawn, the outcomes in the labels
     files.update(strip=f"{name}_strip.png", poster=poster.name)
-    return {**files, "frames": len(video), "width": int(video[0].shape[1]), "height": int(video[0].shape[0]),
-            "footer": footer, "scores": _has_scores(recordings)}
+    return {
+        **files,
+        "frames": len(video),
+        "width": int(video[0].shape[1]),
+        "height": int(video[0].shape[0]),
+        "footer": footer,
+        "scores": _has_scores(recordings),
+    }
 
 
-def evaluation_videos(out: Path, keys_shown: Sequence[str], count: int, settings: VideoSettings,
-                      labels: Sequence[str] | None = None) -> list[dict]:
+def evaluation_videos(
+    out: Path, keys_shown: Sequence[str], count: int, settings: VideoSettings, labels: Sequence[str] | None = None
+) -> list[dict]:
     """Render the first ``count`` recorded episodes of an evaluation in ``out`` (their recordings in
     ``out/videos/recordings``, one per job key) side by side into ``out/videos``; one dict per
     episode for the report: the episode, its start digest, each arm's outcome, the files (paths
@@ -351,10 +362,27 @@ def evaluation_videos(out: Path, keys_shown: Sequence[str], count: int, settings
             rec["label"] = label
         info = paired_video(recs, settings, folder, video_name(e), footer_in_frame=False)
         files = {k: f"videos/{info[k]}" for k in ("mp4", "gif", "strip", "poster") if k in info}
-        items.append({"episode": e, "start_digest": recs[0]["start_digest"],
-                      "same_start": len({r["start_digest"] for r in recs}) == 1,
-                      "arms": [{"key": r["key"], "label": r["label"], "success": bool(r["success"]), "return": float(r["return"]),
-                                "steps": int(r["steps"])} for r in recs],
-                      **files, "frames": info["frames"], "width": info["width"], "height": info["height"],
-                      "footer": info["footer"], "scores": info["scores"]})
+        items.append(
+            {
+                "episode": e,
+                "start_digest": recs[0]["start_digest"],
+                "same_start": len({r["start_digest"] for r in recs}) == 1,
+                "arms": [
+                    {
+                        "key": r["key"],
+                        "label": r["label"],
+                        "success": bool(r["success"]),
+                        "return": float(r["return"]),
+                        "steps": int(r["steps"]),
+                    }
+                    for r in recs
+                ],
+                **files,
+                "frames": info["frames"],
+                "width": info["width"],
+                "height": info["height"],
+                "footer": info["footer"],
+                "scores": info["scores"],
+            }
+        )
     return items

@@ -11,6 +11,11 @@ import sys as _sys
 
 __version__ = "0.1.0"
 
-if (_sys.platform.startswith("linux") and not _os.environ.get("MUJOCO_GL") and "mujoco" not in _sys.modules
-        and not _os.environ.get("DISPLAY") and not _os.environ.get("WAYLAND_DISPLAY")):
+if (
+    _sys.platform.startswith("linux")
+    and not _os.environ.get("MUJOCO_GL")
+    and "mujoco" not in _sys.modules
+    and not _os.environ.get("DISPLAY")
+    and not _os.environ.get("WAYLAND_DISPLAY")
+):
     _os.environ["MUJOCO_GL"] = "egl"

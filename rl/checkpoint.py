@@ -45,7 +45,9 @@ def read(path: str | os.PathLike[str], kind: str, version: int, map_location: st
     if found != PREFIX + kind:
         raise ValueError(f"{path!r} is not a {kind} checkpoint (format {found!r}, expected {PREFIX + kind!r})")
     if ckpt.get("format_version") != version:
-        raise ValueError(f"{path!r} is {kind} checkpoint version {ckpt.get('format_version')!r}; this code reads version {version}")
+        raise ValueError(
+            f"{path!r} is {kind} checkpoint version {ckpt.get('format_version')!r}; this code reads version {version}"
+        )
     return ckpt
 
 
@@ -57,8 +59,11 @@ def unreadable(path: str, kind: str, error: Exception) -> ValueError:
     corrupt: torch says so in several lines (``PytorchStreamReader failed reading zip archive``,
     ``[Errno 22] Invalid argument``, ``EOFError``), which say neither which file nor what to do."""
     what = f"{kind.replace('_', ' ')} checkpoint {path}"
-    if not zipfile.is_zipfile(path) or isinstance(error, (EOFError, OSError, zipfile.BadZipFile)) \
-            or "PytorchStreamReader" in str(error):
+    if (
+        not zipfile.is_zipfile(path)
+        or isinstance(error, (EOFError, OSError, zipfile.BadZipFile))
+        or "PytorchStreamReader" in str(error)
+    ):
         return ValueError(f"{what} is truncated or corrupt ({os.path.getsize(path)} bytes): retrain it or copy it again")
     first = next((line.strip() for line in str(error).splitlines() if "Unsupported global" in line), None)
     reason = first or (str(error).strip().splitlines() or [type(error).__name__])[0]

@@ -36,8 +36,16 @@ USER_ERRORS = (ValueError, FileNotFoundError, SetupError)  # SetupError: a missi
 
 #: Hydra's flags under which the command does not compose its own config the plain way (Hydra's
 #: help, shell completion, another config, a sweep): :func:`front_door` leaves them to Hydra
-_LEFT_TO_HYDRA = ("hydra_help", "shell_completion", "multirun", "config_path", "config_name", "config_dir",
-                "experimental_rerun", "info")
+_LEFT_TO_HYDRA = (
+    "hydra_help",
+    "shell_completion",
+    "multirun",
+    "config_path",
+    "config_name",
+    "config_dir",
+    "experimental_rerun",
+    "info",
+)
 
 Run = Callable[[Any], Any]  # takes the command schema instance
 

@@ -182,7 +182,9 @@ def unknown_key(key: str, known: list[str], prefix: str = "") -> str:
     if hint:
         return f"unknown key '{prefix}{key}': {hint}"
     if not known:  # a plain dict left empty (train.overrides: {}): a key is added to it with +
-        return f"unknown key '{prefix}{key}': {prefix.rstrip('.') or 'the config'} holds no keys; add one with '+{prefix}{key}=...'"
+        return (
+            f"unknown key '{prefix}{key}': {prefix.rstrip('.') or 'the config'} holds no keys; add one with '+{prefix}{key}=...'"
+        )
     where = f" of {prefix.rstrip('.')}" if prefix else ""
     return f"unknown key '{prefix}{key}'; the valid keys{where} are {', '.join(sorted(known))}"
 

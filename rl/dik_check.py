@@ -18,8 +18,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--samples", type=int, default=20000, help="random (q, a) pairs to check")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=None, help="write the figures here as JSON")
-    parser.add_argument("--dataset", type=Path, default=None,
-                        help="check recorded (joints, action) steps of an episode dataset instead of random joints")
+    parser.add_argument(
+        "--dataset",
+        type=Path,
+        default=None,
+        help="check recorded (joints, action) steps of an episode dataset instead of random joints",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads (throughput is quoted for 1)")
     parser.add_argument("--orientation-weight", type=float, default=DIKConfig.orientation_weight)
     parser.add_argument("--iterations", type=int, default=DIKConfig.iterations)
@@ -29,7 +33,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--samples must be >= 1")
     torch.set_num_threads(args.threads)
     kin = DualArmKinematics()
-    ik = DifferentialIK(kin, DIKConfig(orientation_weight=args.orientation_weight, iterations=args.iterations, damping=args.damping))
+    ik = DifferentialIK(
+        kin, DIKConfig(orientation_weight=args.orientation_weight, iterations=args.iterations, damping=args.damping)
+    )
     if args.dataset is not None:
         from rl.data.dataset import EpisodeDataset  # the CLI sits above rl.data; rl.robot does not
 

@@ -31,8 +31,24 @@ else:
     ArrayLike = Any
 
 
-__all__ = ["CalibrationCurve", "as_bool", "as_float", "auroc", "calibration_curve", "ece", "is_constant", "kendall",
-           "mse", "r2", "return_calibration", "same_length", "soft_opc", "spearman", "spearman_ceiling", "to_numpy"]
+__all__ = [
+    "CalibrationCurve",
+    "as_bool",
+    "as_float",
+    "auroc",
+    "calibration_curve",
+    "ece",
+    "is_constant",
+    "kendall",
+    "mse",
+    "r2",
+    "return_calibration",
+    "same_length",
+    "soft_opc",
+    "spearman",
+    "spearman_ceiling",
+    "to_numpy",
+]
 
 
 # --------------------------------------------------------------------------------------------
@@ -55,8 +71,7 @@ def as_float(x: ArrayLike, name: str, ndim: int = 1) -> np.ndarray:
     a = to_numpy(x)
     if a.ndim != ndim:
         raise ValueError(
-            f"{name} must be a {ndim}-D array, got shape {a.shape}"
-            + ("; squeeze or flatten it first" if ndim == 1 else "")
+            f"{name} must be a {ndim}-D array, got shape {a.shape}" + ("; squeeze or flatten it first" if ndim == 1 else "")
         )
     if a.size == 0:
         raise ValueError(f"{name} is empty; expected at least one element")
@@ -79,18 +94,13 @@ def as_bool(x: ArrayLike, name: str) -> np.ndarray:
         return a
     if a.dtype.kind not in "iuf" or not np.all((a == 0) | (a == 1)):
         bad = a[~((a == 0) | (a == 1))][:5] if a.dtype.kind in "iuf" else a[:5]
-        raise ValueError(
-            f"{name} must be boolean (True/False or 0/1), got dtype {a.dtype} with values such as "
-            f"{bad.tolist()}"
-        )
+        raise ValueError(f"{name} must be boolean (True/False or 0/1), got dtype {a.dtype} with values such as {bad.tolist()}")
     return a.astype(bool)
 
 
 def same_length(a: np.ndarray, b: np.ndarray, name_a: str, name_b: str) -> None:
     if a.shape != b.shape:
-        raise ValueError(
-            f"{name_a} and {name_b} must have the same shape, got {a.shape} and {b.shape}"
-        )
+        raise ValueError(f"{name_a} and {name_b} must have the same shape, got {a.shape} and {b.shape}")
 
 
 def is_constant(a: np.ndarray) -> bool:
@@ -229,8 +239,7 @@ def _check_prob(prob: ArrayLike, label: ArrayLike, n_bins: int) -> tuple[np.ndar
     same_length(p, y, "prob", "label")
     if np.any((p < 0.0) | (p > 1.0)):
         raise ValueError(
-            f"prob must lie in [0, 1], got values in [{p.min():.4g}, {p.max():.4g}]; "
-            "pass probabilities, not logits or returns"
+            f"prob must lie in [0, 1], got values in [{p.min():.4g}, {p.max():.4g}]; pass probabilities, not logits or returns"
         )
     if isinstance(n_bins, bool) or not isinstance(n_bins, (int, np.integer)) or n_bins < 1:
         raise ValueError(f"n_bins must be a positive integer, got {n_bins!r}")
@@ -314,5 +323,10 @@ def return_calibration(pred: ArrayLike, observed: ArrayLike, n_bins: int = 10) -
         mo = np.bincount(idx, weights=o, minlength=n_bins) / counts
     filled = counts > 0
     err = float(np.sum(counts[filled] / counts.sum() * np.abs(mp[filled] - mo[filled])))
-    return {"error": err, "centres": ((edges[:-1] + edges[1:]) / 2).tolist(), "predicted": mp.tolist(),
-            "observed": mo.tolist(), "counts": counts.tolist()}
+    return {
+        "error": err,
+        "centres": ((edges[:-1] + edges[1:]) / 2).tolist(),
+        "predicted": mp.tolist(),
+        "observed": mo.tolist(),
+        "counts": counts.tolist(),
+    }

@@ -39,7 +39,7 @@ class Moments:
     @torch.no_grad()
     def of(cls, x: torch.Tensor, shape: tuple[int, ...]) -> "Moments":
         """The moments of a batch ``[..., *shape]``, computed in float64."""
-        if tuple(x.shape[x.dim() - len(shape):]) != tuple(shape):
+        if tuple(x.shape[x.dim() - len(shape) :]) != tuple(shape):
             raise ValueError(f"normaliser expects trailing shape {list(shape)}, got {list(x.shape)}")
         flat = x.detach().reshape(-1, *shape).to(torch.float64)
         if flat.shape[0] == 0:

@@ -48,8 +48,12 @@ def within_state_spearman(pred: ArrayLike, truth: ArrayLike) -> float:
 def _state_spearmans(p: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``[M]``: each state's Spearman of ``pred`` against ``truth``; ``nan`` where the truth is
     constant (skipped), 0 where only ``pred`` is (no preference)."""
-    return np.array([math.nan if is_constant(tm) else (0.0 if is_constant(pm) else float(stats.spearmanr(pm, tm).statistic))
-                     for pm, tm in zip(p, t)])
+    return np.array(
+        [
+            math.nan if is_constant(tm) else (0.0 if is_constant(pm) else float(stats.spearmanr(pm, tm).statistic))
+            for pm, tm in zip(p, t)
+        ]
+    )
 
 
 def _random_regret(t: np.ndarray) -> np.ndarray:
@@ -93,8 +97,9 @@ def regret_ratio(pred: ArrayLike, truth: ArrayLike) -> float:
     return float(np.mean(t.max(axis=1) - _picked(p, t))) / random_regret
 
 
-def bootstrap_interval(values: ArrayLike, statistic, samples: int = 2000, confidence: float = 0.95,
-                       seed: int = 0) -> tuple[float, float]:
+def bootstrap_interval(
+    values: ArrayLike, statistic, samples: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> tuple[float, float]:
     """Percentile bootstrap interval of ``statistic(rows)`` over rows of ``values`` resampled with
     replacement (rows are states, so the interval is over which states were drawn).
 
@@ -120,8 +125,9 @@ def bootstrap_interval(values: ArrayLike, statistic, samples: int = 2000, confid
     return float(lo), float(hi)
 
 
-def ranking_intervals(pred: ArrayLike, truth: ArrayLike, samples: int = 2000, confidence: float = 0.95,
-                      seed: int = 0) -> dict[str, tuple[float, float]]:
+def ranking_intervals(
+    pred: ArrayLike, truth: ArrayLike, samples: int = 2000, confidence: float = 0.95, seed: int = 0
+) -> dict[str, tuple[float, float]]:
     """The percentile bootstrap intervals of :func:`within_state_spearman`, :func:`top1_agreement`
     and :func:`regret_ratio` over states: the resamples :func:`bootstrap_interval` draws with the
     same seed, computed from per-state terms (each state's Spearman, hit, regret and a random
@@ -137,12 +143,18 @@ def ranking_intervals(pred: ArrayLike, truth: ArrayLike, samples: int = 2000, co
     with np.errstate(invalid="ignore", divide="ignore"):
         rho_s = rho[idx]
         counted = (~np.isnan(rho_s)).sum(1)
-        reps = {"within_state_spearman": np.where(counted > 0, np.nansum(rho_s, 1) / np.maximum(counted, 1), math.nan),
-                "top1_agreement": hit[idx].mean(1)}
+        reps = {
+            "within_state_spearman": np.where(counted > 0, np.nansum(rho_s, 1) / np.maximum(counted, 1), math.nan),
+            "top1_agreement": hit[idx].mean(1),
+        }
         den = random_regret[idx].mean(1)
         reps["regret_ratio"] = np.where(den == 0.0, math.nan, regret[idx].mean(1) / np.where(den == 0.0, 1.0, den))
     out = {}
     for key, r in reps.items():
         r = r[~np.isnan(r)]
-        out[key] = (math.nan, math.nan) if not len(r) else tuple(float(x) for x in np.quantile(r, [0.5 - confidence / 2, 0.5 + confidence / 2]))
+        out[key] = (
+            (math.nan, math.nan)
+            if not len(r)
+            else tuple(float(x) for x in np.quantile(r, [0.5 - confidence / 2, 0.5 + confidence / 2]))
+        )
     return out

@@ -110,14 +110,24 @@ class Registry:
         self.group = group
         self._parts: dict[str, Part] = {}
 
-    def register(self, name: str, *, config: type | str | None = None, build: Callable[..., Any] | str | None = None,
-                 load: Callable[..., Any] | str | None = None, replace: bool = False, **extras: Any) -> Part:
+    def register(
+        self,
+        name: str,
+        *,
+        config: type | str | None = None,
+        build: Callable[..., Any] | str | None = None,
+        load: Callable[..., Any] | str | None = None,
+        replace: bool = False,
+        **extras: Any,
+    ) -> Part:
         """Add a part; a second registration of a name is an error unless ``replace``."""
         if not isinstance(name, str) or not name:
             raise ValueError(f"a {self.kind} name is a non-empty string, got {name!r}")
         if name in self._parts and not replace:
-            raise ValueError(f"{self.kind} {name!r} is already registered (by {self._parts[name].build_ref!r}); "
-                             "pass replace=True to replace it")
+            raise ValueError(
+                f"{self.kind} {name!r} is already registered (by {self._parts[name].build_ref!r}); "
+                "pass replace=True to replace it"
+            )
         part = Part(self.kind, name, config, build, load, dict(extras))
         self._parts[name] = part
         return part

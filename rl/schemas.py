@@ -26,9 +26,13 @@ from rl.data.formats.config import ExportConfig, ImportConfig
 ENTRY_POINTS = "chunk_rerank.schemas"
 
 #: the commands' schemas by ConfigStore name; :func:`register` adds the entry points' (rerank-eval, ...)
-COMMANDS: dict[str, type] = {"collect_schema": CollectConfig, "train_critic_schema": TrainCriticConfig,
-                             "train_policy_schema": TrainPolicyConfig, "export_schema": ExportConfig,
-                             "import_schema": ImportConfig}
+COMMANDS: dict[str, type] = {
+    "collect_schema": CollectConfig,
+    "train_critic_schema": TrainCriticConfig,
+    "train_policy_schema": TrainPolicyConfig,
+    "export_schema": ExportConfig,
+    "import_schema": ImportConfig,
+}
 
 
 def registries() -> list:

@@ -42,7 +42,9 @@ def signal_on_stderr(proc: subprocess.Popen, ready: Callable[[str], bool], sig: 
         if not chunk:
             proc.kill()
             proc.wait()
-            raise AssertionError(f"the command ended (or the hang guard ran out) before the event: {data.decode(errors='replace')[-3000:]}")
+            raise AssertionError(
+                f"the command ended (or the hang guard ran out) before the event: {data.decode(errors='replace')[-3000:]}"
+            )
         data += chunk
     at_signal = data.decode(errors="replace")
     send(proc, sig, group)
@@ -57,7 +59,9 @@ def signal_when(proc: subprocess.Popen, ready: Callable[[], bool], sig: int, gro
         if proc.poll() is not None or time.monotonic() > deadline:
             proc.kill()
             _, err = proc.communicate()
-            raise AssertionError(f"the command ended (or the hang guard ran out) before the event: {err.decode(errors='replace')[-3000:]}")
+            raise AssertionError(
+                f"the command ended (or the hang guard ran out) before the event: {err.decode(errors='replace')[-3000:]}"
+            )
         time.sleep(0.02)
     send(proc, sig, group)
     _, err = proc.communicate(timeout=HANG_GUARD_S)

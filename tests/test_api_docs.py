@@ -8,8 +8,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_api_reference_builds_with_a_page_per_module(tmp_path):
-    r = subprocess.run([sys.executable, str(ROOT / "tools" / "build_api_docs.py"), "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=900)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "build_api_docs.py"), "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     for page in ("index.html", "rl.html", "rerank.html", "rerank/policy.html", "rl/critics/mc.html"):
         assert (tmp_path / page).stat().st_size > 500, page

@@ -91,13 +91,17 @@ def tree():
 def test_every_module_is_listed_in_its_folder(tree):
     listed, _ = tree
     missing = sorted(m for root in CHECKED for m in modules_on_disk(root) if m not in listed)
-    assert not missing, f"not listed in {DOC.relative_to(ROOT)} (add each under its folder, with one line on what it does): {missing}"
+    assert not missing, (
+        f"not listed in {DOC.relative_to(ROOT)} (add each under its folder, with one line on what it does): {missing}"
+    )
 
 
 def test_every_listed_path_exists(tree):
     listed, _ = tree
     stale = sorted(p for p in listed if p.split("/")[0] in CHECKED and not (ROOT / p).exists())
-    assert not stale, f"listed in {DOC.relative_to(ROOT)} but not in the tree (removed, moved or in the wrong folder's block): {stale}"
+    assert not stale, (
+        f"listed in {DOC.relative_to(ROOT)} but not in the tree (removed, moved or in the wrong folder's block): {stale}"
+    )
 
 
 def test_the_top_level_folders_exist(tree):
@@ -112,19 +116,36 @@ def test_examples_entry_names_every_example(tree):
     _, described = tree
     named = set(re.findall(r"[A-Za-z0-9_]+\.py", described.get("examples/", "")))
     on_disk = {p.name for p in (ROOT / "examples").glob("*.py")}
-    assert named == on_disk, f"examples/ in {DOC.relative_to(ROOT)}: unlisted {sorted(on_disk - named)}, stale {sorted(named - on_disk)}"
+    assert named == on_disk, (
+        f"examples/ in {DOC.relative_to(ROOT)}: unlisted {sorted(on_disk - named)}, stale {sorted(named - on_disk)}"
+    )
 
 
 # the parser itself: strict about folders, continuations and malformed lines
 
 
 def test_parser_places_names_in_their_folder_and_skips_continuations():
-    lines = ["rl/                        top", "  keys.py                  keys", "                           more keys.py text",
-             "  collect.py train.py      two at once", "  envs/", "    sim.py   the sim", "  late.py                  back at rl/",
-             "tools/x.py                 a tool"]
+    lines = [
+        "rl/                        top",
+        "  keys.py                  keys",
+        "                           more keys.py text",
+        "  collect.py train.py      two at once",
+        "  envs/",
+        "    sim.py   the sim",
+        "  late.py                  back at rl/",
+        "tools/x.py                 a tool",
+    ]
     listed, described = parse_tree(lines)
-    assert set(listed) == {"rl/", "rl/keys.py", "rl/collect.py", "rl/train.py", "rl/envs/", "rl/envs/sim.py", "rl/late.py",
-                           "tools/x.py"}
+    assert set(listed) == {
+        "rl/",
+        "rl/keys.py",
+        "rl/collect.py",
+        "rl/train.py",
+        "rl/envs/",
+        "rl/envs/sim.py",
+        "rl/late.py",
+        "tools/x.py",
+    }
     assert "more keys.py text" in described["rl/keys.py"]
 
 

@@ -34,16 +34,18 @@ RECORDED: dict[tuple[str, str], str] = {
     ("rerank/videos.py", "task"): "an episode recording (not a config); partial recordings carry no task",
     ("rl/data/formats/importing.py", "chunk_len"): "the side data's manifest; -1 (never equal) when an older export lacks it",
     ("rl/data/formats/importing.py", "replan_every"): "the side data's manifest; -1 (never equal) when an older export lacks it",
-    ("rl/data/formats/lerobot.py", "task"): "a dataset manifest read for column names",
+    ("rl/data/formats/lerobot_meta.py", "task"): "a dataset manifest read for column names",
     ("rl/data/formats/minari.py", "name"): "a dataset manifest's policy, named as Minari's algorithm_name",
     ("rl/data/ray_pool.py", "num_cpus"): "a Ray task's options (Ray's own default of 1 CPU), not a config",
-    ("rl/data/table.py", "rows"): "a cached decision table's meta.json; -1 (never a row count) when absent",
+    ("rl/data/table_build.py", "rows"): "a cached decision table's meta.json; -1 (never a row count) when absent",
 }
 #: dict literals that are keyword arguments of dataclasses.replace over a typed config (checked by its schema):
 #: (module path, their keys) -> where they go
 REPLACE_KWARGS: dict[tuple[str, tuple[str, ...]], str] = {
-    ("rerank/demo.py", ("backend", "envs_per_worker", "policy", "ray", "seed", "task", "workers")):
-        "the demo's settings replaced into the composed collect and evaluate configs",
+    (
+        "rerank/demo.py",
+        ("backend", "envs_per_worker", "policy", "ray", "seed", "task", "workers"),
+    ): "the demo's settings replaced into the composed collect and evaluate configs",
 }
 
 
@@ -90,19 +92,31 @@ def restated_defaults(root: Path = ROOT) -> list[str]:
     found = []
     for rel, path in _modules(root):
         for node in ast.walk(ast.parse(path.read_text())):
-            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "get"
-                    and len(node.args) == 2 and isinstance(node.args[0], ast.Constant)
-                    and node.args[0].value in names and _is_literal(node.args[1])
-                    and (rel, node.args[0].value) not in RECORDED):
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Attribute)
+                and node.func.attr == "get"
+                and len(node.args) == 2
+                and isinstance(node.args[0], ast.Constant)
+                and node.args[0].value in names
+                and _is_literal(node.args[1])
+                and (rel, node.args[0].value) not in RECORDED
+            ):
                 found.append(f"{rel}:{node.lineno}: .get({node.args[0].value!r}, {ast.unparse(node.args[1])})")
     return found
 
 
 #: the fields that make a dict a given command's config (a dict holding them and two more of its fields)
-COMMAND_MARKS = {"collect_schema": {"task", "policy"}, "evaluate_schema": {"task", "policy", "critic_path"},
-                 "train_critic_schema": {"critic", "dataset"}, "train_policy_schema": {"policy", "dataset"},
-                 "improve_schema": {"task", "base", "critic_path"}, "demo_schema": {"task", "policy"},
-                 "export_schema": {"dataset", "format"}, "import_schema": {"format", "path", "out"}}
+COMMAND_MARKS = {
+    "collect_schema": {"task", "policy"},
+    "evaluate_schema": {"task", "policy", "critic_path"},
+    "train_critic_schema": {"critic", "dataset"},
+    "train_policy_schema": {"policy", "dataset"},
+    "improve_schema": {"task", "base", "critic_path"},
+    "demo_schema": {"task", "policy"},
+    "export_schema": {"dataset", "format"},
+    "import_schema": {"format", "path", "out"},
+}
 
 
 def hand_built_configs(root: Path = ROOT) -> list[str]:
@@ -118,8 +132,12 @@ def hand_built_configs(root: Path = ROOT) -> list[str]:
             for name, marks in COMMAND_MARKS.items():
                 own = {f.name for f in fields(schemas.COMMANDS[name])}
                 # (a manifest holds many keys no schema has; a hand-built config, one or two strays at most)
-                if (marks <= keys and len(keys & own) >= len(marks) + 2 and len(keys - own) <= 2
-                        and (rel, tuple(sorted(keys))) not in REPLACE_KWARGS):
+                if (
+                    marks <= keys
+                    and len(keys & own) >= len(marks) + 2
+                    and len(keys - own) <= 2
+                    and (rel, tuple(sorted(keys))) not in REPLACE_KWARGS
+                ):
                     found.append(f"{rel}:{node.lineno}: a hand-built {name.removesuffix('_schema')} config {sorted(keys)}")
                     break
     return found
@@ -129,8 +147,11 @@ def catch_all_parameters(root: Path = ROOT) -> list[str]:
     found = []
     for rel, path in _modules(root):
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.args.kwarg is not None \
-                    and node.args.kwarg.arg.lstrip("_") in ("ignored", "unused"):
+            if (
+                isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+                and node.args.kwarg is not None
+                and node.args.kwarg.arg.lstrip("_") in ("ignored", "unused")
+            ):
                 found.append(f"{rel}:{node.lineno}: {node.name}(**{node.args.kwarg.arg})")
     return found
 
@@ -138,8 +159,9 @@ def catch_all_parameters(root: Path = ROOT) -> list[str]:
 def test_the_scans_find_what_they_look_for(tmp_path):
     """The scans are not vacuous: a module with each pattern is found."""
     (tmp_path / "rl").mkdir()
-    (tmp_path / "rl" / "probe.py").write_text('def f(cfg, **_ignored):\n    return cfg.get("episodes", 200), '
-                                              '{"task": 1, "policy": 2, "episodes": 3, "seed": 0}\n')
+    (tmp_path / "rl" / "probe.py").write_text(
+        'def f(cfg, **_ignored):\n    return cfg.get("episodes", 200), {"task": 1, "policy": 2, "episodes": 3, "seed": 0}\n'
+    )
     assert restated_defaults(tmp_path) == ["rl/probe.py:2: .get('episodes', 200)"]
     assert hand_built_configs(tmp_path) == ["rl/probe.py:2: a hand-built collect config ['episodes', 'policy', 'seed', 'task']"]
     assert catch_all_parameters(tmp_path) == ["rl/probe.py:1: f(**_ignored)"]
@@ -154,7 +176,9 @@ def test_library_code_has_none(scan):
 def test_recorded_reads_still_exist():
     """Every allowed read of recorded JSON is still in its module (a stale entry would hide a new one)."""
     for (rel, key), why in RECORDED.items():
-        assert f'.get("{key}", ' in (ROOT / rel).read_text(), f"{rel}: no .get({key!r}, ...) any more ({why}); drop it from RECORDED"
+        assert f'.get("{key}", ' in (ROOT / rel).read_text(), (
+            f"{rel}: no .get({key!r}, ...) any more ({why}); drop it from RECORDED"
+        )
 
 
 def _yaml_schema(path: Path, configs: Path) -> type:
@@ -227,15 +251,23 @@ def test_the_yaml_scan_finds_restated_defaults(tmp_path):
     """The YAML scan is not vacuous: restated defaults are found, leaf by leaf, and a value that
     differs (a task's ``name`` over ``MISSING``, a longer ``n``) is not."""
     (tmp_path / "task").mkdir()
-    (tmp_path / "evaluate.yaml").write_text("defaults:\n  - evaluate_schema\n  - _self_\ncritic_path: ???\n"
-                                            "episodes: 200\nn: [2, 4]\nbranched:\n  states: 50\n  n: 8\n"
-                                            "video:\n  fps: 15\nhydra:\n  job:\n    chdir: false\n")
+    (tmp_path / "evaluate.yaml").write_text(
+        "defaults:\n  - evaluate_schema\n  - _self_\ncritic_path: ???\n"
+        "episodes: 200\nn: [2, 4]\nbranched:\n  states: 50\n  n: 8\n"
+        "video:\n  fps: 15\nhydra:\n  job:\n    chdir: false\n"
+    )
     (tmp_path / "task" / "reach.yaml").write_text("defaults:\n  - robot_schema\n  - _self_\nname: reach\nshaped_reward: false\n")
     assert [f.split(" ")[0] for f in restated_yaml_defaults(tmp_path)] == [
-        "evaluate.yaml:critic_path", "evaluate.yaml:episodes", "evaluate.yaml:branched.states", "evaluate.yaml:video.fps",
-        "task/reach.yaml:shaped_reward"]
+        "evaluate.yaml:critic_path",
+        "evaluate.yaml:episodes",
+        "evaluate.yaml:branched.states",
+        "evaluate.yaml:video.fps",
+        "task/reach.yaml:shaped_reward",
+    ]
 
 
 def test_yaml_files_restate_no_schema_default():
     found = restated_yaml_defaults()
-    assert not found, "these YAML keys restate their schema's default (drop them; the schema's docstring documents them):\n" + "\n".join(found)
+    assert not found, (
+        "these YAML keys restate their schema's default (drop them; the schema's docstring documents them):\n" + "\n".join(found)
+    )

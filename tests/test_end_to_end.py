@@ -14,13 +14,48 @@ def _run(args, timeout=300):
 
 def test_collect_train_rerank_resume(tmp_path):
     data, critic, ev = tmp_path / "data", tmp_path / "critic", tmp_path / "eval"
-    _run(["rl.collect", "task=lift_cube", "episodes=4", "workers=1", "envs_per_worker=4", f"out={data}", "progress=false",
-          f"hydra.run.dir={tmp_path}/h1"])
-    _run(["rl.train", "critic=mc", f"dataset={data}", "critic.epochs=1", "critic.ensemble_size=2", "split_by=episode",
-          "val_fraction=0.25", f"out={critic}", "progress=false", "logger=none", f"hydra.run.dir={tmp_path}/h2"])
+    _run(
+        [
+            "rl.collect",
+            "task=lift_cube",
+            "episodes=4",
+            "workers=1",
+            "envs_per_worker=4",
+            f"out={data}",
+            "progress=false",
+            f"hydra.run.dir={tmp_path}/h1",
+        ]
+    )
+    _run(
+        [
+            "rl.train",
+            "critic=mc",
+            f"dataset={data}",
+            "critic.epochs=1",
+            "critic.ensemble_size=2",
+            "split_by=episode",
+            "val_fraction=0.25",
+            f"out={critic}",
+            "progress=false",
+            "logger=none",
+            f"hydra.run.dir={tmp_path}/h2",
+        ]
+    )
     assert (critic / "critic.pt").exists() and json.loads((critic / "metrics.json").read_text())["epochs"] == 1
-    args = ["rerank.evaluate", "task=lift_cube", f"critic_path={critic}/critic.pt", "episodes=2", "n=[2]", "oracle_samples=2",
-            "modes=[online,offline]", "workers=1", "envs_per_worker=2", f"out={ev}", "progress=false", f"hydra.run.dir={tmp_path}/h3"]
+    args = [
+        "rerank.evaluate",
+        "task=lift_cube",
+        f"critic_path={critic}/critic.pt",
+        "episodes=2",
+        "n=[2]",
+        "oracle_samples=2",
+        "modes=[online,offline]",
+        "workers=1",
+        "envs_per_worker=2",
+        f"out={ev}",
+        "progress=false",
+        f"hydra.run.dir={tmp_path}/h3",
+    ]
     _run(args)
     report = json.loads((ev / "report.json").read_text())
     arms = {(a["arm"], a["n"]) for a in report["online"]["arms"]}
@@ -34,8 +69,21 @@ def test_collect_train_rerank_resume(tmp_path):
 
     # the reranked policy is collected like any other, with its per-decision diagnostics
     reranked = tmp_path / "reranked"
-    _run(["rl.collect", "task=lift_cube", "policy=reranked", f"policy.critic_path={critic}/critic.pt", "policy.n=4", "episodes=2",
-          "workers=1", "envs_per_worker=2", f"out={reranked}", "progress=false", f"hydra.run.dir={tmp_path}/h4"])
+    _run(
+        [
+            "rl.collect",
+            "task=lift_cube",
+            "policy=reranked",
+            f"policy.critic_path={critic}/critic.pt",
+            "policy.n=4",
+            "episodes=2",
+            "workers=1",
+            "envs_per_worker=2",
+            f"out={reranked}",
+            "progress=false",
+            f"hydra.run.dir={tmp_path}/h4",
+        ]
+    )
     from rl.data import EpisodeDataset
 
     ds = EpisodeDataset.open(reranked)

@@ -55,14 +55,17 @@ def test_the_scans_find_what_they_look_for(tmp_path):
     (tmp_path / "rerank").mkdir()
     body = "".join(f"    x{i} = {i}\n" for i in range(4))  # four lines of a body
     nested = body.replace("    ", "        ")
-    (tmp_path / "rl" / "probe.py").write_text("@staticmethod\ndef long():\n" + body + "    def inner():\n" + nested
-                                              + "def short():\n    return 1\n")  # 13 lines
+    (tmp_path / "rl" / "probe.py").write_text(
+        "@staticmethod\ndef long():\n" + body + "    def inner():\n" + nested + "def short():\n    return 1\n"
+    )  # 13 lines
     (tmp_path / "rerank" / "ok.py").write_text("def f():\n" + body)  # 5 lines
     assert long_modules(tmp_path, limit=5) == ["rl/probe.py:1: 13 lines (at most 5)"]
     assert long_functions(tmp_path, limit=5) == ["rl/probe.py:2: long 10 lines (at most 5)"]
-    assert long_functions(tmp_path, limit=4) == ["rerank/ok.py:1: f 5 lines (at most 4)",
-                                                 "rl/probe.py:2: long 10 lines (at most 4)",
-                                                 "rl/probe.py:7: inner 5 lines (at most 4)"]
+    assert long_functions(tmp_path, limit=4) == [
+        "rerank/ok.py:1: f 5 lines (at most 4)",
+        "rl/probe.py:2: long 10 lines (at most 4)",
+        "rl/probe.py:7: inner 5 lines (at most 4)",
+    ]
 
 
 @pytest.mark.parametrize("scan", [long_modules, long_functions])

@@ -37,7 +37,11 @@ def test_the_import_graph_has_no_back_edge_and_no_cycle():
     assert any("rl.envs.env imports rl.policies.scripted" in v for v in found)
     assert any("import cycle" in v and "rl.robot.pose" in v for v in found)
     # rerank's front door: its schemas import only config modules; nothing imports the console scripts' module
-    bad = {**graph, "rerank.config": graph["rerank.config"] | {"rl.critics.train"}, "rerank.demo": graph["rerank.demo"] | {"rerank.commands"}}
+    bad = {
+        **graph,
+        "rerank.config": graph["rerank.config"] | {"rl.critics.train"},
+        "rerank.demo": graph["rerank.demo"] | {"rerank.commands"},
+    }
     found = import_graph.violations(bad)
     assert "rerank.config imports rl.critics.train: it holds schemas only (config modules, torch-free)" in found
     assert "rerank.demo imports rerank.commands: only the console scripts enter through it" in found

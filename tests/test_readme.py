@@ -23,20 +23,36 @@ def _commands() -> list[str]:
 
 def test_readme_lists_every_pipeline_command():
     names = {c.split()[0] for c in _commands()}
-    assert {"rerank-collect", "rerank-train-critic", "rerank-train-policy", "rerank-eval", "rerank-dik-check", "rerank-demo",
-            "rerank-render", "rerank-improve"} <= names
+    assert {
+        "rerank-collect",
+        "rerank-train-critic",
+        "rerank-train-policy",
+        "rerank-eval",
+        "rerank-dik-check",
+        "rerank-demo",
+        "rerank-render",
+        "rerank-improve",
+    } <= names
 
 
-CONFIG_NAMES = {"rerank-collect": "collect", "rerank-train-critic": "train_critic", "rerank-eval": "evaluate",
-                "rerank-demo": "demo", "rerank-train-policy": "train_policy", "rerank-export": "export",
-                "rerank-import": "import", "rerank-render": "render", "rerank-improve": "improve"}
+CONFIG_NAMES = {
+    "rerank-collect": "collect",
+    "rerank-train-critic": "train_critic",
+    "rerank-eval": "evaluate",
+    "rerank-demo": "demo",
+    "rerank-train-policy": "train_policy",
+    "rerank-export": "export",
+    "rerank-import": "import",
+    "rerank-render": "render",
+    "rerank-improve": "improve",
+}
 
 
 def _select(cfg: dict, key: str):
     """The value at a dotted key of a plain config dict; a missing key fails, naming it."""
     node = cfg
     for i, part in enumerate(key.split(".")):
-        assert isinstance(node, dict) and part in node, f"{key}: the composed config has no {'.'.join(key.split('.')[:i + 1])}"
+        assert isinstance(node, dict) and part in node, f"{key}: the composed config has no {'.'.join(key.split('.')[: i + 1])}"
         node = node[part]
     return node
 

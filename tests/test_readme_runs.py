@@ -40,21 +40,56 @@ NOT_RUN = {
 
 #: whole words of a README command -> their toy size
 TOY = {
-    "episodes=3000": "episodes=12", "episodes=1000": "episodes=6", "episodes=200": "episodes=4", "episodes=100": "episodes=2",
-    "workers=2": "workers=1", "envs_per_worker=16": "envs_per_worker=4", "envs_per_worker=10": "envs_per_worker=2",
-    "n=[4,16]": "n=[2]", "n=[16]": "n=[2]", "policy.n=16": "policy.n=2", "seed=0,1,2": "seed=0", "20000": "200",
-    "30000": "300", "videos=2": "videos=1", "episodes=[0,1,2]": "episodes=[0]", "episodes=8": "episodes=2",
+    "episodes=3000": "episodes=12",
+    "episodes=1000": "episodes=6",
+    "episodes=200": "episodes=4",
+    "episodes=100": "episodes=2",
+    "workers=2": "workers=1",
+    "envs_per_worker=16": "envs_per_worker=4",
+    "envs_per_worker=10": "envs_per_worker=2",
+    "n=[4,16]": "n=[2]",
+    "n=[16]": "n=[2]",
+    "policy.n=16": "policy.n=2",
+    "seed=0,1,2": "seed=0",
+    "20000": "200",
+    "30000": "300",
+    "videos=2": "videos=1",
+    "episodes=[0,1,2]": "episodes=[0]",
+    "episodes=8": "episodes=2",
     "task.max_episode_steps=200": "task.max_episode_steps=60",
 }
 _VIDEO = ["video.width=64", "video.height=64", "video.stride=10"]
 #: further overrides per command (key=value; replaces the command's own value of that key)
 EXTRA = {
-    "rerank-demo": ["collect.episodes=8", "train.epochs=1", "eval.episodes=2", "eval.n=[2]", "eval.oracle_samples=2", "workers=1",
-                    "envs_per_worker=4", "out=outputs/demo"],
+    "rerank-demo": [
+        "collect.episodes=8",
+        "train.epochs=1",
+        "eval.episodes=2",
+        "eval.n=[2]",
+        "eval.oracle_samples=2",
+        "workers=1",
+        "envs_per_worker=4",
+        "out=outputs/demo",
+    ],
     "rerank-collect": ["envs_per_worker=4", "progress=false"],
-    "rerank-train-critic": ["critic.epochs=1", "within_state.states=2", "within_state.n=2", "within_state.rollouts=1", "logger=none", "progress=false"],
+    "rerank-train-critic": [
+        "critic.epochs=1",
+        "within_state.states=2",
+        "within_state.n=2",
+        "within_state.rollouts=1",
+        "logger=none",
+        "progress=false",
+    ],
     "rerank-train-policy": ["policy.epochs=1", "policy.hidden=32", "policy.blocks=1", "progress=false"],
-    "rerank-eval": ["oracle_samples=2", "envs_per_worker=2", "branched.states=1", "branched.n=2", "branched.rollouts=1", "progress=false", *_VIDEO],
+    "rerank-eval": [
+        "oracle_samples=2",
+        "envs_per_worker=2",
+        "branched.states=1",
+        "branched.n=2",
+        "branched.rollouts=1",
+        "progress=false",
+        *_VIDEO,
+    ],
     "rerank-render": _VIDEO,
     "rerank-export": [],
     "rerank-import": [],
@@ -85,7 +120,9 @@ def _toy(line: str) -> list[str]:
 def test_every_bash_block_of_the_readme_is_run_or_says_why_not():
     sections = _sections()
     with_commands = {title for title, body in sections.items() if _commands(body)}
-    assert with_commands <= set(RUN) | set(NOT_RUN), f"README sections with commands this test neither runs nor skips: {with_commands - set(RUN) - set(NOT_RUN)}"
+    assert with_commands <= set(RUN) | set(NOT_RUN), (
+        f"README sections with commands this test neither runs nor skips: {with_commands - set(RUN) - set(NOT_RUN)}"
+    )
     assert set(RUN) <= with_commands, f"run sections with no commands: {set(RUN) - with_commands}"
     for title in RUN:
         for line in _commands(sections[title]):
@@ -107,9 +144,20 @@ def test_the_readme_runs_top_to_bottom_at_toy_sizes(tmp_path):
             assert r.returncode == 0, f"[{title}] {line}\n  ran as: {shlex.join(cmd)}\n{r.stdout[-2000:]}\n{r.stderr[-3000:]}"
             ran.append(line)
     assert len(ran) >= 15, ran
-    for out in ("data/lift_scripted/manifest.json", "runs/lift_mc/critic.pt", "runs/lift_flow/policy.pt",
-                "runs/eval_pipeline/report.html", "runs/eval_pipeline_flow/report.json", "data/lift_reranked/manifest.json",
-                "runs/eval_videos/report.html", "runs/reacher_mc/critic.pt", "runs/eval_reacher_howto/report.json",
-                "data/lift_from_minari/manifest.json", "outputs/demo/eval/report.html", "runs/eval_assembly/report.html",
-                "runs/eval_assembly/videos/episode_00000.mp4", "runs/eval_assembly_flow/report.json"):
+    for out in (
+        "data/lift_scripted/manifest.json",
+        "runs/lift_mc/critic.pt",
+        "runs/lift_flow/policy.pt",
+        "runs/eval_pipeline/report.html",
+        "runs/eval_pipeline_flow/report.json",
+        "data/lift_reranked/manifest.json",
+        "runs/eval_videos/report.html",
+        "runs/reacher_mc/critic.pt",
+        "runs/eval_reacher_howto/report.json",
+        "data/lift_from_minari/manifest.json",
+        "outputs/demo/eval/report.html",
+        "runs/eval_assembly/report.html",
+        "runs/eval_assembly/videos/episode_00000.mp4",
+        "runs/eval_assembly_flow/report.json",
+    ):
         assert (tmp_path / out).exists(), f"the README's commands did not write {out}"

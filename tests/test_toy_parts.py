@@ -48,22 +48,62 @@ def _run(args: list[str], cwd: Path, env: dict[str, str]) -> subprocess.Complete
 
 
 def test_a_registered_critic_and_policy_run_by_name_through_collect_train_and_eval(tmp_path, plugin_env):
-    _run(["rerank-collect", *TASK, "policy=toy_uniform", "episodes=12", "workers=1", "envs_per_worker=4", "out=data",
-          "progress=false"], tmp_path, plugin_env)
+    _run(
+        [
+            "rerank-collect",
+            *TASK,
+            "policy=toy_uniform",
+            "episodes=12",
+            "workers=1",
+            "envs_per_worker=4",
+            "out=data",
+            "progress=false",
+        ],
+        tmp_path,
+        plugin_env,
+    )
     manifest = json.loads((tmp_path / "data" / "manifest.json").read_text())
     assert manifest["policy"]["name"] == "toy_uniform" and manifest["chunk_len"] == 8  # read off the built policy
 
-    _run(["rerank-train-critic", "dataset=data", "critic=toy_linear", "critic.ridge=0.01", "within_state.states=0",
-          "logger=none", "progress=false", "out=critic"], tmp_path, plugin_env)
+    _run(
+        [
+            "rerank-train-critic",
+            "dataset=data",
+            "critic=toy_linear",
+            "critic.ridge=0.01",
+            "within_state.states=0",
+            "logger=none",
+            "progress=false",
+            "out=critic",
+        ],
+        tmp_path,
+        plugin_env,
+    )
     ckpt = torch.load(tmp_path / "critic" / "critic.pt", weights_only=True)
     assert ckpt["critic"] == "toy_linear" and ckpt["config"]["ridge"] == 0.01
     assert ckpt["weights"]["w"].abs().sum() > 0  # the toy trainer ran: a fitted, non-zero weight vector
     metrics = json.loads((tmp_path / "critic" / "metrics.json").read_text())
     assert metrics["train_rows"] > 0 and metrics["val_rows"] > 0 and metrics["val_loss"] == metrics["val_loss"]
 
-    _run(["rerank-eval", *TASK, "policy=toy_uniform", "critic_path=critic/critic.pt", "selector=argmax", "episodes=4", "n=[4]",
-          "oracle_samples=4", "modes=[online]", "workers=1", "envs_per_worker=4", "out=eval", "progress=false"],
-         tmp_path, plugin_env)
+    _run(
+        [
+            "rerank-eval",
+            *TASK,
+            "policy=toy_uniform",
+            "critic_path=critic/critic.pt",
+            "selector=argmax",
+            "episodes=4",
+            "n=[4]",
+            "oracle_samples=4",
+            "modes=[online]",
+            "workers=1",
+            "envs_per_worker=4",
+            "out=eval",
+            "progress=false",
+        ],
+        tmp_path,
+        plugin_env,
+    )
     report = json.loads((tmp_path / "eval" / "report.json").read_text())
     arms = {row["arm"] for row in report["online"]["arms"]}
     assert arms == {"base", "random", "reranked"}  # no oracle row: a task without a success signal has no pass@N
@@ -77,8 +117,14 @@ def test_a_registered_critic_and_policy_run_by_name_through_collect_train_and_ev
 def test_the_registered_parts_are_config_options_with_their_schemas_fields(tmp_path, plugin_env):
     r = _run(["rerank-train-critic", "dataset=data", "critic=toy_linear", "--cfg", "job"], tmp_path, plugin_env)
     assert "name: toy_linear" in r.stdout and "ridge: 0.001" in r.stdout
-    bad = subprocess.run([_script("rerank-train-critic"), "dataset=data", "critic=toy_linaer"], cwd=tmp_path, env=plugin_env,
-                         capture_output=True, text=True, timeout=300)
+    bad = subprocess.run(
+        [_script("rerank-train-critic"), "dataset=data", "critic=toy_linaer"],
+        cwd=tmp_path,
+        env=plugin_env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert bad.returncode != 0 and "toy_linear" in bad.stderr  # the registered name is offered
     r = _run(["rerank-collect", *TASK, "policy=toy_uniform", "policy.scale=0.5", "--cfg", "job"], tmp_path, plugin_env)
     assert "name: toy_uniform" in r.stdout and "scale: 0.5" in r.stdout

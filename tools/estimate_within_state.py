@@ -41,7 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     metrics = json.loads(metrics_path.read_text())
     dataset = args.dataset or metrics.get("dataset")
     if not isinstance(dataset, str):
-        print("estimate_within_state: the critic was trained on several datasets: the estimate needs one (--dataset)", file=sys.stderr)
+        print(
+            "estimate_within_state: the critic was trained on several datasets: the estimate needs one (--dataset)",
+            file=sys.stderr,
+        )
         return 2
 
     from rl.critics import load

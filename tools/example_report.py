@@ -58,10 +58,23 @@ def screenshot(page: Path, out: Path, size: tuple[int, int] = SHOT_SIZE) -> Path
         raise FileNotFoundError("no chromium on PATH: apt-get install -y chromium")
     with tempfile.TemporaryDirectory() as tmp:
         shot = Path(tmp) / "shot.png"
-        cmd = [chromium, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-               "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars",
-               f"--user-data-dir={tmp}/profile", f"--window-size={size[0]},{size[1]}", "--virtual-time-budget=5000",
-               f"--screenshot={shot}", page.resolve().as_uri()]
+        cmd = [
+            chromium,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--hide-scrollbars",
+            f"--user-data-dir={tmp}/profile",
+            f"--window-size={size[0]},{size[1]}",
+            "--virtual-time-budget=5000",
+            f"--screenshot={shot}",
+            page.resolve().as_uri(),
+        ]
         r = subprocess.run(cmd, capture_output=True, text=True, timeout=180)
         if not shot.exists():
             raise RuntimeError(f"chromium wrote no screenshot: {r.stderr[-1500:]}")

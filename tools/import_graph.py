@@ -30,8 +30,18 @@ PACKAGES = ("rl", "rerank")
 LAYERS = ("rl.robot", "rl.envs", "rl.policies", "rl.data", "rl.critics")
 COMMANDS = ("rl.collect", "rl.train", "rl.dik_check", "rl.export", "rl.import_data", "rl.cli", "rl.schemas")
 #: what rerank's config module may import: the torch-free config modules (its schemas nest theirs)
-CONFIG_MODULES = ("rl.config", "rl.frames", "rl.suggest", "rl.data.ray_pool", "rl.data.run_config", "rl.critics.train_config",
-                  "rl.registry", "rl.envs.families", "rl.policies.registry", "rl.critics.registry")
+CONFIG_MODULES = (
+    "rl.config",
+    "rl.frames",
+    "rl.suggest",
+    "rl.data.ray_pool",
+    "rl.data.run_config",
+    "rl.critics.train_config",
+    "rl.registry",
+    "rl.envs.families",
+    "rl.policies.registry",
+    "rl.critics.registry",
+)
 
 
 def is_rerank_config(mod: str) -> bool:

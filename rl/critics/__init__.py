@@ -33,11 +33,19 @@ if TYPE_CHECKING:
 # Every name but load() loads on first use (PEP 562): the config schemas import the torch-free
 # rl.critics.config, which must not pull torch and the networks in through this package.
 _LAZY = {
-    "Critic": "rl.critics.base", "CQLLatentConfig": "rl.critics.config", "CriticConfig": "rl.critics.config",
-    "MCConfig": "rl.critics.config", "LatentPlanCritic": "rl.critics.latent", "MCCritic": "rl.critics.mc",
-    "OfflineCritic": "rl.critics.offline", "CHECKPOINT_KIND": "rl.critics.offline",
-    "CHECKPOINT_VERSION": "rl.critics.offline", "CRITICS": "rl.critics.registry",
-    "build_critic": "rl.critics.train", "train_critic": "rl.critics.train", "ObsLayout": "rl.policies.layout",
+    "Critic": "rl.critics.base",
+    "CQLLatentConfig": "rl.critics.config",
+    "CriticConfig": "rl.critics.config",
+    "MCConfig": "rl.critics.config",
+    "LatentPlanCritic": "rl.critics.latent",
+    "MCCritic": "rl.critics.mc",
+    "OfflineCritic": "rl.critics.offline",
+    "CHECKPOINT_KIND": "rl.critics.offline",
+    "CHECKPOINT_VERSION": "rl.critics.offline",
+    "CRITICS": "rl.critics.registry",
+    "build_critic": "rl.critics.train",
+    "train_critic": "rl.critics.train",
+    "ObsLayout": "rl.policies.layout",
 }
 
 

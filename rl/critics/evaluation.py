@@ -20,8 +20,13 @@ def value_report(pred: torch.Tensor, returns: torch.Tensor, success: torch.Tenso
     names = ("mse", "r2", "spearman", "spearman_ceiling", "auroc")
     if p.size == 0 or not np.isfinite(p).all():
         return dict.fromkeys(names, math.nan)
-    out = {"mse": metrics.mse(p, y), "r2": metrics.r2(p, y), "spearman": metrics.spearman(p, y),
-           "spearman_ceiling": metrics.spearman_ceiling(y), "auroc": math.nan}
+    out = {
+        "mse": metrics.mse(p, y),
+        "r2": metrics.r2(p, y),
+        "spearman": metrics.spearman(p, y),
+        "spearman_ceiling": metrics.spearman_ceiling(y),
+        "auroc": math.nan,
+    }
     if success is not None:
         out["auroc"] = metrics.auroc(p, metrics.to_numpy(success).reshape(-1).astype(bool))
     return out

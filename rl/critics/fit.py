@@ -78,16 +78,26 @@ def train_critic_from_config(cfg: TrainCriticConfig | Mapping[str, Any]) -> tupl
     critic_cfg = CriticConfig.coerce(cfg.critic)  # typed already, unless it names no variant (then mc)
     if abs(float(critic_cfg.gamma) - float(ds.manifest["gamma"])) > 1e-12:
         print(f"critic.gamma {critic_cfg.gamma} differs from the dataset's {ds.manifest['gamma']}: using the dataset's")
-    critic_cfg = dataclasses.replace(critic_cfg, seed=int(cfg.seed), gamma=float(ds.manifest["gamma"]))  # seed overrides critic.seed
+    critic_cfg = dataclasses.replace(
+        critic_cfg, seed=int(cfg.seed), gamma=float(ds.manifest["gamma"])
+    )  # seed overrides critic.seed
     out = run_dir(cfg)
-    state_names = [f"{name}[{i}]" for name, size in ds.manifest.get("state_layout", []) for i in range(size)] or None  # as collected
+    state_names = [
+        f"{name}[{i}]" for name, size in ds.manifest.get("state_layout", []) for i in range(size)
+    ] or None  # as collected
     t0 = time.time()
     # the frame of the task config the data was collected with, where it names one (else the
     # task's config in this package, see rl.critics.config.task_frame)
     collected = ds.manifest.get("task_config") or {}
     frame = {k: collected[k] for k in ("chunk_frame", "object_block") if collected.get(k)} or None
-    common = dict(progress=bool(cfg.progress), logger=_logger(str(cfg.logger), out), task=ds.task,
-                  state_names=state_names, dataset_hash=ds.hash, task_frame=frame)
+    common = dict(
+        progress=bool(cfg.progress),
+        logger=_logger(str(cfg.logger), out),
+        task=ds.task,
+        state_names=state_names,
+        dataset_hash=ds.hash,
+        task_frame=frame,
+    )
     table = decision_table(ds)  # streamed from the memmap table: memory bounded whatever the dataset size
     train_rows, val_rows, val_episodes, val_variants = choose_split_rows(table, by, val_fraction, split_seed)
     critic, metrics = train_critic_stream(critic_cfg, table, train_rows, val_rows, **common)
@@ -97,16 +107,26 @@ def train_critic_from_config(cfg: TrainCriticConfig | Mapping[str, Any]) -> tupl
         metrics["within_state"] = estimate(critic, ds, val_episodes, ws, seed=int(cfg.seed))
         critic.within_state = summary(metrics["within_state"])  # in the checkpoint: the safe selector reads it
         path = critic.save(out / "critic.pt", dataset_hash=ds.hash)
-    metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, split_by=by, val_episodes=val_episodes,
-                   val_variants=val_variants, wall_time_s=time.time() - t0, config=plain(cfg),
-                   critic_config=critic.cfg.to_dict())
+    metrics.update(
+        dataset=ds.manifest.get("sources", str(ds.root)),
+        dataset_hash=ds.hash,
+        split_by=by,
+        val_episodes=val_episodes,
+        val_variants=val_variants,
+        wall_time_s=time.time() - t0,
+        config=plain(cfg),
+        critic_config=critic.cfg.to_dict(),
+    )
     write_json(out / "metrics.json", metrics)
+
     def fmt(key: str) -> str:
         value = metrics.get(key)
         return "n/a" if value is None or not math.isfinite(value) else f"{value:.3f}"
 
-    print(f"critic {critic_cfg.name}: val spearman {fmt('val_spearman')} (a perfect ordering: {fmt('val_spearman_ceiling')}), "
-          f"auroc {fmt('val_auroc')}, r2 {fmt('val_r2')}")
+    print(
+        f"critic {critic_cfg.name}: val spearman {fmt('val_spearman')} (a perfect ordering: {fmt('val_spearman_ceiling')}), "
+        f"auroc {fmt('val_auroc')}, r2 {fmt('val_r2')}"
+    )
     if "within_state" in metrics:
         print_within_state(metrics["within_state"], who=f"critic {critic_cfg.name}")
     print(f"checkpoint: {path}")
@@ -126,14 +146,18 @@ def within_state_line(ws: dict) -> str:
     if ws.get("skipped"):
         return f"within-state ranking: not measured ({ws['skipped']})"
     if not ws.get("informative_states"):
-        return (f"within-state ranking: no informative state among {ws.get('states_branched', 0)} branched "
-                f"({ws.get('examined_states', 0)} examined)")
+        return (
+            f"within-state ranking: no informative state among {ws.get('states_branched', 0)} branched "
+            f"({ws.get('examined_states', 0)} examined)"
+        )
+
     def f(k: str) -> str:
         lo, hi = ws[k + "_ci"]
         return f"{k} {ws[k]:.3f} [{lo:.3f}, {hi:.3f}]"
+
     noise = ", common noise" if ws.get("common_noise") else ""
-    return (f"within-state ranking on {ws['informative_states']} held-out states ({ws['n']} candidates, "
-            f"{ws['rollouts']} rollouts each{noise}): " + ", ".join(f(k) for k in ("within_state_spearman", "top1_agreement", "regret_ratio")))
-
-
-
+    return (
+        f"within-state ranking on {ws['informative_states']} held-out states ({ws['n']} candidates, "
+        f"{ws['rollouts']} rollouts each{noise}): "
+        + ", ".join(f(k) for k in ("within_state_spearman", "top1_agreement", "regret_ratio"))
+    )

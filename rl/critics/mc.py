@@ -164,8 +164,9 @@ class MCCritic(OfflineCritic):
             return self.return_norm.denormalize(out[..., 0])
         return self.hl_gauss.value(out)
 
-    def loss(self, x: torch.Tensor, returns: torch.Tensor, weights: torch.Tensor | None = None,
-             fold: torch.Tensor | None = None) -> torch.Tensor:
+    def loss(
+        self, x: torch.Tensor, returns: torch.Tensor, weights: torch.Tensor | None = None, fold: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Training loss of a minibatch: mean over members of the (weighted) mean row loss.
 
         ``weights [K, N]`` are per-member row weights (bootstrap); ``None`` weights every row 1.

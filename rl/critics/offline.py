@@ -58,7 +58,10 @@ class OfflineCritic(nn.Module):
         #: kept in the checkpoint: the safe selector executes the base for a critic shown no better than random
         self.within_state: dict[str, Any] | None = None
         self.features = FeatureBuilder(
-            layout, chunk_frame=cfg.chunk_frame, use_pose=cfg.use_pose, use_joints=cfg.use_joints,
+            layout,
+            chunk_frame=cfg.chunk_frame,
+            use_pose=cfg.use_pose,
+            use_joints=cfg.use_joints,
             object_block=cfg.object_block,
         )
 
@@ -80,8 +83,10 @@ class OfflineCritic(nn.Module):
         ``features.fit(td)`` folds into ``obs_norm`` and ``chunk_norm`` (for statistics over a stream)."""
         f = self.features
         group = td.get(keys.OBS)
-        return (Moments.of(f.raw_obs(group).float(), f.obs_norm.shape),
-                Moments.of(f.raw_chunk(td.get(keys.CHUNK).float(), f.pose_of(group)), f.chunk_norm.shape))
+        return (
+            Moments.of(f.raw_obs(group).float(), f.obs_norm.shape),
+            Moments.of(f.raw_chunk(td.get(keys.CHUNK).float(), f.pose_of(group)), f.chunk_norm.shape),
+        )
 
     # ---------------------------------------------------------------------------------- checks
     def check_inputs(self, obs: TensorDictBase, chunks: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
@@ -95,13 +100,13 @@ class OfflineCritic(nn.Module):
         batch = group["state"].shape[0]
         lay = self.layout
         if not isinstance(chunks, torch.Tensor):
-            raise TypeError(f"chunks must be a torch.Tensor [B, n, {lay.chunk_len}, {lay.action_dim}], got "
-                            f"{type(chunks).__module__.split('.')[0]}.{type(chunks).__name__} (torch.as_tensor(x) converts an array)")
+            raise TypeError(
+                f"chunks must be a torch.Tensor [B, n, {lay.chunk_len}, {lay.action_dim}], got "
+                f"{type(chunks).__module__.split('.')[0]}.{type(chunks).__name__} (torch.as_tensor(x) converts an array)"
+            )
         if chunks.dim() != 4:
             shape = list(chunks.shape)
-            raise ValueError(
-                f"chunks must be [B, n, T, D] = [B, n, {lay.chunk_len}, {lay.action_dim}], got {shape}"
-            )
+            raise ValueError(f"chunks must be [B, n, T, D] = [B, n, {lay.chunk_len}, {lay.action_dim}], got {shape}")
         if chunks.shape[0] != batch or tuple(chunks.shape[2:]) != (lay.chunk_len, lay.action_dim):
             raise ValueError(
                 f"chunks shape {list(chunks.shape)} does not match the critic: expected "
@@ -145,9 +150,7 @@ class OfflineCritic(nn.Module):
             self.dataset_hash = str(dataset_hash)
         norm_names = self._normalizer_names()
         state = {k: v.detach().cpu() for k, v in self.state_dict().items()}
-        normalization = {
-            n: {k[len(n) + 1 :]: v for k, v in state.items() if k.startswith(n + ".")} for n in norm_names
-        }
+        normalization = {n: {k[len(n) + 1 :]: v for k, v in state.items() if k.startswith(n + ".")} for n in norm_names}
         weights = {k: v for k, v in state.items() if not any(k.startswith(n + ".") for n in norm_names)}
         body: dict[str, Any] = {
             "critic": self.name,

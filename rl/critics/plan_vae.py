@@ -119,9 +119,7 @@ class PlanVAE(nn.Module):
     def sample_prior(self, obs: torch.Tensor, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """``n`` squashed plans per state from the prior: ``[B, O] -> [B, n, L]``."""
         mu, log_std = self.prior_params(obs)
-        eps = torch.randn(
-            (obs.shape[0], n, self.latent_dim), generator=generator, device=obs.device, dtype=obs.dtype
-        )
+        eps = torch.randn((obs.shape[0], n, self.latent_dim), generator=generator, device=obs.device, dtype=obs.dtype)
         return torch.tanh(mu.unsqueeze(1) + log_std.exp().unsqueeze(1) * eps)
 
     def loss(

@@ -33,13 +33,28 @@ from rl.registry import Part, Registry
 
 CRITICS = Registry("critic", group="critic")
 
-CRITICS.register("mc", config="rl.critics.config:MCConfig", build="rl.critics.mc:MCCritic", load="rl.critics.mc:MCCritic.from_checkpoint",
-                 train="rl.critics.train_mc:fit_mc")
-CRITICS.register("cql_latent", config="rl.critics.config:CQLLatentConfig", build="rl.critics.latent:LatentPlanCritic",
-                 load="rl.critics.latent:LatentPlanCritic.from_checkpoint", train="rl.critics.train_latent:fit_latent",
-                 required_keys=(keys.REWARD_K, keys.EXEC_LEN, keys.DONE_K, keys.EPISODE, keys.DECISION_T, keys.NEXT_STATE))
-CRITICS.register("sb3_q", load="rl.critics.sb3_q:SB3QCritic.load", scorer="rl.critics.sb3_q:base_q_critic",
-                 suffixes=(".zip",), scores_offline=True)
+CRITICS.register(
+    "mc",
+    config="rl.critics.config:MCConfig",
+    build="rl.critics.mc:MCCritic",
+    load="rl.critics.mc:MCCritic.from_checkpoint",
+    train="rl.critics.train_mc:fit_mc",
+)
+CRITICS.register(
+    "cql_latent",
+    config="rl.critics.config:CQLLatentConfig",
+    build="rl.critics.latent:LatentPlanCritic",
+    load="rl.critics.latent:LatentPlanCritic.from_checkpoint",
+    train="rl.critics.train_latent:fit_latent",
+    required_keys=(keys.REWARD_K, keys.EXEC_LEN, keys.DONE_K, keys.EPISODE, keys.DECISION_T, keys.NEXT_STATE),
+)
+CRITICS.register(
+    "sb3_q",
+    load="rl.critics.sb3_q:SB3QCritic.load",
+    scorer="rl.critics.sb3_q:base_q_critic",
+    suffixes=(".zip",),
+    scores_offline=True,
+)
 
 
 def critic_part(name: str) -> Part:

@@ -37,8 +37,9 @@ class SB3QCritic:
         self.agent = policy
         self.dataset_hash = ""
         obs_dim = int(torch.tensor(policy.obs_shape).prod())
-        self.layout = ObsLayout(task="unknown", state_dim=obs_dim, chunk_len=1, action_dim=policy.action_dim,
-                                has_pose=False, has_joints=False)
+        self.layout = ObsLayout(
+            task="unknown", state_dim=obs_dim, chunk_len=1, action_dim=policy.action_dim, has_pose=False, has_joints=False
+        )
         self.state_dim = obs_dim
 
     @classmethod

@@ -94,12 +94,23 @@ def train_critic(
     if state_names is None:
         state_names = task_state_names(task)
     table, train_rows, val_rows = _in_memory_table(cfg, train_td, val_td, task, state_names)
-    return train_critic_stream(cfg, table, train_rows, val_rows, progress=progress, logger=logger, task=task,
-                               state_names=state_names, dataset_hash=dataset_hash, task_frame=task_frame)
+    return train_critic_stream(
+        cfg,
+        table,
+        train_rows,
+        val_rows,
+        progress=progress,
+        logger=logger,
+        task=task,
+        state_names=state_names,
+        dataset_hash=dataset_hash,
+        task_frame=task_frame,
+    )
 
 
-def _in_memory_table(cfg: CriticConfig, train_td: TensorDictBase, val_td: TensorDictBase | None, task: str,
-                     state_names: Sequence[str] | None) -> tuple[TensorDictBase, torch.Tensor, torch.Tensor | None]:
+def _in_memory_table(
+    cfg: CriticConfig, train_td: TensorDictBase, val_td: TensorDictBase | None, task: str, state_names: Sequence[str] | None
+) -> tuple[TensorDictBase, torch.Tensor, torch.Tensor | None]:
     """``(table, train rows, val rows)``: ``train_td`` and ``val_td``, checked, as one CPU table."""
     _check_decisions(train_td, cfg, "train_td")
     layout = ObsLayout.from_decisions(train_td, task=task, state_names=state_names)
@@ -150,13 +161,24 @@ def train_critic_stream(
     (``latent_dim`` floats a row) stay in memory.
     """
     with flush_denormals():  # tiny gradients slow CPU steps many-fold (rl.device.flush_denormals)
-        return _train_critic_stream(cfg, table, train_rows, val_rows, progress=progress, logger=logger, task=task,
-                                    state_names=state_names, dataset_hash=dataset_hash, task_frame=task_frame,
-                                    stats_rows=stats_rows)
+        return _train_critic_stream(
+            cfg,
+            table,
+            train_rows,
+            val_rows,
+            progress=progress,
+            logger=logger,
+            task=task,
+            state_names=state_names,
+            dataset_hash=dataset_hash,
+            task_frame=task_frame,
+            stats_rows=stats_rows,
+        )
 
 
-def _train_critic_stream(cfg, table, train_rows, val_rows, *, progress, logger, task, state_names, dataset_hash,
-                         task_frame, stats_rows):
+def _train_critic_stream(
+    cfg, table, train_rows, val_rows, *, progress, logger, task, state_names, dataset_hash, task_frame, stats_rows
+):
     cfg = with_task_frame(CriticConfig.coerce(cfg), task_frame if task_frame is not None else config_task_frame(task))
     train_rows = _row_index(train_rows, table, "train_rows")
     val_rows = None if val_rows is None or val_rows.numel() == 0 else _row_index(val_rows, table, "val_rows")
@@ -180,8 +202,10 @@ def _train_critic_stream(cfg, table, train_rows, val_rows, *, progress, logger, 
 def _row_index(rows: torch.Tensor, table: TensorDictBase, what: str) -> torch.Tensor:
     """``rows`` as a 1-D int64 index of ``table``'s rows, checked (an empty or out-of-range index is an error)."""
     if not isinstance(rows, torch.Tensor) or rows.dtype.is_floating_point or rows.dim() != 1:
-        raise ValueError(f"{what} must be a 1-D integer tensor of row numbers, got {type(rows).__name__} "
-                         f"{getattr(rows, 'dtype', '')} {list(getattr(rows, 'shape', []))}")
+        raise ValueError(
+            f"{what} must be a 1-D integer tensor of row numbers, got {type(rows).__name__} "
+            f"{getattr(rows, 'dtype', '')} {list(getattr(rows, 'shape', []))}"
+        )
     if rows.numel() == 0:
         raise ValueError(f"{what} is empty: the critic needs at least one training row")
     n = int(table.shape[0])

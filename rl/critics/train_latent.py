@@ -42,8 +42,16 @@ from rl.data.table import iter_chunks as table_chunks
 _BACKUP_COLUMNS = (keys.RETURN_TO_GO, keys.REWARD_K, keys.EXEC_LEN, keys.DONE_K, keys.EPISODE, keys.DECISION_T)
 
 
-def fit_latent(critic: LatentPlanCritic, cfg: CQLLatentConfig, table: TensorDictBase, train_rows: torch.Tensor,
-               val_rows: torch.Tensor | None, device: torch.device, loop: Loop, stats_rows: int) -> None:
+def fit_latent(
+    critic: LatentPlanCritic,
+    cfg: CQLLatentConfig,
+    table: TensorDictBase,
+    train_rows: torch.Tensor,
+    val_rows: torch.Tensor | None,
+    device: torch.device,
+    loop: Loop,
+    stats_rows: int,
+) -> None:
     """Fit ``critic`` in place on rows ``train_rows`` of the decision table ``table`` (its
     statistics included), validating on ``val_rows`` (``None``: no validation figures)."""
     critic.fit_statistics_stream(table_chunks(table.select(keys.OBS, keys.CHUNK), train_rows, stats_rows))
@@ -69,8 +77,9 @@ class _Transitions:
     :meth:`encode` ran, the plans ``z`` / ``z'``, in memory; the standardised features through
     :meth:`features`, :meth:`obs_at` and :meth:`next_obs_at`, gathered and computed per batch."""
 
-    def __init__(self, critic: LatentPlanCritic, table: TensorDictBase, rows: torch.Tensor, cfg: CQLLatentConfig,
-                 device: torch.device) -> None:
+    def __init__(
+        self, critic: LatentPlanCritic, table: TensorDictBase, rows: torch.Tensor, cfg: CQLLatentConfig, device: torch.device
+    ) -> None:
         f = critic.features
         _next_group(table, f.needs_pose, f.use_joints)  # the same check, before any training
         self.critic, self.rows = critic, rows
@@ -149,7 +158,11 @@ def _next_group(td: TensorDictBase, needs_pose: bool, needs_joints: bool) -> Ten
 
 
 def _cql_batch_loss(
-    critic: LatentPlanCritic, cfg: CQLLatentConfig, data: _Transitions, idx: torch.Tensor, gen: torch.Generator,
+    critic: LatentPlanCritic,
+    cfg: CQLLatentConfig,
+    data: _Transitions,
+    idx: torch.Tensor,
+    gen: torch.Generator,
     obs: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """CQL(H) loss of rows ``idx``; ``obs``: their standardised observations when already at hand."""
@@ -167,8 +180,15 @@ def _cql_batch_loss(
     return cql_h_loss(q_data, q_random, target, cql_weight=cfg.cql_weight, temperature=cfg.cql_temperature)
 
 
-def _fit_vae(critic: LatentPlanCritic, cfg: CQLLatentConfig, train: _Transitions, val: _Transitions | None,
-             device: torch.device, loop: Loop, gen: torch.Generator) -> None:
+def _fit_vae(
+    critic: LatentPlanCritic,
+    cfg: CQLLatentConfig,
+    train: _Transitions,
+    val: _Transitions | None,
+    device: torch.device,
+    loop: Loop,
+    gen: torch.Generator,
+) -> None:
     """Phase 1: the plan VAE's warm start (BC of the decoder, prior over plans)."""
     n = len(train)
     vae_params = list(critic.vae.parameters())
@@ -189,8 +209,15 @@ def _fit_vae(critic: LatentPlanCritic, cfg: CQLLatentConfig, train: _Transitions
         loop.record(row)
 
 
-def _fit_cql(critic: LatentPlanCritic, cfg: CQLLatentConfig, train: _Transitions, val: _Transitions | None,
-             device: torch.device, loop: Loop, gen: torch.Generator) -> None:
+def _fit_cql(
+    critic: LatentPlanCritic,
+    cfg: CQLLatentConfig,
+    train: _Transitions,
+    val: _Transitions | None,
+    device: torch.device,
+    loop: Loop,
+    gen: torch.Generator,
+) -> None:
     """Phase 2: CQL(H) on the twin Q nets over the frozen plans, Polyak-averaged target nets."""
     n = len(train)
     q_params = list(critic.q.parameters())

@@ -47,8 +47,16 @@ from rl.data.table import iter_chunks as table_chunks
 _TRAINED_PREFIXES = ("ensemble.", "baseline.")
 
 
-def fit_mc(critic: MCCritic, cfg: MCConfig, table: TensorDictBase, train_rows: torch.Tensor, val_rows: torch.Tensor | None,
-           device: torch.device, loop: Loop, stats_rows: int) -> None:
+def fit_mc(
+    critic: MCCritic,
+    cfg: MCConfig,
+    table: TensorDictBase,
+    train_rows: torch.Tensor,
+    val_rows: torch.Tensor | None,
+    device: torch.device,
+    loop: Loop,
+    stats_rows: int,
+) -> None:
     """Fit ``critic`` in place on rows ``train_rows`` of the decision table ``table`` (its
     statistics included), validating on ``val_rows`` (``None``: no validation figures)."""
     critic.fit_statistics_stream(table_chunks(table.select(keys.OBS, keys.CHUNK, keys.RETURN_TO_GO), train_rows, stats_rows))
@@ -110,8 +118,9 @@ class _Rows:
         return self._inputs(self.rows[start:stop]), self.returns[start:stop]
 
 
-def _train_mc(critic: MCCritic, cfg: MCConfig, fit: _Rows, stop: _Rows | None, val: _Rows | None, device: torch.device,
-              loop: Loop) -> None:
+def _train_mc(
+    critic: MCCritic, cfg: MCConfig, fit: _Rows, stop: _Rows | None, val: _Rows | None, device: torch.device, loop: Loop
+) -> None:
     critic.to(device)
     gen = torch.Generator().manual_seed(cfg.seed)
     if not critic.advantage:
@@ -126,8 +135,17 @@ def _train_mc(critic: MCCritic, cfg: MCConfig, fit: _Rows, stop: _Rows | None, v
     critic.stage = "all"
 
 
-def _fit_mc_stage(critic: MCCritic, cfg: MCConfig, fit: _Rows, stop: _Rows | None, val: _Rows | None,
-                  device: torch.device, loop: Loop, gen: torch.Generator, phase: str) -> None:
+def _fit_mc_stage(
+    critic: MCCritic,
+    cfg: MCConfig,
+    fit: _Rows,
+    stop: _Rows | None,
+    val: _Rows | None,
+    device: torch.device,
+    loop: Loop,
+    gen: torch.Generator,
+    phase: str,
+) -> None:
     """Epochs of minibatch steps on ``critic.parameters_to_train()``, early-stopped on ``stop``."""
     params = critic.parameters_to_train()
     opt = optimiser(params, cfg.lr, cfg.weight_decay)
@@ -152,8 +170,9 @@ def _fit_mc_stage(critic: MCCritic, cfg: MCConfig, fit: _Rows, stop: _Rows | Non
             row["stop_loss"] = stop_loss
             if stop_loss < best_loss:
                 best_loss, best_epoch = stop_loss, epoch + 1
-                best_state = {name: t.detach().clone() for name, t in critic.state_dict().items()
-                              if name.startswith(_TRAINED_PREFIXES)}
+                best_state = {
+                    name: t.detach().clone() for name, t in critic.state_dict().items() if name.startswith(_TRAINED_PREFIXES)
+                }
         if val is not None:
             row.update(_eval_mc(critic, cfg, val))
         loop.record(row)

@@ -39,8 +39,7 @@ from rl.ranking import ranking_intervals, regret_ratio, top1_agreement, within_s
 from rl.seeding import digest, mix
 
 #: the figures reported per critic, each with a ``<name>_ci`` bootstrap interval
-FIGURES = (("within_state_spearman", within_state_spearman), ("top1_agreement", top1_agreement),
-           ("regret_ratio", regret_ratio))
+FIGURES = (("within_state_spearman", within_state_spearman), ("top1_agreement", top1_agreement), ("regret_ratio", regret_ratio))
 
 
 # ----------------------------------------------------------------------------- states
@@ -53,8 +52,9 @@ def candidate_spread(cands: torch.Tensor) -> torch.Tensor:
     return gap.abs().flatten(1).amax(1)
 
 
-def informative_states(policy, decisions: TensorDictBase, m_states: int, n_cand: int, seed: int,
-                       min_spread: float) -> tuple[TensorDictBase, torch.Tensor, dict[str, int]]:
+def informative_states(
+    policy, decisions: TensorDictBase, m_states: int, n_cand: int, seed: int, min_spread: float
+) -> tuple[TensorDictBase, torch.Tensor, dict[str, int]]:
     """Up to ``m_states`` open decision rows (the episode goes on after them) at which ``policy``'s
     ``n_cand`` candidates differ by more than ``min_spread`` (:func:`candidate_spread`). Rows are
     visited in a seeded random order, and each row's candidates are drawn from a noise seed of
@@ -85,8 +85,9 @@ def informative_states(policy, decisions: TensorDictBase, m_states: int, n_cand:
     return decisions[pick], cands, {"examined_states": examined, "close_candidate_states": close}
 
 
-def branch_specs(states: TensorDictBase, cands: torch.Tensor, rollouts: int, skip: Iterable[int] = (),
-                 common_noise: bool = False) -> list[dict]:
+def branch_specs(
+    states: TensorDictBase, cands: torch.Tensor, rollouts: int, skip: Iterable[int] = (), common_noise: bool = False
+) -> list[dict]:
     """The episode specs of the branched rollouts: episode ``(i * n + c) * R + r`` starts from
     state ``i``'s saved simulator state and executes candidate ``c`` first (``skip``: done ids).
 
@@ -104,9 +105,16 @@ def branch_specs(states: TensorDictBase, cands: torch.Tensor, rollouts: int, ski
                 if ep in done:
                     continue
                 shared = i * rollouts + r
-                specs.append({"episode": ep, "variant": int(st[keys.VARIANT]), "seed": shared if common_noise else ep,
-                              "state": st[keys.SIM_STATE].numpy(), "first_chunk": cands[i, c],
-                              **({"noise_key": shared} if common_noise else {})})
+                specs.append(
+                    {
+                        "episode": ep,
+                        "variant": int(st[keys.VARIANT]),
+                        "seed": shared if common_noise else ep,
+                        "state": st[keys.SIM_STATE].numpy(),
+                        "first_chunk": cands[i, c],
+                        **({"noise_key": shared} if common_noise else {}),
+                    }
+                )
     return specs
 
 
@@ -187,16 +195,20 @@ def verdict(figures: Mapping[str, Any], who: str = "critic") -> str | None:
     """The one-line warning when ``figures`` do not show a within-state ranking better than random, else ``None``."""
     ok = better_than_random(figures)
     if ok is None:
-        return (f"WARNING: {who}'s within-state ranking could not be measured (no state where the candidates' "
-                "returns differ): nothing shows that reranking with it beats a random pick")
+        return (
+            f"WARNING: {who}'s within-state ranking could not be measured (no state where the candidates' "
+            "returns differ): nothing shows that reranking with it beats a random pick"
+        )
     if ok:
         return None
     rr, rho = figures["regret_ratio_ci"], figures["within_state_spearman_ci"]
-    return (f"WARNING: {who} does not rank candidates at one state better than random (regret ratio "
-            f"{figures['regret_ratio']:.2f} [{rr[0]:.2f}, {rr[1]:.2f}], 1 = random; within-state Spearman "
-            f"{figures['within_state_spearman']:.2f} [{rho[0]:.2f}, {rho[1]:.2f}] over {figures['informative_states']} "
-            "states): reranking with it may make the policy worse; selector=safe falls back to the base where it is unsure, "
-            "more data or target=advantage may help")
+    return (
+        f"WARNING: {who} does not rank candidates at one state better than random (regret ratio "
+        f"{figures['regret_ratio']:.2f} [{rr[0]:.2f}, {rr[1]:.2f}], 1 = random; within-state Spearman "
+        f"{figures['within_state_spearman']:.2f} [{rho[0]:.2f}, {rho[1]:.2f}] over {figures['informative_states']} "
+        "states): reranking with it may make the policy worse; selector=safe falls back to the base where it is unsure, "
+        "more data or target=advantage may help"
+    )
 
 
 # ----------------------------------------------------------------------------- before deployment
@@ -244,14 +256,29 @@ def estimate(critic, ds: EpisodeDataset, val_episodes: Iterable[int], cfg: Withi
         return {**out, "informative_states": 0}
     specs = branch_specs(states, cands, cfg.rollouts, common_noise=cfg.common_noise)
     task = task_config(m.get("task_config") or {"name": ds.task})  # (an imported dataset may record no task config)
-    env = make_env(task_key(task), num_envs=min(cfg.envs, len(specs)), variant_set=str(m["variant_set"]),
-                   shaped_reward=bool(task.shaped_reward), **env_options(task))
-    runner = RolloutRunner(env, policy, replan_every=int(m["replan_every"]), gamma=float(m["gamma"]), record_sim_state=False,
-                           noise_seed=mix(int(seed), digest("within-state rollouts")))
+    env = make_env(
+        task_key(task),
+        num_envs=min(cfg.envs, len(specs)),
+        variant_set=str(m["variant_set"]),
+        shaped_reward=bool(task.shaped_reward),
+        **env_options(task),
+    )
+    runner = RolloutRunner(
+        env,
+        policy,
+        replan_every=int(m["replan_every"]),
+        gamma=float(m["gamma"]),
+        record_sim_state=False,
+        noise_seed=mix(int(seed), digest("within-state rollouts")),
+    )
     returns = {rec.episode: rec.episode_return for rec in runner.episodes([EpisodeSpec(**s) for s in specs])}
     env.close()
     truth = truth_matrix(returns, states.shape[0], cfg.n, cfg.rollouts)
     figures = ranking_figures(critic, states, cands, truth, seed)
     figures.pop("example", None)
-    return {**out, **figures, "constant_truth_states": int(states.shape[0] - figures["informative_states"]),
-            "better_than_random": better_than_random(figures)}
+    return {
+        **out,
+        **figures,
+        "constant_truth_states": int(states.shape[0] - figures["informative_states"]),
+        "better_than_random": better_than_random(figures),
+    }

@@ -18,7 +18,6 @@ from rl.envs.config import VariantSet, task_schema
 from rl.policies.config import policy_schema
 
 
-
 class WorkerStart(StrEnum):
     auto = "auto"
     fork = "fork"

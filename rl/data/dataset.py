@@ -33,8 +33,9 @@ def _by_episode(td: TensorDict) -> TensorDict:
     return td[torch.argsort(ep, stable=True)]
 
 
-def split_mask(episodes: torch.Tensor, variants: torch.Tensor | None, by: str = "episode", val_fraction: float = 0.2,
-               seed: int = 0) -> tuple[torch.Tensor, list[int], list[int]]:
+def split_mask(
+    episodes: torch.Tensor, variants: torch.Tensor | None, by: str = "episode", val_fraction: float = 0.2, seed: int = 0
+) -> tuple[torch.Tensor, list[int], list[int]]:
     """``(held-out row mask, held-out episodes, held-out variants)`` of rows with these per-row
     episode (and variant) ids: :func:`split_table`'s choice, from the id columns alone, so that a
     table too large for memory splits exactly as the same table in memory does."""
@@ -93,10 +94,14 @@ class EpisodeDataset:
         root = Path(path)
         mpath = root / store.MANIFEST
         if not mpath.exists():
-            raise FileNotFoundError(f"{root} is not a chunk-rerank dataset: no {store.MANIFEST} (collect one with rerank-collect)")
+            raise FileNotFoundError(
+                f"{root} is not a chunk-rerank dataset: no {store.MANIFEST} (collect one with rerank-collect)"
+            )
         manifest = json.loads(mpath.read_text())
         if manifest.get("schema_version") != store.SCHEMA_VERSION:
-            raise ValueError(f"{root}: schema_version {manifest.get('schema_version')} but this reader needs {store.SCHEMA_VERSION}")
+            raise ValueError(
+                f"{root}: schema_version {manifest.get('schema_version')} but this reader needs {store.SCHEMA_VERSION}"
+            )
         return cls(root, manifest, store.committed_shards(root))
 
     # ------------------------------------------------------------------ tables
@@ -133,8 +138,14 @@ class EpisodeDataset:
     @property
     def hash(self) -> str:
         """Identifies the data: manifest config plus the committed episode ids."""
-        return store.config_hash({"manifest": {k: v for k, v in self.manifest.items() if k not in ("episodes", "success_rate", "env_steps", "updated")},
-                                  "episodes": self.episode_ids()})
+        return store.config_hash(
+            {
+                "manifest": {
+                    k: v for k, v in self.manifest.items() if k not in ("episodes", "success_rate", "env_steps", "updated")
+                },
+                "episodes": self.episode_ids(),
+            }
+        )
 
     # ------------------------------------------------------------------ splits
     def split(self, by: str = "episode", val_fraction: float = 0.2, seed: int = 0, table: str = "decisions") -> Split:
@@ -161,12 +172,18 @@ class UnionDataset(EpisodeDataset):
             raise ValueError("a dataset union needs at least one dataset")
         first = parts[0]
         for other in parts[1:]:
-            diff = [f"{k}: {first.manifest.get(k)!r} vs {other.manifest.get(k)!r}" for k in self.MUST_AGREE
-                    if first.manifest.get(k) != other.manifest.get(k)]
+            diff = [
+                f"{k}: {first.manifest.get(k)!r} vs {other.manifest.get(k)!r}"
+                for k in self.MUST_AGREE
+                if first.manifest.get(k) != other.manifest.get(k)
+            ]
             if diff:
                 raise ValueError(f"{first.root} and {other.root} cannot train one model: " + "; ".join(diff))
-        manifest = {**first.manifest, "sources": [str(p.root) for p in parts],
-                    "policies": [p.manifest.get("policy") for p in parts]}
+        manifest = {
+            **first.manifest,
+            "sources": [str(p.root) for p in parts],
+            "policies": [p.manifest.get("policy") for p in parts],
+        }
         super().__init__(first.root, manifest, [s for p in parts for s in p.shards])
         self.parts = parts
 
@@ -226,8 +243,10 @@ def shared_columns(specs: Sequence[Mapping[Hashable, tuple]], names: Sequence[st
         kinds = {s[k] for s in specs if k in s}
         why = [f"missing from {', '.join(missing)}"] if missing else []
         if len(kinds) > 1:
-            why.append("differs: " + "; ".join(f"{n} {tuple(s[k][0])} {str(s[k][1]).replace('torch.', '')}"
-                                               for s, n in zip(specs, names) if k in s))
+            why.append(
+                "differs: "
+                + "; ".join(f"{n} {tuple(s[k][0])} {str(s[k][1]).replace('torch.', '')}" for s, n in zip(specs, names) if k in s)
+            )
         dropped[k] = ", ".join(why)
     return shared, dropped
 
@@ -240,8 +259,11 @@ def column_name(key: Hashable) -> str:
 def warn_dropped(dropped: Mapping[Hashable, str], table: str) -> None:
     """Say which columns a union leaves out of its ``table`` table, and why (one warning)."""
     what = "; ".join(f"{column_name(k)!r} ({why})" for k, why in dropped.items())
-    warnings.warn(f"the dataset union's {table} table leaves out the columns its parts do not share alike: {what}",
-                  UnionColumnsWarning, stacklevel=3)
+    warnings.warn(
+        f"the dataset union's {table} table leaves out the columns its parts do not share alike: {what}",
+        UnionColumnsWarning,
+        stacklevel=3,
+    )
 
 
 def open_datasets(paths) -> EpisodeDataset:

@@ -12,9 +12,21 @@ from rl import keys
 from rl.data.returns import discounted_window_sums
 
 
-def decision_rows(obs: TensorDict, next_obs: TensorDict, rewards: torch.Tensor, terminated: torch.Tensor,
-                  return_to_go: torch.Tensor, ts: list[int], chunks: torch.Tensor, *, success: bool, episode: int,
-                  variant: int, gamma: float, extras: Mapping[str, torch.Tensor | TensorDict] | None = None) -> TensorDict:
+def decision_rows(
+    obs: TensorDict,
+    next_obs: TensorDict,
+    rewards: torch.Tensor,
+    terminated: torch.Tensor,
+    return_to_go: torch.Tensor,
+    ts: list[int],
+    chunks: torch.Tensor,
+    *,
+    success: bool,
+    episode: int,
+    variant: int,
+    gamma: float,
+    extras: Mapping[str, torch.Tensor | TensorDict] | None = None,
+) -> TensorDict:
     """The decision rows of one episode of ``n`` steps, one tensor per key.
 
     ``obs`` / ``next_obs``: the step rows' observations and next observations ``[n]``; ``rewards``,

@@ -76,8 +76,16 @@ def step_windows(steps: TensorDict, chunk_len: int) -> TensorDict:
     _, slot = torch.unique(ep, return_inverse=True)
     succeeded = torch.zeros(int(slot.max()) + 1, dtype=torch.bool)
     succeeded[slot[steps.get(("next", "success")).reshape(n)]] = True
-    return TensorDict({keys.OBS: steps.get(keys.OBS), keys.CHUNK: steps.get(keys.TARGET)[window], keys.EPISODE: ep,
-                       keys.VARIANT: steps.get(keys.VARIANT), keys.SUCCESS: succeeded[slot]}, batch_size=[n])
+    return TensorDict(
+        {
+            keys.OBS: steps.get(keys.OBS),
+            keys.CHUNK: steps.get(keys.TARGET)[window],
+            keys.EPISODE: ep,
+            keys.VARIANT: steps.get(keys.VARIANT),
+            keys.SUCCESS: succeeded[slot],
+        },
+        batch_size=[n],
+    )
 
 
 def training_rows(ds: EpisodeDataset, rows: str) -> TensorDict:
@@ -203,21 +211,43 @@ def train_policy_from_config(cfg: TrainPolicyConfig | Mapping[str, Any]) -> tupl
     split = split_table(training_rows(ds, str(cfg.rows)), by="episode", val_fraction=float(cfg.val_fraction), seed=int(cfg.seed))
     (train, w_train), (val, w_val) = select_rows(split.train, outcomes, rule), select_rows(split.val, outcomes, rule)
     if train.shape[0] == 0:
-        raise ValueError(f"bc.filter={rule.filter} keeps no training episode of {cfg.dataset} "
-                         f"({int(outcomes.success.sum())} of {len(outcomes.episodes)} episodes succeeded)")
+        raise ValueError(
+            f"bc.filter={rule.filter} keeps no training episode of {cfg.dataset} "
+            f"({int(outcomes.success.sum())} of {len(outcomes.episodes)} episodes succeeded)"
+        )
     out = run_dir(cfg)
     collected = ds.manifest.get("task_config") or {}  # the task's frame as collected, where it names one
     frame = {k: collected[k] for k in ("chunk_frame", "object_block") if collected.get(k)} or None
-    policy, metrics = train_flow(flow_cfg, train, val, progress=bool(cfg.progress), task=ds.task, task_frame=frame,
-                                 init=init, weights=w_train, val_weights=w_val if val.shape[0] else None)
+    policy, metrics = train_flow(
+        flow_cfg,
+        train,
+        val,
+        progress=bool(cfg.progress),
+        task=ds.task,
+        task_frame=frame,
+        init=init,
+        weights=w_train,
+        val_weights=w_val if val.shape[0] else None,
+    )
     path = policy.save(out / "policy.pt")
     kept = outcomes.selected(rule)
-    metrics.update(dataset=ds.manifest.get("sources", str(ds.root)), dataset_hash=ds.hash, command_config=plain(cfg),
-                   init=None if init is None else str(Path(cfg.init).expanduser().resolve()),
-                   bc={"filter": rule.filter, "top_fraction": rule.top_fraction, "weighting": rule.weighting, "beta": rule.beta,
-                       "episodes": len(outcomes.episodes), "episodes_kept": len(kept),
-                       "successes": int(outcomes.success.sum()), "rows_kept": int(train.shape[0] + val.shape[0]),
-                       "train_episodes": sorted(torch.unique(train.get(keys.EPISODE)).tolist())})
+    metrics.update(
+        dataset=ds.manifest.get("sources", str(ds.root)),
+        dataset_hash=ds.hash,
+        command_config=plain(cfg),
+        init=None if init is None else str(Path(cfg.init).expanduser().resolve()),
+        bc={
+            "filter": rule.filter,
+            "top_fraction": rule.top_fraction,
+            "weighting": rule.weighting,
+            "beta": rule.beta,
+            "episodes": len(outcomes.episodes),
+            "episodes_kept": len(kept),
+            "successes": int(outcomes.success.sum()),
+            "rows_kept": int(train.shape[0] + val.shape[0]),
+            "train_episodes": sorted(torch.unique(train.get(keys.EPISODE)).tolist()),
+        },
+    )
     write_json(out / "metrics.json", metrics)
     print(f"flow policy: final val loss {metrics['val_loss'][-1] if metrics.get('val_loss') else float('nan'):.4f}")
     print(f"checkpoint: {path}")

@@ -87,8 +87,13 @@ def _child(target: WorkerTarget, args: tuple, worker: int, queue) -> None:
     queue.put(("done", worker))
 
 
-def run_workers(target: WorkerTarget, worker_args: list[tuple], handle: Callable[[str, Any], None], what: str = "worker",
-                start_method: str = "spawn") -> None:
+def run_workers(
+    target: WorkerTarget,
+    worker_args: list[tuple],
+    handle: Callable[[str, Any], None],
+    what: str = "worker",
+    start_method: str = "spawn",
+) -> None:
     """Run ``target(*worker_args[w])`` for every worker ``w``, handing every message to ``handle``."""
     if start_method not in mp.get_all_start_methods():
         raise ValueError(f"start_method {start_method!r} is not available here; choose one of {mp.get_all_start_methods()}")
@@ -103,8 +108,9 @@ def run_workers(target: WorkerTarget, worker_args: list[tuple], handle: Callable
 
     def check() -> None:
         if any(p.exitcode not in (None, 0) for p in procs):
-            raise RuntimeError(f"a {what} process failed (exit codes {[p.exitcode for p in procs]}); "
-                               "finished episodes are kept, rerun to resume")
+            raise RuntimeError(
+                f"a {what} process failed (exit codes {[p.exitcode for p in procs]}); finished episodes are kept, rerun to resume"
+            )
 
     def receive(timeout: float | None, check_exits: bool = True) -> bool:
         """Handle one message of the spawned workers (whole: an interrupt waits for its end); False when none came."""

@@ -22,7 +22,7 @@ results, and the caller drops what it has already committed (the collector check
 so the dataset ends with each episode exactly once.
 
 Progress and interrupts: a collection worker reports its finished episodes to the driver's bar
-at most every ``ray.progress_every_s`` seconds (:class:`rl.data.collection.EpisodeReports`), so
+at most every ``ray.progress_every_s`` seconds (:class:`rl.data.collect_worker.EpisodeReports`), so
 that the bar moves per episode without a message per episode. Ray's driver sets its own SIGTERM
 handler in ``ray.init``; :func:`ray_runtime` puts a command's interrupt handling
 (:mod:`rl.interrupts`) back, and an interrupted driver cancels its tasks, keeping what it handled.
@@ -115,12 +115,18 @@ def check_ray_config(ray_cfg: RayConfig | Mapping[str, Any] | None) -> RayConfig
         cfg = RayConfig(**dict(ray_cfg))
     address = cfg.address
     if address is not None and address != "auto" and not (isinstance(address, str) and ":" in address):
-        raise ValueError(f"ray.address must be null (start a local Ray), 'auto' (join this node's cluster) or 'HOST:PORT', got {address!r}")
+        raise ValueError(
+            f"ray.address must be null (start a local Ray), 'auto' (join this node's cluster) or 'HOST:PORT', got {address!r}"
+        )
     if float(cfg.cpus_per_worker) < 0 or int(cfg.max_retries) < 0 or float(cfg.progress_every_s) < 0:
-        raise ValueError(f"ray.cpus_per_worker, ray.max_retries and ray.progress_every_s must be >= 0, got "
-                         f"{cfg.cpus_per_worker}, {cfg.max_retries} and {cfg.progress_every_s}")
+        raise ValueError(
+            f"ray.cpus_per_worker, ray.max_retries and ray.progress_every_s must be >= 0, got "
+            f"{cfg.cpus_per_worker}, {cfg.max_retries} and {cfg.progress_every_s}"
+        )
     if cfg.num_cpus is not None and address is not None:
-        raise ValueError("ray.num_cpus sizes a Ray started here (address: null); a cluster's CPUs are set by `ray start --num-cpus`")
+        raise ValueError(
+            "ray.num_cpus sizes a Ray started here (address: null); a cluster's CPUs are set by `ray start --num-cpus`"
+        )
     return cfg
 
 
@@ -232,13 +238,22 @@ def _task(target: WorkerTarget, args: tuple) -> Iterator[Message]:
     yield from target(*materialise_files(args, ray.get))
 
 
-def run_ray_workers(target: WorkerTarget, worker_args: list[tuple], handle: Callable[[str, Any], None],
-                    what: str, ray_cfg: RayConfig | Mapping[str, Any] | None) -> None:
+def run_ray_workers(
+    target: WorkerTarget,
+    worker_args: list[tuple],
+    handle: Callable[[str, Any], None],
+    what: str,
+    ray_cfg: RayConfig | Mapping[str, Any] | None,
+) -> None:
     """:func:`rl.data.pool.run_workers` on Ray: one task per entry of ``worker_args``."""
     cfg = check_ray_config(ray_cfg)
     with ray_runtime(cfg) as ray:
-        options: dict[str, Any] = {"num_cpus": float(cfg.cpus_per_worker), "max_retries": int(cfg.max_retries),
-                                   "num_returns": "streaming", "name": f"chunk_rerank_{what}"}
+        options: dict[str, Any] = {
+            "num_cpus": float(cfg.cpus_per_worker),
+            "max_retries": int(cfg.max_retries),
+            "num_returns": "streaming",
+            "name": f"chunk_rerank_{what}",
+        }
         if cfg.memory_per_worker_mb:
             options["memory"] = int(cfg.memory_per_worker_mb) * 2**20
         if cfg.resources_per_worker:
@@ -270,8 +285,10 @@ def _stream(ray, pending: list, handle: Callable[[str, Any], None], what: str, m
                 raise
             except ray.exceptions.RayError as e:  # the worker process or its node died past the retries
                 _cancel(ray, pending)
-                raise RuntimeError(f"a Ray {what} task failed after {max_retries} retries ({type(e).__name__}: "
-                                   f"{str(e).splitlines()[0] if str(e) else ''}); finished episodes are kept, rerun to resume") from e
+                raise RuntimeError(
+                    f"a Ray {what} task failed after {max_retries} retries ({type(e).__name__}: "
+                    f"{str(e).splitlines()[0] if str(e) else ''}); finished episodes are kept, rerun to resume"
+                ) from e
             with interrupts.deferred():
                 handle(kind, payload)
 
@@ -286,9 +303,11 @@ def check_feasible(ray, options: Mapping[str, Any]) -> None:
     short = {k: v for k, v in need.items() if v > 0 and max((r.get(k, 0.0) for r in nodes), default=0.0) < v}
     if short:
         offered = sorted({k for r in nodes for k in r if not k.startswith("node:")})
-        raise ValueError(f"no node of the Ray cluster can host a worker asking for {short} (ray.cpus_per_worker, "
-                         f"ray.memory_per_worker_mb, ray.resources_per_worker); its nodes offer {offered}: lower the "
-                         "request, or start nodes with more (ray start --num-cpus / --resources='{\"name\": n}')")
+        raise ValueError(
+            f"no node of the Ray cluster can host a worker asking for {short} (ray.cpus_per_worker, "
+            f"ray.memory_per_worker_mb, ray.resources_per_worker); its nodes offer {offered}: lower the "
+            "request, or start nodes with more (ray start --num-cpus / --resources='{\"name\": n}')"
+        )
 
 
 def _cancel(ray, pending: list) -> None:

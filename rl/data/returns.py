@@ -36,5 +36,6 @@ def discounted_window_sums(rewards: torch.Tensor, starts: list[int], ends: list[
     ops cost more than the rest of an episode's decision rows.
     """
     hits = torch.nonzero(rewards != 0).flatten().tolist()  # NaN is != 0: it takes the full path
-    return [discounted_window_sum(rewards, s, e - s, gamma) if any(s <= j < e for j in hits) else 0.0
-            for s, e in zip(starts, ends)]
+    return [
+        discounted_window_sum(rewards, s, e - s, gamma) if any(s <= j < e for j in hits) else 0.0 for s, e in zip(starts, ends)
+    ]

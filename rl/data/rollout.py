@@ -24,6 +24,7 @@ from tensordict import TensorDict
 from rl import keys
 from rl.data.decisions import decision_rows
 from rl.data.returns import discounted_return_to_go
+from rl.data.rollout_slots import Slots
 from rl.envs.env import TaskEnv
 from rl.envs.gym_env import GymTaskEnv
 from rl.envs.registry import task_class
@@ -99,66 +100,11 @@ def state_digest(state: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(state, dtype=np.float64).tobytes()).hexdigest()[:16]
 
 
-def _ring_rows(ring: torch.Tensor, start: int, stop: int, slot: int) -> torch.Tensor:
-    """Rows ``start .. stop - 1`` (global step indices, ``stop - start <= len(ring)``) of column
-    ``slot`` of a circular buffer ``[R, B, ...]``, as a fresh contiguous tensor: one or two slices
-    (a gather of ``arange(start, stop) % R`` cost more)."""
-    r = ring.shape[0]
-    a, n = start % r, stop - start
-    fresh = torch.contiguous_format
-    if a + n <= r:
-        return ring[a : a + n, slot].clone(memory_format=fresh)  # a copy: the ring is overwritten later
-    return torch.cat([ring[a:, slot], ring[: a + n - r, slot]])
-
-
 def _task_env(env) -> TaskEnv | GymTaskEnv:
     base = getattr(env, "base_env", env)
     if not isinstance(base, (TaskEnv, GymTaskEnv)):
         raise TypeError(f"rollouts need a TaskEnv (optionally transformed) or a GymTaskEnv, got {type(base).__name__}")
     return base
-
-
-@dataclass
-class _Slots:
-    """What a rollout keeps per slot, and the circular step buffers ``[ring, B, ...]``: a step is recorded
-    batch-wide (one copy per key), an episode's rows cut out when it ends (per-slot TensorDict
-    indexing on every step cost more than the physics)."""
-
-    queue: Iterator[EpisodeSpec]
-    ring: int  # rows per buffer: more than an episode's steps
-    spec: list[EpisodeSpec | None]  # None: no episode in flight
-    decisions: list[list[dict]]
-    t: np.ndarray  # step of the slot's episode
-    g0: np.ndarray  # global step index at which the slot's episode began
-    digest: list[str]
-    chunk_pos: np.ndarray  # the next step of the slot's chunk
-    chunk: torch.Tensor | None = None  # [B, T, D] once the policy was first called
-    buf: dict[str, torch.Tensor] = field(default_factory=dict)
-    g: int = 0  # global step index
-
-    @classmethod
-    def of(cls, queue: Iterator[EpisodeSpec], b: int, ring: int) -> _Slots:
-        """``b`` slots with no episode yet."""
-        return cls(queue, ring, [None] * b, [[] for _ in range(b)], np.zeros(b, dtype=np.int64),
-                   np.zeros(b, dtype=np.int64), [""] * b, np.zeros(b, dtype=np.int64))
-
-    def idle(self) -> bool:
-        """No slot has an episode in flight."""
-        return all(s is None for s in self.spec)
-
-    def active(self) -> list[int]:
-        """The slots with an episode in flight."""
-        return [i for i in range(len(self.spec)) if self.spec[i] is not None]
-
-    def record(self, name: str, value: torch.Tensor) -> None:
-        """Step ``g``'s batch-wide ``value`` of column ``name``."""
-        if name not in self.buf:
-            self.buf[name] = torch.zeros(self.ring, *value.shape, dtype=value.dtype)
-        self.buf[name][self.g % self.ring] = value
-
-    def cut(self, i: int) -> dict[str, torch.Tensor]:
-        """Slot ``i``'s rows of its episode so far, per column."""
-        return {name: _ring_rows(t, int(self.g0[i]), self.g, i) for name, t in self.buf.items()}
 
 
 class RolloutRunner:
@@ -187,8 +133,16 @@ class RolloutRunner:
     ``noise_seed=None`` leaves the policy to its own generator.
     """
 
-    def __init__(self, env, policy, replan_every: int = 8, gamma: float = 0.99, record_sim_state: bool = True,
-                 align_decisions: bool = False, noise_seed: int | None = 0):
+    def __init__(
+        self,
+        env,
+        policy,
+        replan_every: int = 8,
+        gamma: float = 0.99,
+        record_sim_state: bool = True,
+        align_decisions: bool = False,
+        noise_seed: int | None = 0,
+    ):
         self.env = env
         self.noise_seed = None if noise_seed is None else int(noise_seed)
         self.align_decisions = bool(align_decisions)
@@ -217,7 +171,7 @@ class RolloutRunner:
         """Run every spec, yielding each episode as it finishes (in order of finishing)."""
         env, tenv = self.env, self.task_env
         b = tenv.num_envs
-        slots = _Slots.of(iter(specs), b, ring=tenv.task_cls.max_steps + 2)
+        slots = Slots.of(iter(specs), b, ring=tenv.task_cls.max_steps + 2)
         self._start(slots, list(range(b)))
         self.policy.reset(b)
         obs = tenv.observation()
@@ -260,7 +214,7 @@ class RolloutRunner:
                 obs = tenv.observation()
 
     # ------------------------------------------------------------------ the steps of a rollout
-    def _start(self, slots: _Slots, which: list[int]) -> list[int]:
+    def _start(self, slots: Slots[EpisodeSpec], which: list[int]) -> list[int]:
         """Give each slot of ``which`` the next spec (``None`` once they run out) and reset the slots that
         got one, in one env reset whose echo is checked; returns those slots."""
         tenv = self.task_env
@@ -288,7 +242,7 @@ class RolloutRunner:
                 slots.digest[i] = start_digest(self.env, i)
         return started
 
-    def _decide(self, slots: _Slots, obs: TensorDict, deciding: list[int]) -> None:
+    def _decide(self, slots: Slots[EpisodeSpec], obs: TensorDict, deciding: list[int]) -> None:
         """One policy call for the deciding slots: their new chunks (a spec's ``first_chunk`` at its first
         decision) and a decision row each."""
         tenv = self.task_env
@@ -301,9 +255,13 @@ class RolloutRunner:
             sub.set(keys.SIM_STATE, torch.stack([states[i] for i in deciding]))
         if self.noise_seed is not None:
             sub = sub.copy()
-            sub.set(keys.NOISE_SEED, torch.tensor(
-                [mix(self.noise_seed, _noise_id(slots.spec[i]), slots.spec[i].seed, int(slots.t[i])) for i in deciding],
-                dtype=torch.int64))
+            sub.set(
+                keys.NOISE_SEED,
+                torch.tensor(
+                    [mix(self.noise_seed, _noise_id(slots.spec[i]), slots.spec[i].seed, int(slots.t[i])) for i in deciding],
+                    dtype=torch.int64,
+                ),
+            )
         new = self.policy.sample(sub, 1)[:, 0]
         info = getattr(self.policy, "last_decision_info", None)
         if slots.chunk is None:
@@ -323,8 +281,9 @@ class RolloutRunner:
                 row[keys.SIM_STATE] = states[i]
             slots.decisions[i].append(row)
 
-    def _action(self, slots: _Slots, obs: TensorDict, obs_names: list[str],
-                pose_space: bool) -> tuple[TensorDict, torch.Tensor]:
+    def _action(
+        self, slots: Slots[EpisodeSpec], obs: TensorDict, obs_names: list[str], pose_space: bool
+    ) -> tuple[TensorDict, torch.Tensor]:
         """This step's input to ``env.step`` and its targets ``[B, D]``: each slot's next chunk step, a
         slot without an episode holding still (its current pose or joints, and masked out)."""
         b = self.task_env.num_envs
@@ -347,8 +306,9 @@ class RolloutRunner:
             td.set(keys.STEP_MASK, held)
         return td, target
 
-    def _record_step(self, slots: _Slots, obs: TensorDict, nxt: TensorDict, obs_names: list[str],
-                     target: torch.Tensor) -> None:
+    def _record_step(
+        self, slots: Slots[EpisodeSpec], obs: TensorDict, nxt: TensorDict, obs_names: list[str], target: torch.Tensor
+    ) -> None:
         """The step's batch-wide columns into the ring buffers (the step rows of every slot at once)."""
         for name in obs_names:
             slots.record("obs." + name, obs[keys.OBS, name])
@@ -365,7 +325,10 @@ class RolloutRunner:
         n = cut[keys.TARGET].shape[0]
         obs_of = lambda prefix: TensorDict({k: cut[f"{prefix}.{k}"] for k in OBS_NAMES if f"{prefix}.{k}" in cut}, batch_size=[n])  # noqa: E731
         nxt = TensorDict(
-            {keys.OBS: obs_of("next.obs"), **{k: cut["next." + k] for k in ("reward", "done", "terminated", "truncated", "success")}},
+            {
+                keys.OBS: obs_of("next.obs"),
+                **{k: cut["next." + k] for k in ("reward", "done", "terminated", "truncated", "success")},
+            },
             batch_size=[n],
         )
         rewards = nxt["reward"].reshape(n)
@@ -388,11 +351,32 @@ class RolloutRunner:
         if keys.DIK_POSITION_ERROR in cut:
             steps.set(keys.DIK_POSITION_ERROR, cut[keys.DIK_POSITION_ERROR])
             steps.set(keys.DIK_ORIENTATION_ERROR, cut[keys.DIK_ORIENTATION_ERROR])
-        extras = {name: torch.stack([d[name] for d in decisions]) for name in (keys.SIM_STATE, keys.DECISION_INFO)
-                  if decisions and name in decisions[0]}
-        dec = decision_rows(obs_of("obs"), nxt[keys.OBS], rewards, nxt["terminated"].reshape(n), rtg,
-                            [d[keys.DECISION_T] for d in decisions], torch.stack([d[keys.CHUNK] for d in decisions]),
-                            success=success, episode=spec.episode, variant=spec.variant, gamma=self.gamma, extras=extras)
-        return EpisodeRecord(spec.episode, spec.variant, success, steps, dec, episode_return=float(rewards.double().sum()),
-                             discounted_return=float(rtg[0]) if n else 0.0, start_digest=digest)
-
+        extras = {
+            name: torch.stack([d[name] for d in decisions])
+            for name in (keys.SIM_STATE, keys.DECISION_INFO)
+            if decisions and name in decisions[0]
+        }
+        dec = decision_rows(
+            obs_of("obs"),
+            nxt[keys.OBS],
+            rewards,
+            nxt["terminated"].reshape(n),
+            rtg,
+            [d[keys.DECISION_T] for d in decisions],
+            torch.stack([d[keys.CHUNK] for d in decisions]),
+            success=success,
+            episode=spec.episode,
+            variant=spec.variant,
+            gamma=self.gamma,
+            extras=extras,
+        )
+        return EpisodeRecord(
+            spec.episode,
+            spec.variant,
+            success,
+            steps,
+            dec,
+            episode_return=float(rewards.double().sum()),
+            discounted_return=float(rtg[0]) if n else 0.0,
+            start_digest=digest,
+        )

@@ -23,12 +23,12 @@ from rl.data.ray_pool import Backend, RayConfig
 @dataclass
 class RunConfig:
     """Attributes:
-        seed: the run's seed (every draw of the command derives from it, :mod:`rl.seeding`).
-        progress: show progress bars.
-        torch_threads: ``"auto"`` or a positive integer (:func:`rl.threads.choose_threads`). ``auto``:
-            the usable cores shared among the command's worker processes, at least 1 (collection,
-            evaluation); half the usable cores, at least 1, for training (``rerank-train-critic``,
-            ``rerank-train-policy``, ``rerank-improve``'s fine-tuning and retraining).
+    seed: the run's seed (every draw of the command derives from it, :mod:`rl.seeding`).
+    progress: show progress bars.
+    torch_threads: ``"auto"`` or a positive integer (:func:`rl.threads.choose_threads`). ``auto``:
+        the usable cores shared among the command's worker processes, at least 1 (collection,
+        evaluation); half the usable cores, at least 1, for training (``rerank-train-critic``,
+        ``rerank-train-policy``, ``rerank-improve``'s fine-tuning and retraining).
     """
 
     seed: int = 0
@@ -39,13 +39,13 @@ class RunConfig:
 @dataclass
 class PoolConfig:
     """Attributes:
-        workers: worker processes (or Ray tasks at once).
-        backend: ``local``: worker processes on this machine. ``ray``: one Ray task per worker, on a
-            Ray started here (``ray.address: null``) or a cluster (``auto`` / ``HOST:PORT``); the
-            workers send their results to the command's process, which writes them, so the nodes
-            need no shared filesystem (docs/scaling.md).
-        ray: the Ray cluster's address, resources and retries (:class:`~rl.data.ray_pool.RayConfig`),
-            read with ``backend=ray``.
+    workers: worker processes (or Ray tasks at once).
+    backend: ``local``: worker processes on this machine. ``ray``: one Ray task per worker, on a
+        Ray started here (``ray.address: null``) or a cluster (``auto`` / ``HOST:PORT``); the
+        workers send their results to the command's process, which writes them, so the nodes
+        need no shared filesystem (docs/scaling.md).
+    ray: the Ray cluster's address, resources and retries (:class:`~rl.data.ray_pool.RayConfig`),
+        read with ``backend=ray``.
     """
 
     workers: int = 2
@@ -58,9 +58,9 @@ class PoolConfig:
 @dataclass
 class RolloutConfig:
     """Attributes:
-        gamma: the discount of returns to go.
-        replan_every: steps executed of each chunk before the policy is asked again (the first k
-            steps of each T-step chunk, then decide again; at most its chunk length).
+    gamma: the discount of returns to go.
+    replan_every: steps executed of each chunk before the policy is asked again (the first k
+        steps of each T-step chunk, then decide again; at most its chunk length).
     """
 
     gamma: float = 0.99

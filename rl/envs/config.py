@@ -19,7 +19,6 @@ from rl.envs.gym_names import family_of, split_task_name
 from rl.frames import ChunkFrame
 
 
-
 class VariantSet(StrEnum):
     seen = "seen"
     unseen = "unseen"

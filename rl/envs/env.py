@@ -36,13 +36,21 @@ from rl.envs.specs import done_spec, parse_reset_request, start_request_spec, st
 from rl.robot.dik import DIKConfig, DifferentialIK
 from rl.robot.kinematics import DualArmKinematics
 
+
 class TaskEnv(EnvBase):
     """``num_envs`` simulations of one task, stepped with 12D joint commands ``"action"``."""
 
     batch_locked = True
 
-    def __init__(self, task: str | type[TaskSim], num_envs: int = 1, variant_set: str = "seen",
-                 shaped_reward: bool = False, seed: int = 0, device: str = "cpu"):
+    def __init__(
+        self,
+        task: str | type[TaskSim],
+        num_envs: int = 1,
+        variant_set: str = "seen",
+        shaped_reward: bool = False,
+        seed: int = 0,
+        device: str = "cpu",
+    ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         cls = task_class(task) if isinstance(task, str) else task
@@ -81,8 +89,12 @@ class TaskEnv(EnvBase):
         self._sites = self.sims[0].index.tool_sites
         # ... and, with a batched outcome and no physics hooks, the batched step
         s0 = self.sims[0]
-        self._batch_step = (self._batch_state and cls.batch_outcome.__func__ is not TaskSim.batch_outcome.__func__
-                            and not s0._has_before_physics and not s0._has_after_physics)
+        self._batch_step = (
+            self._batch_state
+            and cls.batch_outcome.__func__ is not TaskSim.batch_outcome.__func__
+            and not s0._has_before_physics
+            and not s0._has_after_physics
+        )
 
     # ------------------------------------------------------------------ helpers
     @property
@@ -124,8 +136,14 @@ class TaskEnv(EnvBase):
         else:
             joints = np.stack([sim.joints() for sim in self.sims])
         pose = self.kin.pose_from_sites(xpos, xmat, joints[:, [5, 11]])
-        obs = TensorDict({"state": torch.from_numpy(state.astype(np.float32)), "pose": torch.from_numpy(pose.astype(np.float32)),
-                          "joints": torch.from_numpy(joints.astype(np.float32))}, batch_size=self.batch_size)
+        obs = TensorDict(
+            {
+                "state": torch.from_numpy(state.astype(np.float32)),
+                "pose": torch.from_numpy(pose.astype(np.float32)),
+                "joints": torch.from_numpy(joints.astype(np.float32)),
+            },
+            batch_size=self.batch_size,
+        )
         return TensorDict({keys.OBS: obs}, batch_size=self.batch_size)
 
     def get_state(self, i: int) -> np.ndarray:
@@ -181,8 +199,15 @@ class TaskEnv(EnvBase):
             out = self._observation()
         term = torch.from_numpy(flags[:, 0:1].copy())
         trunc = torch.from_numpy(flags[:, 1:2].copy())
-        out.update({"reward": torch.from_numpy(reward), "terminated": term, "truncated": trunc,
-                    "done": term | trunc, "success": torch.from_numpy(flags[:, 2:3].copy())})
+        out.update(
+            {
+                "reward": torch.from_numpy(reward),
+                "terminated": term,
+                "truncated": trunc,
+                "done": term | trunc,
+                "success": torch.from_numpy(flags[:, 2:3].copy()),
+            }
+        )
         return out
 
     def _step_batched(self, cmd: np.ndarray, active: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, TensorDict]:
@@ -315,8 +340,7 @@ class PoseToJoint(Transform):
         return input_spec
 
 
-def make_env(task: str, num_envs: int = 1, variant_set: str = "seen", shaped_reward: bool = False, seed: int = 0,
-             **gym_kwargs):
+def make_env(task: str, num_envs: int = 1, variant_set: str = "seen", shaped_reward: bool = False, seed: int = 0, **gym_kwargs):
     """A task env with the pose-to-joint transform: step it with ``"pose_action"`` [B, 16].
 
     ``task="gym:<id>"`` (or ``"gym"`` with ``gym_id=<id>``; optional ``max_episode_steps``) gives a

@@ -30,14 +30,36 @@ ROBOT_TASKS.register("reach", build="rl.envs.reach:ReachSim")
 ROBOT_TASKS.register("lift_cube", build="rl.envs.lift_cube:LiftCubeSim")
 ROBOT_TASKS.register("fold_towel", build="rl.envs.fold_towel:FoldTowelSim")
 
-TASK_FAMILIES.register("robot", config="rl.envs.config:RobotTaskConfig", build="rl.envs.registry:robot_task", prefix=None,
-                       option=False,  # its tasks are the options: task=lift_cube
-                       robot_type="dual_so101_sim", task_camera=True, joint_names=True)
-TASK_FAMILIES.register("gym", config="rl.envs.config:GymTaskConfig", build="rl.envs.registry:gym_family_task", prefix="gym",
-                       supports_state="rl.envs.gym_task:task_supports_state", success_key="is_success", id_example="Pendulum-v1", id_what="a gymnasium environment id")
-TASK_FAMILIES.register("metaworld", config="rl.envs.config:MetaWorldTaskConfig",
-                       build="rl.envs.registry:gym_family_task",
-                       prefix="metaworld", supports_state="rl.envs.gym_task:task_supports_state", success_key="success", id_example="assembly-v3", id_what="a Meta-World task name")
+TASK_FAMILIES.register(
+    "robot",
+    config="rl.envs.config:RobotTaskConfig",
+    build="rl.envs.registry:robot_task",
+    prefix=None,
+    option=False,  # its tasks are the options: task=lift_cube
+    robot_type="dual_so101_sim",
+    task_camera=True,
+    joint_names=True,
+)
+TASK_FAMILIES.register(
+    "gym",
+    config="rl.envs.config:GymTaskConfig",
+    build="rl.envs.registry:gym_family_task",
+    prefix="gym",
+    supports_state="rl.envs.gym_task:task_supports_state",
+    success_key="is_success",
+    id_example="Pendulum-v1",
+    id_what="a gymnasium environment id",
+)
+TASK_FAMILIES.register(
+    "metaworld",
+    config="rl.envs.config:MetaWorldTaskConfig",
+    build="rl.envs.registry:gym_family_task",
+    prefix="metaworld",
+    supports_state="rl.envs.gym_task:task_supports_state",
+    success_key="success",
+    id_example="assembly-v3",
+    id_what="a Meta-World task name",
+)
 
 
 def prefixed_families() -> list[Part]:

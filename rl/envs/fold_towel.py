@@ -89,7 +89,9 @@ CAPTURE_HEIGHT = 0.03  # m, the tool site may be at most this far above the vert
 SUCCESS_TOL_M = 0.03
 REST_HEIGHT_M = 0.015
 LIFTED_OFF_M = 0.03  # every vertex higher than this: the cloth left the table
-BELOW_TABLE_M = -0.01  # a vertex centre this far under the surface went through it (a dropped corner dips ~7 mm into the soft contact)
+BELOW_TABLE_M = (
+    -0.01
+)  # a vertex centre this far under the surface went through it (a dropped corner dips ~7 mm into the soft contact)
 
 CORNER_NAMES = ("near_left", "near_right", "far_left", "far_right")
 N_CORNERS = 4
@@ -100,7 +102,8 @@ class FoldTowelSim(TaskSim):
     name = "fold_towel"
     max_steps = 180  # 6 s at 30 Hz: a clean fold takes about 2.2 s, a slow or re-grasped one 4-6 s
     state_layout = (
-        ("joints", 12), ("joint_velocities", 12),
+        ("joints", 12),
+        ("joint_velocities", 12),
         ("corners", 12),  # near-left, near-right, far-left, far-right vertex positions (world)
         ("cloth_center", 3),  # mean of all vertex positions
         ("held", 2),  # per arm: 0 = nothing, else 1 + index of the held corner (order of "corners")
@@ -145,7 +148,8 @@ class FoldTowelSim(TaskSim):
         corners = _corner_vertices()
         eqs = "\n".join(
             f'  <connect name="grasp_{arm}_{c}" body1="cloth_{v}" body2="{arm}_gripper_base" anchor="0 0 0" active="false"/>'
-            for arm in ARMS for c, v in enumerate(corners)
+            for arm in ARMS
+            for c, v in enumerate(corners)
         )
         return f"""
 <default><default class="fold_cloth"><joint damping="0" armature="0"/></default></default>
@@ -154,9 +158,9 @@ class FoldTowelSim(TaskSim):
         friction="0.1 0.005 0.0001" rgba="0 0 0 0"/>
   <body name="cloth_root" childclass="fold_cloth">
     <flexcomp name="cloth" type="grid" count="{nx} {ny} 1" spacing="{sx} {sy} 0.01" pos="{CLOTH_CENTER[0]} {CLOTH_CENTER[1]} {VERTEX_RADIUS}"
-              radius="{VERTEX_RADIUS}" dim="2" mass="{p['mass']}" rgba="0.3 0.6 0.8 1">
-      <contact contype="2" conaffinity="2" selfcollide="none" condim="3" solref="0.005 1" friction="{p['friction']} 0.005 0.0001"/>
-      <edge equality="true" solref="0.01 1" damping="{p['edge_damping']}"/>
+              radius="{VERTEX_RADIUS}" dim="2" mass="{p["mass"]}" rgba="0.3 0.6 0.8 1">
+      <contact contype="2" conaffinity="2" selfcollide="none" condim="3" solref="0.005 1" friction="{p["friction"]} 0.005 0.0001"/>
+      <edge equality="true" solref="0.01 1" damping="{p["edge_damping"]}"/>
     </flexcomp>
   </body>
 </worldbody>
@@ -188,8 +192,9 @@ class FoldTowelSim(TaskSim):
         self._vert_qadr = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self._vert_bodies])
         self._vert_dadr = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self._vert_bodies])
         self._corners = np.array(_corner_vertices())
-        self._eq = np.array([[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"grasp_{arm}_{c}") for c in range(N_CORNERS)]
-                             for arm in ARMS])
+        self._eq = np.array(
+            [[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, f"grasp_{arm}_{c}") for c in range(N_CORNERS)] for arm in ARMS]
+        )
         self._grip_body = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"{arm}_gripper_base") for arm in ARMS])
         self._tool = np.array(self.index.tool_sites)
         self._flex = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_FLEX, "cloth")
@@ -219,7 +224,11 @@ class FoldTowelSim(TaskSim):
         c, s = np.cos(yaw), np.sin(yaw)
         centre = np.array([CLOTH_CENTER[0], CLOTH_CENTER[1], 0.0])
         rel = self._rest - centre
-        placed = centre + np.array([dx, dy, 0.0]) + np.stack([c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
+        placed = (
+            centre
+            + np.array([dx, dy, 0.0])
+            + np.stack([c * rel[:, 0] - s * rel[:, 1], s * rel[:, 0] + c * rel[:, 1], rel[:, 2]], -1)
+        )
         for q, target, rest in zip(self._vert_qadr, placed, self._rest):
             self.data.qpos[q : q + 3] = target - rest
         self.held[:] = -1
@@ -315,8 +324,14 @@ class FoldTowelSim(TaskSim):
     # ------------------------------------------------------------------ state
     def task_extra_state(self) -> np.ndarray:
         eqs = self._eq.ravel()
-        return np.concatenate([self.held.astype(np.float64), self.armed.astype(np.float64),
-                               self.model.eq_data[eqs, :6].ravel(), self.data.eq_active[eqs].astype(np.float64)])
+        return np.concatenate(
+            [
+                self.held.astype(np.float64),
+                self.armed.astype(np.float64),
+                self.model.eq_data[eqs, :6].ravel(),
+                self.data.eq_active[eqs].astype(np.float64),
+            ]
+        )
 
     def set_task_extra_state(self, extra: np.ndarray) -> None:
         eqs = self._eq.ravel()

@@ -63,10 +63,19 @@ from rl import keys
 from rl.envs import metaworld  # imports Meta-World itself only when a Meta-World task is built
 from rl.envs.config import env_options, task_key  # noqa: F401
 from rl.envs.gym_names import GYM, METAWORLD, PREFIX, family_of, is_gym_task, split_task_name  # noqa: F401
+from rl.envs.gym_save import check_state, read_state, split_state, write_state
 from rl.envs.gym_state import MJ_STATE_SPEC_NAME, STATE_LAYOUT, _mj_spec, _MujocoSlot  # noqa: F401
-from rl.envs.gym_task import (IS_SUCCESS, IS_SUCCESS_REPORTED, SUCCESS_RULES, GymTask, _make_slot, gym_supports_state,  # noqa: F401
-                              gym_task, prepare_config, task_supports_state)
-from rl.envs.sim import restore_physics
+from rl.envs.gym_task import (
+    IS_SUCCESS,
+    IS_SUCCESS_REPORTED,
+    SUCCESS_RULES,  # noqa: F401 (re-exported: rl.envs.gym_env is the gym tasks' public module)
+    GymTask,  # noqa: F401
+    _make_slot,
+    gym_supports_state,  # noqa: F401
+    gym_task,
+    prepare_config,  # noqa: F401
+    task_supports_state,  # noqa: F401
+)
 from rl.envs.specs import done_spec, parse_reset_request, start_request_spec
 
 
@@ -91,19 +100,37 @@ class _NoBookkeeping:
     def restore(self, mj, extra: np.ndarray) -> None:
         pass
 
+
 # ----------------------------------------------------------------------------- the batched env
 class GymTaskEnv(EnvBase):
     """``num_envs`` torchrl ``GymEnv`` slots of one gymnasium id, stepped with ``"action"`` ``[B, A]``."""
 
     batch_locked = True
 
-    def __init__(self, gym_id: str, num_envs: int = 1, variant_set: str = "seen", seed: int = 0,
-                 max_episode_steps: int | None = None, device: str = "cpu", success: str = "auto", *,
-                 family: str = GYM, terminate_on_success: bool | None = None, shaped_reward: bool | None = None):
+    def __init__(
+        self,
+        gym_id: str,
+        num_envs: int = 1,
+        variant_set: str = "seen",
+        seed: int = 0,
+        max_episode_steps: int | None = None,
+        device: str = "cpu",
+        success: str = "auto",
+        *,
+        family: str = GYM,
+        terminate_on_success: bool | None = None,
+        shaped_reward: bool | None = None,
+    ):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        task = gym_task(str(gym_id), None if max_episode_steps is None else int(max_episode_steps), str(success),
-                        family, terminate_on_success, shaped_reward)
+        task = gym_task(
+            str(gym_id),
+            None if max_episode_steps is None else int(max_episode_steps),
+            str(success),
+            family,
+            terminate_on_success,
+            shaped_reward,
+        )
         if task.max_steps is None or task.max_steps < 1:
             raise ValueError(
                 f"gym env {gym_id!r} has no TimeLimit (spec.max_episode_steps is None): pass task.max_episode_steps=N "
@@ -148,8 +175,9 @@ class GymTaskEnv(EnvBase):
 
     def observation(self) -> TensorDict:
         """The current observation of every slot (no stepping)."""
-        return TensorDict({keys.OBS: TensorDict({"state": self._obs.clone()}, batch_size=self.batch_size)},
-                          batch_size=self.batch_size)
+        return TensorDict(
+            {keys.OBS: TensorDict({"state": self._obs.clone()}, batch_size=self.batch_size)}, batch_size=self.batch_size
+        )
 
     @property
     def supports_sim_state(self) -> bool:
@@ -176,53 +204,23 @@ class GymTaskEnv(EnvBase):
     def get_state(self, i: int) -> np.ndarray:
         """Slot ``i``'s simulator state: a float64 vector (:data:`STATE_LAYOUT`) from which
         :meth:`set_state` continues the episode bit for bit (same observations, rewards, time limit)."""
-        import mujoco
-
         mj = self._mujoco_slot(i)
         elapsed = mj.time_limit._elapsed_steps
         if elapsed is None:
             raise RuntimeError(f"slot {i} of gym env {self.gym_id!r} was never reset: reset it before get_state")
-        model, data = mj.sim.model, mj.sim.data
-        physics = np.empty(mj.n_physics, dtype=np.float64)
-        mujoco.mj_getState(model, data, physics, _mj_spec())
-        return np.concatenate([np.array([float(elapsed)]), physics, data.xpos.ravel(), data.xipos.ravel(),
-                               self._obs[i].numpy().astype(np.float64), self._book.state(mj)])
+        return read_state(mj, elapsed, self._obs[i].numpy().astype(np.float64), self._book.state(mj))
 
     def set_state(self, i: int, state: np.ndarray) -> None:
         """Restore slot ``i`` to a vector from :meth:`get_state` (of this gym id): physics, the time
         limit's step count, the cached observation; the slot's episode is running again."""
-        import mujoco
-
         mj = self._mujoco_slot(i)
         state = np.asarray(state, dtype=np.float64)
-        want = mj.size(self.task.state_dim()) + self._book.size
-        if state.ndim != 1 or state.size != want:
-            raise ValueError(f"a {self.gym_id} simulator state is a vector of {want} values, got shape {tuple(state.shape)}: "
-                             f"pass one that get_state of a {self.gym_id} env returned")
-        if not np.isfinite(state).all():
-            raise ValueError(f"the {self.gym_id} simulator state contains NaN or inf; pass one that get_state returned")
-        elapsed = state[0]
-        if elapsed < 0 or elapsed != np.floor(elapsed):
-            raise ValueError(f"the {self.gym_id} simulator state's first value (the elapsed step count) must be a "
-                             f"whole number >= 0, got {elapsed}")
-        n_body3 = 3 * mj.n_body
-        body, extra = np.split(state[1:], [want - 1 - self._book.size])
-        physics, rest = np.split(body, [mj.n_physics])
-        xpos, xipos, obs = np.split(rest, [n_body3, 2 * n_body3])
+        check_state(state, mj.size(self.task.state_dim()) + self._book.size, self.gym_id)
+        elapsed, physics, xpos, xipos, obs, extra = split_state(mj, state, self._book.size)
         vid = self._book.enter(mj, self.slots[i], extra)
         if vid is not None:
             self._variant[i] = vid
-        model, data = mj.sim.model, mj.sim.data
-        restore_physics(model, data, physics, _mj_spec())
-        mujoco.mj_rnePostConstraint(model, data)  # as after a step (cfrc_ext, which Ant observes)
-        # A step leaves the kinematics of its last substep's start, which some envs read before
-        # stepping again: put back the saved ones so the next reward is the one it would have been.
-        data.xpos[:] = xpos.reshape(mj.n_body, 3)
-        data.xipos[:] = xipos.reshape(mj.n_body, 3)
-        mj.time_limit._elapsed_steps = int(elapsed)
-        for wrapper in mj.wrappers:  # a restored state counts as a reset (OrderEnforcing)
-            if hasattr(wrapper, "_has_reset"):
-                wrapper._has_reset = True
+        write_state(mj, int(elapsed), physics, xpos, xipos)
         self._book.restore(mj, extra)
         self._obs[i] = torch.from_numpy(obs.astype(np.float32))
         self._flags[i] = False
@@ -251,8 +249,16 @@ class GymTaskEnv(EnvBase):
             self._ended[i] = False
         out = self.observation()
         false = torch.zeros(b, 1, dtype=torch.bool)
-        out.update({"done": false.clone(), "terminated": false.clone(), "truncated": false.clone(), "success": false.clone(),
-                    keys.RESET_SEED: self._start_seed.clone(), keys.RESET_VARIANT: self._variant.clone()})
+        out.update(
+            {
+                "done": false.clone(),
+                "terminated": false.clone(),
+                "truncated": false.clone(),
+                "success": false.clone(),
+                keys.RESET_SEED: self._start_seed.clone(),
+                keys.RESET_VARIANT: self._variant.clone(),
+            }
+        )
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -295,14 +301,31 @@ class GymTaskEnv(EnvBase):
         super().close(raise_if_closed=raise_if_closed)
 
 
-def make_gym_env(task: str = GYM, num_envs: int = 1, variant_set: str = "seen", seed: int = 0, *,
-                 gym_id: str | None = None, max_episode_steps: int | None = None, success: str = "auto",
-                 terminate_on_success: bool | None = None, shaped_reward: bool | None = None) -> GymTaskEnv:
+def make_gym_env(
+    task: str = GYM,
+    num_envs: int = 1,
+    variant_set: str = "seen",
+    seed: int = 0,
+    *,
+    gym_id: str | None = None,
+    max_episode_steps: int | None = None,
+    success: str = "auto",
+    terminate_on_success: bool | None = None,
+    shaped_reward: bool | None = None,
+) -> GymTaskEnv:
     """``GymTaskEnv`` for ``"gym:<id>"`` or ``"metaworld:<id>"`` (or the family name with ``gym_id``);
     no transform: act with ``"action"``."""
-    return GymTaskEnv(split_task_name(task, gym_id), num_envs, variant_set, seed, max_episode_steps, success=success,
-                      family=family_of(task) or GYM, terminate_on_success=terminate_on_success,
-                      shaped_reward=shaped_reward)
+    return GymTaskEnv(
+        split_task_name(task, gym_id),
+        num_envs,
+        variant_set,
+        seed,
+        max_episode_steps,
+        success=success,
+        family=family_of(task) or GYM,
+        terminate_on_success=terminate_on_success,
+        shaped_reward=shaped_reward,
+    )
 
 
 class GymReplaySim:
@@ -326,9 +349,16 @@ class GymReplaySim:
         return self.env.task.variant_by_id(vid)
 
     def reset(self, variant, seed: int) -> None:
-        self.env.reset(TensorDict({keys.RESET: torch.ones(1, 1, dtype=torch.bool),
-                                   keys.RESET_SEED: torch.tensor([int(seed)]),
-                                   keys.RESET_VARIANT: torch.tensor([int(variant.id)])}, batch_size=[1]))
+        self.env.reset(
+            TensorDict(
+                {
+                    keys.RESET: torch.ones(1, 1, dtype=torch.bool),
+                    keys.RESET_SEED: torch.tensor([int(seed)]),
+                    keys.RESET_VARIANT: torch.tensor([int(variant.id)]),
+                },
+                batch_size=[1],
+            )
+        )
 
     def get_state(self) -> np.ndarray:
         return self.env.get_state(0)
@@ -340,7 +370,7 @@ class GymReplaySim:
         return self.env._obs[0].numpy().copy()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, bool, bool, bool]:
-        td = self.env.step(TensorDict({"action": torch.as_tensor(np.asarray(action, dtype=np.float32)).reshape(1, -1)},
-                                      batch_size=[1]))["next"]
-        return (td[keys.STATE][0].numpy(), bool(td["terminated"].any()), bool(td["truncated"].any()),
-                bool(td["success"].any()))
+        td = self.env.step(
+            TensorDict({"action": torch.as_tensor(np.asarray(action, dtype=np.float32)).reshape(1, -1)}, batch_size=[1])
+        )["next"]
+        return (td[keys.STATE][0].numpy(), bool(td["terminated"].any()), bool(td["truncated"].any()), bool(td["success"].any()))

@@ -45,7 +45,7 @@ def split_task_name(name: str, gym_id: str | None = None) -> str:
         raise ValueError(f"{name!r} is not a gym task name ('gym:<gymnasium id>' or 'metaworld:<task>')")
     prefix = fam + ":"
     if name.startswith(prefix):
-        inner = name[len(prefix):]
+        inner = name[len(prefix) :]
         if gym_id is not None and gym_id != inner:
             raise ValueError(f"task {name!r} names id {inner!r} but id={gym_id!r} was also given")
         gym_id = inner
@@ -54,8 +54,10 @@ def split_task_name(name: str, gym_id: str | None = None) -> str:
 
         part = TASK_FAMILIES.get(fam)
         ex, what = part.extra("id_example"), part.extra("id_what")
-        raise ValueError(f"task {fam!r} needs {what}: task={fam} task.id={ex} "
-                         f"(in Python: make_env('{fam}:{ex}') or make_env('{fam}', gym_id='{ex}'))")
+        raise ValueError(
+            f"task {fam!r} needs {what}: task={fam} task.id={ex} "
+            f"(in Python: make_env('{fam}:{ex}') or make_env('{fam}', gym_id='{ex}'))"
+        )
     return str(gym_id)
 
 

@@ -41,8 +41,11 @@ def _is_mujoco_env(env: Any) -> bool:
         from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
     except ImportError:  # gymnasium without its mujoco extra
         return False
-    return (isinstance(env, MujocoEnv) and isinstance(getattr(env, "model", None), mujoco.MjModel)
-            and isinstance(getattr(env, "data", None), mujoco.MjData))
+    return (
+        isinstance(env, MujocoEnv)
+        and isinstance(getattr(env, "model", None), mujoco.MjModel)
+        and isinstance(getattr(env, "data", None), mujoco.MjData)
+    )
 
 
 class _MujocoSlot:

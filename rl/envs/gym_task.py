@@ -33,8 +33,10 @@ def _make_slot(gym_id: str, max_episode_steps: int | None, family: str = GYM) ->
 
         limit = metaworld.MAX_PATH_LENGTH if max_episode_steps is None else int(max_episode_steps)
         if not 1 <= limit <= metaworld.MAX_PATH_LENGTH:  # Meta-World refuses to step past its max_path_length
-            raise ValueError(f"Meta-World episodes last at most {metaworld.MAX_PATH_LENGTH} steps; "
-                             f"task.max_episode_steps must be 1-{metaworld.MAX_PATH_LENGTH}, got {limit}")
+            raise ValueError(
+                f"Meta-World episodes last at most {metaworld.MAX_PATH_LENGTH} steps; "
+                f"task.max_episode_steps must be 1-{metaworld.MAX_PATH_LENGTH}, got {limit}"
+            )
         env = GymWrapper(TimeLimit(metaworld.make_env(gym_id), max_episode_steps=limit))
         env.set_info_dict_reader(_SuccessReader(success_info_key(METAWORLD)))
         return env
@@ -61,8 +63,15 @@ class GymTask:
     ``state_dim()``, ``variants(split)``, ``variant_by_id(id)``), with a single variant 0.
     """
 
-    def __init__(self, gym_id: str, max_episode_steps: int | None = None, success: str = "auto",
-                 family: str = GYM, terminate_on_success: bool | None = None, shaped_reward: bool | None = None) -> None:
+    def __init__(
+        self,
+        gym_id: str,
+        max_episode_steps: int | None = None,
+        success: str = "auto",
+        family: str = GYM,
+        terminate_on_success: bool | None = None,
+        shaped_reward: bool | None = None,
+    ) -> None:
         from gymnasium import spaces
 
         if success not in SUCCESS_RULES:
@@ -88,10 +97,14 @@ class GymTask:
         finally:
             probe.close()
         if success == "info" and not reports_success:
-            raise ValueError(f"task.success=info but gym env {gym_id!r} reports no info['is_success']; "
-                             "use success=terminated (goal-reaching envs) or none")
+            raise ValueError(
+                f"task.success=info but gym env {gym_id!r} reports no info['is_success']; "
+                "use success=terminated (goal-reaching envs) or none"
+            )
         if not isinstance(obs_space, spaces.Box):
-            raise ValueError(f"gym env {gym_id!r} has observation space {obs_space}; GymTaskEnv needs a Box (flattened into the state)")
+            raise ValueError(
+                f"gym env {gym_id!r} has observation space {obs_space}; GymTaskEnv needs a Box (flattened into the state)"
+            )
         if not isinstance(act_space, spaces.Box):
             raise ValueError(f"gym env {gym_id!r} has action space {act_space}; GymTaskEnv (and SB3ChunkPolicy) need a Box")
         if not (np.all(np.isfinite(act_space.low)) and np.all(np.isfinite(act_space.high))):
@@ -147,8 +160,14 @@ class GymTask:
 
 
 @functools.lru_cache(maxsize=64)
-def gym_task(gym_id: str, max_episode_steps: int | None = None, success: str = "auto", family: str = GYM,
-             terminate_on_success: bool | None = None, shaped_reward: bool | None = None) -> GymTask:
+def gym_task(
+    gym_id: str,
+    max_episode_steps: int | None = None,
+    success: str = "auto",
+    family: str = GYM,
+    terminate_on_success: bool | None = None,
+    shaped_reward: bool | None = None,
+) -> GymTask:
     """The (cached) :class:`GymTask` of a gymnasium id (or Meta-World task); a ``ValueError`` for an unknown one."""
     return GymTask(gym_id, max_episode_steps, success, family, terminate_on_success, shaped_reward)
 
@@ -160,8 +179,10 @@ class _SuccessReader(BaseInfoDictReader):
     def __init__(self, info_key: str) -> None:
         self.info_key = info_key
         self._spec = Composite(
-            {IS_SUCCESS: Categorical(2, shape=(1,), dtype=torch.bool),
-             IS_SUCCESS_REPORTED: Categorical(2, shape=(1,), dtype=torch.bool)},
+            {
+                IS_SUCCESS: Categorical(2, shape=(1,), dtype=torch.bool),
+                IS_SUCCESS_REPORTED: Categorical(2, shape=(1,), dtype=torch.bool),
+            },
             shape=[],
         )
 
@@ -192,8 +213,10 @@ def prepare_config(cfg: Any) -> Any:
         cfg = dataclasses.replace(cfg, replan_every=1)
     modes = getattr(cfg, "modes", None)  # rerank-eval's: its default modes include branched, which restores simulator states
     if modes is not None and "branched" in modes and not task_supports_state(key):
-        print(f"gym task {split_task_name(key)}: skipping rerank-eval's branched mode (it restores simulator states, "
-              "which only MuJoCo-backed gym envs expose)")
+        print(
+            f"gym task {split_task_name(key)}: skipping rerank-eval's branched mode (it restores simulator states, "
+            "which only MuJoCo-backed gym envs expose)"
+        )
         cfg = dataclasses.replace(cfg, modes=[m for m in modes if m != "branched"])
     return cfg
 

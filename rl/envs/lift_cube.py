@@ -23,13 +23,25 @@ class LiftCubeSim(TaskSim):
     name = "lift_cube"
     max_steps = 120  # 4 s at 30 Hz: time for about two grasp attempts
     state_layout = (
-        ("joints", 12), ("joint_velocities", 12), ("cube_pos", 3), ("cube_quat", 4),
-        ("cube_half_size", 1), ("cube_minus_left_tool", 3), ("cube_pos_camera", 3), ("time", 1),
+        ("joints", 12),
+        ("joint_velocities", 12),
+        ("cube_pos", 3),
+        ("cube_quat", 4),
+        ("cube_half_size", 1),
+        ("cube_minus_left_tool", 3),
+        ("cube_pos_camera", 3),
+        ("time", 1),
     )
 
     # (half size m, mass kg, friction). Unseen variants interleave and extend the seen sizes.
-    _SEEN = [(0.012, 0.03, 1.0), (0.015, 0.05, 0.8), (0.018, 0.08, 1.0),
-             (0.012, 0.08, 0.8), (0.015, 0.03, 1.0), (0.018, 0.05, 0.8)]
+    _SEEN = [
+        (0.012, 0.03, 1.0),
+        (0.015, 0.05, 0.8),
+        (0.018, 0.08, 1.0),
+        (0.012, 0.08, 0.8),
+        (0.015, 0.03, 1.0),
+        (0.018, 0.05, 0.8),
+    ]
     _UNSEEN = [(0.0135, 0.06, 0.9), (0.0165, 0.04, 0.7), (0.020, 0.10, 0.9), (0.011, 0.05, 1.1)]
 
     @classmethod
@@ -42,8 +54,8 @@ class LiftCubeSim(TaskSim):
 <worldbody>
   <body name="cube" pos="-0.16 -0.18 {h}">
     <freejoint name="cube"/>
-    <geom name="cube" type="box" size="{h} {h} {h}" mass="{variant.params['mass']}" contype="1" conaffinity="1"
-          friction="{variant.params['friction']} 0.01 0.001" condim="4" solref="0.01 1" rgba="0.8 0.2 0.2 1"/>
+    <geom name="cube" type="box" size="{h} {h} {h}" mass="{variant.params["mass"]}" contype="1" conaffinity="1"
+          friction="{variant.params["friction"]} 0.01 0.001" condim="4" solref="0.01 1" rgba="0.8 0.2 0.2 1"/>
   </body>
 </worldbody>"""
 
@@ -107,8 +119,18 @@ class LiftCubeSim(TaskSim):
         cam = np.stack([rel @ r[0], rel @ r[1], rel @ r[2]], -1)
         half = np.array([sim._half for sim in sims])
         t = np.array([sim.t for sim in sims], dtype=np.float64)
-        return np.concatenate([qpos[:, s0.index.qpos], qvel[:, s0.index.qvel], qpos[:, a : a + 7], half[:, None],
-                               pos - site_xpos[:, tool], cam, (t / cls.max_steps)[:, None]], -1)
+        return np.concatenate(
+            [
+                qpos[:, s0.index.qpos],
+                qvel[:, s0.index.qvel],
+                qpos[:, a : a + 7],
+                half[:, None],
+                pos - site_xpos[:, tool],
+                cam,
+                (t / cls.max_steps)[:, None],
+            ],
+            -1,
+        )
 
     @classmethod
     def batch_outcome(cls, sims, qpos):

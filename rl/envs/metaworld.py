@@ -48,8 +48,10 @@ EXTRA_STATE = (
     ("last_stable_obs", "39: the last observation before any instability"),
 )
 _PREV, _OBS = 18, 39
-INSTALL_HINT = ("task=metaworld needs Meta-World: pip install 'chunk-rerank[metaworld]' (it brings MuJoCo 3.3), "
-                "or on MuJoCo 4: pip install --no-deps metaworld==3.1.1")
+INSTALL_HINT = (
+    "task=metaworld needs Meta-World: pip install 'chunk-rerank[metaworld]' (it brings MuJoCo 3.3), "
+    "or on MuJoCo 4: pip install --no-deps metaworld==3.1.1"
+)
 
 
 def require_metaworld() -> Any:
@@ -92,8 +94,10 @@ def check_task_id(task_id: str) -> str:
     names = task_names()
     if task_id not in names:
         hint = did_you_mean(str(task_id), names)
-        raise ValueError(f"unknown Meta-World task {task_id!r}; the {len(names)} v3 tasks include "
-                         f"{', '.join(names[:3])}, ... (metaworld.env_dict.ALL_V3_ENVIRONMENTS)" + (f": {hint}" if hint else ""))
+        raise ValueError(
+            f"unknown Meta-World task {task_id!r}; the {len(names)} v3 tasks include "
+            f"{', '.join(names[:3])}, ... (metaworld.env_dict.ALL_V3_ENVIRONMENTS)" + (f": {hint}" if hint else "")
+        )
     return task_id
 
 
@@ -167,8 +171,13 @@ def extra_state(env: Any) -> np.ndarray:
     """Meta-World's bookkeeping of a running episode (:data:`EXTRA_STATE`), float64."""
     last = env._last_stable_obs
     last = np.zeros(_OBS) if last is None else np.asarray(last, dtype=np.float64).reshape(-1)
-    return np.concatenate([[float(env._rerank_goal), float(env.curr_path_length), float(env._did_see_sim_exception)],
-                           np.asarray(env._prev_obs, dtype=np.float64).reshape(-1), last])
+    return np.concatenate(
+        [
+            [float(env._rerank_goal), float(env.curr_path_length), float(env._did_see_sim_exception)],
+            np.asarray(env._prev_obs, dtype=np.float64).reshape(-1),
+            last,
+        ]
+    )
 
 
 EXTRA_SIZE = 3 + _PREV + _OBS

@@ -61,4 +61,3 @@ class ReachSim(TaskSim):
     def set_task_extra_state(self, extra: np.ndarray) -> None:
         self.target = extra.copy()
         self.model.site_pos[self._site] = self.target
-

@@ -62,8 +62,14 @@ def gym_family_task(cfg: GymTaskConfig | MetaWorldTaskConfig) -> Any:
     success = str(cfg.success) if isinstance(cfg, GymTaskConfig) else "auto"  # Meta-World: its info["success"]
     terminate = bool(cfg.terminate_on_success) if isinstance(cfg, MetaWorldTaskConfig) else None
     max_steps = None if cfg.max_episode_steps is None else int(cfg.max_episode_steps)
-    return gym_task(split_task_name(name, cfg.id), max_steps, success, family_of(name), terminate,
-                    family_reward(name, bool(cfg.shaped_reward)))
+    return gym_task(
+        split_task_name(name, cfg.id),
+        max_steps,
+        success,
+        family_of(name),
+        terminate,
+        family_reward(name, bool(cfg.shaped_reward)),
+    )
 
 
 def supports_state(task: str) -> bool:

@@ -41,9 +41,11 @@ from rl.errors import SetupError
 from rl.robot.model import CAMERA_NAME
 from rl.robot.pose import camera_frame, camera_to_world_position
 
-GL_PACKAGES = ("EGL through Mesa: apt-get install -y libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri "
-               "(then MUJOCO_GL=egl, the default without a display), or OSMesa: apt-get install -y libosmesa6 "
-               "(then MUJOCO_GL=osmesa)")
+GL_PACKAGES = (
+    "EGL through Mesa: apt-get install -y libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri "
+    "(then MUJOCO_GL=egl, the default without a display), or OSMesa: apt-get install -y libosmesa6 "
+    "(then MUJOCO_GL=osmesa)"
+)
 CAMERAS = ("top", "overview")
 #: the free overview camera: in front of the arms (they face +y), a little to the left arm's side,
 #: looking down at the workspace in front of both bases
@@ -102,10 +104,14 @@ def open_renderer(model: mujoco.MjModel, width: int, height: int, max_geom: int 
         backend = gl_backend()
         hint = ""
         if backend == "glfw" and not os.environ.get("DISPLAY"):
-            hint = ("; GLFW needs a display: set MUJOCO_GL=egl (or osmesa) before mujoco is first imported "
-                    "(importing rl first does that)")
-        raise RendererUnavailable(f"no OpenGL backend loads for MuJoCo rendering (MUJOCO_GL={backend!r}: "
-                                  f"{type(e).__name__}: {reason}){hint}; install {GL_PACKAGES}") from e
+            hint = (
+                "; GLFW needs a display: set MUJOCO_GL=egl (or osmesa) before mujoco is first imported "
+                "(importing rl first does that)"
+            )
+        raise RendererUnavailable(
+            f"no OpenGL backend loads for MuJoCo rendering (MUJOCO_GL={backend!r}: "
+            f"{type(e).__name__}: {reason}){hint}; install {GL_PACKAGES}"
+        ) from e
 
 
 def _let_failed_renderer_close(e: BaseException) -> None:
@@ -178,8 +184,15 @@ def _model_cameras(model: mujoco.MjModel) -> dict:
 class SceneRenderer:
     """Frames of one task model's states from ``cameras`` (``"top"``, ``"overview"``), ``width`` x ``height``."""
 
-    def __init__(self, model: mujoco.MjModel, width: int = 128, height: int = 128, cameras: Sequence[str] = CAMERAS,
-                 shadows: bool = False, crops: Mapping[str, ViewCrop] | None = None):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        width: int = 128,
+        height: int = 128,
+        cameras: Sequence[str] = CAMERAS,
+        shadows: bool = False,
+        crops: Mapping[str, ViewCrop] | None = None,
+    ):
         unknown = [c for c in cameras if c not in CAMERAS]
         if unknown or not cameras:
             raise ValueError(f"cameras must be some of {list(CAMERAS)}, got {list(cameras)}")
@@ -286,9 +299,16 @@ def score_colors(scores: np.ndarray, cmap: str = "RdYlGn") -> np.ndarray:
     return np.asarray(colormaps[cmap](np.nan_to_num(u, nan=0.0)), dtype=np.float64)
 
 
-def chunk_traces(model: mujoco.MjModel, chunks: np.ndarray | torch.Tensor, scores: np.ndarray | None = None,
-                 chosen: int | None = None, start: np.ndarray | None = None, line_px: float = 2.0,
-                 chosen_radius: float = 0.0045, moving_tol: float = 0.003) -> list[Trace]:
+def chunk_traces(
+    model: mujoco.MjModel,
+    chunks: np.ndarray | torch.Tensor,
+    scores: np.ndarray | None = None,
+    chosen: int | None = None,
+    start: np.ndarray | None = None,
+    line_px: float = 2.0,
+    chosen_radius: float = 0.0045,
+    moving_tol: float = 0.003,
+) -> list[Trace]:
     """Traces of N candidate chunks ``[N, T, 16]``: each one's left-tool path, and its right-tool
     path where that arm moves (by more than ``moving_tol`` metres), coloured by ``scores`` (red
     low, green high; white without scores), as ``line_px`` lines; the ``chosen`` one a capsule of
@@ -330,8 +350,10 @@ class EpisodeReplay:
         self.actions = np.asarray(actions, dtype=np.float32).astype(np.float64)
         dim = int(getattr(sim, "action_dim", keys.JOINT_DIM))  # a gym env's own actions (GymReplaySim)
         if self.actions.ndim != 2 or self.actions.shape[1] != dim:
-            raise ValueError(f"recorded actions must be [steps, {dim}] commands (the robot tasks' joint commands, a gym "
-                             f"env's actions), got {self.actions.shape}")
+            raise ValueError(
+                f"recorded actions must be [steps, {dim}] commands (the robot tasks' joint commands, a gym "
+                f"env's actions), got {self.actions.shape}"
+            )
         self.state = None if state is None else np.asarray(state, dtype=np.float64)
         self.start_state: np.ndarray | None = None
         self.success = False
@@ -365,5 +387,7 @@ class EpisodeReplay:
             _, terminated, truncated, success = self.sim.step(self.actions[t])
             self.steps, self.success = t + 1, bool(success) or self.success
             if (terminated or truncated) and t + 1 < n:
-                raise ValueError(f"the replay ended at step {t + 1} but the recording has {n} steps: "
-                                 "it did not retrace the recorded episode (wrong variant, seed or task version)")
+                raise ValueError(
+                    f"the replay ended at step {t + 1} but the recording has {n} steps: "
+                    "it did not retrace the recorded episode (wrong variant, seed or task version)"
+                )

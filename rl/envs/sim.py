@@ -26,8 +26,11 @@ from rl.robot.model import RobotIndex, load_model
 _MJ_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 _COMPILED: dict[tuple, mujoco.MjModel] = {}  # (task class, scene MJCF) -> compiled model, see TaskSim._compile
 # the warnings MuJoCo raises when it resets a diverged simulation
-_BADQACC, _BADQVEL, _BADQPOS = (int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADQVEL),
-                                int(mujoco.mjtWarning.mjWARN_BADQPOS))
+_BADQACC, _BADQVEL, _BADQPOS = (
+    int(mujoco.mjtWarning.mjWARN_BADQACC),
+    int(mujoco.mjtWarning.mjWARN_BADQVEL),
+    int(mujoco.mjtWarning.mjWARN_BADQPOS),
+)
 DIVERGENCE_WARNINGS = np.array([_BADQACC, _BADQVEL, _BADQPOS])  # their indices in MjData.warning
 
 
@@ -94,8 +97,9 @@ class TaskSim(ABC):
         """The task's variants of a split ("seen" or "unseen"); the two never overlap."""
 
     @classmethod
-    def _variants_from_table(cls, split: str, seen: list[tuple], unseen: list[tuple], names: tuple[str, ...],
-                             unseen_base: int = 100) -> list[Variant]:
+    def _variants_from_table(
+        cls, split: str, seen: list[tuple], unseen: list[tuple], names: tuple[str, ...], unseen_base: int = 100
+    ) -> list[Variant]:
         """Variants of ``split`` from parameter rows: seen ids from 0, unseen ids from ``unseen_base``."""
         table = {"seen": (0, seen), "unseen": (unseen_base, unseen)}
         if split not in table:
@@ -158,8 +162,10 @@ class TaskSim(ABC):
             for v in cls.variants(split):
                 if v.id == vid:
                     return v
-        raise ValueError(f"{cls.name} has no variant {vid}; seen ids {[v.id for v in cls.variants('seen')]}, "
-                         f"unseen ids {[v.id for v in cls.variants('unseen')]}")
+        raise ValueError(
+            f"{cls.name} has no variant {vid}; seen ids {[v.id for v in cls.variants('seen')]}, "
+            f"unseen ids {[v.id for v in cls.variants('unseen')]}"
+        )
 
     @classmethod
     def state_dim(cls) -> int:
@@ -298,7 +304,9 @@ class TaskSim(ABC):
         phys = np.empty(n)
         mujoco.mj_getState(self.model, self.data, phys, _MJ_STATE_SPEC)
         extra = self.task_extra_state()
-        head = np.array([self.variant.id, self.t, float(self._succeeded) + 2.0 * float(self.unstable), extra.size], dtype=np.float64)
+        head = np.array(
+            [self.variant.id, self.t, float(self._succeeded) + 2.0 * float(self.unstable), extra.size], dtype=np.float64
+        )
         return np.concatenate([head, extra, phys])
 
     def set_state(self, state: np.ndarray) -> None:

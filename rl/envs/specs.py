@@ -60,11 +60,14 @@ def check_start_echo(reset_out: TensorDictBase, slots: list[int], seeds: torch.T
         raise RuntimeError(
             f"the env's reset output has no {missing}: it cannot show that it honoured the requested start; "
             "use an env built by rl.envs.make_env (or one that declares reset_seed/reset_variant in its state_spec "
-            "and writes back the start each slot used)")
+            "and writes back the start each slot used)"
+        )
     idx = torch.as_tensor(slots, dtype=torch.long)
     got_seed = reset_out.get(keys.RESET_SEED).reshape(-1)[idx]
     got_variant = reset_out.get(keys.RESET_VARIANT).reshape(-1)[idx]
-    if not (torch.equal(got_seed, seeds[idx].to(got_seed.dtype)) and torch.equal(got_variant, variants[idx].to(got_variant.dtype))):
+    if not (
+        torch.equal(got_seed, seeds[idx].to(got_seed.dtype)) and torch.equal(got_variant, variants[idx].to(got_variant.dtype))
+    ):
         bad = [int(s) for s, a, b, c, d in zip(idx, got_seed, seeds[idx], got_variant, variants[idx]) if a != b or c != d]
         raise RuntimeError(f"slots {bad} did not start from the requested seed and variant: the env ignored the start request")
 

@@ -15,9 +15,14 @@ if TYPE_CHECKING:
     from rl.policies.loading import load
 
 _LAZY = {
-    "ChunkPolicy": "rl.policies.base", "load": "rl.policies.loading",
-    "FlowChunkPolicy": "rl.policies.flow", "FlowConfig": "rl.policies.flow", "train_flow": "rl.policies.flow",
-    "mean_pairwise_distance": "rl.policies.flow", "SB3ChunkPolicy": "rl.policies.sb3", "make_scripted": "rl.policies.scripted",
+    "ChunkPolicy": "rl.policies.base",
+    "load": "rl.policies.loading",
+    "FlowChunkPolicy": "rl.policies.flow",
+    "FlowConfig": "rl.policies.flow",
+    "train_flow": "rl.policies.flow",
+    "mean_pairwise_distance": "rl.policies.flow",
+    "SB3ChunkPolicy": "rl.policies.sb3",
+    "make_scripted": "rl.policies.scripted",
 }
 
 

@@ -93,4 +93,5 @@ def require_observation(obs: Any, who: str) -> TensorDictBase:
     raise TypeError(
         f"{who} takes a TensorDict observation of batch [B] holding {keys.STATE} (the TensorDict an env "
         f"returns), got {kind}; wrap an array as TensorDict({{'observation': {{'state': torch.as_tensor(x)}}}}, "
-        "batch_size=[B]), or use RerankedPolicy.predict for SB3-style numpy observations")
+        "batch_size=[B]), or use RerankedPolicy.predict for SB3-style numpy observations"
+    )

@@ -18,7 +18,6 @@ from omegaconf import MISSING
 from rl.config import typed
 
 
-
 class SB3Algo(StrEnum):
     ppo = "ppo"
     a2c = "a2c"
@@ -78,8 +77,9 @@ def policy_schema(name: str) -> type:
     names = [p.name for p in POLICIES if p.config_ref is not None]
     if name not in names:
         hint = did_you_mean(name, names)
-        raise ValueError(f"unknown policy {name!r}; the policy names are {', '.join(sorted(names))}"
-                         + (f": {hint}" if hint else ""))
+        raise ValueError(
+            f"unknown policy {name!r}; the policy names are {', '.join(sorted(names))}" + (f": {hint}" if hint else "")
+        )
     return POLICIES.get(name).config
 
 

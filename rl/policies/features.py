@@ -109,11 +109,7 @@ class FeatureBuilder(nn.Module):
         self.use_joints = bool(use_joints and layout.has_joints)
         self.needs_pose = self.use_pose or chunk_frame == "relative"
         self.object_block = object_block
-        self.obs_dim = (
-            layout.state_dim
-            + (keys.POSE_DIM if self.use_pose else 0)
-            + (keys.JOINT_DIM if self.use_joints else 0)
-        )
+        self.obs_dim = layout.state_dim + (keys.POSE_DIM if self.use_pose else 0) + (keys.JOINT_DIM if self.use_joints else 0)
         self.chunk_dim = layout.chunk_len * layout.action_dim
         mask = torch.zeros(max(layout.action_dim, keys.POSE_DIM))
         mask[list(POSITION_INDEX)] = 1.0
@@ -151,8 +147,9 @@ class FeatureBuilder(nn.Module):
             group = obs.get(keys.OBS)
             state = group.get("state")
         except KeyError:
-            raise ValueError(f"{who} needs {keys.STATE} [B, S]; the observation has keys "
-                             f"{sorted(map(str, obs.keys(include_nested=True)))}") from None
+            raise ValueError(
+                f"{who} needs {keys.STATE} [B, S]; the observation has keys {sorted(map(str, obs.keys(include_nested=True)))}"
+            ) from None
         lay = self.layout
         if state.dim() != 2 or state.shape[-1] != lay.state_dim:
             raise ValueError(

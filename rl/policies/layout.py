@@ -42,9 +42,7 @@ class ObsLayout:
         if self.state_names is not None:
             names = tuple(str(n) for n in self.state_names)
             if len(names) != self.state_dim:
-                raise ValueError(
-                    f"state_names has {len(names)} entries but state_dim is {self.state_dim}"
-                )
+                raise ValueError(f"state_names has {len(names)} entries but state_dim is {self.state_dim}")
             object.__setattr__(self, "state_names", names)
 
     @classmethod

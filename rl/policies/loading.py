@@ -29,6 +29,7 @@ from typing import Any
 
 from rl.policies.base import ChunkPolicy, ModePolicy
 
+
 def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw: Any) -> ChunkPolicy:
     """Build the policy a path or a config names (see the module docstring)."""
     from rl.policies.config import policy_config
@@ -80,8 +81,7 @@ def build_scripted(cfg: Any) -> ChunkPolicy:
     """``policy=scripted``: the task's scripted policy (:func:`rl.policies.scripted.make_scripted`)."""
     from rl.policies.scripted import make_scripted
 
-    return make_scripted(cfg.task_name, noise=cfg.noise, chunk_len=cfg.chunk_len, task_id=cfg.task_id,
-                         noise_hold=cfg.noise_hold)
+    return make_scripted(cfg.task_name, noise=cfg.noise, chunk_len=cfg.chunk_len, task_id=cfg.task_id, noise_hold=cfg.noise_hold)
 
 
 def build_flow(cfg: Any) -> ChunkPolicy:
@@ -113,8 +113,9 @@ def as_chunk_policy(policy: Any) -> ChunkPolicy:
         from rl.policies.sb3 import SB3ChunkPolicy
 
         return SB3ChunkPolicy(policy)
-    raise TypeError(f"{type(policy).__name__} is not a chunk policy (sample(obs, n), chunk_len, action_dim) "
-                    "nor a Stable-Baselines3 model")
+    raise TypeError(
+        f"{type(policy).__name__} is not a chunk policy (sample(obs, n), chunk_len, action_dim) nor a Stable-Baselines3 model"
+    )
 
 
 def _is_hydra_key(key: str) -> bool:
@@ -139,8 +140,10 @@ def _load_path(path: str, kw: dict[str, Any]) -> ChunkPolicy:
     part = file_policy(path)
     if part is None:
         kinds = ", ".join(f"{suffixes} for {name}" for name, suffixes in file_suffixes().items())
-        raise ValueError(f"cannot tell the policy kind of {path!r} from its suffix: use {kinds}, "
-                         "or pass a config with a registered policy name")
+        raise ValueError(
+            f"cannot tell the policy kind of {path!r} from its suffix: use {kinds}, "
+            "or pass a config with a registered policy name"
+        )
     return part.load(path, **kw)
 
 
@@ -154,6 +157,4 @@ def _as_dict(cfg: Any) -> dict[str, Any]:
         return {str(k): v for k, v in out.items()}
     if isinstance(cfg, Mapping):
         return dict(cfg)
-    raise TypeError(
-        f"load() takes a path (str or os.PathLike) or a mapping/DictConfig with 'name', got {type(cfg).__name__}"
-    )
+    raise TypeError(f"load() takes a path (str or os.PathLike) or a mapping/DictConfig with 'name', got {type(cfg).__name__}")

@@ -45,8 +45,15 @@ class LookaheadChunkPolicy:
 
     reads_sim_state = True
 
-    def __init__(self, task: str, actor: Callable[[np.ndarray], np.ndarray], chunk_len: int = 8, noise: float = 0.0,
-                 noise_hold: int = 1, seed: int = 0) -> None:
+    def __init__(
+        self,
+        task: str,
+        actor: Callable[[np.ndarray], np.ndarray],
+        chunk_len: int = 8,
+        noise: float = 0.0,
+        noise_hold: int = 1,
+        seed: int = 0,
+    ) -> None:
         from rl.envs.env import make_env
 
         if chunk_len < 1:
@@ -83,8 +90,10 @@ class LookaheadChunkPolicy:
         if not isinstance(n, int) or n < 1:
             raise ValueError(f"n must be a positive integer, got {n!r}")
         if keys.SIM_STATE not in obs.keys():
-            raise ValueError(f"LookaheadChunkPolicy needs {keys.SIM_STATE!r} in the observation (the slot's "
-                             "get_state(); the rollout runner adds it for a policy with reads_sim_state)")
+            raise ValueError(
+                f"LookaheadChunkPolicy needs {keys.SIM_STATE!r} in the observation (the slot's "
+                "get_state(); the rollout runner adds it for a policy with reads_sim_state)"
+            )
         states = obs.get(keys.SIM_STATE).to(torch.float64).cpu().numpy()
         b, t_len, h = states.shape[0], self.chunk_len, self.noise_hold
         draws = RowNoise(b, row_seeds(obs), self.generator).randn(n, -(-t_len // h), self.action_dim).numpy()
@@ -114,17 +123,20 @@ class LookaheadChunkPolicy:
         return chunk.astype(np.float32)
 
     def __repr__(self) -> str:
-        return (f"LookaheadChunkPolicy({self.task!r}, chunk_len={self.chunk_len}, noise={self.noise}, "
-                f"noise_hold={self.noise_hold})")
+        return (
+            f"LookaheadChunkPolicy({self.task!r}, chunk_len={self.chunk_len}, noise={self.noise}, noise_hold={self.noise_hold})"
+        )
 
 
-def metaworld_expert(task_id: str | None = None, noise: float = 0.3, chunk_len: int = 8, noise_hold: int = 1,
-                     seed: int = 0) -> LookaheadChunkPolicy:
+def metaworld_expert(
+    task_id: str | None = None, noise: float = 0.3, chunk_len: int = 8, noise_hold: int = 1, seed: int = 0
+) -> LookaheadChunkPolicy:
     """Meta-World's scripted expert of ``task_id`` as a chunk policy (``policy=scripted`` on ``task=metaworld``)."""
     from rl.envs import metaworld
 
     if task_id is None:
         raise ValueError("the Meta-World expert needs the task: task=metaworld task.id=assembly-v3")
     expert = metaworld.expert(task_id)
-    return LookaheadChunkPolicy(f"metaworld:{task_id}", expert.get_action, chunk_len=chunk_len, noise=noise,
-                                noise_hold=noise_hold, seed=seed)
+    return LookaheadChunkPolicy(
+        f"metaworld:{task_id}", expert.get_action, chunk_len=chunk_len, noise=noise, noise_hold=noise_hold, seed=seed
+    )

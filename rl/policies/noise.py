@@ -52,8 +52,9 @@ class RowNoise:
     order gets, for row ``i``, values that depend on ``seeds[i]`` alone.
     """
 
-    def __init__(self, batch: int, seeds: list[int] | None, fallback: torch.Generator | None = None,
-                 device: torch.device | str = "cpu") -> None:
+    def __init__(
+        self, batch: int, seeds: list[int] | None, fallback: torch.Generator | None = None, device: torch.device | str = "cpu"
+    ) -> None:
         if seeds is not None and len(seeds) != batch:
             raise ValueError(f"{len(seeds)} noise seeds for a batch of {batch} rows")
         self.batch = int(batch)

@@ -23,10 +23,20 @@ from rl.registry import Part, Registry
 POLICIES = Registry("policy", group="policy")
 
 POLICIES.register("scripted", config="rl.policies.config:ScriptedPolicyConfig", build="rl.policies.loading:build_scripted")
-POLICIES.register("flow", config="rl.policies.flow.config:FlowPolicyConfig", build="rl.policies.loading:build_flow",
-                  load="rl.policies.flow:FlowChunkPolicy.load", suffixes=(".pt", ".pth"))
-POLICIES.register("sb3", config="rl.policies.config:SB3PolicyConfig", build="rl.policies.loading:build_sb3",
-                  load="rl.policies.sb3:SB3ChunkPolicy.load", suffixes=(".zip",))
+POLICIES.register(
+    "flow",
+    config="rl.policies.flow.config:FlowPolicyConfig",
+    build="rl.policies.loading:build_flow",
+    load="rl.policies.flow:FlowChunkPolicy.load",
+    suffixes=(".pt", ".pth"),
+)
+POLICIES.register(
+    "sb3",
+    config="rl.policies.config:SB3PolicyConfig",
+    build="rl.policies.loading:build_sb3",
+    load="rl.policies.sb3:SB3ChunkPolicy.load",
+    suffixes=(".zip",),
+)
 
 
 def policy_part(name: str) -> Part:

@@ -100,9 +100,7 @@ def detect_algo(zip_path: str | os.PathLike[str]) -> str:
         return "td3"
     if module == "stable_baselines3.common.policies":
         return "ppo" if "clip_range" in data else "a2c"
-    raise ValueError(
-        f"cannot tell the algorithm of {path!r} (policy class module {module!r}); pass algo= one of {ALGOS}"
-    )
+    raise ValueError(f"cannot tell the algorithm of {path!r} (policy class module {module!r}); pass algo= one of {ALGOS}")
 
 
 class SB3ChunkPolicy:
@@ -117,8 +115,9 @@ class SB3ChunkPolicy:
 
     chunk_len: int = 1
 
-    def __init__(self, model: Any, env_action_space: spaces.Box | None = None, *, td3_noise_std: float = 0.1,
-                 seed: int = 0) -> None:
+    def __init__(
+        self, model: Any, env_action_space: spaces.Box | None = None, *, td3_noise_std: float = 0.1, seed: int = 0
+    ) -> None:
         self.model = model
         self.generator = torch.Generator().manual_seed(int(seed))
         self.policy = model.policy

@@ -80,7 +80,7 @@ class ScriptedLiftCube(ScriptedBase):
     def sample(self, obs: TensorDictBase, n: int) -> torch.Tensor:
         self._check_obs(obs, LiftCubeSim.state_dim())
         state = obs[keys.STATE].to(torch.float64)
-        b, T, eps = state.shape[0], self.chunk_len, self.noise
+        b, T = state.shape[0], self.chunk_len
         cube = state_block(LiftCubeSim, state, "cube_pos")[:, None].expand(b, n, 3)
         cq = state_block(LiftCubeSim, state, "cube_quat")
         h = state_block(LiftCubeSim, state, "cube_half_size")[:, None].expand(b, n, 1)[..., 0]
@@ -88,18 +88,36 @@ class ScriptedLiftCube(ScriptedBase):
         yaw0 = torch.remainder(cube_yaw + math.pi / 4, math.pi / 2) - math.pi / 4  # nearest face pair
         tool = self._tool_world(obs)[:, None].expand(b, n, 3)
         grip_meas = obs[keys.POSE][:, 7].to(torch.float64)[:, None].expand(b, n)
+        above = self._committed(tool, cube)
+        waypoints, yaw, close_steps, speed = self._plan(obs, n, cube, tool, yaw0, above)
+        closed = grip_meas < 0.6
+        holding = closed & ((cube - tool).norm(dim=-1) < h + 0.015)
+        phase = self._phase(tool, waypoints[1], above, closed, holding)
+        grip = torch.where(closed & ~holding, torch.ones_like(grip_meas), grip_meas).clone()
+        pos_t, grip_t = self._rollout(tool.clone(), grip, phase, waypoints, close_steps, speed)
+        yaw_t = yaw[..., None].expand(b, n, T)
+        return self._assemble(obs, pos_t, yaw_t, grip_t)
 
+    def _committed(self, tool: torch.Tensor, cube: torch.Tensor) -> torch.Tensor:
+        """``[B, n]``: where the tool has reached the pre-grasp band above the cube, so the grasp is committed."""
         # Committed descent: once the tool is within commit_radius of the cube and has reached
         # the pre-grasp height, the grasp point is the tool's own xy and yaw, not a fresh draw.
         # The approach chunk's offsets then decide the grasp, so what a chunk does is visible in
         # (state, chunk), as with a real policy that commits to a grasp, and a critic can judge it.
         xy_to_cube = (tool[..., :2] - cube[..., :2]).norm(dim=-1)
-        above = (xy_to_cube < self.commit_radius) & (tool[..., 2] < cube[..., 2] + self.pregrasp_height + self.commit_height_margin)
+        return (xy_to_cube < self.commit_radius) & (
+            tool[..., 2] < cube[..., 2] + self.pregrasp_height + self.commit_height_margin
+        )
 
+    def _plan(
+        self, obs: TensorDictBase, n: int, cube: torch.Tensor, tool: torch.Tensor, yaw0: torch.Tensor, above: torch.Tensor
+    ) -> tuple:
+        """The per-sample draws that decide success, and the waypoints (pre-grasp, grasp, lift) they place."""
+        b = tool.shape[0]
         # per-sample parameters that decide success. Noise enters only where a grasp is planned
         # (the approach); a committed grasp is executed as planned.
         ns = self.noise_scales
-        e = eps * (~above).to(torch.float64)
+        e = self.noise * (~above).to(torch.float64)
         rng, f64 = self._noise(obs), torch.float64
         offset_xy = ns["xy"] * e[..., None] * rng.randn(n, 2, dtype=f64)
         offset_z = ns["z"] * e * rng.randn(n, dtype=f64)
@@ -116,22 +134,33 @@ class ScriptedLiftCube(ScriptedBase):
         pregrasp[..., 2] = cube[..., 2] + self.pregrasp_height
         lift = grasp.clone()
         lift[..., 2] = cube[..., 2] + self.lift_height
+        return (pregrasp, grasp, lift), yaw, close_steps, speed
 
-        # phase from the observation
-        closed = grip_meas < 0.6
-        holding = closed & ((cube - tool).norm(dim=-1) < h + 0.015)
+    @staticmethod
+    def _phase(
+        tool: torch.Tensor, grasp: torch.Tensor, above: torch.Tensor, closed: torch.Tensor, holding: torch.Tensor
+    ) -> torch.Tensor:
+        """``[B, n]``: each sample's phase, read off the observation (the policy keeps no memory)."""
         at_grasp = above & ((tool[..., 2] - grasp[..., 2]).abs() < 0.008)
-        phase = torch.full((b, n), APPROACH, dtype=torch.long)
+        phase = torch.full(above.shape, APPROACH, dtype=torch.long)
         phase = torch.where(~closed & above, torch.full_like(phase, DESCEND), phase)
         phase = torch.where(~closed & at_grasp, torch.full_like(phase, CLOSE), phase)
-        phase = torch.where(holding, torch.full_like(phase, LIFT), phase)
+        return torch.where(holding, torch.full_like(phase, LIFT), phase)
 
-        # virtual rollout
-        pos = tool.clone()
-        grip = torch.where(closed & ~holding, torch.ones_like(grip_meas), grip_meas).clone()
-        hold = torch.zeros(b, n, dtype=torch.float64)
+    def _rollout(
+        self,
+        pos: torch.Tensor,
+        grip: torch.Tensor,
+        phase: torch.Tensor,
+        waypoints: tuple,
+        close_steps: torch.Tensor,
+        speed: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The chunk: the phase machine run ahead on a virtual tool, ``[B, n, T, 3]`` positions and ``[B, n, T]`` grip."""
+        pregrasp, grasp, lift = waypoints
+        hold = torch.zeros(phase.shape, dtype=torch.float64)
         out_pos, out_grip = [], []
-        for _ in range(T):
+        for _ in range(self.chunk_len):
             goal = torch.where((phase == APPROACH)[..., None], pregrasp, grasp)
             goal = torch.where((phase == LIFT)[..., None], lift, goal)
             delta = goal - pos
@@ -153,10 +182,7 @@ class ScriptedLiftCube(ScriptedBase):
             phase = nxt
             out_pos.append(pos)
             out_grip.append(grip)
-        pos_t = torch.stack(out_pos, -2)
-        grip_t = torch.stack(out_grip, -1)
-        yaw_t = yaw[..., None].expand(b, n, T)
-        return self._assemble(obs, pos_t, yaw_t, grip_t)
+        return torch.stack(out_pos, -2), torch.stack(out_grip, -1)
 
 
 SCRIPTED: dict[str, type[ScriptedBase]] = {"reach": ScriptedReach, "lift_cube": ScriptedLiftCube, "fold_towel": ScriptedFoldTowel}
@@ -171,8 +197,10 @@ def make_scripted(task_name: str, noise: float = 1.0, seed: int = 0, chunk_len: 
         return metaworld_expert(task_id=task_id, noise=noise, chunk_len=chunk_len, seed=seed, **kw)
     kw.pop("task_id", None)  # the robot tasks' scripted policies are one per task name
     if kw.pop("noise_hold", None) not in (None, 1):
-        raise ValueError("policy.noise_hold applies to Meta-World's experts (task=metaworld); the robot tasks' "
-                         "scripted policies draw their noise per plan (rl.policies.scripted)")
+        raise ValueError(
+            "policy.noise_hold applies to Meta-World's experts (task=metaworld); the robot tasks' "
+            "scripted policies draw their noise per plan (rl.policies.scripted)"
+        )
     if task_name not in SCRIPTED:
         raise ValueError(f"no scripted policy for task {task_name!r}; available: {sorted(SCRIPTED)}")
     return SCRIPTED[task_name](noise=noise, chunk_len=chunk_len, seed=seed, **kw)

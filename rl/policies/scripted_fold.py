@@ -149,13 +149,29 @@ class ScriptedFoldTowel(ScriptedBase):
         tool_lower = torch.cat([carry_xy + offset[..., :2], (target[..., 2] + offset[..., 2] + release_dz)[..., None]], -1)
         lift_xy = corner_now[..., :2] + 0.3 * (carry_xy - corner_now[..., :2]) + offset[..., :2]
         tool_lift = torch.cat([lift_xy, fold_h[..., None]], -1)
-        return _Plan(grasp=grasp, pregrasp=pregrasp, tool_lift=tool_lift, tool_carry=tool_carry, tool_lower=tool_lower,
-                     corner_now=corner_now, carry_xy=carry_xy, fold_h=fold_h, close_steps=close_steps, speed=speed)
+        return _Plan(
+            grasp=grasp,
+            pregrasp=pregrasp,
+            tool_lift=tool_lift,
+            tool_carry=tool_carry,
+            tool_lower=tool_lower,
+            corner_now=corner_now,
+            carry_xy=carry_xy,
+            fold_h=fold_h,
+            close_steps=close_steps,
+            speed=speed,
+        )
 
     def _phase(self, scene: _Scene, plan: _Plan) -> torch.Tensor:
         """Each sample's and arm's phase ``[b, n, 2]``, read off the observation (the machine keeps no memory)."""
-        tool, holding, g_meas, grasp, tool_lower, fold_h = (scene.tool, scene.holding, scene.g_meas, plan.grasp,
-                                                            plan.tool_lower, plan.fold_h)
+        tool, holding, g_meas, grasp, tool_lower, fold_h = (
+            scene.tool,
+            scene.holding,
+            scene.g_meas,
+            plan.grasp,
+            plan.tool_lower,
+            plan.fold_h,
+        )
         d_corner = (plan.corner_now[..., :2] - plan.carry_xy).norm(dim=-1)
         past_half = (plan.corner_now[..., 1] - scene.target[..., 1]) > -0.5 * scene.length
         folded = (scene.own - scene.target).norm(dim=-1) < self.folded_tol
@@ -190,8 +206,16 @@ class ScriptedFoldTowel(ScriptedBase):
         out_pos, out_grip = [], []
         for _ in range(self.chunk_len):
             goal = plan.pregrasp
-            for p, g in ((DESCEND, plan.grasp), (CLOSE, pos), (REOPEN, reopen_goal), (LIFT, plan.tool_lift),
-                         (CARRY, plan.tool_carry), (LOWER, plan.tool_lower), (RELEASE, pos), (RETREAT, retreat_goal)):
+            for p, g in (
+                (DESCEND, plan.grasp),
+                (CLOSE, pos),
+                (REOPEN, reopen_goal),
+                (LIFT, plan.tool_lift),
+                (CARRY, plan.tool_carry),
+                (LOWER, plan.tool_lower),
+                (RELEASE, pos),
+                (RETREAT, retreat_goal),
+            ):
                 goal = torch.where((phase == p)[..., None], g, goal)
             delta = goal - pos
             dist = delta.norm(dim=-1, keepdim=True)
@@ -211,12 +235,15 @@ class ScriptedFoldTowel(ScriptedBase):
     @staticmethod
     def _grip(phase: torch.Tensor, grip: torch.Tensor, hold: torch.Tensor, close_steps: torch.Tensor) -> torch.Tensor:
         """The commanded opening in each phase: open, ramping closed over ``close_steps``, or closed."""
-        grip = torch.where((phase <= DESCEND) | (phase == REOPEN) | (phase == RELEASE) | (phase == RETREAT), torch.ones_like(grip), grip)
+        grip = torch.where(
+            (phase <= DESCEND) | (phase == REOPEN) | (phase == RELEASE) | (phase == RETREAT), torch.ones_like(grip), grip
+        )
         grip = torch.where(phase == CLOSE, (1 - hold / close_steps).clamp_min(0.0), grip)
         return torch.where((phase >= LIFT) & (phase <= LOWER), torch.zeros_like(grip), grip)
 
-    def _next_phase(self, phase: torch.Tensor, arrived: torch.Tensor, low_enough: torch.Tensor, hold: torch.Tensor,
-                    close_steps: torch.Tensor) -> torch.Tensor:
+    def _next_phase(
+        self, phase: torch.Tensor, arrived: torch.Tensor, low_enough: torch.Tensor, hold: torch.Tensor, close_steps: torch.Tensor
+    ) -> torch.Tensor:
         """The phase after one virtual step: each phase's exit condition met, the next phase."""
         nxt = phase.clone()
         nxt = torch.where((phase == APPROACH) & arrived, DESCEND, nxt)
@@ -235,4 +262,3 @@ class ScriptedFoldTowel(ScriptedBase):
         chunk = torch.cat([pos_c, quat_c, grip[..., None]], -1).flatten(-2)  # [b,n,T,16]
         ref = pose[:, None, :].expand(-1, chunk.shape[1], -1)
         return make_pose_continuous(chunk, dim=-2, reference=ref).to(torch.float32)
-

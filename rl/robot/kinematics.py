@@ -200,7 +200,12 @@ class DualArmKinematics:
                 cols[a], cols[b] = c_i * ca + s_i * cb, c_i * cb - s_i * ca
             else:  # general axis: Rodrigues, R = I + sinθ K + (1 − cosθ) K²
                 r_joint = torch.eye(3, dtype=torch.float64) + s_i[..., None] * c.skew[i] + (1 - c_i[..., None]) * c.skew2[i]
-                cols = [cols[0] * r_joint[..., 0, k2, None] + cols[1] * r_joint[..., 1, k2, None] + cols[2] * r_joint[..., 2, k2, None] for k2 in range(3)]
+                cols = [
+                    cols[0] * r_joint[..., 0, k2, None]
+                    + cols[1] * r_joint[..., 1, k2, None]
+                    + cols[2] * r_joint[..., 2, k2, None]
+                    for k2 in range(3)
+                ]
             if not c.anchor_is_origin[i]:  # rotating about an offset anchor moves the origin too
                 pos = anchor - apply(c.joint_pos[i])
         tool_pos = pos + apply(c.site_pos)
@@ -253,8 +258,12 @@ class DualArmKinematics:
                 cols[a], cols[b] = c_i * ca + s_i * cb, c_i * cb - s_i * ca
             else:  # general axis: Rodrigues, R = I + sinθ K + (1 − cosθ) K²
                 r_joint = np.eye(3) + s_i[..., None] * c.np_skew[i] + (1 - c_i[..., None]) * c.np_skew2[i]
-                cols = [cols[0] * r_joint[..., 0, k2, None] + cols[1] * r_joint[..., 1, k2, None] + cols[2] * r_joint[..., 2, k2, None]
-                        for k2 in range(3)]
+                cols = [
+                    cols[0] * r_joint[..., 0, k2, None]
+                    + cols[1] * r_joint[..., 1, k2, None]
+                    + cols[2] * r_joint[..., 2, k2, None]
+                    for k2 in range(3)
+                ]
             if not c.anchor_is_origin[i]:
                 pos = anchor - _apply_np(cols, c.sp_joint_pos[i])
         d = _apply_np(cols, c.sp_site_pos)

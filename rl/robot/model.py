@@ -20,9 +20,7 @@ ARM_JOINTS: tuple[str, ...] = (
     "wrist_roll",
 )
 GRIPPER_JOINT = "gripper"
-JOINT_NAMES: tuple[str, ...] = tuple(
-    f"{arm}_{j}" for arm in ARMS for j in (*ARM_JOINTS, GRIPPER_JOINT)
-)
+JOINT_NAMES: tuple[str, ...] = tuple(f"{arm}_{j}" for arm in ARMS for j in (*ARM_JOINTS, GRIPPER_JOINT))
 """The 12D joint vector's order: left arm (5 joints + gripper), then right arm."""
 
 TOOL_SITES: tuple[str, str] = ("left_tool", "right_tool")
@@ -35,12 +33,7 @@ def scene_xml(extra: str = "", model_name: str = "task") -> str:
     ``extra`` holds whole MJCF sections (``<worldbody>…</worldbody>``, ``<asset>…``,
     ``<equality>…``); MuJoCo merges repeated sections, so tasks never edit the robot file.
     """
-    return (
-        f'<mujoco model="{model_name}">\n'
-        f'  <include file="{ROBOT_XML.as_posix()}"/>\n'
-        f"{extra}\n"
-        "</mujoco>\n"
-    )
+    return f'<mujoco model="{model_name}">\n  <include file="{ROBOT_XML.as_posix()}"/>\n{extra}\n</mujoco>\n'
 
 
 def load_model(extra: str = "", model_name: str = "task") -> mujoco.MjModel:

@@ -45,9 +45,15 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
     w, x, y, z = q.unbind(-1)
     return torch.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ],
         dim=-1,
     ).reshape(*q.shape[:-1], 3, 3)
@@ -58,9 +64,15 @@ def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ],
         -1,
     ).reshape(*q.shape[:-1], 3, 3)
@@ -74,9 +86,7 @@ def matrix_to_quat(r: torch.Tensor) -> torch.Tensor:
     which is well conditioned for every rotation.
     """
     m00, m11, m22 = r[..., 0, 0], r[..., 1, 1], r[..., 2, 2]
-    cands = torch.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1
-    )
+    cands = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
     best = cands.argmax(-1, keepdim=True)
     s = torch.sqrt(cands.gather(-1, best).clamp_min(1e-12)).squeeze(-1) * 2  # s = 4 * |largest|
     b = best.squeeze(-1)
@@ -238,7 +248,9 @@ def tool_down_rotation(yaw: torch.Tensor | float) -> torch.Tensor:
     return torch.stack([x_axis, y_axis, z_axis], -1)
 
 
-def world_pose_to_camera(r_wc: np.ndarray, o_wc: np.ndarray, pos_w: torch.Tensor, rot_w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def world_pose_to_camera(
+    r_wc: np.ndarray, o_wc: np.ndarray, pos_w: torch.Tensor, rot_w: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """World position ``[...,3]`` and rotation ``[...,3,3]`` to the policy camera frame (position, unit quaternion)."""
     r_cw = torch.as_tensor(r_wc.T, dtype=torch.float64)
     o = torch.as_tensor(o_wc, dtype=torch.float64)

@@ -50,11 +50,14 @@ class RoundTripResult:
         }
 
 
-def roundtrip(kin: DualArmKinematics, ik: DifferentialIK, current: torch.Tensor, commanded: torch.Tensor,
-              batch_size: int = 8192) -> RoundTripResult:
+def roundtrip(
+    kin: DualArmKinematics, ik: DifferentialIK, current: torch.Tensor, commanded: torch.Tensor, batch_size: int = 8192
+) -> RoundTripResult:
     """Run the round trip for joint pairs ``current [N, 12]`` (state) and ``commanded [N, 12]`` (action)."""
     if current.shape != commanded.shape or current.shape[-1] != 12 or current.dim() != 2:
-        raise ValueError(f"need current and commanded joints of equal shape [N, 12]; got {tuple(current.shape)}, {tuple(commanded.shape)}")
+        raise ValueError(
+            f"need current and commanded joints of equal shape [N, 12]; got {tuple(current.shape)}, {tuple(commanded.shape)}"
+        )
     pos_err, rot_err, seconds, nan_count = [], [], 0.0, 0
     for start in range(0, current.shape[0], batch_size):
         q = current[start : start + batch_size].to(torch.float64)
@@ -72,7 +75,9 @@ def roundtrip(kin: DualArmKinematics, ik: DifferentialIK, current: torch.Tensor,
     return RoundTripResult(torch.cat(pos_err), torch.cat(rot_err), nan_count, seconds)
 
 
-def random_joint_pairs(kin: DualArmKinematics, n: int, seed: int = 0, max_delta: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
+def random_joint_pairs(
+    kin: DualArmKinematics, n: int, seed: int = 0, max_delta: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``q`` uniform within limits, ``a = clip(q + d)`` with ``d`` uniform in ±max_delta rad on arm joints."""
     g = torch.Generator().manual_seed(seed)
     lo, hi = kin.lower, kin.upper
@@ -84,8 +89,10 @@ def random_joint_pairs(kin: DualArmKinematics, n: int, seed: int = 0, max_delta:
 
 def format_table(report: dict) -> str:
     """The seed-style table: error type, statistic, value."""
-    lines = [f"FK/DIK round trip: {report['samples']} samples ({report.get('arm_samples', 2 * report['samples'])} arm samples)",
-             f"{'error':<18}{'statistic':<10}{'value':>12}"]
+    lines = [
+        f"FK/DIK round trip: {report['samples']} samples ({report.get('arm_samples', 2 * report['samples'])} arm samples)",
+        f"{'error':<18}{'statistic':<10}{'value':>12}",
+    ]
     for key, label in (("position_m", "position (m)"), ("orientation_deg", "orientation (deg)")):
         for stat in ("median", "p95", "p99", "p999", "max"):
             lines.append(f"{label:<18}{stat:<10}{report[key][stat]:>12.3e}")

@@ -12,9 +12,25 @@ from rerank.headline import verdict
 
 def test_the_demo_names_report_html_first_and_each_page_once(tmp_path):
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "rerank.demo", f"out={out}", "collect.episodes=8", "train.epochs=1",
-                        "eval.episodes=2", "eval.n=[2]", "eval.oracle_samples=2", "workers=1", "envs_per_worker=4",
-                        f"hydra.run.dir={tmp_path}/h"], capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rerank.demo",
+            f"out={out}",
+            "collect.episodes=8",
+            "train.epochs=1",
+            "eval.episodes=2",
+            "eval.n=[2]",
+            "eval.oracle_samples=2",
+            "workers=1",
+            "envs_per_worker=4",
+            f"hydra.run.dir={tmp_path}/h",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     lines = r.stdout.splitlines()
     named = [ln for ln in lines if ln.startswith("report: ")]
@@ -37,7 +53,10 @@ def test_train_overrides_take_a_dict_on_the_command_line():
     """`rerank-demo train.overrides={epochs: 5}` composes (a typed empty dict was a struct node that refused it)."""
     from rl.cli import compose
 
-    assert compose("demo", ["train.overrides={epochs: 5, hidden_sizes: [8]}"]).train.overrides == {"epochs": 5, "hidden_sizes": [8]}
+    assert compose("demo", ["train.overrides={epochs: 5, hidden_sizes: [8]}"]).train.overrides == {
+        "epochs": 5,
+        "hidden_sizes": [8],
+    }
     assert compose("demo", []).train.overrides is None
 
 
@@ -55,7 +74,11 @@ def test_run_demo_takes_its_config_typed_or_as_a_mapping(tmp_path):
     out = tmp_path / "demo"
     cfg = compose("demo", ["task=reach", f"out={out}", "stages=[eval]"])
     assert isinstance(cfg, DemoConfig)
-    for given in (cfg, plain(cfg), {"task": {"name": "reach"}, "policy": {"name": "scripted"}, "out": str(out), "stages": ["eval"]}):
+    for given in (
+        cfg,
+        plain(cfg),
+        {"task": {"name": "reach"}, "policy": {"name": "scripted"}, "out": str(out), "stages": ["eval"]},
+    ):
         with pytest.raises(FileNotFoundError, match="no critic at .*: run the train stage first"):
             run_demo(given)
     with pytest.raises(ValueError, match=r"DemoConfig: unknown key 'episodes'; the valid keys are backend, collect, "):

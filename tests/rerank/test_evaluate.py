@@ -39,8 +39,12 @@ def test_every_jobs_start_digests_are_in_the_summary():
     for key, digests in (("base#0", "abcd"), ("base#1", "abcd"), ("reranked@2", "abxd"), ("random@2", "ab")):
         rows += [{"key": key, "episode": i, "success": False, "return": 0.0, "start_digest": d} for i, d in enumerate(digests)]
     out = summarise_online(rows, episodes=4, ns=[2], m=2)
-    assert out["start_digests"] == {"base#0": list("abcd"), "base#1": list("abcd"), "random@2": ["a", "b", None, None],
-                                    "reranked@2": list("abxd")}
+    assert out["start_digests"] == {
+        "base#0": list("abcd"),
+        "base#1": list("abcd"),
+        "random@2": ["a", "b", None, None],
+        "reranked@2": list("abxd"),
+    }
     assert out["pairing"] == {"paired": False, "checked_episodes": 4, "jobs": 4, "mismatched_episodes": [2]}
     unpaired = [e for e in range(4) if len({d[e] for d in out["start_digests"].values()} - {None}) > 1]
     assert unpaired == out["pairing"]["mismatched_episodes"]
@@ -51,11 +55,24 @@ def test_evaluate_refuses_an_unknown_key_in_a_mapping_with_a_close_match(tmp_pat
     from rerank.evaluate import evaluate
 
     with pytest.raises(ValueError, match=r"^EvaluateConfig: unknown key 'episods': did you mean 'episodes'\?$"):
-        evaluate({"task": {"name": "lift_cube"}, "policy": {"name": "scripted"}, "critic_path": "random", "episods": 3,
-                  "out": str(tmp_path / "e")})
+        evaluate(
+            {
+                "task": {"name": "lift_cube"},
+                "policy": {"name": "scripted"},
+                "critic_path": "random",
+                "episods": 3,
+                "out": str(tmp_path / "e"),
+            }
+        )
     with pytest.raises(ValueError, match=r"unknown key 'policy.nois': did you mean 'policy.noise'\?"):
-        evaluate({"task": {"name": "lift_cube"}, "policy": {"name": "scripted", "nois": 0.5}, "critic_path": "random",
-                  "out": str(tmp_path / "e")})
+        evaluate(
+            {
+                "task": {"name": "lift_cube"},
+                "policy": {"name": "scripted", "nois": 0.5},
+                "critic_path": "random",
+                "out": str(tmp_path / "e"),
+            }
+        )
     assert not (tmp_path / "e").exists(), "nothing is written for a refused config"
 
 
@@ -67,8 +84,10 @@ def test_evaluate_takes_its_schema_instance_or_a_mapping(form, tmp_path):
     from rerank.config import EvaluateConfig
     from rerank.evaluate import evaluate
 
-    cfg = compose("evaluate", ["task=lift_cube", "policy=scripted", f"critic_path={tmp_path}/none.pt", f"out={tmp_path}/e",
-                               "progress=false"])
+    cfg = compose(
+        "evaluate",
+        ["task=lift_cube", "policy=scripted", f"critic_path={tmp_path}/none.pt", f"out={tmp_path}/e", "progress=false"],
+    )
     assert isinstance(cfg, EvaluateConfig)
     with pytest.raises(FileNotFoundError, match="no critic checkpoint at .*none.pt"):
         evaluate(cfg if form == "typed" else plain(cfg))
@@ -88,7 +107,12 @@ def test_the_arms_policies_are_typed_configs_over_the_base():
     assert (base.deterministic, mode.deterministic) == (False, True)
     reranked = arm_policy(cfg, "reranked", 4, chunk_len=8).config
     assert isinstance(reranked, RerankedPolicyConfig) and reranked.base == plain(cfg.policy)
-    assert (reranked.critic_path, reranked.n, reranked.selector, reranked.chunk_len) == ("c.pt", 4, {"name": "lcb", "kappa": 2.0}, 8)
+    assert (reranked.critic_path, reranked.n, reranked.selector, reranked.chunk_len) == (
+        "c.pt",
+        4,
+        {"name": "lcb", "kappa": 2.0},
+        8,
+    )
     random = arm_policy(cfg, "random", 4, chunk_len=8).config
     assert (random.critic_path, random.selector, random.include_mode) == ("random", "argmax", False)
     assert arm_policy(cfg, "reranked", 2, chunk_len=16, include_mode=True, selector="argmax").config.include_mode
@@ -119,22 +143,65 @@ def lift_critic(tmp_path_factory):
     from rl.critics.fit import train_critic_from_config
 
     root = tmp_path_factory.mktemp("lift")
-    data = collect({"task": {"name": "lift_cube", "shaped_reward": False},
-                    "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
-                               "noise": 1.0, "chunk_len": 16},
-                    "episodes": 24, "workers": 1, "envs_per_worker": 8, "variant_set": "seen", "out": str(root / "data"),
-                    "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": 8, "progress": False})
-    path, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 2, "ensemble_size": 2, "hidden_sizes": [32, 32]},
-                                        "dataset": str(data), "within_state": {"states": 0},
-                                        "split_by": "episode", "val_fraction": 0.25, "logger": "none",
-                                        "progress": False, "torch_threads": 1, "out": str(root / "critic")})
+    data = collect(
+        {
+            "task": {"name": "lift_cube", "shaped_reward": False},
+            "policy": {
+                "name": "scripted",
+                "_target_": "rl.policies.scripted.make_scripted",
+                "task_name": "lift_cube",
+                "noise": 1.0,
+                "chunk_len": 16,
+            },
+            "episodes": 24,
+            "workers": 1,
+            "envs_per_worker": 8,
+            "variant_set": "seen",
+            "out": str(root / "data"),
+            "seed": 0,
+            "gamma": 0.99,
+            "replan_every": 8,
+            "shard_episodes": 8,
+            "progress": False,
+        }
+    )
+    path, _ = train_critic_from_config(
+        {
+            "critic": {"name": "mc", "epochs": 2, "ensemble_size": 2, "hidden_sizes": [32, 32]},
+            "dataset": str(data),
+            "within_state": {"states": 0},
+            "split_by": "episode",
+            "val_fraction": 0.25,
+            "logger": "none",
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(root / "critic"),
+        }
+    )
     return Path(path)
 
 
 def _eval(critic: Path, out: Path, *extra: str) -> dict:
-    args = [sys.executable, "-m", "rerank.evaluate", "task=lift_cube", f"critic_path={critic}", "episodes=4", "n=[2]",
-            "oracle_samples=2", "modes=[online,offline,branched]", "branched.states=2", "branched.n=3", "branched.rollouts=1",
-            "workers=2", "envs_per_worker=2", f"out={out}", "progress=false", f"hydra.run.dir={out}_hydra", *extra]
+    args = [
+        sys.executable,
+        "-m",
+        "rerank.evaluate",
+        "task=lift_cube",
+        f"critic_path={critic}",
+        "episodes=4",
+        "n=[2]",
+        "oracle_samples=2",
+        "modes=[online,offline,branched]",
+        "branched.states=2",
+        "branched.n=3",
+        "branched.rollouts=1",
+        "workers=2",
+        "envs_per_worker=2",
+        f"out={out}",
+        "progress=false",
+        f"hydra.run.dir={out}_hydra",
+        *extra,
+    ]
     r = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     text = (out / "report.json").read_text()
@@ -158,8 +225,9 @@ def test_two_evaluations_with_one_config_give_identical_figures_and_paired_start
         if r["key"] != "branch":
             by_episode.setdefault(r["episode"], set()).add(r["start_digest"])
     assert all(len(d) == 1 for d in by_episode.values()) and len({d.pop() for d in by_episode.values()}) == 4
-    assert online["start_digests"] == {k: [next(r["start_digest"] for r in rows if r["key"] == k and r["episode"] == e)
-                                           for e in range(4)] for k in keys_of}
+    assert online["start_digests"] == {
+        k: [next(r["start_digest"] for r in rows if r["key"] == k and r["episode"] == e) for e in range(4)] for k in keys_of
+    }
     # returns are labelled, and every arm is compared with base on the same starts
     base = next(a for a in online["arms"] if a["arm"] == "base")
     assert {"mean_return", "mean_discounted_return", "return_ci_low", "return_ci_high"} <= set(base)
@@ -174,8 +242,14 @@ def test_a_safe_reranker_that_is_never_sure_replays_the_base_episode_for_episode
     """Common random numbers: every arm draws from the base arm's noise, and a reranker's candidate 0
     is the base's own draw, so a safe selector that never trusts the critic (kappa huge) executes
     exactly the base's episodes; an extra selector adds its own arm of the same N."""
-    report = _eval(lift_critic, tmp_path / "s", "selector={name:safe,kappa:1e9}", "extra_selectors=[argmax]",
-                   "modes=[online]", "oracle_samples=1")
+    report = _eval(
+        lift_critic,
+        tmp_path / "s",
+        "selector={name:safe,kappa:1e9}",
+        "extra_selectors=[argmax]",
+        "modes=[online]",
+        "oracle_samples=1",
+    )
     rows = [json.loads(line) for line in (tmp_path / "s" / "episodes.jsonl").read_text().splitlines()]
     by = {(r["key"], r["episode"]): r for r in rows}
     for e in range(4):
@@ -190,8 +264,23 @@ def test_a_safe_reranker_that_is_never_sure_replays_the_base_episode_for_episode
 
 def test_a_critic_for_another_task_is_refused_before_any_episode(lift_critic, tmp_path):
     out = tmp_path / "wrong"
-    r = subprocess.run([sys.executable, "-m", "rerank.evaluate", "task=reach", f"critic_path={lift_critic}", "episodes=2", "n=[2]",
-                        f"out={out}", "progress=false", f"hydra.run.dir={out}_hydra"], capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rerank.evaluate",
+            "task=reach",
+            f"critic_path={lift_critic}",
+            "episodes=2",
+            "n=[2]",
+            f"out={out}",
+            "progress=false",
+            f"hydra.run.dir={out}_hydra",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode != 0
     last = [line for line in r.stderr.strip().splitlines() if line.strip()][-1]
     assert "does not fit this evaluation of reach" in last and "lift_cube" in last, last
@@ -214,9 +303,27 @@ def test_eval_videos_show_the_paired_episodes_the_tables_count(lift_critic, tmp_
     import imageio.v2 as iio
 
     out = tmp_path / "v"
-    args = [sys.executable, "-m", "rerank.evaluate", "task=lift_cube", f"critic_path={lift_critic}", "episodes=2", "n=[2]",
-            "oracle_samples=1", "modes=[online]", "random_arm=false", "videos=1", "video.width=64", "video.height=64",
-            "video.stride=8", "workers=1", "envs_per_worker=2", f"out={out}", "progress=false", f"hydra.run.dir={out}_hydra"]
+    args = [
+        sys.executable,
+        "-m",
+        "rerank.evaluate",
+        "task=lift_cube",
+        f"critic_path={lift_critic}",
+        "episodes=2",
+        "n=[2]",
+        "oracle_samples=1",
+        "modes=[online]",
+        "random_arm=false",
+        "videos=1",
+        "video.width=64",
+        "video.height=64",
+        "video.stride=8",
+        "workers=1",
+        "envs_per_worker=2",
+        f"out={out}",
+        "progress=false",
+        f"hydra.run.dir={out}_hydra",
+    ]
     r = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     report = json.loads((out / "report.json").read_text())
@@ -225,9 +332,10 @@ def test_eval_videos_show_the_paired_episodes_the_tables_count(lift_critic, tmp_
     (video,) = report["videos"]
     assert video["episode"] == 0 and video["same_start"]
     assert video["start_digest"] == rows[("base#0", 0)]["start_digest"] == rows[("reranked@2", 0)]["start_digest"]
-    assert [(a["label"], a["success"], a["steps"]) for a in video["arms"]] == \
-        [("base", rows[("base#0", 0)]["success"], rows[("base#0", 0)]["steps"]),
-         ("reranked-of-2", rows[("reranked@2", 0)]["success"], rows[("reranked@2", 0)]["steps"])]
+    assert [(a["label"], a["success"], a["steps"]) for a in video["arms"]] == [
+        ("base", rows[("base#0", 0)]["success"], rows[("base#0", 0)]["steps"]),
+        ("reranked-of-2", rows[("reranked@2", 0)]["success"], rows[("reranked@2", 0)]["steps"]),
+    ]
     per = report["online"]["per_episode"]
     assert [p["episode"] for p in per] == [0, 1] and per[0]["start_digest"] == video["start_digest"]
     with iio.get_reader(out / video["mp4"]) as reader:
@@ -258,9 +366,22 @@ def test_an_interrupted_evaluation_keeps_its_finished_episodes_says_one_line_and
 
     out = tmp_path / "e"
     log = out / "episodes.jsonl"
-    cmd = [sys.executable, "-m", "rerank.evaluate", "task=lift_cube", f"critic_path={lift_critic}", "episodes=6", "n=[2]",
-           "oracle_samples=2", "modes=[online]", "workers=2", "envs_per_worker=2", f"out={out}", "progress=true",
-           f"hydra.run.dir={out}_hydra"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "rerank.evaluate",
+        "task=lift_cube",
+        f"critic_path={lift_critic}",
+        "episodes=6",
+        "n=[2]",
+        "oracle_samples=2",
+        "modes=[online]",
+        "workers=2",
+        "envs_per_worker=2",
+        f"out={out}",
+        "progress=true",
+        f"hydra.run.dir={out}_hydra",
+    ]
     jobs = 4  # base, reranked-of-2, random-of-2, the oracle's second base replicate
     seen: list[int] = []
 
@@ -275,13 +396,16 @@ def test_an_interrupted_evaluation_keeps_its_finished_episodes_says_one_line_and
     assert text.endswith("\n"), "no partial line"
     kept = [json.loads(line) for line in text.splitlines()]
     lines = said(stderr, "online episodes")
-    assert lines == [f"rerank-eval: interrupted: {len(kept)} finished episodes kept in {log}; rerun the same command to resume"], lines
+    assert lines == [
+        f"rerank-eval: interrupted: {len(kept)} finished episodes kept in {log}; rerun the same command to resume"
+    ], lines
     assert seen[0] <= len(kept) < 6 * jobs and not (out / "report.json").exists()
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert again.returncode == 0, again.stdout[-3000:] + again.stderr[-3000:]
     rows = [json.loads(line) for line in log.read_text().splitlines()]
     assert rows[: len(kept)] == kept, "the rerun appends to the kept rows"
-    assert sorted((r["key"], r["episode"]) for r in rows) == sorted((k, e) for k in ("base#0", "base#1", "random@2", "reranked@2")
-                                                                   for e in range(6)), "each episode exactly once"
+    assert sorted((r["key"], r["episode"]) for r in rows) == sorted(
+        (k, e) for k in ("base#0", "base#1", "random@2", "reranked@2") for e in range(6)
+    ), "each episode exactly once"
     report = json.loads((out / "report.json").read_text())
     assert {a["arm"]: a["episodes"] for a in report["online"]["arms"]} == {"base": 6, "oracle": 6, "random": 6, "reranked": 6}

@@ -31,8 +31,19 @@ def assembly(tmp_path_factory):
     """12 noisy-expert episodes of seen goals and an MC critic trained on them."""
     root = tmp_path_factory.mktemp("assembly")
     _run("rerank-collect", *TASK, *BASE, "episodes=12", "workers=1", "envs_per_worker=6", "out=data", cwd=root)
-    _run("rerank-train-critic", "dataset=data", "critic.epochs=2", "critic.ensemble_size=2", "critic.hidden_sizes=[32,32]",
-         "within_state.states=2", "within_state.n=3", "within_state.rollouts=1", "logger=none", "out=critic", cwd=root)
+    _run(
+        "rerank-train-critic",
+        "dataset=data",
+        "critic.epochs=2",
+        "critic.ensemble_size=2",
+        "critic.hidden_sizes=[32,32]",
+        "within_state.states=2",
+        "within_state.n=3",
+        "within_state.rollouts=1",
+        "logger=none",
+        "out=critic",
+        cwd=root,
+    )
     return root
 
 
@@ -54,10 +65,28 @@ def test_evaluation_on_unseen_goals_with_a_video_and_branched_figures(assembly):
     import imageio.v2 as iio
 
     out = assembly / "eval"
-    _run("rerank-eval", *TASK, *BASE, "critic_path=critic/critic.pt", "episodes=2", "n=[3]", "oracle_samples=2",
-         "modes=[online,offline,branched]", "branched.states=2", "branched.n=3", "branched.rollouts=1", "videos=1",
-         "video.width=64", "video.height=64", "video.stride=10", "workers=1", "envs_per_worker=2", f"out={out}",
-         f"hydra.run.dir={out}_hydra", cwd=assembly)
+    _run(
+        "rerank-eval",
+        *TASK,
+        *BASE,
+        "critic_path=critic/critic.pt",
+        "episodes=2",
+        "n=[3]",
+        "oracle_samples=2",
+        "modes=[online,offline,branched]",
+        "branched.states=2",
+        "branched.n=3",
+        "branched.rollouts=1",
+        "videos=1",
+        "video.width=64",
+        "video.height=64",
+        "video.stride=10",
+        "workers=1",
+        "envs_per_worker=2",
+        f"out={out}",
+        f"hydra.run.dir={out}_hydra",
+        cwd=assembly,
+    )
     report = json.loads((out / "report.json").read_text())
     rows = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
     online = [r for r in rows if r["key"] != "branch"]
@@ -71,16 +100,39 @@ def test_evaluation_on_unseen_goals_with_a_video_and_branched_figures(assembly):
     assert video["same_start"] and [a["label"] for a in video["arms"]] == ["base", "reranked-of-3"]
     with iio.get_reader(out / video["mp4"]) as reader:
         assert sum(1 for _ in reader) == video["frames"] > 1
-    _run("rerank-render", "dataset=data", "episodes=[0]", "video.width=64", "video.height=64", "video.stride=10",
-         "out=render", cwd=assembly)
+    _run(
+        "rerank-render",
+        "dataset=data",
+        "episodes=[0]",
+        "video.width=64",
+        "video.height=64",
+        "video.stride=10",
+        "out=render",
+        cwd=assembly,
+    )
     assert (assembly / "render" / "episode_00000.mp4").stat().st_size > 0
 
 
 def test_a_critic_of_another_task_is_refused_before_any_episode(assembly):
     out = assembly / "wrong"
-    r = subprocess.run([str(BIN / "rerank-eval"), "task=metaworld", "task.id=pick-place-v3", *BASE,
-                        "critic_path=critic/critic.pt", "episodes=2", "n=[2]", f"out={out}", "progress=false",
-                        f"hydra.run.dir={out}_hydra"], capture_output=True, text=True, timeout=300, cwd=assembly)
+    r = subprocess.run(
+        [
+            str(BIN / "rerank-eval"),
+            "task=metaworld",
+            "task.id=pick-place-v3",
+            *BASE,
+            "critic_path=critic/critic.pt",
+            "episodes=2",
+            "n=[2]",
+            f"out={out}",
+            "progress=false",
+            f"hydra.run.dir={out}_hydra",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=assembly,
+    )
     assert r.returncode != 0
     last = [line for line in r.stderr.strip().splitlines() if line.strip()][-1]
     assert "does not fit this evaluation of metaworld:pick-place-v3" in last and "assembly-v3" in last, last

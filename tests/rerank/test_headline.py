@@ -27,16 +27,29 @@ def _rows(key: str, outcomes: np.ndarray, returns: np.ndarray | None = None, cho
     rets = outcomes.astype(float) if returns is None else returns
     rows = []
     for e, (ok, ret) in enumerate(zip(outcomes, rets)):
-        row = {"key": key, "episode": e, "success": bool(ok), "return": float(ret), "discounted_return": 0.9 * float(ret),
-               "start_digest": f"{e:016x}", "steps": 40 if ok else 120}
+        row = {
+            "key": key,
+            "episode": e,
+            "success": bool(ok),
+            "return": float(ret),
+            "discounted_return": 0.9 * float(ret),
+            "start_digest": f"{e:016x}",
+            "steps": 40 if ok else 120,
+        }
         if chose_base is not None:  # a reranked arm: 5 decisions, that many of them executed the base's own draw
             row.update(n_decisions=5, chose_base=chose_base)
         rows.append(row)
     return rows
 
 
-def _success_report(base_k: int, reranked_k: int, episodes: int = 100, oracle_k: int | None = None,
-                    chose_base: int = 1, warnings: list[str] | None = None) -> dict:
+def _success_report(
+    base_k: int,
+    reranked_k: int,
+    episodes: int = 100,
+    oracle_k: int | None = None,
+    chose_base: int = 1,
+    warnings: list[str] | None = None,
+) -> dict:
     """base succeeds on the first ``base_k`` starts, reranked-of-4 on the first ``reranked_k`` (so
     every discordant start goes one way), random-of-4 like the base; 4 oracle replicates."""
     first = lambda k: np.arange(episodes) < k  # noqa: E731
@@ -71,8 +84,10 @@ def test_a_significant_gain_is_said_with_its_numbers_and_the_headroom():
     assert vs["mcnemar_p"] < ALPHA
     head = report["online"]["headroom_captured"]["4"]
     assert v.level == "gain"
-    assert v.text == (f"Reranking of 4 raised success from 40.0% to 85.0% (paired McNemar p = {fmt_p(vs['mcnemar_p'])}), "
-                      f"capturing {100 * head:.0f}% of the oracle's headroom.")
+    assert v.text == (
+        f"Reranking of 4 raised success from 40.0% to 85.0% (paired McNemar p = {fmt_p(vs['mcnemar_p'])}), "
+        f"capturing {100 * head:.0f}% of the oracle's headroom."
+    )
     assert f"{100 * head:.0f}%" == "82%"  # (85 - 40) / (95 - 40) of the pass@4 oracle's headroom
 
 
@@ -82,8 +97,10 @@ def test_no_difference_is_said_with_the_best_arm_and_its_p_value():
     assert vs["mcnemar_p"] > ALPHA
     v = verdict(report)
     assert v.level == "none"
-    assert v.text.startswith("No arm differs significantly from the base (best: reranked-of-4 at 43.0% against 40.0%, "
-                             f"paired McNemar p = {fmt_p(vs['mcnemar_p'])})")
+    assert v.text.startswith(
+        "No arm differs significantly from the base (best: reranked-of-4 at 43.0% against 40.0%, "
+        f"paired McNemar p = {fmt_p(vs['mcnemar_p'])})"
+    )
 
 
 def test_a_significantly_worse_arm_is_a_warning():
@@ -97,11 +114,14 @@ def test_a_significantly_worse_arm_is_a_warning():
 
 @pytest.mark.parametrize("how", ["warning line", "numbers"])
 def test_a_critic_gated_off_as_untrusted_is_a_warning(how):
-    gate = (f"WARNING: critic mc was not better than random at ranking candidates at one state when trained (regret ratio "
-            f"1.02 [0.80, 1.30] on 40 held-out states): the safe selector {GATE_MARK} with it")
+    gate = (
+        f"WARNING: critic mc was not better than random at ranking candidates at one state when trained (regret ratio "
+        f"1.02 [0.80, 1.30] on 40 held-out states): the safe selector {GATE_MARK} with it"
+    )
     # gated: the reranked arm executed the base's draw at every decision, so it equals the base
-    report = _success_report(base_k=40, reranked_k=40, chose_base=5 if how == "numbers" else 4,
-                             warnings=[gate] if how == "warning line" else [])
+    report = _success_report(
+        base_k=40, reranked_k=40, chose_base=5 if how == "numbers" else 4, warnings=[gate] if how == "warning line" else []
+    )
     v = verdict(report)
     assert v.level == "warning"
     assert "No arm differs significantly from the base" in v.text
@@ -113,8 +133,10 @@ def test_a_critic_gated_off_as_untrusted_is_a_warning(how):
 
 
 def test_gated_extra_critics_are_named_and_the_main_critics_gain_is_not_called_gated():
-    gate = (f"WARNING: critic mc:small was not better than random at ranking candidates at one state when trained "
-            f"(regret ratio 1.05 [0.73, 1.33] on 20 held-out states): the safe selector {GATE_MARK} with it")
+    gate = (
+        f"WARNING: critic mc:small was not better than random at ranking candidates at one state when trained "
+        f"(regret ratio 1.05 [0.73, 1.33] on 20 held-out states): the safe selector {GATE_MARK} with it"
+    )
     report = _success_report(base_k=40, reranked_k=85, warnings=[gate])
     report.update(gated_critics=["mc:small"], main_critic="mc")
     v = verdict(report)
@@ -261,5 +283,6 @@ def test_report_html_opens_with_the_headline_of_report_json_for_a_return_only_ta
     assert float(page.figs["p"]["raw"]) == vs["return_diff_p"] and page.figs["p"]["d"] == "t-test on return"
     assert page.level == "gain" and page.verdict.startswith(
         f"Reranking of 8 raised the mean return from {fmt(b['mean_return'], 2)} to {fmt(best['mean_return'], 2)} "
-        f"(paired t-test p = {fmt_p(vs['return_diff_p'])})")
+        f"(paired t-test p = {fmt_p(vs['return_diff_p'])})"
+    )
     assert "%" not in page.figs["base"]["v"]

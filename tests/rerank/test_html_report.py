@@ -18,7 +18,9 @@ from rerank.report import write_report
 from rerank.videos import video_name, write_gif, write_mp4
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Chromium is not installed (apt-get install -y chromium; .ci/run installs it)")
+pytestmark = pytest.mark.skipif(
+    CHROMIUM is None, reason="Chromium is not installed (apt-get install -y chromium; .ci/run installs it)"
+)
 MAGENTA = (230, 20, 200)
 NAME = video_name(0)
 
@@ -27,9 +29,20 @@ def chromium(tmp: Path, *args: str) -> subprocess.CompletedProcess:
     """Headless Chromium as root on a closed network: no sandbox, GPU, background traffic or profile."""
     profile = tmp / f"profile{len(list(tmp.glob('profile*')))}"
     profile.mkdir()
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-           "--disable-background-networking", "--disable-component-update", "--disable-sync", "--hide-scrollbars",
-           f"--user-data-dir={profile}", *args]
+    cmd = [
+        CHROMIUM,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--hide-scrollbars",
+        f"--user-data-dir={profile}",
+        *args,
+    ]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=180)
 
 
@@ -41,24 +54,64 @@ def _report(out: Path) -> dict:
     write_mp4(frames, out / "videos" / f"{NAME}.mp4", fps=12)
     write_gif(frames, out / "videos" / f"{NAME}.gif", fps=12, scale=0.5)
     Image.fromarray(frames[0]).save(out / "videos" / f"{NAME}_poster.png")
-    arms = [{"arm": "base", "n": 1, "success_rate": 0.5, "ci_low": 0.2, "ci_high": 0.8, "mean_return": 0.5, "episodes": 2},
-            {"arm": "reranked", "n": 4, "success_rate": 1.0, "ci_low": 0.34, "ci_high": 1.0, "mean_return": 1.0, "episodes": 2}]
-    per = [{"episode": e, "start_digest": d, "outcomes": {"base": {"success": e == 1, "return": float(e == 1), "steps": 120 - 60 * e},
-                                                           "reranked-of-4": {"success": True, "return": 1.0, "steps": 40}}}
-           for e, d in ((0, "0123456789abcdef"), (1, "fedcba9876543210"))]
-    video = {"episode": 0, "start_digest": "0123456789abcdef", "same_start": True,
-             "arms": [{"label": "base", "success": False, "return": 0.0, "steps": 120},
-                      {"label": "reranked-of-4", "success": True, "return": 1.0, "steps": 40}],
-             "mp4": f"videos/{NAME}.mp4", "gif": f"videos/{NAME}.gif", "poster": f"videos/{NAME}_poster.png",
-             "frames": 12, "width": 160, "height": 96, "footer": "same start in every arm: state 01234567 (digests match)",
-             "scores": True}
-    return {"config": {"task": {"name": "lift_cube"}, "policy": {"name": "scripted"}, "critic_path": "/runs/lift_mc/critic.pt"},
-            "online": {"variants": "unseen", "episodes": 2, "arms": arms, "per_episode": per,
-                       "vs_base": [{"arm": "reranked", "n": 4, "episodes": 2, "return_difference": 0.5, "return_diff_ci_low": -5.9,
-                                    "return_diff_ci_high": 6.9, "return_diff_p": 0.5, "success_difference": 0.5, "mcnemar_p": 1.0,
-                                    "mcnemar_test": "exact"}],
-                       "pairing": {"paired": True, "checked_episodes": 2, "jobs": 2, "mismatched_episodes": []}},
-            "offline": {"spearman": 0.61, "auroc": 0.97, "n_decisions": 30}, "videos": [video]}
+    arms = [
+        {"arm": "base", "n": 1, "success_rate": 0.5, "ci_low": 0.2, "ci_high": 0.8, "mean_return": 0.5, "episodes": 2},
+        {"arm": "reranked", "n": 4, "success_rate": 1.0, "ci_low": 0.34, "ci_high": 1.0, "mean_return": 1.0, "episodes": 2},
+    ]
+    per = [
+        {
+            "episode": e,
+            "start_digest": d,
+            "outcomes": {
+                "base": {"success": e == 1, "return": float(e == 1), "steps": 120 - 60 * e},
+                "reranked-of-4": {"success": True, "return": 1.0, "steps": 40},
+            },
+        }
+        for e, d in ((0, "0123456789abcdef"), (1, "fedcba9876543210"))
+    ]
+    video = {
+        "episode": 0,
+        "start_digest": "0123456789abcdef",
+        "same_start": True,
+        "arms": [
+            {"label": "base", "success": False, "return": 0.0, "steps": 120},
+            {"label": "reranked-of-4", "success": True, "return": 1.0, "steps": 40},
+        ],
+        "mp4": f"videos/{NAME}.mp4",
+        "gif": f"videos/{NAME}.gif",
+        "poster": f"videos/{NAME}_poster.png",
+        "frames": 12,
+        "width": 160,
+        "height": 96,
+        "footer": "same start in every arm: state 01234567 (digests match)",
+        "scores": True,
+    }
+    return {
+        "config": {"task": {"name": "lift_cube"}, "policy": {"name": "scripted"}, "critic_path": "/runs/lift_mc/critic.pt"},
+        "online": {
+            "variants": "unseen",
+            "episodes": 2,
+            "arms": arms,
+            "per_episode": per,
+            "vs_base": [
+                {
+                    "arm": "reranked",
+                    "n": 4,
+                    "episodes": 2,
+                    "return_difference": 0.5,
+                    "return_diff_ci_low": -5.9,
+                    "return_diff_ci_high": 6.9,
+                    "return_diff_p": 0.5,
+                    "success_difference": 0.5,
+                    "mcnemar_p": 1.0,
+                    "mcnemar_test": "exact",
+                }
+            ],
+            "pairing": {"paired": True, "checked_episodes": 2, "jobs": 2, "mismatched_episodes": []},
+        },
+        "offline": {"spearman": 0.61, "auroc": 0.97, "n_decisions": 30},
+        "videos": [video],
+    }
 
 
 def test_report_html_renders_in_chromium_with_its_video(tmp_path):
@@ -81,10 +134,12 @@ def test_report_html_renders_in_chromium_with_its_video(tmp_path):
 
     # the browser decodes the MP4 the page links (a probe page next to it, the report itself has no script)
     probe = out / "probe.html"
-    probe.write_text(f'<!DOCTYPE html><html><body><video id="v" muted preload="auto" src="videos/{NAME}.mp4"></video>'
-                     '<pre id="out">pending</pre><script>const v = document.getElementById("v"), o = document.getElementById("out");'
-                     'v.addEventListener("loadeddata", () => { o.textContent = "loaded " + v.videoWidth + "x" + v.videoHeight; });'
-                     'v.addEventListener("error", () => { o.textContent = "error " + (v.error && v.error.code); });</script></body></html>')
+    probe.write_text(
+        f'<!DOCTYPE html><html><body><video id="v" muted preload="auto" src="videos/{NAME}.mp4"></video>'
+        '<pre id="out">pending</pre><script>const v = document.getElementById("v"), o = document.getElementById("out");'
+        'v.addEventListener("loadeddata", () => { o.textContent = "loaded " + v.videoWidth + "x" + v.videoHeight; });'
+        'v.addEventListener("error", () => { o.textContent = "error " + (v.error && v.error.code); });</script></body></html>'
+    )
     dom = chromium(tmp_path, "--virtual-time-budget=8000", "--dump-dom", probe.as_uri()).stdout
     got = re.search(r'<pre id="out">([^<]*)</pre>', dom)
     assert got and got.group(1) == "loaded 160x96", got.group(1) if got else dom[-500:]
@@ -103,9 +158,10 @@ def test_report_html_opens_with_the_headline_and_puts_the_video_footer_below_the
         'const d = document.getElementById("f").contentDocument, box = s => d.querySelector(s).getBoundingClientRect();'
         'const v = box("figure.video video"), f = box("div.video-footer"), h = box("#headline"), o = box("#online");'
         'document.getElementById("out").textContent = JSON.stringify({verdict_top: box("p.verdict").top, headline_top: h.top,'
-        'online_top: o.top, video_bottom: v.bottom, footer_top: f.top, footer_left: f.left, video_left: v.left,'
+        "online_top: o.top, video_bottom: v.bottom, footer_top: f.top, footer_left: f.left, video_left: v.left,"
         'footer_text: d.querySelector("div.video-footer").textContent, figs: d.querySelectorAll("div.fig").length}); });'
-        "</script></body></html>")
+        "</script></body></html>"
+    )
     dom = chromium(tmp_path, "--allow-file-access-from-files", "--virtual-time-budget=6000", "--dump-dom", probe.as_uri()).stdout
     got = re.search(r'<pre id="out">([^<]*)</pre>', dom)
     assert got and got.group(1) != "pending", dom[-800:]
@@ -113,7 +169,11 @@ def test_report_html_opens_with_the_headline_and_puts_the_video_footer_below_the
     assert m["headline_top"] < m["online_top"] and m["verdict_top"] < 250, m
     assert m["figs"] == 3, "the base, the best reranked arm and the paired p (no oracle was measured, so no headroom)"
     assert m["footer_top"] >= m["video_bottom"] - 0.5, f"the footer overlaps the player: {m}"
-    assert abs(m["footer_left"] - m["video_left"]) < 2 and "state 01234567" in m["footer_text"] and "critic score" in m["footer_text"]
+    assert (
+        abs(m["footer_left"] - m["video_left"]) < 2
+        and "state 01234567" in m["footer_text"]
+        and "critic score" in m["footer_text"]
+    )
 
 
 def test_the_example_report_tool_writes_small_relative_docs_and_the_screenshot(tmp_path):

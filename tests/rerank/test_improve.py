@@ -24,16 +24,35 @@ from rl.data.collection import collect
 from rl.data.dataset import EpisodeDataset
 
 ROOT = Path(__file__).resolve().parents[2]
-SCRIPTED = {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach", "noise": 1.0, "chunk_len": 16}
+SCRIPTED = {
+    "name": "scripted",
+    "_target_": "rl.policies.scripted.make_scripted",
+    "task_name": "reach",
+    "noise": 1.0,
+    "chunk_len": 16,
+}
 ROUND_FIELDS = {"round", "base_success", "reranked_success", "base_ci", "reranked_ci", "mcnemar_p_vs_round0", "episodes"}
 VOLATILE = ("seconds", "run", "timing")  # wall times and the folder: the only fields two equal runs may differ in
 
 
 def _collect_scripted(out: Path, task: str, *, episodes: int, envs: int, variant_set: str = "seen") -> Path:
     """Scripted episodes of ``task`` (one worker, shards of ``envs`` episodes) collected into ``out``."""
-    return collect({"task": {"name": task, "shaped_reward": False}, "policy": {**SCRIPTED, "task_name": task},
-                    "episodes": episodes, "workers": 1, "envs_per_worker": envs, "variant_set": variant_set, "out": str(out),
-                    "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": envs, "progress": False})
+    return collect(
+        {
+            "task": {"name": task, "shaped_reward": False},
+            "policy": {**SCRIPTED, "task_name": task},
+            "episodes": episodes,
+            "workers": 1,
+            "envs_per_worker": envs,
+            "variant_set": variant_set,
+            "out": str(out),
+            "seed": 0,
+            "gamma": 0.99,
+            "replan_every": 8,
+            "shard_episodes": envs,
+            "progress": False,
+        }
+    )
 
 
 @pytest.fixture(scope="module")
@@ -44,14 +63,38 @@ def inputs(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("improve_inputs")
     data = _collect_scripted(root / "data", "reach", episodes=20, envs=10)
-    flow, _ = train_policy_from_config({"policy": {"name": "flow", "hidden": 32, "blocks": 1, "epochs": 20, "lr": 3e-3,
-                                                   "batch_size": 64, "num_steps": 4, "device": "cpu"},
-                                        "dataset": str(data), "val_fraction": 0.2, "progress": False, "torch_threads": 1,
-                                        "out": str(root / "flow")})
-    critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 3, "ensemble_size": 2, "hidden_sizes": [32, 32]},
-                                          "dataset": str(data), "within_state": {"states": 0},
-                                          "split_by": "episode", "val_fraction": 0.25, "logger": "none",
-                                          "progress": False, "torch_threads": 1, "out": str(root / "critic")})
+    flow, _ = train_policy_from_config(
+        {
+            "policy": {
+                "name": "flow",
+                "hidden": 32,
+                "blocks": 1,
+                "epochs": 20,
+                "lr": 3e-3,
+                "batch_size": 64,
+                "num_steps": 4,
+                "device": "cpu",
+            },
+            "dataset": str(data),
+            "val_fraction": 0.2,
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(root / "flow"),
+        }
+    )
+    critic, _ = train_critic_from_config(
+        {
+            "critic": {"name": "mc", "epochs": 3, "ensemble_size": 2, "hidden_sizes": [32, 32]},
+            "dataset": str(data),
+            "within_state": {"states": 0},
+            "split_by": "episode",
+            "val_fraction": 0.25,
+            "logger": "none",
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(root / "critic"),
+        }
+    )
     return {"data": Path(data), "flow": Path(flow), "critic": Path(critic), "root": root}
 
 
@@ -63,10 +106,28 @@ def _overrides(inputs: dict, out: Path, *extra: str) -> list[str]:
     # float rounding of the machine that trained the tiny flow (it held none on one machine and
     # one on another); the top half by return is never empty. A test of the loop, not of the
     # filter (filtered BC has its own test below); selector=argmax: not of the selector either
-    words = ["task=reach", f"base={inputs['flow']}", f"critic_path={inputs['critic']}", f"initial_data=[{inputs['data']}]",
-             f"out={out}", "rounds=2", "episodes_per_round=8", "workers=1", "collect.envs_per_worker=2", "collect.shard_episodes=2",
-             "eval.episodes=4", "eval.envs_per_worker=4", "distil.epochs=3", "distil.batch_size=64",
-             "critic_fit.overrides={epochs: 25}", "distil.filter=top_fraction", "selector=argmax", "seed=4", "progress=false", "torch_threads=1"]
+    words = [
+        "task=reach",
+        f"base={inputs['flow']}",
+        f"critic_path={inputs['critic']}",
+        f"initial_data=[{inputs['data']}]",
+        f"out={out}",
+        "rounds=2",
+        "episodes_per_round=8",
+        "workers=1",
+        "collect.envs_per_worker=2",
+        "collect.shard_episodes=2",
+        "eval.episodes=4",
+        "eval.envs_per_worker=4",
+        "distil.epochs=3",
+        "distil.batch_size=64",
+        "critic_fit.overrides={epochs: 25}",
+        "distil.filter=top_fraction",
+        "selector=argmax",
+        "seed=4",
+        "progress=false",
+        "torch_threads=1",
+    ]
     replaced = {w.split("=", 1)[0] for w in extra}
     return [w for w in words if w.split("=", 1)[0] not in replaced] + list(extra)
 
@@ -119,8 +180,10 @@ def _kill_when(args: list[str], ready, what: str, timeout: float = 240.0) -> Non
 
 
 def _stable(report: dict) -> dict:
-    return {**{k: v for k, v in report.items() if k not in VOLATILE},
-            "rounds": [{k: v for k, v in r.items() if k not in VOLATILE} for r in report["rounds"]]}
+    return {
+        **{k: v for k, v in report.items() if k not in VOLATILE},
+        "rounds": [{k: v for k, v in r.items() if k not in VOLATILE} for r in report["rounds"]],
+    }
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +195,11 @@ def uninterrupted(inputs):
 
 def test_the_run_folder_and_its_report(uninterrupted):
     out = uninterrupted
-    for k, stages in ((0, ("init", "eval")), (1, ("collect", "finetune", "critic", "eval")), (2, ("collect", "finetune", "critic", "eval"))):
+    for k, stages in (
+        (0, ("init", "eval")),
+        (1, ("collect", "finetune", "critic", "eval")),
+        (2, ("collect", "finetune", "critic", "eval")),
+    ):
         for stage in stages:
             assert (out / f"round_{k}" / f"{stage}.json").exists(), (k, stage)
     for k in (0, 1, 2):
@@ -152,13 +219,18 @@ def test_the_run_folder_and_its_report(uninterrupted):
         assert r["paired_with_round0"] is True
         assert isinstance(r["base_spread"], float) and r["base_spread"] > 0
     assert report["rounds"][0]["mcnemar_p_vs_round0"] is None
-    assert all(isinstance(r["mcnemar_p_vs_round0"], float) and 0.0 < r["mcnemar_p_vs_round0"] <= 1.0 for r in report["rounds"][1:])
+    assert all(
+        isinstance(r["mcnemar_p_vs_round0"], float) and 0.0 < r["mcnemar_p_vs_round0"] <= 1.0 for r in report["rounds"][1:]
+    )
     # the figures are the evaluation's own: its report's arms, on the same starts as round 0's
     digests0 = json.loads((out / "round_0" / "eval" / "report.json").read_text())["online"]["start_digests"]
     for r in report["rounds"]:
         ev = json.loads((out / f"round_{r['round']}" / "eval" / "report.json").read_text())["online"]
         arms = {(a["arm"], a["n"]): a for a in ev["arms"]}
-        assert r["base_success"] == arms[("base", 1)]["success_rate"] and r["reranked_success"] == arms[("reranked", 16)]["success_rate"]
+        assert (
+            r["base_success"] == arms[("base", 1)]["success_rate"]
+            and r["reranked_success"] == arms[("reranked", 16)]["success_rate"]
+        )
         assert r["base_ci"] == [arms[("base", 1)]["ci_low"], arms[("base", 1)]["ci_high"]]
         assert set(ev["start_digests"]) == {"base#0", "reranked@16"} and ev["pairing"]["paired"]
         assert all(d == digests0["base#0"] for d in ev["start_digests"].values()) and ev["start_digests"] == digests0
@@ -167,7 +239,9 @@ def test_the_run_folder_and_its_report(uninterrupted):
     # every row of the critic's training data keeps the dataset, hence the policy, it came from
     sources = json.loads((out / "round_2" / "critic.json").read_text())["sources"]
     assert [s["round"] for s in sources] == [None, 1, 2] and sources[0]["policy"]["name"] == "scripted"
-    assert sources[1]["policy"]["name"] == "reranked" and sources[1]["policy"]["base"]["checkpoint"].endswith("round_0/policy/policy.pt")
+    assert sources[1]["policy"]["name"] == "reranked" and sources[1]["policy"]["base"]["checkpoint"].endswith(
+        "round_0/policy/policy.pt"
+    )
     assert sources[2]["policy"]["base"]["checkpoint"].endswith("round_1/policy/policy.pt")
     tuned = json.loads((out / "round_2" / "finetune.json").read_text())
     assert tuned["init"].endswith("round_1/policy/policy.pt") and tuned["data"].endswith("round_2/data")
@@ -182,8 +256,14 @@ def test_a_killed_run_continues_from_the_stage_where_it_was_killed(inputs, unint
     # 1. killed while the round-1 critic trains: everything before it stays done
     _kill_when(args, lambda: _starts(out).get((1, "critic"), 0) == 1, "the round-1 critic stage")
     assert not (out / "round_1" / "critic.json").exists(), "the kill came after the critic stage had finished"
-    before = {p: p.stat().st_mtime_ns for p in (out / "round_0" / "eval" / "report.json", out / "round_1" / "policy" / "policy.pt",
-                                                out / "round_1" / "collect.json")}
+    before = {
+        p: p.stat().st_mtime_ns
+        for p in (
+            out / "round_0" / "eval" / "report.json",
+            out / "round_1" / "policy" / "policy.pt",
+            out / "round_1" / "collect.json",
+        )
+    }
     # 2. resumed, then killed in the middle of the round-2 collection, with some of its shards committed
     shards = out / "round_2" / "data" / store.SHARDS
     _kill_when(args, lambda: shards.exists() and len(store.committed_shards(out / "round_2" / "data")) >= 1, "a round-2 shard")
@@ -196,7 +276,9 @@ def test_a_killed_run_continues_from_the_stage_where_it_was_killed(inputs, unint
     assert starts.pop((1, "critic")) == 2 and starts.pop((2, "collect")) == 2, "the killed stages were not rerun"
     assert set(starts.values()) == {1}, f"a finished stage was redone: {starts}"
     assert all(p.stat().st_mtime_ns == t for p, t in before.items()), "a finished stage's outputs were rewritten"
-    assert committed <= {p.name for p in store.committed_shards(out / "round_2" / "data")}, "committed episodes were collected again"
+    assert committed <= {p.name for p in store.committed_shards(out / "round_2" / "data")}, (
+        "committed episodes were collected again"
+    )
     marker = json.loads((out / "round_2" / "collect.json").read_text())
     assert marker["resumed"] and marker["episodes"] == 8
     a = _stable(json.loads((uninterrupted / "improve_report.json").read_text()))
@@ -211,7 +293,9 @@ def test_a_killed_run_continues_from_the_stage_where_it_was_killed(inputs, unint
 
 
 def test_a_rerun_with_another_config_is_refused(inputs, uninterrupted):
-    with pytest.raises(ValueError, match=r"holds an improvement run started with a different config: n 16 -> 4; rerun with its settings"):
+    with pytest.raises(
+        ValueError, match=r"holds an improvement run started with a different config: n 16 -> 4; rerun with its settings"
+    ):
         _in_process(inputs, uninterrupted, "n=4")
 
 
@@ -224,7 +308,9 @@ def test_a_refused_config_names_the_nested_leaves_that_changed(tmp_path):
 
     (tmp_path / "policy.pt").write_bytes(b"base")
     (tmp_path / "critic.pt").write_bytes(b"critic")
-    cfg = compose("improve", [f"base={tmp_path / 'policy.pt'}", f"critic_path={tmp_path / 'critic.pt'}", "collect.envs_per_worker=8"])
+    cfg = compose(
+        "improve", [f"base={tmp_path / 'policy.pt'}", f"critic_path={tmp_path / 'critic.pt'}", "collect.envs_per_worker=8"]
+    )
     run = RunFolder(tmp_path / "improve")
     check_run_folder(run, cfg)  # the first start writes the run's identity
     check_run_folder(run, cfg)  # the same config continues
@@ -328,9 +414,18 @@ def _capture_training(monkeypatch) -> list[dict]:
 def _finetune(inputs, data: Path, out: Path, **bc) -> dict:
     from rl.data.imitation import train_policy_from_config
 
-    _, metrics = train_policy_from_config({"policy": {"name": "flow", "epochs": 1, "device": "cpu"}, "dataset": str(data),
-                                           "init": str(inputs["flow"]), "bc": bc, "val_fraction": 0.2, "progress": False,
-                                           "torch_threads": 1, "out": str(out)})
+    _, metrics = train_policy_from_config(
+        {
+            "policy": {"name": "flow", "epochs": 1, "device": "cpu"},
+            "dataset": str(data),
+            "init": str(inputs["flow"]),
+            "bc": bc,
+            "val_fraction": 0.2,
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(out),
+        }
+    )
     return metrics
 
 
@@ -373,8 +468,13 @@ def test_a_rule_that_selects_no_row_is_a_clear_error(inputs, tmp_path):
         meta = store.read_meta(shard)
         decisions = store.load_table(shard, "decisions").clone()
         decisions[keys.SUCCESS] = torch.zeros_like(decisions[keys.SUCCESS])
-        store.commit_shard(failed, shard.name, store.load_table(shard, "steps").clone(), decisions,
-                           {**meta, "success": [False] * len(meta["episodes"])})
+        store.commit_shard(
+            failed,
+            shard.name,
+            store.load_table(shard, "steps").clone(),
+            decisions,
+            {**meta, "success": [False] * len(meta["episodes"])},
+        )
     (failed / store.MANIFEST).write_text(json.dumps({**src.manifest, "success_rate": 0.0}))
     with pytest.raises(ValueError, match=r"bc.filter=success keeps no training episode .*\(0 of 20 episodes succeeded\)"):
         _finetune(inputs, failed, tmp_path / "out", filter="success")
@@ -403,8 +503,11 @@ def test_critic_overrides_as_documented_compose_and_are_checked_against_the_crit
     got = retrained_critic_config(initial, fit)
     assert isinstance(got, MCConfig) and got.to_dict() == {**initial, "epochs": 2, "hidden_sizes": [8]}
     assert retrained_critic_config(initial, plain).to_dict() == initial
-    for bad, message in (({"epoch": 2}, r"unknown mc critic field\(s\) \['epoch'\]; valid fields are"),
-                         ({"epochs": -1}, "epochs"), ([2], "must be a dict of critic fields")):
+    for bad, message in (
+        ({"epoch": 2}, r"unknown mc critic field\(s\) \['epoch'\]; valid fields are"),
+        ({"epochs": -1}, "epochs"),
+        ([2], "must be a dict of critic fields"),
+    ):
         with pytest.raises(ValueError, match=message):
             retrained_critic_config(initial, replace(fit, overrides=bad))
     # a run started when "no overrides" was {} continues under null: the same identity
@@ -416,10 +519,18 @@ def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
     from rl.critics.fit import train_critic_from_config
 
     lift = _collect_scripted(tmp_path / "lift", "lift_cube", episodes=2, envs=2)
-    lift_critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 1, "ensemble_size": 2, "hidden_sizes": [16]},
-                                               "dataset": str(lift), "within_state": {"states": 0},
-                                               "val_fraction": 0.5, "logger": "none", "progress": False,
-                                               "torch_threads": 1, "out": str(tmp_path / "lift_critic")})
+    lift_critic, _ = train_critic_from_config(
+        {
+            "critic": {"name": "mc", "epochs": 1, "ensemble_size": 2, "hidden_sizes": [16]},
+            "dataset": str(lift),
+            "within_state": {"states": 0},
+            "val_fraction": 0.5,
+            "logger": "none",
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(tmp_path / "lift_critic"),
+        }
+    )
     bad = tmp_path / "bad"
     with pytest.raises(ValueError, match="the critic .* was trained on 'lift_cube', not on task='reach'"):
         _in_process(inputs, bad, f"critic_path={lift_critic}")
@@ -432,10 +543,14 @@ def test_bad_inputs_are_one_line_errors(inputs, tmp_path):
         _in_process(inputs, bad, f"initial_data=[{unseen}]")
     with pytest.raises(ValueError, match="initial_data .* has gamma=0.99, this run gamma=0.9"):
         _in_process(inputs, bad, "gamma=0.9")
-    with pytest.raises(ValueError, match=r"critic_fit.overrides \{'epoch': 2\} do not fit .* unknown mc critic field\(s\) \['epoch'\]"):
+    with pytest.raises(
+        ValueError, match=r"critic_fit.overrides \{'epoch': 2\} do not fit .* unknown mc critic field\(s\) \['epoch'\]"
+    ):
         _in_process(inputs, bad, "critic_fit.overrides={epoch: 2}")  # checked against the round-0 critic's schema, up front
     assert not bad.exists(), "a refused run wrote into its folder"
     # through the command: one line, exit status 2
-    r = subprocess.run(_args(inputs, bad, f"base={tmp_path / 'missing.pt'}"), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    r = subprocess.run(
+        _args(inputs, bad, f"base={tmp_path / 'missing.pt'}"), capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
     last = [line for line in r.stderr.strip().splitlines() if line.strip()][-1]
     assert r.returncode == 2 and last.startswith("rerank-improve: error: no base checkpoint at"), r.stderr[-2000:]

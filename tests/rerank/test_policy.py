@@ -167,7 +167,15 @@ def test_finite_scores_never_fall_back_and_info_is_complete():
     pol = RerankedPolicy(FixedCandidates(), PrefersValue(target=2.0), n=4)
     pol.sample(_obs(), 1)
     info = pol.last_decision_info
-    assert set(info.keys()) == {"chosen_index", "chosen_mean", "chosen_std", "candidate_mean", "candidate_std", "fallback", "kept_base"}
+    assert set(info.keys()) == {
+        "chosen_index",
+        "chosen_mean",
+        "chosen_std",
+        "candidate_mean",
+        "candidate_std",
+        "fallback",
+        "kept_base",
+    }
     assert info.batch_size == torch.Size([3]) and not info["fallback"].any()
     assert torch.equal(info["chosen_mean"], info["candidate_mean"][:, 2])
     pol.sample(_obs(), 2)
@@ -265,12 +273,15 @@ class BadBase:
         return self.out(obs.batch_size[0], n)
 
 
-@pytest.mark.parametrize("out, error, match", [
-    (lambda b, n: None, TypeError, r"returned NoneType; expected a finite float tensor \[3, 2, 4, 3\]"),
-    (lambda b, n: torch.zeros(b, n, 4, 3, dtype=torch.int64), TypeError, "returned dtype torch.int64"),
-    (lambda b, n: torch.zeros(b, n, 5, 3), ValueError, r"returned shape \(3, 2, 5, 3\)"),
-    (lambda b, n: torch.full((b, n, 4, 3), float("nan")), ValueError, "returned NaN or inf"),
-])
+@pytest.mark.parametrize(
+    "out, error, match",
+    [
+        (lambda b, n: None, TypeError, r"returned NoneType; expected a finite float tensor \[3, 2, 4, 3\]"),
+        (lambda b, n: torch.zeros(b, n, 4, 3, dtype=torch.int64), TypeError, "returned dtype torch.int64"),
+        (lambda b, n: torch.zeros(b, n, 5, 3), ValueError, r"returned shape \(3, 2, 5, 3\)"),
+        (lambda b, n: torch.full((b, n, 4, 3), float("nan")), ValueError, "returned NaN or inf"),
+    ],
+)
 def test_a_base_that_returns_the_wrong_thing_is_named_with_what_was_expected(out, error, match):
     pol = RerankedPolicy(BadBase(out), PrefersValue(target=0.0), n=2, selector=ArgmaxSelector())
     with pytest.raises(error, match=match):
@@ -290,7 +301,9 @@ def test_a_critic_its_own_estimate_distrusts_is_gated_by_the_safe_selector_only(
         critic.within_state = ws
         assert torch.all(RerankedPolicy(FixedCandidates(), critic, n=4).sample(_obs(), 1) == 3.0)
     critic.within_state = {"better_than_random": False}
-    assert torch.all(RerankedPolicy(FixedCandidates(), critic, n=4, selector=make_selector("safe", gate=False)).sample(_obs(), 1) == 3.0)
+    assert torch.all(
+        RerankedPolicy(FixedCandidates(), critic, n=4, selector=make_selector("safe", gate=False)).sample(_obs(), 1) == 3.0
+    )
 
 
 # ----------------------------------------------------------------------------- the typed config (policy=reranked)

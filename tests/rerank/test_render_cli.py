@@ -20,19 +20,50 @@ def dataset(tmp_path_factory):
     from rl.data.collection import collect
 
     out = tmp_path_factory.mktemp("render") / "data"
-    collect({"task": {"name": "lift_cube", "shaped_reward": False},
-             "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
-                        "noise": 1.0, "chunk_len": 16},
-             "episodes": 2, "workers": 1, "envs_per_worker": 2, "variant_set": "seen", "out": str(out), "seed": 4,
-             "gamma": 0.99, "replan_every": 8, "shard_episodes": 8, "progress": False})
+    collect(
+        {
+            "task": {"name": "lift_cube", "shaped_reward": False},
+            "policy": {
+                "name": "scripted",
+                "_target_": "rl.policies.scripted.make_scripted",
+                "task_name": "lift_cube",
+                "noise": 1.0,
+                "chunk_len": 16,
+            },
+            "episodes": 2,
+            "workers": 1,
+            "envs_per_worker": 2,
+            "variant_set": "seen",
+            "out": str(out),
+            "seed": 4,
+            "gamma": 0.99,
+            "replan_every": 8,
+            "shard_episodes": 8,
+            "progress": False,
+        }
+    )
     return out
 
 
 def test_rerank_render_replays_dataset_episodes_into_videos(dataset, tmp_path):
     out = tmp_path / "videos"
-    r = subprocess.run([sys.executable, "-m", "rerank.render", f"dataset={dataset}", "episodes=[0,1]", "video.width=64",
-                        "video.height=64", "video.stride=10", f"out={out}", f"hydra.run.dir={tmp_path}/h"],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rerank.render",
+            f"dataset={dataset}",
+            "episodes=[0,1]",
+            "video.width=64",
+            "video.height=64",
+            "video.stride=10",
+            f"out={out}",
+            f"hydra.run.dir={tmp_path}/h",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     steps = EpisodeDataset.open(dataset).steps()
     for e in (0, 1):
@@ -74,8 +105,13 @@ def test_a_dataset_recording_starts_from_the_saved_state_and_names_missing_episo
 def test_rerank_render_without_a_gl_backend_says_which_packages_to_install(dataset, tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["MUJOCO_GL"] = "glfw"
-    r = subprocess.run([sys.executable, "-m", "rerank.render", f"dataset={dataset}", f"out={tmp_path}/v",
-                        f"hydra.run.dir={tmp_path}/h"], capture_output=True, text=True, timeout=300, env=env)
+    r = subprocess.run(
+        [sys.executable, "-m", "rerank.render", f"dataset={dataset}", f"out={tmp_path}/v", f"hydra.run.dir={tmp_path}/h"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     assert r.returncode == 2
     lines = [ln for ln in r.stderr.strip().splitlines() if ln.strip() and "GLFWError" not in ln and "warnings.warn" not in ln]
     assert lines[-1].startswith("rerank-render: error: no OpenGL backend loads"), r.stderr[-1500:]

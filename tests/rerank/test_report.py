@@ -19,9 +19,18 @@ PNGS = ("success_vs_n.png", "pred_vs_observed.png", "calibration.png", "ranking_
 
 def _arm(arm: str, n: int, k: int, episodes: int, mean_return: float) -> dict:
     lo, hi = M.wilson_interval(k, episodes)
-    return {"arm": arm, "n": n, "success_rate": k / episodes, "ci_low": lo, "ci_high": hi,
-            "mean_return": mean_return, "return_ci_low": mean_return - 0.1, "return_ci_high": mean_return + 0.1,
-            "mean_discounted_return": 0.9 * mean_return, "episodes": episodes}
+    return {
+        "arm": arm,
+        "n": n,
+        "success_rate": k / episodes,
+        "ci_low": lo,
+        "ci_high": hi,
+        "mean_return": mean_return,
+        "return_ci_low": mean_return - 0.1,
+        "return_ci_high": mean_return + 0.1,
+        "mean_discounted_return": 0.9 * mean_return,
+        "episodes": episodes,
+    }
 
 
 def synthetic_report(seed: int = 0) -> dict:
@@ -35,21 +44,32 @@ def synthetic_report(seed: int = 0) -> dict:
         oracle_k = min(episodes, base_k + 20 * (i + 1))
         rerank_k = base_k + 12 * (i + 1)
         random_k = base_k + int(rng.integers(-6, 7))
-        arms += [_arm("random", n, random_k, episodes, 3.2 + 0.01 * i),
-                 _arm("reranked", n, rerank_k, episodes, 3.5 + 0.1 * i),
-                 _arm("oracle", n, oracle_k, episodes, 4.0 + 0.1 * i)]
-        headroom[str(n)] = M.headroom_captured(rerank_k / episodes, base_k / episodes,
-                                               oracle_k / episodes)
+        arms += [
+            _arm("random", n, random_k, episodes, 3.2 + 0.01 * i),
+            _arm("reranked", n, rerank_k, episodes, 3.5 + 0.1 * i),
+            _arm("oracle", n, oracle_k, episodes, 4.0 + 0.1 * i),
+        ]
+        headroom[str(n)] = M.headroom_captured(rerank_k / episodes, base_k / episodes, oracle_k / episodes)
         a = np.zeros(episodes, bool)
         a[:base_k] = True
         b = np.zeros(episodes, bool)
-        b[10:10 + rerank_k] = True
+        b[10 : 10 + rerank_k] = True
         mcnemar_p[str(n)] = M.mcnemar(a, b)["p_value"]
         diff = M.paired_difference(b.astype(float), a.astype(float))
-        vs_base.append({"arm": "reranked", "n": n, "episodes": episodes, "return_difference": diff["mean"],
-                        "return_diff_ci_low": diff["ci_low"], "return_diff_ci_high": diff["ci_high"],
-                        "return_diff_p": diff["p_value"], "success_difference": (rerank_k - base_k) / episodes,
-                        "mcnemar_p": mcnemar_p[str(n)], "mcnemar_test": M.mcnemar(a, b)["method"]})
+        vs_base.append(
+            {
+                "arm": "reranked",
+                "n": n,
+                "episodes": episodes,
+                "return_difference": diff["mean"],
+                "return_diff_ci_low": diff["ci_low"],
+                "return_diff_ci_high": diff["ci_high"],
+                "return_diff_p": diff["p_value"],
+                "success_difference": (rerank_k - base_k) / episodes,
+                "mcnemar_p": mcnemar_p[str(n)],
+                "mcnemar_test": M.mcnemar(a, b)["method"],
+            }
+        )
 
     observed = rng.normal(2.0, 1.0, 400)
     pred = observed + rng.normal(0.0, 0.5, 400)
@@ -61,14 +81,24 @@ def synthetic_report(seed: int = 0) -> dict:
     return {
         "config": {"task": "peg_insert", "critic": {"kind": "iql", "expectile": 0.8}, "seed": 0},
         "hashes": {"policy": "a1b2c3d4", "critic": "e5f6a7b8", "data": "0badc0de"},
-        "online": {"variants": "unseen", "episodes": episodes, "arms": arms, "vs_base": vs_base,
-                   "headroom_captured": headroom, "mcnemar_p": mcnemar_p,
-                   "pairing": {"paired": True, "checked_episodes": episodes, "jobs": 11, "mismatched_episodes": []}},
+        "online": {
+            "variants": "unseen",
+            "episodes": episodes,
+            "arms": arms,
+            "vs_base": vs_base,
+            "headroom_captured": headroom,
+            "mcnemar_p": mcnemar_p,
+            "pairing": {"paired": True, "checked_episodes": episodes, "jobs": 11, "mismatched_episodes": []},
+        },
         "offline": {
-            "mse": M.mse(pred, observed), "r2": M.r2(pred, observed),
-            "spearman": M.spearman(pred, observed), "kendall": M.kendall(pred, observed),
-            "auroc": M.auroc(pred, success), "ece": M.ece(prob, success),
-            "soft_opc": M.soft_opc(pred, success), "n_decisions": int(pred.size),
+            "mse": M.mse(pred, observed),
+            "r2": M.r2(pred, observed),
+            "spearman": M.spearman(pred, observed),
+            "kendall": M.kendall(pred, observed),
+            "auroc": M.auroc(pred, success),
+            "ece": M.ece(prob, success),
+            "soft_opc": M.soft_opc(pred, success),
+            "n_decisions": int(pred.size),
             "scatter": {"pred": pred[:200].tolist(), "observed": observed[:200].tolist()},
             "calibration": {k: np.asarray(v).tolist() for k, v in curve._asdict().items()},
         },
@@ -77,15 +107,18 @@ def synthetic_report(seed: int = 0) -> dict:
             "top1_agreement": M.top1_agreement(bpred, truth),
             "regret_ratio": M.regret_ratio(bpred, truth),
             "top1_agreement_ci": [0.4, 0.8],
-            "states": 20, "n": 16, "rollouts": 8, "informative_states": 17, "constant_truth_states": 3,
+            "states": 20,
+            "n": 16,
+            "rollouts": 8,
+            "informative_states": 17,
+            "constant_truth_states": 3,
             "example": {"pred": bpred[0].tolist(), "truth": truth[0].tolist()},
         },
     }
 
 
 def _table_rows(md: str) -> list[list[str]]:
-    return [[c.strip() for c in line.strip().strip("|").split("|")]
-            for line in md.splitlines() if line.startswith("|")]
+    return [[c.strip() for c in line.strip().strip("|").split("|")] for line in md.splitlines() if line.startswith("|")]
 
 
 def _check_png(path: Path) -> None:
@@ -108,8 +141,12 @@ def test_write_report_full(tmp_path):
     rows = _table_rows(md)
     # every arm has a row: arm, N, success %, CI, return, its CI, discounted return, episodes
     for a in report["online"]["arms"]:
-        expected = [a["arm"], str(a["n"]), f"{100 * a['success_rate']:.1f}",
-                    f"[{100 * a['ci_low']:.1f}, {100 * a['ci_high']:.1f}]"]
+        expected = [
+            a["arm"],
+            str(a["n"]),
+            f"{100 * a['success_rate']:.1f}",
+            f"[{100 * a['ci_low']:.1f}, {100 * a['ci_high']:.1f}]",
+        ]
         assert any(r[:4] == expected and r[7] == "200" for r in rows), expected
     # base: 84/200 = 42.0 %, Wilson [35.4, 48.9]
     assert ["base", "1", "42.0", "[35.4, 48.9]", "3.21", "[3.11, 3.31]", "2.889", "200"] in rows
@@ -119,8 +156,13 @@ def test_write_report_full(tmp_path):
     for c in report["online"]["vs_base"]:
         p = c["mcnemar_p"]
         shown = f"{p:.1e}" if p < 1e-3 else f"{p:.3f}"
-        assert any(r[:2] == ["reranked", str(c["n"])] and r[4] == f"{100 * c['success_difference']:+.1f}" and r[5] == shown
-                   and r[6] == c["mcnemar_test"] == "chi2_cc" for r in rows)
+        assert any(
+            r[:2] == ["reranked", str(c["n"])]
+            and r[4] == f"{100 * c['success_difference']:+.1f}"
+            and r[5] == shown
+            and r[6] == c["mcnemar_test"] == "chi2_cc"
+            for r in rows
+        )
     off = report["offline"]
     assert ["Success AUROC", f"{off['auroc']:.3f}"] in rows
     assert ["Decisions", "400"] in rows
@@ -148,9 +190,10 @@ def test_write_report_skips_missing_sections(tmp_path):
 def test_write_report_empty_and_nan(tmp_path):
     paths = write_report({}, tmp_path / "empty")
     assert [p.name for p in paths] == ["report.md", "report.html"]
-    report = {"online": {"arms": [_arm("base", 1, 0, 10, 0.0)],
-                         "headroom_captured": {"4": math.nan}, "mcnemar_p": {"4": 1.0}},
-              "offline": {"r2": math.nan, "mse": 1.2e-5}}
+    report = {
+        "online": {"arms": [_arm("base", 1, 0, 10, 0.0)], "headroom_captured": {"4": math.nan}, "mcnemar_p": {"4": 1.0}},
+        "offline": {"r2": math.nan, "mse": 1.2e-5},
+    }
     paths = write_report(report, tmp_path / "nan")
     md = paths[0].read_text()
     rows = _table_rows(md)

@@ -35,18 +35,29 @@ HORIZON = 200  # Pendulum's TimeLimit
 
 
 def _collect_cfg(out, policy, episodes=EPISODES, **task):
-    return {"task": {"name": "gym", "id": ENV_ID, **task}, "policy": policy, "episodes": episodes, "workers": 1,
-            "envs_per_worker": 3, "variant_set": "seen", "out": str(out), "seed": 0, "gamma": GAMMA,
-            "replan_every": 8,  # the collect.yaml default: gym tasks replan every step regardless
-            "shard_episodes": 3, "progress": False}
+    return {
+        "task": {"name": "gym", "id": ENV_ID, **task},
+        "policy": policy,
+        "episodes": episodes,
+        "workers": 1,
+        "envs_per_worker": 3,
+        "variant_set": "seen",
+        "out": str(out),
+        "seed": 0,
+        "gamma": GAMMA,
+        "replan_every": 8,  # the collect.yaml default: gym tasks replan every step regardless
+        "shard_episodes": 3,
+        "progress": False,
+    }
 
 
 @pytest.fixture(scope="module")
 def ppo_zip(tmp_path_factory):
     from stable_baselines3 import PPO
 
-    model = PPO("MlpPolicy", ENV_ID, n_steps=512, batch_size=128, n_epochs=2, seed=0, device="cpu",
-                policy_kwargs={"net_arch": [32, 32]})
+    model = PPO(
+        "MlpPolicy", ENV_ID, n_steps=512, batch_size=128, n_epochs=2, seed=0, device="cpu", policy_kwargs={"net_arch": [32, 32]}
+    )
     model.learn(2048)
     path = tmp_path_factory.mktemp("sb3") / "ppo.zip"
     model.save(path)
@@ -96,10 +107,13 @@ def test_collected_gym_dataset(dataset):
 
 
 def test_reranked_sb3_runs_in_rollouts(ppo_zip, critic_path):
-    policy = _reranked(ppo_zip, load_critic(critic_path, {"task": f"gym:{ENV_ID}", "state_dim": 3, "chunk_len": 1, "action_dim": 1}))
+    policy = _reranked(
+        ppo_zip, load_critic(critic_path, {"task": f"gym:{ENV_ID}", "state_dim": 3, "chunk_len": 1, "action_dim": 1})
+    )
     records = []
     RolloutRunner(make_env(f"gym:{ENV_ID}", num_envs=2), policy, replan_every=1, gamma=GAMMA).run(
-        [EpisodeSpec(episode=e, variant=0, seed=500 + e) for e in range(2)], records.append)
+        [EpisodeSpec(episode=e, variant=0, seed=500 + e) for e in range(2)], records.append
+    )
     assert len(records) == 2
     for rec in records:
         chunk = rec.decisions[keys.CHUNK]
@@ -110,8 +124,15 @@ def test_reranked_sb3_runs_in_rollouts(ppo_zip, critic_path):
 
 
 def test_reranked_sb3_through_rerank_collect(ppo_zip, critic_path, tmp_path):
-    policy = {"name": "reranked", "_target_": "rerank.policy.build_reranked", "_recursive_": False,
-              "base": {"name": "sb3", "path": str(ppo_zip)}, "critic_path": str(critic_path), "n": 4, "chunk_len": 16}
+    policy = {
+        "name": "reranked",
+        "_target_": "rerank.policy.build_reranked",
+        "_recursive_": False,
+        "base": {"name": "sb3", "path": str(ppo_zip)},
+        "critic_path": str(critic_path),
+        "n": 4,
+        "chunk_len": 16,
+    }
     ds = EpisodeDataset.open(collect(_collect_cfg(tmp_path / "reranked", policy, episodes=2, max_episode_steps=30)))
     assert ds.manifest["chunk_len"] == 1 and ds.num_episodes == 2
     dec = ds.decisions()
@@ -167,9 +188,22 @@ def test_predict_returns_the_candidate_the_critic_prefers(ppo_zip):
 
 def test_rerank_collect_cli_on_a_gym_env(ppo_zip, tmp_path):
     out = tmp_path / "pendulum_ppo"
-    cmd = [sys.executable, "-m", "rl.collect", "task=gym", f"task.id={ENV_ID}", "policy=sb3", f"policy.path={ppo_zip}",
-           "episodes=2", "workers=1", "envs_per_worker=2", "task.max_episode_steps=20", f"out={out}", "progress=false",
-           f"hydra.run.dir={tmp_path / 'hydra'}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "rl.collect",
+        "task=gym",
+        f"task.id={ENV_ID}",
+        "policy=sb3",
+        f"policy.path={ppo_zip}",
+        "episodes=2",
+        "workers=1",
+        "envs_per_worker=2",
+        "task.max_episode_steps=20",
+        f"out={out}",
+        "progress=false",
+        f"hydra.run.dir={tmp_path / 'hydra'}",
+    ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert r.returncode == 0, r.stdout + r.stderr
     ds = EpisodeDataset.open(out)
@@ -180,8 +214,9 @@ def test_rerank_collect_cli_on_a_gym_env(ppo_zip, tmp_path):
 def sac_zip(tmp_path_factory):
     from stable_baselines3 import SAC
 
-    model = SAC("MlpPolicy", ENV_ID, learning_starts=100, batch_size=64, seed=0, device="cpu",
-                policy_kwargs={"net_arch": [32, 32]})
+    model = SAC(
+        "MlpPolicy", ENV_ID, learning_starts=100, batch_size=64, seed=0, device="cpu", policy_kwargs={"net_arch": [32, 32]}
+    )
     model.learn(400)
     path = tmp_path_factory.mktemp("sac") / "sac.zip"
     model.save(path)
@@ -261,7 +296,9 @@ def test_branched_evaluation_restores_mujoco_gym_states(tmp_path):
     from rl.cli import compose
     from rerank.evaluate import evaluate
 
-    sac = SAC("MlpPolicy", REACHER, learning_starts=100, batch_size=64, seed=0, device="cpu", policy_kwargs={"net_arch": [16, 16]})
+    sac = SAC(
+        "MlpPolicy", REACHER, learning_starts=100, batch_size=64, seed=0, device="cpu", policy_kwargs={"net_arch": [16, 16]}
+    )
     sac.learn(300)
     sac.save(tmp_path / "sac.zip")
     policy = {"name": "sb3", "path": str(tmp_path / "sac.zip")}
@@ -275,11 +312,28 @@ def test_branched_evaluation_restores_mujoco_gym_states(tmp_path):
     critic_path = critic.save(tmp_path / "critic" / "critic.pt", dataset_hash=ds.hash)
 
     out = tmp_path / "eval"
-    cfg = compose("evaluate", overrides=[
-        "task=gym", f"task.id={REACHER}", f"task.max_episode_steps={REACHER_STEPS}", "policy=sb3", f"policy.path={tmp_path / 'sac.zip'}",
-        f"critic_path={critic_path}", "episodes=2", "n=[2]", "oracle_samples=1", "modes=[online,offline,branched]",
-        "branched.states=3", "branched.n=4", "branched.rollouts=1", "workers=1", "envs_per_worker=4", f"out={out}",
-        "progress=false"])
+    cfg = compose(
+        "evaluate",
+        overrides=[
+            "task=gym",
+            f"task.id={REACHER}",
+            f"task.max_episode_steps={REACHER_STEPS}",
+            "policy=sb3",
+            f"policy.path={tmp_path / 'sac.zip'}",
+            f"critic_path={critic_path}",
+            "episodes=2",
+            "n=[2]",
+            "oracle_samples=1",
+            "modes=[online,offline,branched]",
+            "branched.states=3",
+            "branched.n=4",
+            "branched.rollouts=1",
+            "workers=1",
+            "envs_per_worker=4",
+            f"out={out}",
+            "progress=false",
+        ],
+    )
     evaluate(cfg)
     report = json.loads((out / "report.json").read_text())
     assert report["online"]["pairing"]["paired"] and report["online"]["pairing"]["jobs"] == 3  # physics digests agree

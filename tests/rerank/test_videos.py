@@ -16,8 +16,19 @@ from rl.policies.scripted import make_scripted
 from rerank.policy import RerankedPolicy
 from rerank.random_critic import RandomCritic
 from rerank.video_labels import label_view
-from rerank.videos import (VideoSettings, compose_frame, evaluation_videos, load_recording, paired_video, recording_from_episode,
-                           recording_path, render_recording, save_recording, video_name, write_mp4)
+from rerank.videos import (
+    VideoSettings,
+    compose_frame,
+    evaluation_videos,
+    load_recording,
+    paired_video,
+    recording_from_episode,
+    recording_path,
+    render_recording,
+    save_recording,
+    video_name,
+    write_mp4,
+)
 
 
 def test_a_written_mp4_decodes_to_its_frames_and_size(tmp_path):
@@ -38,11 +49,18 @@ def paired_recordings():
     torch.set_num_threads(1)
     spec = episode_spec("lift_cube", "unseen", 3, 0)
     recs = []
-    for key, label, policy in [("base#0", "base", make_scripted("lift_cube", noise=1.0)),
-                               ("reranked@4", "reranked-of-4",
-                                RerankedPolicy(make_scripted("lift_cube", noise=1.0), RandomCritic(0), n=4, record_candidates=True))]:
+    for key, label, policy in [
+        ("base#0", "base", make_scripted("lift_cube", noise=1.0)),
+        (
+            "reranked@4",
+            "reranked-of-4",
+            RerankedPolicy(make_scripted("lift_cube", noise=1.0), RandomCritic(0), n=4, record_candidates=True),
+        ),
+    ]:
         got = []
-        RolloutRunner(make_env("lift_cube", 1, variant_set="unseen"), policy, replan_every=8, noise_seed=1).run([spec], got.append)
+        RolloutRunner(make_env("lift_cube", 1, variant_set="unseen"), policy, replan_every=8, noise_seed=1).run(
+            [spec], got.append
+        )
         recs.append(recording_from_episode(got[0], "lift_cube", key, label, spec.seed))
     return recs
 
@@ -86,7 +104,10 @@ def test_a_paired_video_is_labelled_side_by_side_with_the_candidates_drawn(paire
     # the candidates are drawn: the reranked arm's frames with and without traces differ
     plain = render_recording(paired_recordings[1], VideoSettings(width=64, height=64, stride=8, traces=False))
     drawn = render_recording(paired_recordings[1], s)
-    diff = [int((np.abs(a["overview"].astype(int) - b["overview"].astype(int)).sum(-1) > 40).sum()) for (_, a), (_, b) in zip(plain, drawn)]
+    diff = [
+        int((np.abs(a["overview"].astype(int) - b["overview"].astype(int)).sum(-1) > 40).sum())
+        for (_, a), (_, b) in zip(plain, drawn)
+    ]
     assert diff[0] > 5, diff
 
 

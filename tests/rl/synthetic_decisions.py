@@ -70,10 +70,17 @@ def make_decisions(
         pos_left = p_left.unsqueeze(1) + direction.unsqueeze(1) * frac  # [E, T, 3]
         pos_right = (p_right + 0.01 * torch.randn(e, 3, generator=g)).unsqueeze(1).expand(e, t_len, 3)
         grip_cmd = torch.rand(e, 2, generator=g)
-        chunk = torch.cat([
-            pos_left, quat.unsqueeze(1).expand(e, t_len, 4), grip_cmd[:, None, :1].expand(e, t_len, 1),
-            pos_right, quat.unsqueeze(1).expand(e, t_len, 4), grip_cmd[:, None, 1:].expand(e, t_len, 1),
-        ], dim=-1)
+        chunk = torch.cat(
+            [
+                pos_left,
+                quat.unsqueeze(1).expand(e, t_len, 4),
+                grip_cmd[:, None, :1].expand(e, t_len, 1),
+                pos_right,
+                quat.unsqueeze(1).expand(e, t_len, 4),
+                grip_cmd[:, None, 1:].expand(e, t_len, 1),
+            ],
+            dim=-1,
+        )
         executed = pos_left[:, :k]  # [E, k, 3]
         step_rewards[:, d * k : (d + 1) * k] = torch.exp(-(executed - goal.unsqueeze(1)).square().sum(-1) / 0.05)
         joints = torch.sin(torch.cat([pose[:, :6], pose[:, 8:14]], dim=-1) * 3.0)
@@ -97,35 +104,45 @@ def make_decisions(
         rtg = rtg_steps[:, d * k]
         if returns == "smooth":
             rtg = smooth_return(row["state"], row["chunk"])
-        out.append(TensorDict({
-            keys.OBS: {"state": row["state"], "pose": row["pose"], "joints": row["joints"]},
-            keys.CHUNK: row["chunk"],
-            keys.EXEC_LEN: torch.full((e,), k, dtype=torch.int64),
-            keys.RETURN_TO_GO: rtg.float(),
-            keys.REWARD_K: (step_rewards[:, d * k : (d + 1) * k] * disc).sum(-1),
-            keys.NEXT_OBS: {"state": nxt["state"], "pose": nxt["pose"], "joints": nxt["joints"]},
-            keys.DONE_K: torch.full((e,), d == decisions - 1, dtype=torch.bool),
-            keys.SUCCESS: success.clone(),
-            keys.EPISODE: torch.arange(e, dtype=torch.int64),
-            keys.DECISION_T: torch.full((e,), d * k, dtype=torch.int64),
-            keys.VARIANT: torch.arange(e, dtype=torch.int64) % 4,
-        }, batch_size=[e]))
+        out.append(
+            TensorDict(
+                {
+                    keys.OBS: {"state": row["state"], "pose": row["pose"], "joints": row["joints"]},
+                    keys.CHUNK: row["chunk"],
+                    keys.EXEC_LEN: torch.full((e,), k, dtype=torch.int64),
+                    keys.RETURN_TO_GO: rtg.float(),
+                    keys.REWARD_K: (step_rewards[:, d * k : (d + 1) * k] * disc).sum(-1),
+                    keys.NEXT_OBS: {"state": nxt["state"], "pose": nxt["pose"], "joints": nxt["joints"]},
+                    keys.DONE_K: torch.full((e,), d == decisions - 1, dtype=torch.bool),
+                    keys.SUCCESS: success.clone(),
+                    keys.EPISODE: torch.arange(e, dtype=torch.int64),
+                    keys.DECISION_T: torch.full((e,), d * k, dtype=torch.int64),
+                    keys.VARIANT: torch.arange(e, dtype=torch.int64) % 4,
+                },
+                batch_size=[e],
+            )
+        )
     return torch.cat(out)
 
 
-def make_gym_decisions(num_rows: int, *, state_dim: int = 5, chunk_len: int = 1, action_dim: int = 3, seed: int = 0) -> TensorDict:
+def make_gym_decisions(
+    num_rows: int, *, state_dim: int = 5, chunk_len: int = 1, action_dim: int = 3, seed: int = 0
+) -> TensorDict:
     """Gym-style rows: no pose, no joints, ``D = action_dim``; return a smooth function of both."""
     g = torch.Generator().manual_seed(seed)
     state = torch.randn(num_rows, state_dim, generator=g)
     chunk = torch.rand(num_rows, chunk_len, action_dim, generator=g) * 2 - 1
     rtg = torch.sin(state[:, 0]) + chunk.mean(1).sum(-1)
-    return TensorDict({
-        keys.OBS: {"state": state},
-        keys.CHUNK: chunk,
-        keys.RETURN_TO_GO: rtg,
-        keys.SUCCESS: rtg > 0,
-        keys.EPISODE: torch.arange(num_rows) // 10,
-    }, batch_size=[num_rows])
+    return TensorDict(
+        {
+            keys.OBS: {"state": state},
+            keys.CHUNK: chunk,
+            keys.RETURN_TO_GO: rtg,
+            keys.SUCCESS: rtg > 0,
+            keys.EPISODE: torch.arange(num_rows) // 10,
+        },
+        batch_size=[num_rows],
+    )
 
 
 def split_by_episode(td: TensorDict, val_fraction: float = 0.25) -> tuple[TensorDict, TensorDict]:
@@ -149,14 +166,24 @@ def write_dataset(root, decisions: TensorDict, *, shards: int = 3, gamma: float 
     for j in range(shards):
         part = decisions[episodes % shards == j]
         ids = torch.unique(part.get(keys.EPISODE)).tolist()
-        steps = TensorDict({keys.EPISODE: part.get(keys.EPISODE).clone(), keys.STEP: part.get(keys.DECISION_T).clone()},
-                           batch_size=part.batch_size)
+        steps = TensorDict(
+            {keys.EPISODE: part.get(keys.EPISODE).clone(), keys.STEP: part.get(keys.DECISION_T).clone()},
+            batch_size=part.batch_size,
+        )
         success = [bool(part.get(keys.SUCCESS)[part.get(keys.EPISODE) == e][0]) for e in ids]
         store.commit_shard(root, f"w{j:02d}", steps, part, {"episodes": ids, "success": success, "steps": part.shape[0]})
     chunk = decisions.get(keys.CHUNK)
-    store.write_json_atomic(root / store.MANIFEST, {
-        "schema_version": store.SCHEMA_VERSION, "task": "synthetic_reach", "gamma": gamma, "chunk_len": int(chunk.shape[1]),
-        "replan_every": int(decisions.get(keys.EXEC_LEN)[0]), "variant_ids": sorted(torch.unique(decisions.get(keys.VARIANT)).tolist()),
-        "state_layout": [["p_left", 3], ["goal", 3], ["p_right", 3]], "episodes": len(torch.unique(episodes)),
-    })
+    store.write_json_atomic(
+        root / store.MANIFEST,
+        {
+            "schema_version": store.SCHEMA_VERSION,
+            "task": "synthetic_reach",
+            "gamma": gamma,
+            "chunk_len": int(chunk.shape[1]),
+            "replan_every": int(decisions.get(keys.EXEC_LEN)[0]),
+            "variant_ids": sorted(torch.unique(decisions.get(keys.VARIANT)).tolist()),
+            "state_layout": [["p_left", 3], ["goal", 3], ["p_right", 3]],
+            "episodes": len(torch.unique(episodes)),
+        },
+    )
     return root

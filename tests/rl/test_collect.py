@@ -16,17 +16,43 @@ from tests.interrupting import HANG_GUARD_S, SIGNAL_IDS, SIGNALS, bar_count, sai
 
 
 def _lift_cfg(out, episodes, workers, envs_per_worker, seed=5):
-    return {"task": {"name": "lift_cube", "shaped_reward": False},
-            "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
-                       "noise": 1.0, "chunk_len": 16},
-            "episodes": episodes, "workers": workers, "envs_per_worker": envs_per_worker, "variant_set": "seen",
-            "out": str(out), "seed": seed, "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False}
+    return {
+        "task": {"name": "lift_cube", "shaped_reward": False},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "lift_cube",
+            "noise": 1.0,
+            "chunk_len": 16,
+        },
+        "episodes": episodes,
+        "workers": workers,
+        "envs_per_worker": envs_per_worker,
+        "variant_set": "seen",
+        "out": str(out),
+        "seed": seed,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": 2,
+        "progress": False,
+    }
 
 
 def _cmd(out, episodes, workers=1, envs_per_worker=3, seed=5):
-    return [sys.executable, "-m", "rl.collect", "task=lift_cube", f"episodes={episodes}", f"workers={workers}",
-            f"envs_per_worker={envs_per_worker}", "shard_episodes=2", f"seed={seed}", f"out={out}", "progress=false",
-            "hydra.run.dir=" + str(out) + "_hydra"]
+    return [
+        sys.executable,
+        "-m",
+        "rl.collect",
+        "task=lift_cube",
+        f"episodes={episodes}",
+        f"workers={workers}",
+        f"envs_per_worker={envs_per_worker}",
+        "shard_episodes=2",
+        f"seed={seed}",
+        f"out={out}",
+        "progress=false",
+        "hydra.run.dir=" + str(out) + "_hydra",
+    ]
 
 
 def _assert_same_tables(a: EpisodeDataset, b: EpisodeDataset) -> None:
@@ -53,8 +79,9 @@ def test_a_collection_killed_at_random_moments_resumes_into_the_uninterrupted_da
     rng = random.Random(0)
     counts = []
     for _ in range(3):  # three runs SIGKILLed at random moments, each resuming the last
-        proc = subprocess.Popen(_cmd(out, episodes), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            _cmd(out, episodes), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, start_new_session=True
+        )
         # kill it after a random number (1-3) of this run's commits and a random moment more, so
         # that a kill lands while shards are written and while episodes are simulated, never after the end
         target = len(committed_shards(out)) + rng.randint(1, 3)
@@ -111,8 +138,12 @@ def test_every_episode_simulated_the_variant_its_row_names(tmp_path):
 
 
 def test_unknown_task_lists_valid_options(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "rl.collect", "task=juggle", f"out={tmp_path}/x", "episodes=1"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "rl.collect", "task=juggle", f"out={tmp_path}/x", "episodes=1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode != 0
     assert "lift_cube" in r.stderr + r.stdout and "reach" in r.stderr + r.stdout
 
@@ -121,11 +152,26 @@ def test_two_workers_collect_every_episode_once(tmp_path):
     from rl.data.collection import collect
 
     out = tmp_path / "two"
-    cfg = {"task": {"name": "reach", "shaped_reward": False},
-           "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
-                      "noise": 1.0, "chunk_len": 16},
-           "episodes": 12, "workers": 2, "envs_per_worker": 3, "variant_set": "seen", "out": str(out), "seed": 0,
-           "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False}
+    cfg = {
+        "task": {"name": "reach", "shaped_reward": False},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "reach",
+            "noise": 1.0,
+            "chunk_len": 16,
+        },
+        "episodes": 12,
+        "workers": 2,
+        "envs_per_worker": 3,
+        "variant_set": "seen",
+        "out": str(out),
+        "seed": 0,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": 2,
+        "progress": False,
+    }
     collect(cfg)
     ds = EpisodeDataset.open(out)
     assert sorted(ds.episode_ids()) == list(range(12))
@@ -134,11 +180,27 @@ def test_two_workers_collect_every_episode_once(tmp_path):
 
 
 def _two_worker_cfg(out, worker_start):
-    return {"task": {"name": "reach", "shaped_reward": False},
-            "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
-                       "noise": 1.0, "chunk_len": 16},
-            "episodes": 8, "workers": 2, "envs_per_worker": 2, "variant_set": "seen", "out": str(out), "seed": 3,
-            "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False, "worker_start": worker_start}
+    return {
+        "task": {"name": "reach", "shaped_reward": False},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "reach",
+            "noise": 1.0,
+            "chunk_len": 16,
+        },
+        "episodes": 8,
+        "workers": 2,
+        "envs_per_worker": 2,
+        "variant_set": "seen",
+        "out": str(out),
+        "seed": 3,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": 2,
+        "progress": False,
+        "worker_start": worker_start,
+    }
 
 
 def test_forked_and_spawned_workers_record_the_same_episodes(tmp_path):
@@ -179,17 +241,44 @@ REACH_EPISODES = 40
 
 
 def _reach_cfg(out, workers: int, envs_per_worker: int) -> dict:
-    return {"task": {"name": "reach", "shaped_reward": False},
-            "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
-                       "noise": 1.0, "chunk_len": 16},
-            "episodes": REACH_EPISODES, "workers": workers, "envs_per_worker": envs_per_worker, "variant_set": "seen",
-            "out": str(out), "seed": 7, "gamma": 0.99, "replan_every": 8, "shard_episodes": 5, "progress": False}
+    return {
+        "task": {"name": "reach", "shaped_reward": False},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "reach",
+            "noise": 1.0,
+            "chunk_len": 16,
+        },
+        "episodes": REACH_EPISODES,
+        "workers": workers,
+        "envs_per_worker": envs_per_worker,
+        "variant_set": "seen",
+        "out": str(out),
+        "seed": 7,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": 5,
+        "progress": False,
+    }
 
 
 def _reach_cmd(out) -> list[str]:
     """rerank-collect as a person runs it, bar and all; shards of 5 while the bar counts single episodes."""
-    return [sys.executable, "-m", "rl.collect", "task=reach", f"episodes={REACH_EPISODES}", "workers=2", "envs_per_worker=2",
-            "shard_episodes=5", "seed=7", f"out={out}", "progress=true", f"hydra.run.dir={out}_hydra"]
+    return [
+        sys.executable,
+        "-m",
+        "rl.collect",
+        "task=reach",
+        f"episodes={REACH_EPISODES}",
+        "workers=2",
+        "envs_per_worker=2",
+        "shard_episodes=5",
+        "seed=7",
+        f"out={out}",
+        "progress=true",
+        f"hydra.run.dir={out}_hydra",
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -202,8 +291,9 @@ def reach_reference(tmp_path_factory):
 
 @pytest.mark.slow  # left out of the default run; .ci/run runs it (-m slow)
 @pytest.mark.parametrize("sig, group", SIGNALS, ids=SIGNAL_IDS)
-def test_an_interrupted_collection_keeps_every_finished_episode_says_one_line_and_resumes_exactly(reach_reference, tmp_path,
-                                                                                                 sig, group):
+def test_an_interrupted_collection_keeps_every_finished_episode_says_one_line_and_resumes_exactly(
+    reach_reference, tmp_path, sig, group
+):
     """Signalled once its bar has counted 6 episodes (the event), the command exits with 130 and
     one line: every episode the bar counted is in the dataset, those in no full shard yet too,
     and the same command run again completes the uninterrupted dataset."""
@@ -214,8 +304,10 @@ def test_an_interrupted_collection_keeps_every_finished_episode_says_one_line_an
     lines = said(stderr, "collect reach")
     assert len(lines) == 1 and "Traceback" not in stderr, lines
     kept = EpisodeDataset.open(out)
-    assert lines[0] == (f"rerank-collect: interrupted: {kept.num_episodes} of {REACH_EPISODES} episodes kept in {out} "
-                        f"({len(kept.shards)} shards); rerun the same command to resume")
+    assert lines[0] == (
+        f"rerank-collect: interrupted: {kept.num_episodes} of {REACH_EPISODES} episodes kept in {out} "
+        f"({len(kept.shards)} shards); rerun the same command to resume"
+    )
     assert bar_count(at_signal, REACH_EPISODES) <= kept.num_episodes < REACH_EPISODES
     assert kept.manifest["episodes"] == kept.num_episodes, "the manifest counts the shards on disk"
     assert not [p for p in (out / "shards").iterdir() if p.name.startswith(".")], "no half-written shard left"

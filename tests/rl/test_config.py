@@ -21,8 +21,10 @@ def test_a_mapping_is_typed_with_the_schema_defaults_and_its_groups_by_name():
     cfg = typed(CollectConfig, {**LIFT, "episodes": 3})
     assert isinstance(cfg, CollectConfig) and cfg.episodes == 3 and cfg.workers == CollectConfig.workers
     assert isinstance(cfg.task, RobotTaskConfig) and isinstance(cfg.policy, ScriptedPolicyConfig)
-    gym = typed(CollectConfig, {**LIFT, "task": {"name": "gym", "id": "Pendulum-v1", "max_episode_steps": 25},
-                                "policy": {"name": "scripted"}})
+    gym = typed(
+        CollectConfig,
+        {**LIFT, "task": {"name": "gym", "id": "Pendulum-v1", "max_episode_steps": 25}, "policy": {"name": "scripted"}},
+    )
     assert isinstance(gym.task, GymTaskConfig) and gym.task.max_episode_steps == 25
     assert gym.policy.task_name == "gym" and gym.policy.task_id == "Pendulum-v1"  # interpolations against the whole config
     mw = typed(CollectConfig, {**LIFT, "task": {"name": "metaworld", "id": "assembly-v3"}})
@@ -34,16 +36,21 @@ def test_an_instance_is_returned_as_is():
     assert typed(CollectConfig, cfg) is cfg
 
 
-@pytest.mark.parametrize("bad, message", [
-    ({**LIFT, "episods": 3}, "unknown key 'episods': did you mean 'episodes'?"),
-    ({**LIFT, "task": {"name": "lift_cube", "idd": 3}}, "unknown key 'task.idd'"),
-    ({**LIFT, "policy": {"name": "scriptd"}}, "unknown policy 'scriptd'; the policy names are flow, reranked, sb3, scripted: "
-                                              "did you mean 'scripted'?"),
-    ({**LIFT, "episodes": 0}, "episodes must be >= 1, got 0"),
-    ({**LIFT, "policy": {"name": "sb3"}}, "missing mandatory value: path"),
-    ({**LIFT, "policy": {"name": "scripted", "noise": "abc"}}, "Value 'abc' of type 'str' could not be converted to Float"),
-    ({**LIFT, "variant_set": "unsen"}, "Invalid value 'unsen', expected one of [seen, unseen]"),
-])
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        ({**LIFT, "episods": 3}, "unknown key 'episods': did you mean 'episodes'?"),
+        ({**LIFT, "task": {"name": "lift_cube", "idd": 3}}, "unknown key 'task.idd'"),
+        (
+            {**LIFT, "policy": {"name": "scriptd"}},
+            "unknown policy 'scriptd'; the policy names are flow, reranked, sb3, scripted: did you mean 'scripted'?",
+        ),
+        ({**LIFT, "episodes": 0}, "episodes must be >= 1, got 0"),
+        ({**LIFT, "policy": {"name": "sb3"}}, "missing mandatory value: path"),
+        ({**LIFT, "policy": {"name": "scripted", "noise": "abc"}}, "Value 'abc' of type 'str' could not be converted to Float"),
+        ({**LIFT, "variant_set": "unsen"}, "Invalid value 'unsen', expected one of [seen, unseen]"),
+    ],
+)
 def test_a_bad_mapping_is_one_line_naming_what_is_wrong(bad, message):
     with pytest.raises(ValueError) as e:
         typed(CollectConfig, bad)

@@ -16,8 +16,13 @@ STATS = ("median", "p95", "p99", "p999", "max")
 
 def test_dik_check_meets_the_round_trip_figures(tmp_path):
     out = tmp_path / "figures" / "dik.json"
-    run = subprocess.run([sys.executable, "-m", "rl.dik_check", "--samples", "2000", "--json", str(out)],
-                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-m", "rl.dik_check", "--samples", "2000", "--json", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     assert "FK/DIK round trip: 2000 samples" in run.stdout
     report = json.loads(out.read_text())

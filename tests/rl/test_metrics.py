@@ -205,8 +205,7 @@ def test_ece_perfect_and_worst():
 
 
 @FAST
-@given(st.lists(st.tuples(st.floats(0, 1), st.booleans()), min_size=1, max_size=50),
-       st.integers(1, 15))
+@given(st.lists(st.tuples(st.floats(0, 1), st.booleans()), min_size=1, max_size=50), st.integers(1, 15))
 def test_ece_bounded_and_consistent_with_curve(pairs, n_bins):
     p = np.array([x[0] for x in pairs])
     y = np.array([x[1] for x in pairs])

@@ -43,13 +43,17 @@ def test_a_module_reference_is_imported_only_when_first_used():
 
 
 def test_looking_up_the_shipped_parts_loads_neither_torch_nor_mujoco():
-    code = ("import sys; from rl.critics.registry import CRITICS; from rl.policies.registry import POLICIES; "
-            "from rl.envs.families import TASK_FAMILIES; "
-            "print(sorted(CRITICS.names()), sorted(POLICIES.names()), sorted(TASK_FAMILIES.names()), "
-            "'torch' in sys.modules, 'mujoco' in sys.modules)")
+    code = (
+        "import sys; from rl.critics.registry import CRITICS; from rl.policies.registry import POLICIES; "
+        "from rl.envs.families import TASK_FAMILIES; "
+        "print(sorted(CRITICS.names()), sorted(POLICIES.names()), sorted(TASK_FAMILIES.names()), "
+        "'torch' in sys.modules, 'mujoco' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == ("['cql_latent', 'mc', 'random', 'sb3_q'] ['flow', 'reranked', 'sb3', 'scripted'] "
-                           "['gym', 'metaworld', 'robot'] False False")  # rerank's parts came through its entry point
+    assert out.strip() == (
+        "['cql_latent', 'mc', 'random', 'sb3_q'] ['flow', 'reranked', 'sb3', 'scripted'] "
+        "['gym', 'metaworld', 'robot'] False False"
+    )  # rerank's parts came through its entry point
 
 
 def test_a_critic_registered_in_process_is_a_config_option_of_the_commands():

@@ -41,8 +41,7 @@ DIGEST = [
 ]
 
 # seeds as the library composes them: rl.data.collection's noise seed for seed=0, 1, 2
-COMPOSED = [((0, "collect"), 363404674052430012), ((1, "collect"), 390087687126471497),
-            ((2, "collect"), 3434115007819288724)]
+COMPOSED = [((0, "collect"), 363404674052430012), ((1, "collect"), 390087687126471497), ((2, "collect"), 3434115007819288724)]
 
 
 @pytest.mark.parametrize(("values", "expected"), MIX)
@@ -78,13 +77,16 @@ def test_values_fit_a_non_negative_int64_and_numpy_ints_agree():
 def test_same_values_in_a_fresh_process_with_another_hash_seed(hashseed):
     """Nothing may depend on Python's per-process salted hash(): a fresh interpreter with another
     PYTHONHASHSEED gives the same integers."""
-    code = ("import json, sys; from rl.seeding import mix, digest; "
-            "cases = json.loads(sys.argv[1]); "
-            "print(json.dumps({'mix': [mix(*v) for v in cases['mix']], 'digest': [digest(t) for t in cases['digest']]}))")
+    code = (
+        "import json, sys; from rl.seeding import mix, digest; "
+        "cases = json.loads(sys.argv[1]); "
+        "print(json.dumps({'mix': [mix(*v) for v in cases['mix']], 'digest': [digest(t) for t in cases['digest']]}))"
+    )
     cases = {"mix": [list(v) for v, _ in MIX], "digest": [t for t, _ in DIGEST]}
     env = {**os.environ, "PYTHONHASHSEED": hashseed}
-    out = subprocess.run([sys.executable, "-c", code, json.dumps(cases)], env=env, capture_output=True, text=True,
-                         check=True, timeout=60)
+    out = subprocess.run(
+        [sys.executable, "-c", code, json.dumps(cases)], env=env, capture_output=True, text=True, check=True, timeout=60
+    )
     got = json.loads(out.stdout)
     assert got["mix"] == [e for _, e in MIX]
     assert got["digest"] == [e for _, e in DIGEST]

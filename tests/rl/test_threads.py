@@ -14,15 +14,18 @@ from rl.threads import choose_threads, config_threads, set_torch_threads, usable
 BIN = Path(sys.executable).parent
 
 
-@pytest.mark.parametrize("cores, processes, training, want", [
-    (2, 1, True, 1),    # training on a 2-core machine: 1 thread (2 ran 5-10x slower beside other work)
-    (16, 1, True, 8),
-    (1, 1, True, 1),
-    (2, 1, False, 2),   # one rollout worker takes both cores
-    (2, 2, False, 1),   # two workers on two cores: one thread each
-    (16, 2, False, 8),
-    (16, 32, False, 1),
-])
+@pytest.mark.parametrize(
+    "cores, processes, training, want",
+    [
+        (2, 1, True, 1),  # training on a 2-core machine: 1 thread (2 ran 5-10x slower beside other work)
+        (16, 1, True, 8),
+        (1, 1, True, 1),
+        (2, 1, False, 2),  # one rollout worker takes both cores
+        (2, 2, False, 1),  # two workers on two cores: one thread each
+        (16, 2, False, 8),
+        (16, 32, False, 1),
+    ],
+)
 def test_auto_shares_the_usable_cores(cores, processes, training, want):
     choice = choose_threads("auto", processes, training=training, cores=cores)
     assert choice.threads == want
@@ -36,7 +39,10 @@ def test_auto_reads_this_process_affinity_and_not_the_load(monkeypatch):
     monkeypatch.setattr(os, "getloadavg", lambda: (50.0, 50.0, 50.0), raising=False)
     choice = choose_threads("auto", 1)
     assert choice.threads == usable_cores() >= 1
-    assert choice.describe() == f"torch threads: {usable_cores()} (auto: {usable_cores()} usable core{'s' if usable_cores() > 1 else ''}, 1 worker)"
+    assert (
+        choice.describe()
+        == f"torch threads: {usable_cores()} (auto: {usable_cores()} usable core{'s' if usable_cores() > 1 else ''}, 1 worker)"
+    )
     assert choose_threads("auto", 1, training=True).threads == max(1, usable_cores() // 2)
 
 
@@ -74,8 +80,13 @@ def test_set_torch_threads_applies_and_logs_one_line(capsys):
         torch.set_num_threads(before)
 
 
-REQUIRED = {"train_critic": ["dataset=d"], "train_policy": ["dataset=d"], "collect": [], "evaluate": ["critic_path=c"],
-            "improve": ["base=b", "critic_path=c"]}
+REQUIRED = {
+    "train_critic": ["dataset=d"],
+    "train_policy": ["dataset=d"],
+    "collect": [],
+    "evaluate": ["critic_path=c"],
+    "improve": ["base=b", "critic_path=c"],
+}
 
 
 @pytest.mark.parametrize("command", sorted(REQUIRED))
@@ -87,7 +98,9 @@ def test_every_command_defaults_to_auto_and_keeps_an_integer(command):
 
 
 def test_cfg_job_prints_auto():
-    r = subprocess.run([str(BIN / "rerank-train-critic"), "dataset=d", "--cfg", "job"], capture_output=True, text=True, timeout=900)
+    r = subprocess.run(
+        [str(BIN / "rerank-train-critic"), "dataset=d", "--cfg", "job"], capture_output=True, text=True, timeout=900
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     assert "torch_threads: auto" in r.stdout
 
@@ -96,11 +109,27 @@ def test_a_command_logs_its_choice_and_refuses_a_bad_setting(tmp_path, capsys):
     """Through the collection itself: the chosen threads in one line; a bad value stops it before any episode."""
     from rl.data.collection import collect
 
-    cfg = {"task": {"name": "reach", "shaped_reward": False},
-           "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach", "noise": 1.0,
-                      "chunk_len": 16},
-           "episodes": 2, "workers": 1, "envs_per_worker": 2, "variant_set": "seen", "out": str(tmp_path / "d"), "seed": 0,
-           "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False, "torch_threads": "many"}
+    cfg = {
+        "task": {"name": "reach", "shaped_reward": False},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "reach",
+            "noise": 1.0,
+            "chunk_len": 16,
+        },
+        "episodes": 2,
+        "workers": 1,
+        "envs_per_worker": 2,
+        "variant_set": "seen",
+        "out": str(tmp_path / "d"),
+        "seed": 0,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": 2,
+        "progress": False,
+        "torch_threads": "many",
+    }
     with pytest.raises(ValueError, match="torch_threads must be 'auto' or a positive integer, got 'many'"):
         collect(cfg)
     assert not (tmp_path / "d").exists()

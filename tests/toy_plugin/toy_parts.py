@@ -92,8 +92,16 @@ class ToyLinearCritic(OfflineCritic):
         return mean, torch.zeros_like(mean)
 
 
-def fit_toy_linear(critic: ToyLinearCritic, cfg: ToyLinearConfig, table: TensorDictBase, train_rows: torch.Tensor,
-                   val_rows: torch.Tensor | None, device: torch.device, loop: Any, stats_rows: int) -> None:
+def fit_toy_linear(
+    critic: ToyLinearCritic,
+    cfg: ToyLinearConfig,
+    table: TensorDictBase,
+    train_rows: torch.Tensor,
+    val_rows: torch.Tensor | None,
+    device: torch.device,
+    loop: Any,
+    stats_rows: int,
+) -> None:
     """The registered trainer: statistics, then the closed-form ridge fit; one history row."""
     train = table[train_rows]
     critic.fit_statistics(train)
@@ -116,5 +124,11 @@ def register() -> None:
     from rl.policies.registry import POLICIES
 
     POLICIES.register("toy_uniform", config=ToyUniformConfig, build=ToyUniformPolicy, replace=True)
-    CRITICS.register("toy_linear", config=ToyLinearConfig, build=ToyLinearCritic, load=ToyLinearCritic.from_checkpoint,
-                     train=fit_toy_linear, replace=True)
+    CRITICS.register(
+        "toy_linear",
+        config=ToyLinearConfig,
+        build=ToyLinearCritic,
+        load=ToyLinearCritic.from_checkpoint,
+        train=fit_toy_linear,
+        replace=True,
+    )

@@ -53,8 +53,9 @@ def export_dataset(cfg: ExportConfig | Mapping[str, Any]) -> dict:
     t0 = time.time()
     summary = module.export(ds, cfg.out, cfg, side=bool(cfg.side_data))
     summary["seconds"] = round(time.time() - t0, 3)
-    print(f"{fmt} dataset {summary['out']}: {summary['episodes']} episodes, {summary['frames']} frames "
-          f"({summary['seconds']:.1f} s)")
+    print(
+        f"{fmt} dataset {summary['out']}: {summary['episodes']} episodes, {summary['frames']} frames ({summary['seconds']:.1f} s)"
+    )
     if summary["side_data"]:
         print("kept in the chunk-rerank side file: the manifest, episode ids, variants, the decision rows")
     for item in summary["dropped"]:

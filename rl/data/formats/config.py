@@ -12,7 +12,6 @@ from typing import ClassVar, Optional
 from omegaconf import MISSING
 
 
-
 class DataFormat(StrEnum):
     lerobot = "lerobot"
     minari = "minari"

@@ -27,6 +27,8 @@ Layout written::
     meta/chunk_rerank.json, meta/chunk_rerank/*.parquet
                            the side data (:mod:`rl.data.formats.side`), unless ``side_data=false``
 
+The features' names, the statistics and the ``meta/`` tables are :mod:`rl.data.formats.lerobot_meta`'s.
+
 Frames are the step rows: ``observation.state`` / ``.pose`` / ``.joints`` (the observation
 keys), ``action`` (the joint command sent to the actuators, as SO-101 LeRobot datasets record
 joint targets), ``action.pose_target`` (the policy's pose target that DIK turned into it; left
@@ -65,9 +67,9 @@ from rl.data.formats import side as side_data
 from rl.data.formats.columns import ColumnSpec, Key, column_name, from_arrow, leaves, same_leaf, tensordict_of, to_arrow
 from rl.data.formats.config import ExportConfig
 from rl.data.formats.importing import Source, check_out
+from rl.data.formats.lerobot_meta import episodes_table, feature_names, tasks_table
 from rl.data.formats.rebuild import DERIVED_STEP_KEYS, Report
 from rl.envs.families import family_part
-from rl.robot.model import ARMS, JOINT_NAMES
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -75,27 +77,12 @@ EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.par
 VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 INFO, STATS, TASKS = "meta/info.json", "meta/stats.json", "meta/tasks.parquet"
 DEFAULT_FEATURES = ("timestamp", "frame_index", "episode_index", "index", "task_index")
-QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
-POSE_NAMES = [f"{arm}.{c}" for arm in ARMS for c in ("x", "y", "z", "qw", "qx", "qy", "qz", "gripper")]
 FLAGS = ("done", "terminated", "truncated", "success")
 
 
 def feature_name(key: Key) -> str:
     """The LeRobot feature a step column is stored as."""
     return "action.pose_target" if key == (keys.TARGET,) else column_name(key)
-
-
-def _names(key: Key, size: int, manifest: dict) -> list[str] | None:
-    if key == keys.STATE:
-        names = [f"{b}[{i}]" for b, n in manifest.get("state_layout", []) for i in range(n)]
-        return names if len(names) == size else None
-    if key in (keys.POSE, (keys.TARGET,)) and size == len(POSE_NAMES):
-        return POSE_NAMES
-    if key in (keys.JOINTS, (keys.ACTION,)) and size == len(JOINT_NAMES) and family_part(str(manifest.get("task", ""))).extra("joint_names", False):
-        return list(JOINT_NAMES)
-    if key in ((keys.DIK_POSITION_ERROR,), (keys.DIK_ORIENTATION_ERROR,)) and size == len(ARMS):
-        return list(ARMS)
-    return None
 
 
 def _dtype(v: torch.Tensor) -> str:
@@ -111,34 +98,6 @@ def _fps(task: str, given: int | None) -> int:
     if not hz:  # a gym env that declares no render_fps
         raise ValueError(f"{task} declares no control rate (render_fps); set lerobot.fps=<its control rate in Hz>")
     return int(round(hz))
-
-
-def _stats(x: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-episode min, max, mean, std, count of ``x`` ``[N, d]`` (rows grouped by episode)."""
-    x = x.astype(np.float64)
-    mean = np.add.reduceat(x, starts, axis=0) / lengths[:, None]
-    dev = x - np.repeat(mean, lengths, axis=0)
-    std = np.sqrt(np.add.reduceat(dev * dev, starts, axis=0) / lengths[:, None])
-    return {"min": np.minimum.reduceat(x, starts, axis=0), "max": np.maximum.reduceat(x, starts, axis=0),
-            "mean": mean, "std": std, "count": lengths[:, None].astype(np.int64)}
-
-
-def _global_stats(x: np.ndarray) -> dict[str, list]:
-    x = x.astype(np.float64)
-    out = {"min": x.min(0), "max": x.max(0), "mean": x.mean(0), "std": x.std(0), "count": np.array([x.shape[0]])}
-    out.update({name: np.quantile(x, q, axis=0) for name, q in QUANTILES.items()})
-    return {k: v.tolist() for k, v in out.items()}
-
-
-def _tasks_table(tasks: list[str]) -> pa.Table:
-    """``meta/tasks.parquet``: LeRobot writes a pandas frame indexed by the task string; the pandas
-    metadata below is what makes ``pandas.read_parquet`` restore that index (no pandas needed here)."""
-    table = pa.table({"task_index": pa.array(range(len(tasks)), pa.int64()), "task": pa.array(tasks, pa.string())})
-    meta = {"index_columns": ["task"], "column_indexes": [],
-            "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": None},
-                        {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": None}],
-            "creator": {"library": "pyarrow", "version": pa.__version__}}
-    return table.replace_schema_metadata({b"pandas": json.dumps(meta).encode()})
 
 
 def export(ds, out: Path, cfg: ExportConfig, *, side: bool = True) -> dict:
@@ -166,18 +125,25 @@ def export(ds, out: Path, cfg: ExportConfig, *, side: bool = True) -> dict:
         chunks_size = int(opts.chunks_size)
         file_of = _write_data(tmp, table, starts, lengths, size_mb, chunks_size)
         task = str(opts.task or manifest["task"])
-        episodes, stats = _episodes(task, raw, starts, lengths, file_of, chunks_size)
+        episodes, stats = episodes_table(task, raw, starts, lengths, file_of, chunks_size)
         path = tmp / EPISODES_PATH.format(chunk_index=0, file_index=0)
         path.parent.mkdir(parents=True)
         pq.write_table(episodes, path)
-        pq.write_table(_tasks_table([task]), tmp / TASKS)
+        pq.write_table(tasks_table([task]), tmp / TASKS)
         (tmp / STATS).write_text(json.dumps(stats, indent=1))
         info = {
             "codebase_version": CODEBASE_VERSION,
             "robot_type": opts.robot_type or family_part(str(manifest["task"])).extra("robot_type"),
-            "total_episodes": n_eps, "total_frames": n, "total_tasks": 1,
-            "chunks_size": chunks_size, "data_files_size_in_mb": size_mb, "video_files_size_in_mb": 200,
-            "fps": fps, "splits": {"train": f"0:{n_eps}"}, "data_path": DATA_PATH, "video_path": None,
+            "total_episodes": n_eps,
+            "total_frames": n,
+            "total_tasks": 1,
+            "chunks_size": chunks_size,
+            "data_files_size_in_mb": size_mb,
+            "video_files_size_in_mb": 200,
+            "fps": fps,
+            "splits": {"train": f"0:{n_eps}"},
+            "data_path": DATA_PATH,
+            "video_path": None,
             "features": features,
         }
         (tmp / INFO).write_text(json.dumps(info, indent=4))
@@ -190,23 +156,33 @@ def export(ds, out: Path, cfg: ExportConfig, *, side: bool = True) -> dict:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return {"format": "lerobot", "out": str(out), "episodes": n_eps, "frames": n, "data_files": int(file_of[-1]) + 1,
-            "features": list(features), "side_data": side, "dropped": [] if side else side_data.dropped_without(plan)}
+    return {
+        "format": "lerobot",
+        "out": str(out),
+        "episodes": n_eps,
+        "frames": n,
+        "data_files": int(file_of[-1]) + 1,
+        "features": list(features),
+        "side_data": side,
+        "dropped": [] if side else side_data.dropped_without(plan),
+    }
 
 
 def _frame_plan(ds, steps: TensorDict) -> tuple[list[ColumnSpec], side_data.SideData]:
     """The step columns stored as features (not those the import rebuilds, nor a target equal to the
     action) and the side data's plan for what they do not bring back."""
-    derived = {k for k, _ in leaves(steps) if any(k[:len(d)] == d for d in DERIVED_STEP_KEYS)} | {(keys.EPISODE,), (keys.STEP,)}
-    frame_keys = [k for k, v in leaves(steps) if k not in derived
-                  and not (k == (keys.TARGET,) and same_leaf(v, steps.get(keys.ACTION)))]
+    derived = {k for k, _ in leaves(steps) if any(k[: len(d)] == d for d in DERIVED_STEP_KEYS)} | {(keys.EPISODE,), (keys.STEP,)}
+    frame_keys = [
+        k for k, v in leaves(steps) if k not in derived and not (k == (keys.TARGET,) and same_leaf(v, steps.get(keys.ACTION)))
+    ]
     columns = [ColumnSpec.of(k, steps.get(k), column=feature_name(k)) for k in frame_keys]
     # frame_index holds the step (LeRobot's own column, so not among the feature columns)
     return columns, side_data.plan(ds, [*frame_keys, (keys.STEP,)], columns, final_obs_in_format=False)
 
 
-def _frames(steps: TensorDict, columns: list[ColumnSpec], manifest: dict, lengths: np.ndarray,
-            fps: int) -> tuple[pa.Table, dict[str, dict], dict[str, np.ndarray]]:
+def _frames(
+    steps: TensorDict, columns: list[ColumnSpec], manifest: dict, lengths: np.ndarray, fps: int
+) -> tuple[pa.Table, dict[str, dict], dict[str, np.ndarray]]:
     """The frame table (the feature columns, then LeRobot's own), each column's feature entry, and
     the ``[N, d]`` arrays its statistics are computed on."""
     n = steps.shape[0]
@@ -218,12 +194,17 @@ def _frames(steps: TensorDict, columns: list[ColumnSpec], manifest: dict, length
         flat = v.reshape(n) if v.shape[1:] == (1,) else v.reshape(n, -1)
         cols[spec.column] = to_arrow(flat)
         size = int(np.prod(v.shape[1:])) if v.dim() > 1 else 1
-        features[spec.column] = {"dtype": _dtype(v), "shape": [size], "names": _names(spec.key, size, manifest)}
+        features[spec.column] = {"dtype": _dtype(v), "shape": [size], "names": feature_names(spec.key, size, manifest)}
         raw[spec.column] = flat.numpy().reshape(n, -1)
     frame_index = steps.get(keys.STEP).numpy().astype(np.int64)
     episode_index = np.repeat(np.arange(len(lengths), dtype=np.int64), lengths)
-    own = {"timestamp": (frame_index / fps).astype(np.float32), "frame_index": frame_index, "episode_index": episode_index,
-           "index": np.arange(n, dtype=np.int64), "task_index": np.zeros(n, dtype=np.int64)}
+    own = {
+        "timestamp": (frame_index / fps).astype(np.float32),
+        "frame_index": frame_index,
+        "episode_index": episode_index,
+        "index": np.arange(n, dtype=np.int64),
+        "task_index": np.zeros(n, dtype=np.int64),
+    }
     for name, arr in own.items():
         cols[name] = pa.array(arr)
         features[name] = {"dtype": str(arr.dtype), "shape": [1], "names": None}
@@ -231,8 +212,9 @@ def _frames(steps: TensorDict, columns: list[ColumnSpec], manifest: dict, length
     return pa.table(cols), features, raw
 
 
-def _write_data(tmp: Path, table: pa.Table, starts: np.ndarray, lengths: np.ndarray, size_mb: float,
-                chunks_size: int) -> np.ndarray:
+def _write_data(
+    tmp: Path, table: pa.Table, starts: np.ndarray, lengths: np.ndarray, size_mb: float, chunks_size: int
+) -> np.ndarray:
     """Write the frames as ``data/`` files of whole episodes (a new file once ``size_mb`` of in-memory
     columns is reached, a new chunk every ``chunks_size`` files); returns each episode's file."""
     rows_per_file = max(1, int(size_mb * 1e6 / max(1.0, table.nbytes / table.num_rows)))
@@ -249,28 +231,6 @@ def _write_data(tmp: Path, table: pa.Table, starts: np.ndarray, lengths: np.ndar
         path.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(table.slice(lo, hi - lo), path)
     return file_of
-
-
-def _episodes(task: str, raw: dict[str, np.ndarray], starts: np.ndarray, lengths: np.ndarray, file_of: np.ndarray,
-              chunks_size: int) -> tuple[pa.Table, dict[str, dict]]:
-    """``meta/episodes``' table (where each episode's frames are, its per-feature statistics) and the
-    dataset's statistics (``meta/stats.json``)."""
-    n_eps = len(lengths)
-    ep_cols: dict[str, pa.Array] = {
-        "episode_index": pa.array(np.arange(n_eps, dtype=np.int64)),
-        "tasks": pa.array([[task]] * n_eps, pa.list_(pa.string())),
-        "length": pa.array(lengths),
-        "data/chunk_index": pa.array(file_of // chunks_size), "data/file_index": pa.array(file_of % chunks_size),
-        "dataset_from_index": pa.array(starts), "dataset_to_index": pa.array(starts + lengths),
-        "meta/episodes/chunk_index": pa.array(np.zeros(n_eps, dtype=np.int64)),
-        "meta/episodes/file_index": pa.array(np.zeros(n_eps, dtype=np.int64)),
-    }
-    stats = {}
-    for name, x in raw.items():
-        for stat, values in _stats(x, starts, lengths).items():
-            ep_cols[f"stats/{name}/{stat}"] = to_arrow(values)
-        stats[name] = _global_stats(x)
-    return pa.table(ep_cols), stats
 
 
 # ----------------------------------------------------------------------------- reading
@@ -314,8 +274,10 @@ def _foreign(table: pa.Table, info: dict, path: Path, report: Report) -> tuple[T
     if "action" not in have:
         raise ValueError(f"{path}: no action feature")
     if "next.reward" not in have:
-        raise ValueError(f"{path}: no next.reward feature; importing for critic training needs rewarded frames "
-                         "(datasets recorded by lerobot-record have none: add a next.reward column)")
+        raise ValueError(
+            f"{path}: no next.reward feature; importing for critic training needs rewarded frames "
+            "(datasets recorded by lerobot-record have none: add a next.reward column)"
+        )
     blocks = [_vector(table, name, info, np.float32, report, "observation") for name in parts]
     frames = TensorDict({keys.STATE: torch.cat(blocks, 1)}, batch_size=[n])
     layout = [[name, int(b.shape[1])] for name, b in zip(parts, blocks)]
@@ -358,16 +320,20 @@ def read(path: str | Path) -> Source:
     info = json.loads((path / INFO).read_text())
     version = str(info.get("codebase_version", ""))
     if not version.startswith("v3."):
-        raise ValueError(f"{path}: LeRobot codebase_version {version!r}; this importer reads v3.x "
-                         "(convert older datasets with LeRobot's convert_dataset_v21_to_v30)")
+        raise ValueError(
+            f"{path}: LeRobot codebase_version {version!r}; this importer reads v3.x "
+            "(convert older datasets with LeRobot's convert_dataset_v21_to_v30)"
+        )
     table = _read_frames(path, info)
     report = Report()
     ep = table.column("episode_index").to_numpy()
     _, lengths = np.unique(ep, return_counts=True)
     side = side_data.read(path / "meta")
     if side is not None and not side.matches(lengths.tolist()):
-        report.dropped.append("the chunk-rerank side data in meta/ (its episodes do not match the frames: "
-                              "edited with other tools?); imported from the frames alone")
+        report.dropped.append(
+            "the chunk-rerank side data in meta/ (its episodes do not match the frames: "
+            "edited with other tools?); imported from the frames alone"
+        )
         side = None
     src = Source(format="lerobot", path=str(path), frames=TensorDict({}, batch_size=[table.num_rows]), report=report)
     if side is not None:

@@ -28,7 +28,7 @@ side file next to ``data/`` (:mod:`rl.data.formats.side`).
 named in the state layout), unless its keys are the project's ``state`` / ``pose`` / ``joints``;
 Box actions are ``"action"`` and ``"target"``; ``infos["success"]`` or ``infos["is_success"]``
 is the success flag where present. Discrete action spaces are refused (chunk critics score real
-vectors).
+vectors). The episodes' columns are read in :mod:`rl.data.formats.minari_episodes`.
 """
 
 from __future__ import annotations
@@ -47,13 +47,13 @@ from tensordict import TensorDict
 from rl import keys
 from rl.data.formats import side as side_data
 from rl.data.formats.columns import ColumnSpec, Key, column_name, leaves, same_leaf
-from rl.data.formats.config import ExportConfig
+from rl.data.formats.config import ExportConfig, MinariExportConfig
 from rl.data.formats.importing import Source
+from rl.data.formats.minari_episodes import OBS_PARTS, foreign_columns, side_columns
 from rl.data.formats.rebuild import DERIVED_STEP_KEYS, Report, positions
 
 NATIVE = {keys.ACTION: "actions", keys.REWARD: "rewards", keys.TERMINATED: "terminations", keys.TRUNCATED: "truncations"}
 INFO_NAMES = {(keys.TARGET,): "pose_target", keys.SUCCESS_NEXT: "success"}
-OBS_PARTS = ("state", "pose", "joints")
 
 
 def as_tuple(key) -> Key:
@@ -108,10 +108,18 @@ def _spaces(ds, steps: TensorDict):
         recorded = task_config(ds.manifest.get("task_config") or {"name": family, "id": gym_id})
         gym_task = task_from_config(recorded)
         o, a = gym_task.observation_space, gym_task.action_space
-        obs = gym.spaces.Box(np.broadcast_to(o.low, o.shape).astype(np.float32), np.broadcast_to(o.high, o.shape).astype(np.float32),
-                             o.shape, np.float32)
-        act = gym.spaces.Box(np.broadcast_to(a.low, a.shape).astype(np.float32), np.broadcast_to(a.high, a.shape).astype(np.float32),
-                             a.shape, np.float32)
+        obs = gym.spaces.Box(
+            np.broadcast_to(o.low, o.shape).astype(np.float32),
+            np.broadcast_to(o.high, o.shape).astype(np.float32),
+            o.shape,
+            np.float32,
+        )
+        act = gym.spaces.Box(
+            np.broadcast_to(a.low, a.shape).astype(np.float32),
+            np.broadcast_to(a.high, a.shape).astype(np.float32),
+            a.shape,
+            np.float32,
+        )
         if family != "gym":  # Meta-World registers one gymnasium id for all its tasks, not one per task
             return obs, act, None
         spec = gym.spec(gym_id)
@@ -122,8 +130,13 @@ def _spaces(ds, steps: TensorDict):
     from rl.envs.registry import task_class
 
     sim = task_class(task)()
-    obs = gym.spaces.Dict({name: gym.spaces.Box(-inf, inf, tuple(steps.get((keys.OBS, name)).shape[1:]), np.float32)
-                           for name in OBS_PARTS if (keys.OBS, name) in steps.keys(True)})
+    obs = gym.spaces.Dict(
+        {
+            name: gym.spaces.Box(-inf, inf, tuple(steps.get((keys.OBS, name)).shape[1:]), np.float32)
+            for name in OBS_PARTS
+            if (keys.OBS, name) in steps.keys(True)
+        }
+    )
     act = gym.spaces.Box(sim.index.lower.astype(np.float32), sim.index.upper.astype(np.float32), (keys.JOINT_DIM,), np.float32)
     return obs, act, None
 
@@ -137,9 +150,6 @@ def _pad_front(x: np.ndarray):
 
 def export(ds, out: str | None, cfg: ExportConfig, *, side: bool = True) -> dict:
     """Write ``ds`` as the Minari dataset ``<out>/<dataset_id>`` (options: ``cfg.minari``, ``cfg.overwrite``)."""
-    import gymnasium as gym
-    import minari
-    from minari.data_collector.episode_buffer import EpisodeBuffer
     from minari.dataset.minari_dataset import parse_dataset_id
 
     opts = cfg.minari
@@ -147,69 +157,142 @@ def export(ds, out: str | None, cfg: ExportConfig, *, side: bool = True) -> dict
     parse_dataset_id(dataset_id)  # a malformed id: minari's one-line ValueError
     root = datasets_root(out)
     target = root / dataset_id
-    if target.exists():
-        if not cfg.overwrite:
-            raise ValueError(f"{target} already exists; choose another minari.dataset_id= or out=, or pass overwrite=true to replace it")
-        if not (target / "data" / "metadata.json").exists():
-            raise ValueError(f"{target} is not a Minari dataset (no data/metadata.json); overwrite=true replaces only such a folder")
-        shutil.rmtree(target)
+    _clear_target(target, bool(cfg.overwrite))
     steps, manifest = ds.steps(), ds.manifest
     if steps.shape[0] == 0:
         raise ValueError(f"{ds.root} holds no episodes; nothing to export")
     obs_space, act_space, env_spec = _spaces(ds, steps)
-    obs_keys = [k for k, _ in leaves(steps.get(keys.OBS))]
-    derived = {k for k, _ in leaves(steps) if any(k[:len(d)] == d for d in DERIVED_STEP_KEYS)}
-    derived |= {(keys.EPISODE,), (keys.STEP,), keys.DONE, *[(keys.OBS, *k) for k in obs_keys], *[as_tuple(k) for k in NATIVE]}
-    info_keys = [k for k, v in leaves(steps) if k not in derived and not (k == (keys.TARGET,) and same_leaf(v, steps.get(keys.ACTION)))]
-    gym_task = isinstance(obs_space, gym.spaces.Box)
-    columns = [ColumnSpec.of((keys.OBS, *k), steps.get((keys.OBS, *k)), column="observations" if gym_task else f"observations/{k[0]}")
-               for k in obs_keys]
-    columns += [ColumnSpec.of(as_tuple(k), steps.get(k), column=name) for k, name in NATIVE.items()]
-    columns += [ColumnSpec.of(k, steps.get(k), column=f"infos/{_info_name(k)}") for k in info_keys]
+    obs_keys, columns = _export_columns(steps, obs_space)
     plan = side_data.plan(ds, [c.key for c in columns], columns, final_obs_in_format=True)
-
-    arrays = {c.column: steps.get(c.key).numpy() for c in columns}
-    nxt = {k: steps.get(("next", keys.OBS, *k)).numpy() for k in obs_keys}
-    buffers, start = [], 0
-    for i, n in enumerate(plan.lengths):
-        s, e = start, start + n
-        start = e
-        obs = {k[0]: np.concatenate([arrays[c.column][s:e], nxt[k][e - 1:e]]) for k, c in zip(obs_keys, columns)}
-        if gym_task:
-            obs = obs["state"].reshape(n + 1, *obs_space.shape)
-        buffers.append(EpisodeBuffer(
-            id=i, observations=obs, actions=arrays["actions"][s:e].reshape(n, *act_space.shape),
-            rewards=arrays["rewards"][s:e].reshape(n), terminations=arrays["terminations"][s:e].reshape(n),
-            truncations=arrays["truncations"][s:e].reshape(n),
-            infos={c.column[len("infos/"):]: _pad_front(arrays[c.column][s:e]) for c in columns if c.column.startswith("infos/")},
-        ))
+    buffers = _buffers(steps, obs_keys, columns, plan.lengths, obs_space, act_space)
+    description = opts.description or (
+        f"chunk-rerank dataset of task {manifest['task']}: {len(buffers)} episodes "
+        f"of policy {(manifest.get('policy') or {}).get('name')}, from {ds.root}"
+    )
     with _root(root), warnings.catch_warnings():
         # minari warns about every optional metadata field left unset (author, code_permalink, ...)
         warnings.filterwarnings("ignore", message=r".*is set to None.*", category=UserWarning)
         warnings.filterwarnings("ignore", message=r"env_spec is None.*", category=UserWarning)
         try:
-            dataset = minari.create_dataset_from_buffers(
-                dataset_id, buffers, env=env_spec, observation_space=obs_space, action_space=act_space,
-                algorithm_name=str((manifest.get("policy") or {}).get("name", "unknown")),
-                author=opts.author, author_email=opts.author_email, code_permalink=opts.code_permalink,
-                description=opts.description or (f"chunk-rerank dataset of task {manifest['task']}: {len(buffers)} episodes "
-                                                         f"of policy {(manifest.get('policy') or {}).get('name')}, from {ds.root}"),
-                data_format=str(opts.data_format))
-            dataset.storage.update_episode_metadata(
-                [{"chunk_rerank_episode": int(e), "variant": int(v)} for e, v in zip(plan.episodes, plan.variants)],
-                range(len(buffers)))
+            _create(dataset_id, buffers, (obs_space, act_space, env_spec), manifest, opts, description, plan)
         except ImportError as err:  # the hdf5 format without h5py
             shutil.rmtree(target, ignore_errors=True)
-            raise ValueError(f"minari.data_format={str(opts.data_format)!r} needs a package that is not installed: {err}") from err
+            raise ValueError(
+                f"minari.data_format={str(opts.data_format)!r} needs a package that is not installed: {err}"
+            ) from err
         except BaseException:
             shutil.rmtree(target, ignore_errors=True)
             raise
     if side:
         side_data.write(target, plan)
-    return {"format": "minari", "out": str(target), "dataset_id": dataset_id, "datasets_root": str(root),
-            "episodes": len(buffers), "frames": int(steps.shape[0]), "side_data": side,
-            "dropped": [] if side else side_data.dropped_without(plan),
-            "load": f"MINARI_DATASETS_PATH={root} python -c \"import minari; minari.load_dataset('{dataset_id}')\""}
+    return {
+        "format": "minari",
+        "out": str(target),
+        "dataset_id": dataset_id,
+        "datasets_root": str(root),
+        "episodes": len(buffers),
+        "frames": int(steps.shape[0]),
+        "side_data": side,
+        "dropped": [] if side else side_data.dropped_without(plan),
+        "load": f"MINARI_DATASETS_PATH={root} python -c \"import minari; minari.load_dataset('{dataset_id}')\"",
+    }
+
+
+def _clear_target(target: Path, overwrite: bool) -> None:
+    """Make way for the dataset at ``target``: refused where one is there and not ``overwrite``, or it is no Minari dataset."""
+    if target.exists():
+        if not overwrite:
+            raise ValueError(
+                f"{target} already exists; choose another minari.dataset_id= or out=, or pass overwrite=true to replace it"
+            )
+        if not (target / "data" / "metadata.json").exists():
+            raise ValueError(
+                f"{target} is not a Minari dataset (no data/metadata.json); overwrite=true replaces only such a folder"
+            )
+        shutil.rmtree(target)
+
+
+def _export_columns(steps: TensorDict, obs_space) -> tuple[list[Key], list[ColumnSpec]]:
+    """The observation keys and every step column as Minari stores it: observations, its own fields, then the infos."""
+    import gymnasium as gym
+
+    obs_keys = [k for k, _ in leaves(steps.get(keys.OBS))]
+    derived = {k for k, _ in leaves(steps) if any(k[: len(d)] == d for d in DERIVED_STEP_KEYS)}
+    derived |= {(keys.EPISODE,), (keys.STEP,), keys.DONE, *[(keys.OBS, *k) for k in obs_keys], *[as_tuple(k) for k in NATIVE]}
+    info_keys = [
+        k for k, v in leaves(steps) if k not in derived and not (k == (keys.TARGET,) and same_leaf(v, steps.get(keys.ACTION)))
+    ]
+    gym_task = isinstance(obs_space, gym.spaces.Box)
+    columns = [
+        ColumnSpec.of((keys.OBS, *k), steps.get((keys.OBS, *k)), column="observations" if gym_task else f"observations/{k[0]}")
+        for k in obs_keys
+    ]
+    columns += [ColumnSpec.of(as_tuple(k), steps.get(k), column=name) for k, name in NATIVE.items()]
+    columns += [ColumnSpec.of(k, steps.get(k), column=f"infos/{_info_name(k)}") for k in info_keys]
+    return obs_keys, columns
+
+
+def _buffers(steps: TensorDict, obs_keys: list[Key], columns: list[ColumnSpec], lengths: list[int], obs_space, act_space) -> list:
+    """One Minari ``EpisodeBuffer`` per episode (``lengths``: the episodes' step counts, in row order)."""
+    import gymnasium as gym
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
+    gym_task = isinstance(obs_space, gym.spaces.Box)
+    arrays = {c.column: steps.get(c.key).numpy() for c in columns}
+    nxt = {k: steps.get(("next", keys.OBS, *k)).numpy() for k in obs_keys}
+    buffers, start = [], 0
+    for i, n in enumerate(lengths):
+        s, e = start, start + n
+        start = e
+        obs = {k[0]: np.concatenate([arrays[c.column][s:e], nxt[k][e - 1 : e]]) for k, c in zip(obs_keys, columns)}
+        if gym_task:
+            obs = obs["state"].reshape(n + 1, *obs_space.shape)
+        buffers.append(
+            EpisodeBuffer(
+                id=i,
+                observations=obs,
+                actions=arrays["actions"][s:e].reshape(n, *act_space.shape),
+                rewards=arrays["rewards"][s:e].reshape(n),
+                terminations=arrays["terminations"][s:e].reshape(n),
+                truncations=arrays["truncations"][s:e].reshape(n),
+                infos={
+                    c.column[len("infos/") :]: _pad_front(arrays[c.column][s:e]) for c in columns if c.column.startswith("infos/")
+                },
+            )
+        )
+    return buffers
+
+
+def _create(
+    dataset_id: str,
+    buffers: list,
+    spaces: tuple,
+    manifest: dict,
+    opts: MinariExportConfig,
+    description: str,
+    plan: side_data.SideData,
+) -> None:
+    """Minari writes the dataset from the buffers; each episode's metadata gets its project id and variant."""
+    import minari
+
+    obs_space, act_space, env_spec = spaces
+    dataset = minari.create_dataset_from_buffers(
+        dataset_id,
+        buffers,
+        env=env_spec,
+        observation_space=obs_space,
+        action_space=act_space,
+        algorithm_name=str((manifest.get("policy") or {}).get("name", "unknown")),
+        author=opts.author,
+        author_email=opts.author_email,
+        code_permalink=opts.code_permalink,
+        description=description,
+        data_format=str(opts.data_format),
+    )
+    dataset.storage.update_episode_metadata(
+        [{"chunk_rerank_episode": int(e), "variant": int(v)} for e, v in zip(plan.episodes, plan.variants)],
+        range(len(buffers)),
+    )
 
 
 # ----------------------------------------------------------------------------- reading
@@ -228,34 +311,14 @@ def _open(path: str):
     try:
         return minari.load_dataset(path), root / path
     except (FileNotFoundError, ValueError) as err:
-        raise FileNotFoundError(f"no Minari dataset {path!r}: not a folder, nor a dataset id under {root} "
-                                f"(set MINARI_DATASETS_PATH to the root it is in): {err}") from err
-
-
-def _flat(x: np.ndarray, rows: int) -> np.ndarray:
-    return np.asarray(x).reshape(rows, -1)
-
-
-def _foreign_obs(space, observations, report: Report) -> tuple[dict[str, np.ndarray], list]:
-    import gymnasium as gym
-
-    if isinstance(space, gym.spaces.Box):
-        x = np.asarray(observations)
-        return {"state": _flat(x, x.shape[0])}, [["observation", int(np.prod(space.shape))]]
-    if isinstance(space, gym.spaces.Dict) and all(isinstance(s, gym.spaces.Box) for s in space.spaces.values()):
-        rows = len(next(iter(observations.values())))
-        if set(space.spaces) <= set(OBS_PARTS) and "state" in space.spaces:
-            return {k: _flat(observations[k], rows) for k in space.spaces}, [["state", int(np.prod(space["state"].shape))]]
-        parts = [_flat(observations[k], rows) for k in space.spaces]
-        report.filled.append(f"observation.state: the Dict observation's parts {list(space.spaces)} concatenated")
-        return {"state": np.concatenate(parts, 1)}, [[k, int(p.shape[1])] for k, p in zip(space.spaces, parts)]
-    raise ValueError(f"observation space {space} is not supported: the critics here need Box observations (or a Dict of Boxes)")
+        raise FileNotFoundError(
+            f"no Minari dataset {path!r}: not a folder, nor a dataset id under {root} "
+            f"(set MINARI_DATASETS_PATH to the root it is in): {err}"
+        ) from err
 
 
 def read(path: str) -> Source:
     """The episodes of the Minari dataset ``path``, with our side data where it matches them."""
-    import gymnasium as gym
-
     dataset, folder = _open(path)
     episodes = list(dataset.iterate_episodes())
     if not episodes:
@@ -264,62 +327,18 @@ def read(path: str) -> Source:
     lengths = [len(e) for e in episodes]
     side = side_data.read(folder)
     if side is not None and not side.matches(lengths):
-        report.dropped.append(f"the chunk-rerank side data in {folder} (its episodes do not match the dataset's: "
-                              "edited with other tools?); imported from the episodes alone")
+        report.dropped.append(
+            f"the chunk-rerank side data in {folder} (its episodes do not match the dataset's: "
+            "edited with other tools?); imported from the episodes alone"
+        )
         side = None
     src = Source(format="minari", path=str(path), frames=TensorDict({}, batch_size=[sum(lengths)]), report=report)
-    cols: dict[Key, list[np.ndarray]] = {}
-    final: dict[str, list[np.ndarray]] = {}
-
-    def add(key: Key, value: np.ndarray) -> None:
-        cols.setdefault(key, []).append(value)
-
     if side is not None:
-        for ep in episodes:
-            n = len(ep)
-            for c in side.columns:
-                name, _, part = c.column.partition("/")
-                if name == "observations":
-                    x = ep.observations[part] if part else ep.observations
-                    add(c.key, np.asarray(x)[:-1].reshape(n, *c.shape))
-                    final.setdefault(c.key[-1], []).append(np.asarray(x)[-1:].reshape(1, *c.shape))
-                elif name == "infos":
-                    add(c.key, np.asarray(ep.infos[part])[1:].reshape(n, *c.shape))
-                else:
-                    add(c.key, np.asarray(getattr(ep, name)).reshape(n, *c.shape))
-        dtypes = {c.key: c.dtype for c in side.columns}
+        cols, final, dtypes = side_columns(episodes, side)
         src.side, src.task = side, str(side.manifest.get("task"))
         ids = side.episodes
     else:
-        act = dataset.action_space
-        if not isinstance(act, gym.spaces.Box):
-            raise ValueError(f"Minari dataset {path!r} has action space {act}; chunk critics need a Box of real-valued actions")
-        layout: list = []
-        for ep in episodes:
-            n = len(ep)
-            obs, layout = _foreign_obs(dataset.observation_space, ep.observations, report if not cols else Report())
-            for k, v in obs.items():
-                add((keys.OBS, k), v[:-1])
-                final.setdefault(k, []).append(v[-1:])
-            add((keys.ACTION,), _flat(ep.actions, n))
-            add(keys.REWARD, np.asarray(ep.rewards).reshape(n, 1))
-            add(keys.TERMINATED, np.asarray(ep.terminations).reshape(n, 1))
-            add(keys.TRUNCATED, np.asarray(ep.truncations).reshape(n, 1))
-            flag = next((f for f in ("success", "is_success") if f in ep.infos), None)
-            if flag is not None:
-                add(keys.SUCCESS_NEXT, np.asarray(ep.infos[flag])[1:].reshape(n, 1))
-        dtypes = {k: ("bool" if k in (keys.TERMINATED, keys.TRUNCATED, keys.SUCCESS_NEXT) else "float32") for k in cols}
-        for k, v in cols.items():
-            if dtypes[k] == "float32" and v[0].dtype != np.float32:
-                report.filled.append(f"{'.'.join(k)}: cast from {v[0].dtype} to float32")
-        infos = sorted({name for ep in episodes[:1] for name in ep.infos})
-        if keys.SUCCESS_NEXT not in cols:
-            report.filled.append("next.success: false (no infos['success'] or infos['is_success'])")
-        report.dropped.extend(f"infos[{name!r}]" for name in infos if name not in ("success", "is_success"))
-        spec = dataset.env_spec
-        src.task = f"gym:{spec.id}" if spec is not None else f"minari:{dataset.id}"
-        src.task_config = {"name": "gym", "id": spec.id} if spec is not None else {"name": src.task}
-        src.state_layout = layout
+        cols, final, dtypes = foreign_columns(dataset, episodes, path, src)
         ids = [int(e.id) for e in episodes]
     frames = TensorDict({}, batch_size=[sum(lengths)])
     for k, parts in cols.items():
@@ -328,6 +347,11 @@ def read(path: str) -> Source:
     frames.set(keys.STEP, positions(lengths))
     src.frames = frames
     dtype_of = {c.key[-1]: c.dtype for c in side.columns if c.column.startswith("observations")} if side else {}
-    src.final_obs = TensorDict({k: torch.from_numpy(np.ascontiguousarray(np.concatenate(v).astype(dtype_of.get(k, "float32"))))
-                                for k, v in final.items()}, batch_size=[len(episodes)])
+    src.final_obs = TensorDict(
+        {
+            k: torch.from_numpy(np.ascontiguousarray(np.concatenate(v).astype(dtype_of.get(k, "float32"))))
+            for k, v in final.items()
+        },
+        batch_size=[len(episodes)],
+    )
     return src

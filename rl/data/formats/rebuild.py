@@ -18,6 +18,7 @@ cuts behaviour-cloning rows).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import torch
@@ -28,8 +29,16 @@ from rl.data.decisions import decision_rows
 from rl.data.returns import discounted_return_to_go
 
 #: decision columns rebuilt from the step rows (the others come from side data, or do not exist)
-DERIVED_DECISION_KEYS = (keys.OBS, keys.EXEC_LEN, keys.RETURN_TO_GO, keys.REWARD_K, keys.NEXT_OBS, keys.DONE_K,
-                         keys.SUCCESS, keys.VARIANT)
+DERIVED_DECISION_KEYS = (
+    keys.OBS,
+    keys.EXEC_LEN,
+    keys.RETURN_TO_GO,
+    keys.REWARD_K,
+    keys.NEXT_OBS,
+    keys.DONE_K,
+    keys.SUCCESS,
+    keys.VARIANT,
+)
 #: step columns rebuilt by complete_steps (no format needs to store them)
 DERIVED_STEP_KEYS = (("next", keys.OBS), (keys.RETURN_TO_GO,), (keys.VARIANT,))
 
@@ -46,8 +55,11 @@ class Report:
         return {"restored": self.restored, "filled": self.filled, "dropped": self.dropped}
 
     def lines(self) -> list[str]:
-        return ([f"restored: {x}" for x in self.restored] + [f"filled in: {x}" for x in self.filled]
-                + [f"not imported: {x}" for x in self.dropped])
+        return (
+            [f"restored: {x}" for x in self.restored]
+            + [f"filled in: {x}" for x in self.filled]
+            + [f"not imported: {x}" for x in self.dropped]
+        )
 
 
 def episode_bounds(episode: torch.Tensor) -> tuple[list[int], list[int], list[int]]:
@@ -70,8 +82,14 @@ def _flag(frames: TensorDict, name: str) -> torch.Tensor | None:
     return frames.get(("next", name)).to(torch.bool) if ("next", name) in frames.keys(True) else None
 
 
-def complete_steps(frames: TensorDict, *, gamma: float, final_obs: TensorDict | None = None,
-                   variants: torch.Tensor | None = None, report: Report | None = None) -> TensorDict:
+def complete_steps(
+    frames: TensorDict,
+    *,
+    gamma: float,
+    final_obs: TensorDict | None = None,
+    variants: torch.Tensor | None = None,
+    report: Report | None = None,
+) -> TensorDict:
     """Step rows from ``frames`` (ordered by episode, then step).
 
     ``frames`` holds ``("observation", ...)``, ``"action"``, ``("next", "reward")`` ``[N, 1]``,
@@ -87,7 +105,53 @@ def complete_steps(frames: TensorDict, *, gamma: float, final_obs: TensorDict | 
     last = torch.zeros(n, dtype=torch.bool)
     last[torch.tensor(ends, dtype=torch.int64) - 1] = True
     obs = frames.get(keys.OBS)
-    next_obs = TensorDict({}, batch_size=[n])
+    next_obs = _next_obs(obs, last, final_obs, note)
+    terminated, truncated, done, success = _flags(frames, last, note)
+    rewards = frames.get(keys.REWARD)
+    flat = rewards.reshape(n)
+    rtg = torch.cat([discounted_return_to_go(flat[s:e], gamma) for s, e in zip(starts, ends)]) if n else flat.clone()
+    if keys.TARGET in frames.keys():
+        target = frames.get(keys.TARGET)
+    else:
+        target = frames.get(keys.ACTION).clone()
+        note("target: the action (the source has no separate policy target)")
+    lengths = torch.tensor([e - s for s, e in zip(starts, ends)], dtype=torch.int64)
+    if variants is None:
+        variants = torch.zeros(len(ids), dtype=torch.int64)
+        note("variant: 0 for every episode")
+    steps = TensorDict(
+        {
+            keys.OBS: obs,
+            keys.TARGET: target,
+            keys.ACTION: frames.get(keys.ACTION),
+            "next": TensorDict(
+                {
+                    keys.OBS: next_obs,
+                    "reward": rewards,
+                    "done": done,
+                    "terminated": terminated,
+                    "truncated": truncated,
+                    "success": success,
+                },
+                batch_size=[n],
+            ),
+            keys.EPISODE: ep,
+            keys.STEP: frames.get(keys.STEP),
+            keys.VARIANT: torch.repeat_interleave(variants.to(torch.int64), lengths),
+            keys.RETURN_TO_GO: rtg,
+        },
+        batch_size=[n],
+    )
+    have = set(steps.keys(True, True))
+    for k, v in frames.items(True, True):  # further columns (DIK errors, ...) as they are
+        if k not in have:
+            steps.set(k, v)
+    return steps
+
+
+def _next_obs(obs: TensorDict, last: torch.Tensor, final_obs: TensorDict | None, note: Callable[[str], None]) -> TensorDict:
+    """Each step's next observation: the next frame's, and at an episode's ``last`` step ``final_obs`` (or its own)."""
+    next_obs = TensorDict({}, batch_size=obs.batch_size)
     for name, v in obs.items():
         nv = torch.empty_like(v)
         nv[:-1] = v[1:]
@@ -95,8 +159,19 @@ def complete_steps(frames: TensorDict, *, gamma: float, final_obs: TensorDict | 
             nv[last] = final_obs.get(name).to(v.dtype)
         else:
             nv[last] = v[last]
-            note(f"next_obs {name!r} of each episode's last step: the source has no observation after it, so it repeats the last one")
+            note(
+                f"next_obs {name!r} of each episode's last step: the source has no observation after it, so it repeats the last one"
+            )
         next_obs.set(name, nv)
+    return next_obs
+
+
+def _flags(
+    frames: TensorDict, last: torch.Tensor, note: Callable[[str], None]
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``terminated``, ``truncated``, ``done`` and ``success`` ``[N, 1]``: the frames' own, what they lack filled in,
+    and an episode that ends without a done flag truncated on its last step."""
+    n = frames.batch_size[0]
     terminated, truncated, done = _flag(frames, "terminated"), _flag(frames, "truncated"), _flag(frames, "done")
     zeros = torch.zeros(n, 1, dtype=torch.bool)
     if terminated is None:
@@ -115,41 +190,12 @@ def complete_steps(frames: TensorDict, *, gamma: float, final_obs: TensorDict | 
     if success is None:
         success = zeros.clone()
         note("next.success: false (the source has no success signal)")
-    rewards = frames.get(keys.REWARD)
-    flat = rewards.reshape(n)
-    rtg = torch.cat([discounted_return_to_go(flat[s:e], gamma) for s, e in zip(starts, ends)]) if n else flat.clone()
-    if keys.TARGET in frames.keys():
-        target = frames.get(keys.TARGET)
-    else:
-        target = frames.get(keys.ACTION).clone()
-        note("target: the action (the source has no separate policy target)")
-    lengths = torch.tensor([e - s for s, e in zip(starts, ends)], dtype=torch.int64)
-    if variants is None:
-        variants = torch.zeros(len(ids), dtype=torch.int64)
-        note("variant: 0 for every episode")
-    steps = TensorDict(
-        {
-            keys.OBS: obs,
-            keys.TARGET: target,
-            keys.ACTION: frames.get(keys.ACTION),
-            "next": TensorDict({keys.OBS: next_obs, "reward": rewards, "done": done, "terminated": terminated,
-                                "truncated": truncated, "success": success}, batch_size=[n]),
-            keys.EPISODE: ep,
-            keys.STEP: frames.get(keys.STEP),
-            keys.VARIANT: torch.repeat_interleave(variants.to(torch.int64), lengths),
-            keys.RETURN_TO_GO: rtg,
-        },
-        batch_size=[n],
-    )
-    have = set(steps.keys(True, True))
-    for k, v in frames.items(True, True):  # further columns (DIK errors, ...) as they are
-        if k not in have:
-            steps.set(k, v)
-    return steps
+    return terminated, truncated, done, success
 
 
-def build_decisions(steps: TensorDict, *, gamma: float, side: TensorDict | None = None, chunk_len: int = 16,
-                    replan_every: int = 8) -> TensorDict:
+def build_decisions(
+    steps: TensorDict, *, gamma: float, side: TensorDict | None = None, chunk_len: int = 16, replan_every: int = 8
+) -> TensorDict:
     """Decision rows of ``steps`` (ordered by episode, then step).
 
     ``side``: the decisions' own columns from side data, ordered by episode then ``t``
@@ -172,7 +218,7 @@ def build_decisions(steps: TensorDict, *, gamma: float, side: TensorDict | None 
     for j, (s, e, ep) in enumerate(zip(starts, ends, ids)):
         n = e - s
         if side is not None:
-            rows = side[s_starts[j]:s_ends[j]]
+            rows = side[s_starts[j] : s_ends[j]]
             ts = rows.get(keys.DECISION_T).tolist()
             chunks = rows.get(keys.CHUNK)
             extras = {k: rows.get(k) for k in extra}
@@ -181,7 +227,20 @@ def build_decisions(steps: TensorDict, *, gamma: float, side: TensorDict | None 
             window = (torch.tensor(ts, dtype=torch.int64)[:, None] + torch.arange(chunk_len)[None, :]).clamp_max(n - 1)
             chunks = target[s:e][window]
             extras = {}
-        out.append(decision_rows(obs[s:e], next_obs[s:e], rewards[s:e].reshape(n), terminated[s:e].reshape(n), rtg[s:e],
-                                 ts, chunks, success=bool(success[s:e].any()), episode=int(ep), variant=int(variant[s]),
-                                 gamma=gamma, extras=extras))
+        out.append(
+            decision_rows(
+                obs[s:e],
+                next_obs[s:e],
+                rewards[s:e].reshape(n),
+                terminated[s:e].reshape(n),
+                rtg[s:e],
+                ts,
+                chunks,
+                success=bool(success[s:e].any()),
+                episode=int(ep),
+                variant=int(variant[s]),
+                gamma=gamma,
+                extras=extras,
+            )
+        )
     return torch.cat(out) if out else TensorDict({}, batch_size=[0])

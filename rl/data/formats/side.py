@@ -117,19 +117,28 @@ def plan(ds, frame_keys: list[Key], columns: list[ColumnSpec], *, final_obs_in_f
         side_dec.set(k, decisions.get(k))
     digests = _start_digests(ds)
     return SideData(
-        manifest=dict(ds.manifest), episodes=ids, variants=variants.tolist(), lengths=[e - s for s, e in zip(starts, ends)],
-        start_digests=[digests.get(e, "") for e in ids], step_specs=_specs(steps), decision_specs=_specs(decisions),
-        columns=columns, decisions=side_dec, final_obs=None if final_obs_in_format else final_obs,
+        manifest=dict(ds.manifest),
+        episodes=ids,
+        variants=variants.tolist(),
+        lengths=[e - s for s, e in zip(starts, ends)],
+        start_digests=[digests.get(e, "") for e in ids],
+        step_specs=_specs(steps),
+        decision_specs=_specs(decisions),
+        columns=columns,
+        decisions=side_dec,
+        final_obs=None if final_obs_in_format else final_obs,
         residual_steps=steps.select(*residual) if residual else None,
     )
 
 
 def dropped_without(side: SideData) -> list[str]:
     """What an export without the side file loses (reported instead of written)."""
-    out = ["the manifest (task, policy, gamma, chunk length, replan stride, state layout)",
-           "episode ids and variants (the format numbers episodes 0..E-1)",
-           "decision rows' t, full sampled chunks"
-           + "".join(f", {k}" for k in side.decisions.keys() if k not in (keys.EPISODE, keys.DECISION_T, keys.CHUNK))]
+    out = [
+        "the manifest (task, policy, gamma, chunk length, replan stride, state layout)",
+        "episode ids and variants (the format numbers episodes 0..E-1)",
+        "decision rows' t, full sampled chunks"
+        + "".join(f", {k}" for k in side.decisions.keys() if k not in (keys.EPISODE, keys.DECISION_T, keys.CHUNK)),
+    ]
     if side.final_obs is not None:
         out.append("the observation after each episode's last step")
     if side.residual_steps is not None:
@@ -142,8 +151,13 @@ def write(folder: Path, side: SideData) -> list[Path]:
     folder = Path(folder)
     (folder / SIDE_DIR).mkdir(parents=True, exist_ok=True)
     tables: dict[str, TensorDict] = {"decisions": side.decisions}
-    ep_td = TensorDict({keys.EPISODE: torch.tensor(side.episodes, dtype=torch.int64),
-                        keys.VARIANT: torch.tensor(side.variants, dtype=torch.int64)}, batch_size=[len(side.episodes)])
+    ep_td = TensorDict(
+        {
+            keys.EPISODE: torch.tensor(side.episodes, dtype=torch.int64),
+            keys.VARIANT: torch.tensor(side.variants, dtype=torch.int64),
+        },
+        batch_size=[len(side.episodes)],
+    )
     if side.final_obs is not None:
         ep_td.set(("next", keys.OBS), side.final_obs)
     tables["episodes"] = ep_td
@@ -156,13 +170,20 @@ def write(folder: Path, side: SideData) -> list[Path]:
         pq.write_table(table_of(td, specs[name]), path)
         written.append(path)
     doc = {
-        "kind": KIND, "version": VERSION, "written_by": f"chunk-rerank {package_version}",
-        "about": ("What the dataset's own fields cannot hold: chunk-rerank's manifest, episode ids, variants and "
-                  "start digests, the decision rows' t and full sampled chunks (with sim_state and info where "
-                  "recorded), and any column the format does not reproduce exactly. rerank-import restores the "
-                  "dataset from the format's fields plus these; other tools can ignore them. "
-                  "See rl/data/formats/side.py." + (" " + side.notes if side.notes else "")),
-        "manifest": side.manifest, "episodes": side.episodes, "variants": side.variants, "lengths": side.lengths,
+        "kind": KIND,
+        "version": VERSION,
+        "written_by": f"chunk-rerank {package_version}",
+        "about": (
+            "What the dataset's own fields cannot hold: chunk-rerank's manifest, episode ids, variants and "
+            "start digests, the decision rows' t and full sampled chunks (with sim_state and info where "
+            "recorded), and any column the format does not reproduce exactly. rerank-import restores the "
+            "dataset from the format's fields plus these; other tools can ignore them. "
+            "See rl/data/formats/side.py." + (" " + side.notes if side.notes else "")
+        ),
+        "manifest": side.manifest,
+        "episodes": side.episodes,
+        "variants": side.variants,
+        "lengths": side.lengths,
         "start_digests": side.start_digests,
         "step_columns": [s.to_dict() for s in side.step_specs],
         "decision_columns": [s.to_dict() for s in side.decision_specs],
@@ -181,8 +202,10 @@ def read(folder: Path) -> SideData | None:
         return None
     doc = json.loads(path.read_text())
     if doc.get("kind") != KIND or int(doc.get("version", -1)) > VERSION:
-        raise ValueError(f"{path} is not chunk-rerank side data of version <= {VERSION} (kind {doc.get('kind')!r}, "
-                         f"version {doc.get('version')!r}); upgrade chunk-rerank or remove the file to import the frames only")
+        raise ValueError(
+            f"{path} is not chunk-rerank side data of version <= {VERSION} (kind {doc.get('kind')!r}, "
+            f"version {doc.get('version')!r}); upgrade chunk-rerank or remove the file to import the frames only"
+        )
     tables = {}
     for name, sp in doc["tables"].items():
         specs = [ColumnSpec.from_dict(s) for s in sp]
@@ -190,10 +213,15 @@ def read(folder: Path) -> SideData | None:
     ep_td = tables["episodes"]
     final_obs = ep_td.get(("next", keys.OBS)) if ("next", keys.OBS) in ep_td.keys(True) else None
     return SideData(
-        manifest=doc["manifest"], episodes=[int(e) for e in doc["episodes"]], variants=[int(v) for v in doc["variants"]],
-        lengths=[int(n) for n in doc["lengths"]], start_digests=list(doc["start_digests"]),
+        manifest=doc["manifest"],
+        episodes=[int(e) for e in doc["episodes"]],
+        variants=[int(v) for v in doc["variants"]],
+        lengths=[int(n) for n in doc["lengths"]],
+        start_digests=list(doc["start_digests"]),
         step_specs=[ColumnSpec.from_dict(s) for s in doc["step_columns"]],
         decision_specs=[ColumnSpec.from_dict(s) for s in doc["decision_columns"]],
-        columns=[ColumnSpec.from_dict(s) for s in doc["format_columns"]], decisions=tables["decisions"],
-        final_obs=final_obs, residual_steps=tables.get("steps"),
+        columns=[ColumnSpec.from_dict(s) for s in doc["format_columns"]],
+        decisions=tables["decisions"],
+        final_obs=final_obs,
+        residual_steps=tables.get("steps"),
     )

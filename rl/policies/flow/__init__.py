@@ -18,8 +18,10 @@ if TYPE_CHECKING:
     from rl.policies.flow.train import train_flow
 
 _LAZY = {
-    "canonicalize_pose_chunk": "rl.policies.flow.chunks", "mean_pairwise_distance": "rl.policies.flow.chunks",
-    "FlowConfig": "rl.policies.flow.config", "FlowChunkPolicy": "rl.policies.flow.policy",
+    "canonicalize_pose_chunk": "rl.policies.flow.chunks",
+    "mean_pairwise_distance": "rl.policies.flow.chunks",
+    "FlowConfig": "rl.policies.flow.config",
+    "FlowChunkPolicy": "rl.policies.flow.policy",
     "train_flow": "rl.policies.flow.train",
 }
 

@@ -60,8 +60,9 @@ class FlowChunkPolicy(nn.Module):
             raise ValueError("FlowChunkPolicy needs a resolved chunk_frame (train_flow takes the task's)")
         self.cfg = cfg
         self.layout = layout
-        self.features = FeatureBuilder(layout, chunk_frame=cfg.chunk_frame, object_block=cfg.object_block,
-                                       use_pose=True, use_joints=False)
+        self.features = FeatureBuilder(
+            layout, chunk_frame=cfg.chunk_frame, object_block=cfg.object_block, use_pose=True, use_joints=False
+        )
         self.net = ChunkDenoiser(self.features.chunk_dim, self.features.obs_dim, cfg.hidden, cfg.blocks, cfg.time_dim)
         self.chunk_len, self.action_dim = layout.chunk_len, layout.action_dim
         self.temperature = float(cfg.temperature)
@@ -85,8 +86,15 @@ class FlowChunkPolicy(nn.Module):
 
     # ---- sampling ------------------------------------------------------------------------
     @torch.no_grad()
-    def sample(self, obs: TensorDictBase, n: int, *, temperature: float | None = None, num_steps: int | None = None,
-               generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample(
+        self,
+        obs: TensorDictBase,
+        n: int,
+        *,
+        temperature: float | None = None,
+        num_steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
         """Draw ``n`` chunks per observation: batch ``[B]`` -> ``[B, n, T, D]`` float32, absolute.
 
         Noise comes per row from the observation's ``"noise_seed"`` (:mod:`rl.policies.noise`),
@@ -132,8 +140,14 @@ class FlowChunkPolicy(nn.Module):
                 x = x + out / steps
         return x
 
-    def flow_loss(self, obs_features: torch.Tensor, target: torch.Tensor, x0: torch.Tensor, t: torch.Tensor,
-                  weight: torch.Tensor | None = None) -> torch.Tensor:
+    def flow_loss(
+        self,
+        obs_features: torch.Tensor,
+        target: torch.Tensor,
+        x0: torch.Tensor,
+        t: torch.Tensor,
+        weight: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Flow-matching loss on standardised rows (see the module docstring), mean over rows and
         entries; with ``weight [B]`` (weighted behaviour cloning) each row's mean over entries is
         scaled by its weight before the mean over rows (weights normalised to mean 1 over the
@@ -148,13 +162,23 @@ class FlowChunkPolicy(nn.Module):
     # ---- persistence ---------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str]) -> Path:
         """One checkpoint (:mod:`rl.checkpoint`): config, layout, normalisers and weights."""
-        body = {"config": dataclasses.asdict(self.cfg), "obs_layout": self.layout.to_dict(),
-                "state": {k: v.detach().cpu() for k, v in self.state_dict().items()}}
+        body = {
+            "config": dataclasses.asdict(self.cfg),
+            "obs_layout": self.layout.to_dict(),
+            "state": {k: v.detach().cpu() for k, v in self.state_dict().items()},
+        }
         return checkpoint.write(path, CHECKPOINT_KIND, CHECKPOINT_VERSION, body)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str], expect_layout: Mapping[str, Any] | ObsLayout | None = None, *,
-             device: str = "cpu", temperature: float | None = None, num_steps: int | None = None) -> FlowChunkPolicy:
+    def load(
+        cls,
+        path: str | os.PathLike[str],
+        expect_layout: Mapping[str, Any] | ObsLayout | None = None,
+        *,
+        device: str = "cpu",
+        temperature: float | None = None,
+        num_steps: int | None = None,
+    ) -> FlowChunkPolicy:
         """Read a checkpoint written by :meth:`save`; ``expect_layout`` (any of the layout's fields)
         is compared with the saved one and every difference named; ``temperature`` and
         ``num_steps`` override the saved sampling settings."""

@@ -41,8 +41,17 @@ from rl.policies.layout import ObsLayout
 #: frame (its normalisers are fitted in it), how it samples, and the flow times it was trained on
 #: (another time distribution is another objective); the other fields of the config (lr, epochs,
 #: batch_size, weight_decay, grad_clip, ema, seed, device) train it
-INHERITED_FIELDS = ("hidden", "blocks", "time_dim", "prediction", "chunk_frame", "object_block", "num_steps", "temperature",
-                    "time_sampling")
+INHERITED_FIELDS = (
+    "hidden",
+    "blocks",
+    "time_dim",
+    "prediction",
+    "chunk_frame",
+    "object_block",
+    "num_steps",
+    "temperature",
+    "time_sampling",
+)
 
 
 def sample_time(m: int, kind: str, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -81,10 +90,18 @@ def fine_tune_config(init: FlowConfig, cfg: FlowConfig) -> FlowConfig:
     return dataclasses.replace(cfg, **{f: getattr(init, f) for f in INHERITED_FIELDS})
 
 
-def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, val_td: TensorDictBase | None = None, *,
-               progress: bool = True, task: str = "", task_frame: Mapping[str, Any] | None = None,
-               init: FlowChunkPolicy | None = None, weights: torch.Tensor | None = None,
-               val_weights: torch.Tensor | None = None) -> tuple[FlowChunkPolicy, dict[str, Any]]:
+def train_flow(
+    cfg: FlowConfig | Mapping[str, Any],
+    train_td: TensorDictBase,
+    val_td: TensorDictBase | None = None,
+    *,
+    progress: bool = True,
+    task: str = "",
+    task_frame: Mapping[str, Any] | None = None,
+    init: FlowChunkPolicy | None = None,
+    weights: torch.Tensor | None = None,
+    val_weights: torch.Tensor | None = None,
+) -> tuple[FlowChunkPolicy, dict[str, Any]]:
     """Fit a flow policy on decision rows (``("observation", ...)`` and ``"chunk"`` ``[T, D]``).
 
     A ``chunk_frame`` left ``None`` is the task's (``task_frame``, else ``configs/task/<task>.yaml``).
@@ -97,12 +114,22 @@ def train_flow(cfg: FlowConfig | Mapping[str, Any], train_td: TensorDictBase, va
     ``num_val``, ``config`` (as resolved), ``fine_tuned`` (whether it started from ``init``).
     """
     with flush_denormals():  # tiny gradients slow CPU steps many-fold (rl.device.flush_denormals)
-        return _train_flow(cfg, train_td, val_td, progress=progress, task=task, task_frame=task_frame, init=init,
-                           weights=weights, val_weights=val_weights)
+        return _train_flow(
+            cfg,
+            train_td,
+            val_td,
+            progress=progress,
+            task=task,
+            task_frame=task_frame,
+            init=init,
+            weights=weights,
+            val_weights=val_weights,
+        )
 
 
-def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weights,
-                val_weights) -> tuple[FlowChunkPolicy, dict[str, Any]]:
+def _train_flow(
+    cfg, train_td, val_td, *, progress, task, task_frame, init, weights, val_weights
+) -> tuple[FlowChunkPolicy, dict[str, Any]]:
     cfg = FlowConfig.of(cfg)  # the flow's own fields (a FlowPolicyConfig's name and checkpoint are the policy group's)
     if init is not None:
         cfg = fine_tune_config(init.cfg, cfg)
@@ -111,8 +138,9 @@ def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weig
     _check_rows(train_td, "train_td")
     device = resolve_device(cfg.device)
     names = [f"{n}[{i}]" for n, size in TASKS[task].state_layout for i in range(size)] if task in TASKS else None
-    policy, gen = _initial_policy(cfg, ObsLayout.from_decisions(train_td, task=task or "unknown", state_names=names),
-                                  train_td, init)
+    policy, gen = _initial_policy(
+        cfg, ObsLayout.from_decisions(train_td, task=task or "unknown", state_names=names), train_td, init
+    )
     policy.to(device)
     x_train, y_train = (t.to(device) for t in policy.features.decision_features(train_td.to(device)))
     w_train = _check_weights(weights, x_train.shape[0], "weights")
@@ -125,8 +153,14 @@ def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weig
     batch = min(cfg.batch_size, n_rows)
     steps_per_epoch = math.ceil(n_rows / batch)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs * steps_per_epoch)
-    metrics: dict[str, Any] = {"train_loss": [], "val_loss": [], "initial_val_loss": _val_loss(policy, ema, val) if val else None,
-                               "steps": 0, "num_train": n_rows, "num_val": 0 if val is None else val[1].shape[0]}
+    metrics: dict[str, Any] = {
+        "train_loss": [],
+        "val_loss": [],
+        "initial_val_loss": _val_loss(policy, ema, val) if val else None,
+        "steps": 0,
+        "num_train": n_rows,
+        "num_val": 0 if val is None else val[1].shape[0],
+    }
     start = time.perf_counter()
     bar = tqdm(total=cfg.epochs * steps_per_epoch, desc="train flow", disable=not progress, dynamic_ncols=True)
     policy.train()
@@ -135,7 +169,9 @@ def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weig
         total = 0.0
         for i in range(steps_per_epoch):
             idx = perm[i * batch : (i + 1) * batch]
-            total += _step(policy, opt, sched, ema, cfg, gen, x_train[idx], y_train[idx], None if w_train is None else w_train[idx])
+            total += _step(
+                policy, opt, sched, ema, cfg, gen, x_train[idx], y_train[idx], None if w_train is None else w_train[idx]
+            )
             metrics["steps"] += 1
             bar.update(1)
         metrics["train_loss"].append(total / n_rows)
@@ -151,8 +187,9 @@ def _train_flow(cfg, train_td, val_td, *, progress, task, task_frame, init, weig
     return policy.eval(), metrics
 
 
-def _initial_policy(cfg: FlowConfig, layout: ObsLayout, train_td: TensorDictBase,
-                    init: FlowChunkPolicy | None) -> tuple[FlowChunkPolicy, torch.Generator]:
+def _initial_policy(
+    cfg: FlowConfig, layout: ObsLayout, train_td: TensorDictBase, init: FlowChunkPolicy | None
+) -> tuple[FlowChunkPolicy, torch.Generator]:
     """The policy to train, seeded (``cfg.seed``: its initial weights, then the training draws'
     generator): ``init``'s weights and normalisers, or new weights with normalisers fitted on the rows."""
     torch.manual_seed(cfg.seed)
@@ -167,8 +204,14 @@ def _initial_policy(cfg: FlowConfig, layout: ObsLayout, train_td: TensorDictBase
     return policy, gen
 
 
-def _held_out(policy: FlowChunkPolicy, val_td: TensorDictBase | None, names: list[str] | None, cfg: FlowConfig,
-              device: torch.device, val_weights: torch.Tensor | None) -> tuple[torch.Tensor, ...] | None:
+def _held_out(
+    policy: FlowChunkPolicy,
+    val_td: TensorDictBase | None,
+    names: list[str] | None,
+    cfg: FlowConfig,
+    device: torch.device,
+    val_weights: torch.Tensor | None,
+) -> tuple[torch.Tensor, ...] | None:
     """The held-out rows as ``(features, targets, x_0, t[, weights])``, with one fixed draw of
     ``(x_0, t)`` per row (seed ``cfg.seed + 1``) so the loss curve is not blurred by fresh noise;
     ``None`` without held-out rows."""
@@ -200,15 +243,24 @@ def _val_loss(policy: FlowChunkPolicy, ema: AveragedModel | None, val: tuple[tor
     try:
         with torch.no_grad():
             rows = val[1].shape[0]
-            return float(sum(policy.flow_loss(*(v[i : i + 4096] for v in val)) * min(4096, rows - i)
-                             for i in range(0, rows, 4096)) / rows)
+            return float(
+                sum(policy.flow_loss(*(v[i : i + 4096] for v in val)) * min(4096, rows - i) for i in range(0, rows, 4096)) / rows
+            )
     finally:
         policy.net = net
 
 
-def _step(policy: FlowChunkPolicy, opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler,
-          ema: AveragedModel | None, cfg: FlowConfig, gen: torch.Generator, x: torch.Tensor, y: torch.Tensor,
-          w: torch.Tensor | None) -> float:
+def _step(
+    policy: FlowChunkPolicy,
+    opt: torch.optim.Optimizer,
+    sched: torch.optim.lr_scheduler.LRScheduler,
+    ema: AveragedModel | None,
+    cfg: FlowConfig,
+    gen: torch.Generator,
+    x: torch.Tensor,
+    y: torch.Tensor,
+    w: torch.Tensor | None,
+) -> float:
     """One optimiser step on a minibatch, its ``(x_0, t)`` drawn from ``gen``; returns the batch's summed loss."""
     x0 = torch.randn(x.shape[0], y.shape[1], generator=gen).to(x.device)
     t = sample_time(x.shape[0], cfg.time_sampling, gen).to(x.device)

@@ -8,7 +8,14 @@ from tensordict import TensorDict
 from tests.rl.synthetic_decisions import GAMMA, make_decisions, split_by_episode  # noqa: F401  (GAMMA: the tests' discount)
 
 MC_TEST_CONFIG = dict(
-    name="mc", hidden_sizes=[64, 64], lr=3e-3, batch_size=128, epochs=40, ensemble_size=5, seed=0, device="cpu",
+    name="mc",
+    hidden_sizes=[64, 64],
+    lr=3e-3,
+    batch_size=128,
+    epochs=40,
+    ensemble_size=5,
+    seed=0,
+    device="cpu",
 )
 
 
@@ -44,8 +51,17 @@ def latent_run(rollout_split):
 
     train, val = rollout_split
     cfg = CQLLatentConfig(
-        hidden_sizes=[128, 128], vae_hidden_sizes=[128, 128], lr=1e-3, vae_lr=2e-3,
-        batch_size=256, vae_epochs=5, epochs=30, gamma=GAMMA, chunk_frame="relative", device="cpu", seed=0,
+        hidden_sizes=[128, 128],
+        vae_hidden_sizes=[128, 128],
+        lr=1e-3,
+        vae_lr=2e-3,
+        batch_size=256,
+        vae_epochs=5,
+        epochs=30,
+        gamma=GAMMA,
+        chunk_frame="relative",
+        device="cpu",
+        seed=0,
         tau=0.05,  # 0.005 in production; 210 steps here would leave the target nets near their init
     )
     return train_critic(cfg, train, val, progress=False, task="synthetic_reach")

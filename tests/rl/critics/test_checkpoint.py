@@ -35,8 +35,13 @@ def test_checkpoint_contents(mc_hl_run, tmp_path) -> None:
     assert ckpt["critic"] == "mc" and ckpt["format_version"] == 1
     assert ckpt["config"]["loss"] == "hl_gauss" and ckpt["config"]["ensemble_size"] == 5
     assert ckpt["obs_layout"] == {
-        "task": "synthetic_reach", "state_dim": 9, "chunk_len": 4, "action_dim": 16,
-        "has_pose": True, "has_joints": True, "state_names": None,
+        "task": "synthetic_reach",
+        "state_dim": 9,
+        "chunk_len": 4,
+        "action_dim": 16,
+        "has_pose": True,
+        "has_joints": True,
+        "state_names": None,
     }
     assert set(ckpt["normalization"]) == {"features.obs_norm", "features.chunk_norm", "return_norm"}
     assert set(ckpt["normalization"]["features.obs_norm"]) == {"count", "mean", "var", "std"}

@@ -17,6 +17,7 @@ from rl.device import resolve_device
 
 from tests.rl.synthetic_decisions import make_gym_decisions
 
+
 @pytest.mark.parametrize("name,schema", [("mc", MCConfig), ("cql_latent", CQLLatentConfig)])
 def test_the_critic_group_composes_its_schemas_defaults_and_holds_only_its_own_fields(name, schema) -> None:
     composed = compose("train_critic", [f"critic={name}", "dataset=unused"]).critic
@@ -69,7 +70,9 @@ def test_train_critic_types_a_mapping_through_its_variants_schema() -> None:
         train_critic({"name": "iql"}, td[:30], td[30:], progress=False)
     small = {"name": "mc", "hidden_sizes": [8], "epochs": 1, "ensemble_size": 2, "device": "cpu"}
     from_mapping, m_mapping = train_critic(small, td[:30], td[30:], progress=False)
-    from_typed, m_typed = train_critic(MCConfig(**{k: v for k, v in small.items() if k != "name"}), td[:30], td[30:], progress=False)
+    from_typed, m_typed = train_critic(
+        MCConfig(**{k: v for k, v in small.items() if k != "name"}), td[:30], td[30:], progress=False
+    )
     assert type(from_mapping.cfg) is MCConfig and from_mapping.cfg == from_typed.cfg  # the schema's defaults for the rest
     assert [h["train_loss"] for h in m_mapping["history"]] == [h["train_loss"] for h in m_typed["history"]]
 
@@ -100,8 +103,17 @@ def test_early_stopping_restores_the_best_stopping_set_epoch(smooth_split) -> No
     from rl.critics.train_mc import stopping_held
 
     train, val = smooth_split
-    cfg = MCConfig(hidden_sizes=[64, 64], lr=3e-3, batch_size=128, epochs=60, ensemble_size=2,
-                       seed=0, device="cpu", stop_fraction=0.2, patience=3)
+    cfg = MCConfig(
+        hidden_sizes=[64, 64],
+        lr=3e-3,
+        batch_size=128,
+        epochs=60,
+        ensemble_size=2,
+        seed=0,
+        device="cpu",
+        stop_fraction=0.2,
+        patience=3,
+    )
     critic, metrics = train_critic(cfg, train, val, progress=False, task="synthetic_reach")
     losses = [row["stop_loss"] for row in metrics["history"]]
     assert metrics["best_epoch"] == 1 + min(range(len(losses)), key=losses.__getitem__)

@@ -93,7 +93,9 @@ def test_next_decision_index_follows_episode_and_t() -> None:
 
 def test_td_target_and_cql_loss_by_hand() -> None:
     y = td_target(
-        torch.tensor([1.0, 0.5]), torch.tensor([0.81, 0.9]), torch.tensor([False, True]),
+        torch.tensor([1.0, 0.5]),
+        torch.tensor([0.81, 0.9]),
+        torch.tensor([False, True]),
         torch.tensor([[2.0, 5.0], [3.0, 1.0]]),
     )
     assert y.tolist() == pytest.approx([1.0 + 0.81 * 2.0, 0.5])

@@ -122,8 +122,9 @@ def test_gym_dataset_without_pose_trains_and_scores() -> None:
 @pytest.fixture(scope="module")
 def mc_advantage_run(smooth_split):
     train, val = smooth_split
-    return train_critic(MCConfig(**MC_TEST_CONFIG, loss="hl_gauss", target="advantage"), train, val, progress=False,
-                        task="synthetic_reach")
+    return train_critic(
+        MCConfig(**MC_TEST_CONFIG, loss="hl_gauss", target="advantage"), train, val, progress=False, task="synthetic_reach"
+    )
 
 
 def _within_state(critic, val, n=12, seed=3):

@@ -17,8 +17,18 @@ from rl.data.dataset import EpisodeDataset, open_datasets
 from rl.data.table import decision_table, is_file_backed
 from tests.rl.synthetic_decisions import make_decisions, write_dataset
 
-CRITIC = dict(name="mc", hidden_sizes=[32, 32], ensemble_size=3, batch_size=64, epochs=4, lr=3e-3, device="cpu",
-              stop_fraction=0.2, patience=2, eval_batch_size=100)
+CRITIC = dict(
+    name="mc",
+    hidden_sizes=[32, 32],
+    ensemble_size=3,
+    batch_size=64,
+    epochs=4,
+    lr=3e-3,
+    device="cpu",
+    stop_fraction=0.2,
+    patience=2,
+    eval_batch_size=100,
+)
 
 
 @pytest.fixture(scope="module")
@@ -30,9 +40,19 @@ def datasets(tmp_path_factory):
 
 
 def _config(dataset, out, **critic) -> dict:
-    return {"dataset": dataset, "critic": {**CRITIC, **critic}, "seed": 5, "split_by": "episode", "val_fraction": 0.25,
-            "split_seed": 2, "logger": "none", "progress": False, "torch_threads": 1, "out": str(out),
-            "within_state": {"states": 0}}
+    return {
+        "dataset": dataset,
+        "critic": {**CRITIC, **critic},
+        "seed": 5,
+        "split_by": "episode",
+        "val_fraction": 0.25,
+        "split_seed": 2,
+        "logger": "none",
+        "progress": False,
+        "torch_threads": 1,
+        "out": str(out),
+        "within_state": {"states": 0},
+    }
 
 
 def _in_memory(cfg: dict):
@@ -41,8 +61,9 @@ def _in_memory(cfg: dict):
     _, split = choose_split(ds, cfg["split_by"], cfg["val_fraction"], cfg["split_seed"])
     critic_cfg = {**cfg["critic"], "seed": cfg["seed"], "gamma": float(ds.manifest["gamma"])}
     state_names = [f"{n}[{i}]" for n, size in ds.manifest["state_layout"] for i in range(size)]
-    return split, train_critic(critic_cfg, split.train, split.val, progress=False, task=ds.task, state_names=state_names,
-                               dataset_hash=ds.hash)
+    return split, train_critic(
+        critic_cfg, split.train, split.val, progress=False, task=ds.task, state_names=state_names, dataset_hash=ds.hash
+    )
 
 
 def _same_history(a: list[dict], b: list[dict]) -> None:
@@ -50,7 +71,9 @@ def _same_history(a: list[dict], b: list[dict]) -> None:
     for ra, rb in zip(a, b):
         assert ra.keys() == rb.keys()
         for k in ra:
-            assert (math.isnan(ra[k]) and math.isnan(rb[k])) if isinstance(ra[k], float) and math.isnan(ra[k]) else ra[k] == rb[k], k
+            assert (
+                (math.isnan(ra[k]) and math.isnan(rb[k])) if isinstance(ra[k], float) and math.isnan(ra[k]) else ra[k] == rb[k]
+            ), k
 
 
 def _same_weights(a: torch.nn.Module, b: torch.nn.Module) -> None:
@@ -72,7 +95,11 @@ def test_streamed_training_equals_in_memory_training(datasets, tmp_path, loss, s
     for part in ("weights", "normalization"):
         for name in in_memory[part]:
             a, b = in_memory[part][name], streamed[part][name]
-            assert (torch.equal(a, b) if isinstance(a, torch.Tensor) else a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)), name
+            assert (
+                torch.equal(a, b)
+                if isinstance(a, torch.Tensor)
+                else a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+            ), name
     assert in_memory["value_range"] == streamed["value_range"]
     _same_history(mem_metrics["history"], metrics["history"])
     assert metrics["best_epoch"] == mem_metrics["best_epoch"] and metrics["train_rows"] == mem_metrics["train_rows"]
@@ -94,8 +121,9 @@ def test_statistics_in_many_chunks_give_the_same_weights(datasets):
     table = decision_table(ds)
     train_rows, val_rows, _, _ = choose_split_rows(table, "episode", 0.25, 2)
     one, m_one = train_critic_stream({**CRITIC, "seed": 1}, table, train_rows, val_rows, progress=False, task="synthetic_reach")
-    many, m_many = train_critic_stream({**CRITIC, "seed": 1}, table, train_rows, val_rows, progress=False, task="synthetic_reach",
-                                       stats_rows=25)
+    many, m_many = train_critic_stream(
+        {**CRITIC, "seed": 1}, table, train_rows, val_rows, progress=False, task="synthetic_reach", stats_rows=25
+    )
     assert train_rows.numel() > 10 * 25
     _same_weights(one, many)
     _same_history(m_one["history"], m_many["history"])
@@ -124,8 +152,18 @@ def test_streaming_reads_batches_of_a_file_backed_table(datasets, monkeypatch):
 
 def test_latent_critic_streams_like_in_memory(datasets, tmp_path):
     """``cql_latent``: VAE warm start, plan encoding and CQL batches read from the table; statistics in many chunks."""
-    latent = dict(name="cql_latent", hidden_sizes=[32, 32], vae_hidden_sizes=[32, 32], batch_size=64, vae_epochs=2,
-                  epochs=2, chunk_frame="relative", device="cpu", eval_batch_size=100, seed=5)
+    latent = dict(
+        name="cql_latent",
+        hidden_sizes=[32, 32],
+        vae_hidden_sizes=[32, 32],
+        batch_size=64,
+        vae_epochs=2,
+        epochs=2,
+        chunk_frame="relative",
+        device="cpu",
+        eval_batch_size=100,
+        seed=5,
+    )
     cfg = _config(str(datasets[0]), tmp_path / "run")
     cfg["critic"] = latent
     _, (mem_critic, mem_metrics) = _in_memory(cfg)
@@ -133,8 +171,16 @@ def test_latent_critic_streams_like_in_memory(datasets, tmp_path):
     table = decision_table(ds)
     train_rows, val_rows, _, _ = choose_split_rows(table, "episode", 0.25, 2)
     state_names = [f"{n}[{i}]" for n, size in ds.manifest["state_layout"] for i in range(size)]
-    critic, metrics = train_critic_stream({**latent, "gamma": float(ds.manifest["gamma"])}, table, train_rows, val_rows,
-                                          progress=False, task=ds.task, state_names=state_names, stats_rows=40)
+    critic, metrics = train_critic_stream(
+        {**latent, "gamma": float(ds.manifest["gamma"])},
+        table,
+        train_rows,
+        val_rows,
+        progress=False,
+        task=ds.task,
+        state_names=state_names,
+        stats_rows=40,
+    )
     _same_weights(mem_critic, critic)
     _same_history(mem_metrics["history"], metrics["history"])
     assert [h["phase"] for h in metrics["history"]] == ["vae", "vae", "cql", "cql"]

@@ -7,7 +7,15 @@ import pytest
 import torch
 
 from rl.critics.fit import train_critic_from_config
-from rl.critics.within_state import WithinStateConfig, better_than_random, estimate, ranking_figures, summary, truth_matrix, verdict
+from rl.critics.within_state import (
+    WithinStateConfig,
+    better_than_random,
+    estimate,
+    ranking_figures,
+    summary,
+    truth_matrix,
+    verdict,
+)
 from rl.data.collection import collect
 from rl.data.dataset import EpisodeDataset
 
@@ -45,8 +53,13 @@ def test_the_spearman_interval_decides_and_a_regret_ratio_above_one_vetoes():
     from rl.critics.within_state import trusted
 
     def figs(rho_ci, rr, rr_ci=(0.5, 1.2)):
-        return {"informative_states": 40, "within_state_spearman": sum(rho_ci) / 2, "within_state_spearman_ci": list(rho_ci),
-                "regret_ratio": rr, "regret_ratio_ci": list(rr_ci)}
+        return {
+            "informative_states": 40,
+            "within_state_spearman": sum(rho_ci) / 2,
+            "within_state_spearman_ci": list(rho_ci),
+            "regret_ratio": rr,
+            "regret_ratio_ci": list(rr_ci),
+        }
 
     assert better_than_random(figs((0.16, 0.35), 0.81, (0.62, 1.05))) is True  # ordering shown, pick no worse: trusted
     assert better_than_random(figs((0.02, 0.35), 1.43, (0.78, 2.07))) is False  # ordering, but the pick worse than random
@@ -74,13 +87,35 @@ def test_truth_is_the_mean_of_each_candidates_rollouts():
 @pytest.fixture(scope="module")
 def lift_critic(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ws")
-    data = collect({"task": {"name": "lift_cube"}, "policy": {"name": "scripted", "task_name": "lift_cube", "noise": 1.0, "chunk_len": 16},
-                    "episodes": 40, "workers": 1, "envs_per_worker": 40, "variant_set": "seen", "out": str(tmp / "data"), "seed": 0,
-                    "gamma": 0.99, "replan_every": 8, "shard_episodes": 20, "progress": False})
-    path, metrics = train_critic_from_config({
-        "critic": {"name": "mc", "hidden_sizes": [32], "ensemble_size": 2, "epochs": 2}, "dataset": str(data),
-        "split_by": "episode", "val_fraction": 0.5, "logger": "none", "progress": False, "torch_threads": 1,
-        "out": str(tmp / "critic"), "within_state": {"states": 3, "n": 4, "rollouts": 1}})
+    data = collect(
+        {
+            "task": {"name": "lift_cube"},
+            "policy": {"name": "scripted", "task_name": "lift_cube", "noise": 1.0, "chunk_len": 16},
+            "episodes": 40,
+            "workers": 1,
+            "envs_per_worker": 40,
+            "variant_set": "seen",
+            "out": str(tmp / "data"),
+            "seed": 0,
+            "gamma": 0.99,
+            "replan_every": 8,
+            "shard_episodes": 20,
+            "progress": False,
+        }
+    )
+    path, metrics = train_critic_from_config(
+        {
+            "critic": {"name": "mc", "hidden_sizes": [32], "ensemble_size": 2, "epochs": 2},
+            "dataset": str(data),
+            "split_by": "episode",
+            "val_fraction": 0.5,
+            "logger": "none",
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(tmp / "critic"),
+            "within_state": {"states": 3, "n": 4, "rollouts": 1},
+        }
+    )
     return data, path, metrics
 
 
@@ -107,11 +142,25 @@ def test_train_critic_reports_the_estimate_on_held_out_states(lift_critic):
 def test_a_dataset_without_simulator_states_is_skipped_with_its_reason(tmp_path):
     from stable_baselines3 import PPO
 
-    PPO("MlpPolicy", "Pendulum-v1", n_steps=64, batch_size=32, seed=0, device="cpu", policy_kwargs={"net_arch": [8]}).save(tmp_path / "ppo.zip")
-    data = collect({"task": {"name": "gym", "id": "Pendulum-v1", "max_episode_steps": 20},
-                    "policy": {"name": "sb3", "path": str(tmp_path / "ppo.zip")}, "episodes": 4, "workers": 1,
-                    "envs_per_worker": 4, "variant_set": "seen", "out": str(tmp_path / "data"), "seed": 0, "gamma": 0.99,
-                    "replan_every": 8, "shard_episodes": 4, "progress": False})
+    PPO("MlpPolicy", "Pendulum-v1", n_steps=64, batch_size=32, seed=0, device="cpu", policy_kwargs={"net_arch": [8]}).save(
+        tmp_path / "ppo.zip"
+    )
+    data = collect(
+        {
+            "task": {"name": "gym", "id": "Pendulum-v1", "max_episode_steps": 20},
+            "policy": {"name": "sb3", "path": str(tmp_path / "ppo.zip")},
+            "episodes": 4,
+            "workers": 1,
+            "envs_per_worker": 4,
+            "variant_set": "seen",
+            "out": str(tmp_path / "data"),
+            "seed": 0,
+            "gamma": 0.99,
+            "replan_every": 8,
+            "shard_episodes": 4,
+            "progress": False,
+        }
+    )
     out = estimate(GivenScores(np.zeros((1, 1))), EpisodeDataset.open(data), [0, 1], WithinStateConfig(states=2, n=2))
     assert "no simulator states" in out["skipped"]
 
@@ -128,17 +177,23 @@ def test_common_noise_gives_a_states_candidates_the_same_continuation_noise(tmp_
     from rl.envs.env import make_env
     from rl.policies.loading import build_policy
 
-    PPO("MlpPolicy", "Reacher-v5", n_steps=64, batch_size=32, seed=0, device="cpu", policy_kwargs={"net_arch": [8]}).save(tmp_path / "ppo.zip")
+    PPO("MlpPolicy", "Reacher-v5", n_steps=64, batch_size=32, seed=0, device="cpu", policy_kwargs={"net_arch": [8]}).save(
+        tmp_path / "ppo.zip"
+    )
     policy = build_policy({"name": "sb3", "path": str(tmp_path / "ppo.zip")}, seed=0)
     first = []
-    RolloutRunner(make_env("gym:Reacher-v5", num_envs=1), policy, replan_every=1).run([EpisodeSpec(episode=0, variant=0, seed=3)], first.append)
+    RolloutRunner(make_env("gym:Reacher-v5", num_envs=1), policy, replan_every=1).run(
+        [EpisodeSpec(episode=0, variant=0, seed=3)], first.append
+    )
     dec = first[0].decisions[30:31]  # one state, 20 steps before the time limit
     chunk = dec[keys.CHUNK][0]
     cands = torch.stack([chunk, chunk, -chunk])[None]  # [1, 3, T, D]: candidates 0 and 1 identical
 
     def returns(common: bool) -> dict[int, float]:
         specs = branch_specs(dec, cands, rollouts=2, common_noise=common)
-        runner = RolloutRunner(make_env("gym:Reacher-v5", num_envs=3), policy, replan_every=1, record_sim_state=False, noise_seed=11)
+        runner = RolloutRunner(
+            make_env("gym:Reacher-v5", num_envs=3), policy, replan_every=1, record_sim_state=False, noise_seed=11
+        )
         return {rec.episode: rec.episode_return for rec in runner.episodes([EpisodeSpec(**s) for s in specs])}
 
     shared = returns(True)  # episode (c * 2 + r): candidate c, replicate r
@@ -155,7 +210,9 @@ def test_a_trained_critic_is_estimated_again_on_another_budget_without_retrainin
     import shutil
     from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location("estimate_within_state", Path(__file__).parents[3] / "tools" / "estimate_within_state.py")
+    spec = importlib.util.spec_from_file_location(
+        "estimate_within_state", Path(__file__).parents[3] / "tools" / "estimate_within_state.py"
+    )
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)
     data, path, metrics = lift_critic

@@ -30,29 +30,71 @@ def test_the_bar_as_shown(task, shows_success, ppo, tmp_path, capsys):
         task_cfg, policy = {"name": "gym", "id": "Pendulum-v1", "max_episode_steps": 5}, {"name": "sb3", "path": str(ppo)}
     else:
         task_cfg = {"name": "lift_cube", "shaped_reward": False}
-        policy = {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube", "noise": 1.0,
-                  "chunk_len": 16}
-    collect({"task": task_cfg, "policy": policy, "episodes": 2, "workers": 1, "envs_per_worker": 2, "variant_set": "seen",
-             "out": str(tmp_path / "d"), "seed": 0, "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": True,
-             "torch_threads": 1})
+        policy = {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "lift_cube",
+            "noise": 1.0,
+            "chunk_len": 16,
+        }
+    collect(
+        {
+            "task": task_cfg,
+            "policy": policy,
+            "episodes": 2,
+            "workers": 1,
+            "envs_per_worker": 2,
+            "variant_set": "seen",
+            "out": str(tmp_path / "d"),
+            "seed": 0,
+            "gamma": 0.99,
+            "replan_every": 8,
+            "shard_episodes": 2,
+            "progress": True,
+            "torch_threads": 1,
+        }
+    )
     bar = capsys.readouterr().err.split("\r")[-1]  # tqdm's last redraw, on close
     assert "2/2" in bar and "steps_s=" in bar, bar
     assert ("success=" in bar) == shows_success, bar
 
 
 def _reach(out, **over) -> dict:
-    return {"task": {"name": "reach", "shaped_reward": False},
-            "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach", "noise": 1.0,
-                       "chunk_len": 16},
-            "episodes": 2, "workers": 1, "envs_per_worker": 2, "variant_set": "seen", "out": str(out), "seed": 0, "gamma": 0.99,
-            "replan_every": 8, "shard_episodes": 2, "progress": False, "torch_threads": 1, **over}
+    return {
+        "task": {"name": "reach", "shaped_reward": False},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "reach",
+            "noise": 1.0,
+            "chunk_len": 16,
+        },
+        "episodes": 2,
+        "workers": 1,
+        "envs_per_worker": 2,
+        "variant_set": "seen",
+        "out": str(out),
+        "seed": 0,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": 2,
+        "progress": False,
+        "torch_threads": 1,
+        **over,
+    }
 
 
-@pytest.mark.parametrize("over, message", [
-    ({"episods": 4}, "unknown key 'episods': did you mean 'episodes'?"),
-    ({"policy": {"name": "scripted", "task_name": "reach", "chunk_length": 4}}, "unknown key 'policy.chunk_length': did you mean 'policy.chunk_len'?"),
-    ({"task": {"name": "reach", "shaped": True}}, "unknown key 'task.shaped': did you mean 'task.shaped_reward'?"),
-])
+@pytest.mark.parametrize(
+    "over, message",
+    [
+        ({"episods": 4}, "unknown key 'episods': did you mean 'episodes'?"),
+        (
+            {"policy": {"name": "scripted", "task_name": "reach", "chunk_length": 4}},
+            "unknown key 'policy.chunk_length': did you mean 'policy.chunk_len'?",
+        ),
+        ({"task": {"name": "reach", "shaped": True}}, "unknown key 'task.shaped': did you mean 'task.shaped_reward'?"),
+    ],
+)
 def test_a_mapping_with_an_unknown_key_is_refused_before_anything_is_written(tmp_path, over, message):
     out = tmp_path / "d"
     with pytest.raises(ValueError, match=re.escape(message)):
@@ -66,13 +108,28 @@ def test_a_typed_config_is_accepted_and_the_manifest_records_it_and_the_built_po
     from rl.data.config import CollectConfig
     from rl.data.dataset import EpisodeDataset
 
-    cfg = compose("collect", ["task=reach", "policy=scripted", "policy.chunk_len=8", "replan_every=4", "episodes=2", "workers=1",
-                              "envs_per_worker=2", f"out={tmp_path / 'd'}", "progress=false", "torch_threads=1"])
+    cfg = compose(
+        "collect",
+        [
+            "task=reach",
+            "policy=scripted",
+            "policy.chunk_len=8",
+            "replan_every=4",
+            "episodes=2",
+            "workers=1",
+            "envs_per_worker=2",
+            f"out={tmp_path / 'd'}",
+            "progress=false",
+            "torch_threads=1",
+        ],
+    )
     assert isinstance(cfg, CollectConfig)
     m = EpisodeDataset.open(collect(cfg)).manifest
     assert m["chunk_len"] == 8 and m["replan_every"] == 4 and m["episodes"] == 2
     assert m["policy"] == plain(cfg.policy) and m["task_config"] == plain(cfg.task) and m["variant_set"] == "seen"
-    assert m["policy"]["chunk_len"] == 8 and m["task_config"]["chunk_frame"] == "relative"  # configs/task/reach.yaml's, as a string
+    assert (
+        m["policy"]["chunk_len"] == 8 and m["task_config"]["chunk_frame"] == "relative"
+    )  # configs/task/reach.yaml's, as a string
 
 
 def test_a_dataset_whose_manifest_recorded_a_partial_policy_dict_resumes(tmp_path):

@@ -13,14 +13,30 @@ from rl.data.dataset import EpisodeDataset, UnionColumnsWarning
 GAMMA = 0.9
 
 
-def _collect_scripted(out, task: str, *, episodes: int, envs: int, noise: float = 1.0, seed: int = 0,
-                      shaped: bool = True):
+def _collect_scripted(out, task: str, *, episodes: int, envs: int, noise: float = 1.0, seed: int = 0, shaped: bool = True):
     """A small scripted collection of ``task`` (seen variants, one worker, shards of 2 episodes) into ``out``."""
-    return collect({"task": {"name": task, "shaped_reward": shaped},
-                    "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": task,
-                               "noise": noise, "chunk_len": 16},
-                    "episodes": episodes, "workers": 1, "envs_per_worker": envs, "variant_set": "seen", "out": str(out),
-                    "seed": seed, "gamma": GAMMA, "replan_every": 8, "shard_episodes": 2, "progress": False})
+    return collect(
+        {
+            "task": {"name": task, "shaped_reward": shaped},
+            "policy": {
+                "name": "scripted",
+                "_target_": "rl.policies.scripted.make_scripted",
+                "task_name": task,
+                "noise": noise,
+                "chunk_len": 16,
+            },
+            "episodes": episodes,
+            "workers": 1,
+            "envs_per_worker": envs,
+            "variant_set": "seen",
+            "out": str(out),
+            "seed": seed,
+            "gamma": GAMMA,
+            "replan_every": 8,
+            "shard_episodes": 2,
+            "progress": False,
+        }
+    )
 
 
 @pytest.fixture(scope="module")
@@ -32,8 +48,19 @@ def reach_dataset(tmp_path_factory):
 
 def test_manifest_has_the_documented_fields(reach_dataset):
     m = reach_dataset.manifest
-    for field in ("schema_version", "task", "variant_set", "policy", "gamma", "chunk_len", "replan_every",
-                  "episodes", "success_rate", "env_steps", "seed"):
+    for field in (
+        "schema_version",
+        "task",
+        "variant_set",
+        "policy",
+        "gamma",
+        "chunk_len",
+        "replan_every",
+        "episodes",
+        "success_rate",
+        "env_steps",
+        "seed",
+    ):
         assert field in m
     assert m["episodes"] == 6 and m["task"] == "reach" and m["gamma"] == GAMMA
     assert m["env_steps"] == reach_dataset.steps().shape[0]
@@ -45,7 +72,9 @@ def test_return_to_go_is_the_discounted_sum_of_recorded_rewards(reach_dataset):
         rows = steps[steps[keys.EPISODE] == ep]
         rows = rows[torch.argsort(rows[keys.STEP])]
         r = rows["next", "reward"].reshape(-1).double()
-        expected = torch.tensor([sum(GAMMA**j * float(r[t + j]) for j in range(len(r) - t)) for t in range(len(r))], dtype=torch.float64)
+        expected = torch.tensor(
+            [sum(GAMMA**j * float(r[t + j]) for j in range(len(r) - t)) for t in range(len(r))], dtype=torch.float64
+        )
         torch.testing.assert_close(rows[keys.RETURN_TO_GO].double(), expected, atol=1e-5, rtol=1e-5)
         d = dec[dec[keys.EPISODE] == ep]
         torch.testing.assert_close(d[keys.RETURN_TO_GO].double(), expected[d[keys.DECISION_T]], atol=1e-5, rtol=1e-5)
@@ -79,10 +108,26 @@ def test_opening_a_folder_that_is_not_a_dataset(tmp_path):
 
 
 def test_resume_with_a_different_config_is_refused(reach_dataset):
-    cfg = {"task": {"name": "reach"}, "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted",
-           "task_name": "reach", "noise": 0.5, "chunk_len": 16}, "episodes": 6, "workers": 1, "envs_per_worker": 2,
-           "variant_set": "seen", "out": str(reach_dataset.root), "seed": 0, "gamma": GAMMA, "replan_every": 8,
-           "shard_episodes": 2, "progress": False}
+    cfg = {
+        "task": {"name": "reach"},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "reach",
+            "noise": 0.5,
+            "chunk_len": 16,
+        },
+        "episodes": 6,
+        "workers": 1,
+        "envs_per_worker": 2,
+        "variant_set": "seen",
+        "out": str(reach_dataset.root),
+        "seed": 0,
+        "gamma": GAMMA,
+        "replan_every": 8,
+        "shard_episodes": 2,
+        "progress": False,
+    }
     with pytest.raises(ValueError, match="different config"):
         collect(cfg)
     assert json.loads((reach_dataset.root / "manifest.json").read_text())["episodes"] == 6
@@ -142,7 +187,9 @@ def test_a_union_keeps_the_columns_its_parts_share(reach_dataset, tmp_path):
         dec["info"] = TensorDict({"chosen_index": torch.zeros(dec.shape[0], dtype=torch.int64)}, [dec.shape[0]])
         store.commit_shard(extra, shard.name, store.load_table(shard, "steps").clone(), dec, store.read_meta(shard))
     (extra / store.MANIFEST).write_text(json.dumps(reach_dataset.manifest))
-    with pytest.warns(UnionColumnsWarning, match=rf"decisions table leaves out .*'info.chosen_index' \(missing from {reach_dataset.root}\)$"):
+    with pytest.warns(
+        UnionColumnsWarning, match=rf"decisions table leaves out .*'info.chosen_index' \(missing from {reach_dataset.root}\)$"
+    ):
         dec = open_datasets([reach_dataset.root, extra]).decisions()
     assert dec.shape[0] == 2 * reach_dataset.decisions().shape[0] and "info" not in dec.keys()
     assert set(reach_dataset.decisions().keys(True, True)) | {keys.SOURCE} == set(dec.keys(True, True))
@@ -171,7 +218,9 @@ def test_a_critics_table_of_a_union_names_what_it_leaves_out_and_refuses_what_a_
     with pytest.warns(UnionColumnsWarning, match=rf"'observation.pose' \(missing from {no_pose.resolve()}\)"):
         table = decision_table(open_datasets([reach_dataset.root, no_pose]), cache_root=tmp_path / "cache")
     assert keys.POSE not in table.keys(True, True) and keys.STATE in table.keys(True, True)
-    with pytest.raises(ValueError, match=r"cannot train one critic: column 'return_to_go' differs: .* \(\) float32; .* \(\) float64"):
+    with pytest.raises(
+        ValueError, match=r"cannot train one critic: column 'return_to_go' differs: .* \(\) float32; .* \(\) float64"
+    ):
         decision_table(open_datasets([reach_dataset.root, wide]), cache_root=tmp_path / "cache")
     with warnings.catch_warnings():
         warnings.simplefilter("error", UnionColumnsWarning)

@@ -20,9 +20,16 @@ def _steps(episodes: list[int], lengths: list[int], succeeded: set[int]) -> Tens
     success = torch.cat([torch.tensor([False] * (n - 1) + [e in succeeded]) for e, n in zip(episodes, lengths)])
     n = ep.shape[0]
     target = torch.arange(n, dtype=torch.float32)[:, None].expand(n, 16).clone()
-    return TensorDict({keys.OBS: TensorDict({"state": torch.zeros(n, 3)}, batch_size=[n]), keys.TARGET: target,
-                       keys.EPISODE: ep, keys.VARIANT: torch.zeros(n, dtype=torch.long),
-                       "next": TensorDict({"success": success[:, None]}, batch_size=[n])}, batch_size=[n])
+    return TensorDict(
+        {
+            keys.OBS: TensorDict({"state": torch.zeros(n, 3)}, batch_size=[n]),
+            keys.TARGET: target,
+            keys.EPISODE: ep,
+            keys.VARIANT: torch.zeros(n, dtype=torch.long),
+            "next": TensorDict({"success": success[:, None]}, batch_size=[n]),
+        },
+        batch_size=[n],
+    )
 
 
 def test_windows_stop_at_their_episode_and_carry_its_success_for_union_sized_ids():
@@ -52,17 +59,31 @@ def test_the_bc_rule_of_a_typed_config():
 
     assert rule() == BCRule() and type(rule().filter) is str
     assert rule("success_only=true") == BCRule(filter="success")
-    assert rule("bc.filter=top_fraction", "bc.top_fraction=0.25", "bc.weighting=exp_return", "bc.beta=2") == \
-        BCRule(filter="top_fraction", top_fraction=0.25, weighting="exp_return", beta=2.0)
+    assert rule("bc.filter=top_fraction", "bc.top_fraction=0.25", "bc.weighting=exp_return", "bc.beta=2") == BCRule(
+        filter="top_fraction", top_fraction=0.25, weighting="exp_return", beta=2.0
+    )
     with pytest.raises(ValueError, match=r"success_only=true contradicts bc.filter='top_fraction'"):
         rule("success_only=true", "bc.filter=top_fraction")
 
 
 def test_the_typed_config_and_its_mapping_train_the_same_policy(tmp_path):
     data = write_dataset(tmp_path / "data", make_decisions(16, seed=3))
-    cfg = compose("train_policy", [f"dataset={data}", "policy=flow", "policy.epochs=1", "policy.hidden=16", "policy.blocks=1",
-                                   "policy.device=cpu", "seed=2", "val_fraction=0.25", "progress=false", "torch_threads=1",
-                                   f"out={tmp_path / 'typed'}"])
+    cfg = compose(
+        "train_policy",
+        [
+            f"dataset={data}",
+            "policy=flow",
+            "policy.epochs=1",
+            "policy.hidden=16",
+            "policy.blocks=1",
+            "policy.device=cpu",
+            "seed=2",
+            "val_fraction=0.25",
+            "progress=false",
+            "torch_threads=1",
+            f"out={tmp_path / 'typed'}",
+        ],
+    )
     assert isinstance(cfg, TrainPolicyConfig)
     typed_path, typed_metrics = train_policy_from_config(cfg)
     mapping = {**plain(cfg), "out": str(tmp_path / "mapping")}

@@ -59,10 +59,13 @@ def cluster():
     env = {**os.environ, "RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(16)}
     common = ["--num-cpus=1", "--node-ip-address=127.0.0.1", "--disable-usage-stats"]
     try:
-        for args in (["--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp}"],
-                     [f"--address=127.0.0.1:{port}"]):
-            r = subprocess.run([str(BIN / "ray"), "start", *args, *common], env=env, capture_output=True, text=True,
-                               timeout=HANG_GUARD_S)
+        for args in (
+            ["--head", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp}"],
+            [f"--address=127.0.0.1:{port}"],
+        ):
+            r = subprocess.run(
+                [str(BIN / "ray"), "start", *args, *common], env=env, capture_output=True, text=True, timeout=HANG_GUARD_S
+            )
             assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
         yield f"127.0.0.1:{port}", env
     finally:  # this cluster's processes only (not `ray stop`, which stops every Ray on the machine)
@@ -77,21 +80,50 @@ def cluster():
 
 
 def _collect_cmd(out: Path, address: str) -> list[str]:
-    return [str(BIN / "rerank-collect"), "task=lift_cube", f"episodes={EPISODES}", "workers=2", "envs_per_worker=2",
-            "shard_episodes=2", "seed=3", f"out={out}", "progress=false", "backend=ray", f"ray.address={address}",
-            f"hydra.run.dir={out}_hydra"]
+    return [
+        str(BIN / "rerank-collect"),
+        "task=lift_cube",
+        f"episodes={EPISODES}",
+        "workers=2",
+        "envs_per_worker=2",
+        "shard_episodes=2",
+        "seed=3",
+        f"out={out}",
+        "progress=false",
+        "backend=ray",
+        f"ray.address={address}",
+        f"hydra.run.dir={out}_hydra",
+    ]
 
 
 def test_a_driver_killed_on_a_two_node_cluster_resumes_into_the_local_dataset(cluster, tmp_path):
     from rl.data.collection import collect
 
     address, env = cluster
-    reference = EpisodeDataset.open(collect({
-        "task": {"name": "lift_cube", "shaped_reward": False},
-        "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
-                   "noise": 1.0, "chunk_len": 16},
-        "episodes": EPISODES, "workers": 1, "envs_per_worker": 3, "variant_set": "seen", "out": str(tmp_path / "local"),
-        "seed": 3, "gamma": 0.99, "replan_every": 8, "shard_episodes": 5, "progress": False}))
+    reference = EpisodeDataset.open(
+        collect(
+            {
+                "task": {"name": "lift_cube", "shaped_reward": False},
+                "policy": {
+                    "name": "scripted",
+                    "_target_": "rl.policies.scripted.make_scripted",
+                    "task_name": "lift_cube",
+                    "noise": 1.0,
+                    "chunk_len": 16,
+                },
+                "episodes": EPISODES,
+                "workers": 1,
+                "envs_per_worker": 3,
+                "variant_set": "seen",
+                "out": str(tmp_path / "local"),
+                "seed": 3,
+                "gamma": 0.99,
+                "replan_every": 8,
+                "shard_episodes": 5,
+                "progress": False,
+            }
+        )
+    )
     out = tmp_path / "cluster"
     log = tmp_path / "driver.log"
     with open(log, "w") as fh:
@@ -102,8 +134,9 @@ def test_a_driver_killed_on_a_two_node_cluster_resumes_into_the_local_dataset(cl
         if proc.poll() is not None or time.monotonic() > deadline:
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGKILL)
-            pytest.fail(f"the driver committed no shard (exit {proc.poll()}, hang guard {HANG_GUARD_S} s): "
-                        + log.read_text()[-3000:])
+            pytest.fail(
+                f"the driver committed no shard (exit {proc.poll()}, hang guard {HANG_GUARD_S} s): " + log.read_text()[-3000:]
+            )
         time.sleep(0.02)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()

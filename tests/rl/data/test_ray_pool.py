@@ -29,12 +29,28 @@ HANG_GUARD_S = 900  # a kill test waits for its event this long at most: far abo
 
 
 def _lift_cfg(out, workers: int, envs_per_worker: int, backend: str = "local", episodes: int = EPISODES) -> dict:
-    return {"task": {"name": "lift_cube", "shaped_reward": False},
-            "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
-                       "noise": 1.0, "chunk_len": 16},
-            "episodes": episodes, "workers": workers, "envs_per_worker": envs_per_worker, "variant_set": "seen",
-            "out": str(out), "seed": 3, "gamma": 0.99, "replan_every": 8, "shard_episodes": 2, "progress": False,
-            "backend": backend, "ray": {"max_retries": 3}}
+    return {
+        "task": {"name": "lift_cube", "shaped_reward": False},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "lift_cube",
+            "noise": 1.0,
+            "chunk_len": 16,
+        },
+        "episodes": episodes,
+        "workers": workers,
+        "envs_per_worker": envs_per_worker,
+        "variant_set": "seen",
+        "out": str(out),
+        "seed": 3,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": 2,
+        "progress": False,
+        "backend": backend,
+        "ray": {"max_retries": 3},
+    }
 
 
 def assert_same_tables(a: EpisodeDataset, b: EpisodeDataset) -> None:
@@ -73,7 +89,9 @@ def test_bad_backend_is_refused_before_any_work(tmp_path):
     from rl.data.collection import collect
     from rl.data.config import CollectConfig
 
-    with pytest.raises(ValueError, match=r"Invalid value 'dask', expected one of \[local, ray\]"):  # a mapping: the schema's check
+    with pytest.raises(
+        ValueError, match=r"Invalid value 'dask', expected one of \[local, ray\]"
+    ):  # a mapping: the schema's check
         collect({**_lift_cfg(tmp_path / "d", 1, 2), "backend": "dask"})
     cfg = dataclasses.replace(typed(CollectConfig, _lift_cfg(tmp_path / "d", 1, 2)), backend="dask")  # a hand-built typed config
     with pytest.raises(ValueError, match="backend must be 'local' .* or 'ray'"):
@@ -90,8 +108,12 @@ def test_checkpoints_travel_by_object_store_and_land_once_per_node(tmp_path):
         store[len(store)] = data
         return len(store) - 1
 
-    args = ({"policy": {"critic_path": str(ckpt), "base": {"checkpoint": str(ckpt)}, "name": "reranked"},
-             "out": str(tmp_path / "not-a-file")},)
+    args = (
+        {
+            "policy": {"critic_path": str(ckpt), "base": {"checkpoint": str(ckpt)}, "name": "reranked"},
+            "out": str(tmp_path / "not-a-file"),
+        },
+    )
     shipped = ship_files(args, put)
     assert len(store) == 1, "one file named twice is shipped once"
     assert shipped[0]["out"] == str(tmp_path / "not-a-file")  # not a file: left as it is
@@ -215,8 +237,10 @@ def test_a_ray_worker_killed_mid_collection_is_retried_into_an_exact_dataset(loc
     finally:
         finished.set()
         killer.join()
-    assert killed, ("the collection finished before any worker was seen running after a commit: the driver "
-                    f"committed {len(committed_shards(out))} shards only after its workers were done")
+    assert killed, (
+        "the collection finished before any worker was seen running after a commit: the driver "
+        f"committed {len(committed_shards(out))} shards only after its workers were done"
+    )
     got = EpisodeDataset.open(out)
     assert got.episode_ids() == list(range(EPISODES)), "each episode exactly once"
     steps = got.steps()
@@ -245,12 +269,28 @@ def test_the_ray_bar_counts_episodes_as_workers_finish_them_not_only_per_shard(l
 
     monkeypatch.setattr(tqdm, "tqdm", RecordingBar)  # the collector imports its bar when it draws one
     episodes, shard_episodes = 12, 4
-    cfg = {"task": {"name": "reach", "shaped_reward": False},
-           "policy": {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "reach",
-                      "noise": 1.0, "chunk_len": 16},
-           "episodes": episodes, "workers": 2, "envs_per_worker": 2, "variant_set": "seen", "out": str(tmp_path / "d"),
-           "seed": 3, "gamma": 0.99, "replan_every": 8, "shard_episodes": shard_episodes, "progress": True,
-           "backend": "ray", "ray": {"progress_every_s": every}}
+    cfg = {
+        "task": {"name": "reach", "shaped_reward": False},
+        "policy": {
+            "name": "scripted",
+            "_target_": "rl.policies.scripted.make_scripted",
+            "task_name": "reach",
+            "noise": 1.0,
+            "chunk_len": 16,
+        },
+        "episodes": episodes,
+        "workers": 2,
+        "envs_per_worker": 2,
+        "variant_set": "seen",
+        "out": str(tmp_path / "d"),
+        "seed": 3,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": shard_episodes,
+        "progress": True,
+        "backend": "ray",
+        "ray": {"progress_every_s": every},
+    }
     out = collect(cfg)
     shards = [len(read_meta(s)["episodes"]) for s in committed_shards(out)]
     assert sum(updates) == episodes == sum(shards)
@@ -265,20 +305,46 @@ def test_the_ray_bar_counts_episodes_as_workers_finish_them_not_only_per_shard(l
 def test_rerank_eval_backend_ray_reports_the_local_figures(local_ray, reference, tmp_path):
     from rl.critics.fit import train_critic_from_config
 
-    critic, _ = train_critic_from_config({"critic": {"name": "mc", "epochs": 2, "ensemble_size": 2, "hidden_sizes": [32, 32]},
-                                          "dataset": str(reference.root), "within_state": {"states": 0},
-                                          "split_by": "episode", "val_fraction": 0.25,
-                                          "logger": "none", "progress": False, "torch_threads": 1, "out": str(tmp_path / "critic")})
+    critic, _ = train_critic_from_config(
+        {
+            "critic": {"name": "mc", "epochs": 2, "ensemble_size": 2, "hidden_sizes": [32, 32]},
+            "dataset": str(reference.root),
+            "within_state": {"states": 0},
+            "split_by": "episode",
+            "val_fraction": 0.25,
+            "logger": "none",
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(tmp_path / "critic"),
+        }
+    )
     from rl.cli import compose
     from rerank.evaluate import evaluate
 
     reports = {}
     for backend in ("local", "ray"):  # the commands' composed configs; Ray: this module's runtime, its workers warm
         out = tmp_path / backend
-        evaluate(compose("evaluate", [
-            "task=lift_cube", f"critic_path={critic}", "episodes=4", "n=[2]", "oracle_samples=2",
-            "modes=[online,offline,branched]", "branched.states=2", "branched.n=3", "branched.rollouts=1", "workers=2",
-            "envs_per_worker=2", f"out={out}", "progress=false", f"backend={backend}"]))
+        evaluate(
+            compose(
+                "evaluate",
+                [
+                    "task=lift_cube",
+                    f"critic_path={critic}",
+                    "episodes=4",
+                    "n=[2]",
+                    "oracle_samples=2",
+                    "modes=[online,offline,branched]",
+                    "branched.states=2",
+                    "branched.n=3",
+                    "branched.rollouts=1",
+                    "workers=2",
+                    "envs_per_worker=2",
+                    f"out={out}",
+                    "progress=false",
+                    f"backend={backend}",
+                ],
+            )
+        )
         reports[backend] = json.loads((out / "report.json").read_text())
     for section in ("online", "offline", "offline_by_critic", "branched", "branched_by_critic", "hashes"):
         assert reports["local"][section] == reports["ray"][section], f"{section} differs between backends"

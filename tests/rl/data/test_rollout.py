@@ -60,8 +60,14 @@ def test_unaligned_and_aligned_runs_record_the_same_structure():
 
 def _records(task, specs, num_envs, align=True):
     env = make_env(task, num_envs=num_envs)
-    runner = RolloutRunner(env, make_scripted(task_name=task, noise=1.0, chunk_len=16, seed=num_envs), replan_every=8,
-                           gamma=0.99, align_decisions=align, noise_seed=11)
+    runner = RolloutRunner(
+        env,
+        make_scripted(task_name=task, noise=1.0, chunk_len=16, seed=num_envs),
+        replan_every=8,
+        gamma=0.99,
+        align_decisions=align,
+        noise_seed=11,
+    )
     out = {}
     runner.run(specs, lambda r: out.__setitem__(r.episode, r))
     return out

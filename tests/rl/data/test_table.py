@@ -13,7 +13,8 @@ import torch
 from rl import keys
 from rl.data import store
 from rl.data.dataset import EpisodeDataset, UnionDataset, split_mask, split_table
-from rl.data.table import CACHE, TRAIN_COLUMNS, decision_table, gather, is_file_backed, iter_chunks, release_pages
+from rl.data.table import TRAIN_COLUMNS, decision_table, gather, is_file_backed, iter_chunks
+from rl.data.table_build import CACHE, release_pages
 from tests.rl.synthetic_decisions import make_decisions, write_dataset
 
 
@@ -24,8 +25,7 @@ def dataset(tmp_path):
 
 def _assert_same_rows(table, reference) -> None:
     have = set(table.keys(include_nested=True, leaves_only=True))
-    want = {k for k in reference.keys(include_nested=True, leaves_only=True)
-            if k in TRAIN_COLUMNS or k == keys.SOURCE}
+    want = {k for k in reference.keys(include_nested=True, leaves_only=True) if k in TRAIN_COLUMNS or k == keys.SOURCE}
     assert have == want
     assert table.batch_size == reference.batch_size
     for k in have:
@@ -178,5 +178,5 @@ def test_a_training_keeps_reading_its_table_when_a_newer_build_removes_it(datase
     table = decision_table(dataset)
     rows = torch.tensor([3, 1])
     before = read_rows(table.get(keys.CHUNK), rows)
-    shutil.rmtree(dataset.root / CACHE)  # what _remove_stale does to an older version's table
+    shutil.rmtree(dataset.root / CACHE)  # what remove_stale does to an older version's table
     assert torch.equal(read_rows(table.get(keys.CHUNK), rows), before)

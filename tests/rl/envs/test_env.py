@@ -17,8 +17,16 @@ def test_partial_reset_with_given_seed_and_variant_reproduces_the_initial_state(
     vid = env.variants[1].id
     first = env.reset(TensorDict({"reset_seed": torch.tensor([5, 6]), "reset_variant": torch.tensor([vid, vid])}, [2]))
     state_before = first[keys.STATE].clone()
-    again = env.reset(TensorDict({"_reset": torch.tensor([[True], [False]]), "reset_seed": torch.tensor([5, 0]),
-                                  "reset_variant": torch.tensor([vid, vid])}, [2]))
+    again = env.reset(
+        TensorDict(
+            {
+                "_reset": torch.tensor([[True], [False]]),
+                "reset_seed": torch.tensor([5, 0]),
+                "reset_variant": torch.tensor([vid, vid]),
+            },
+            [2],
+        )
+    )
     torch.testing.assert_close(again[keys.STATE][0], state_before[0])
     assert env.sims[0].variant.id == vid
 
@@ -60,7 +68,6 @@ def test_joint_action_nan_raises():
 
 def test_step_mask_holds_the_unmarked_slots_and_leaves_the_others_bit_identical():
     import numpy as np
-
 
     masked, plain = make_env("lift_cube", num_envs=3), make_env("lift_cube", num_envs=3)
     reset = TensorDict({"reset_seed": torch.tensor([1, 2, 3]), "reset_variant": torch.tensor([0, 1, 2])}, [3])
@@ -130,8 +137,16 @@ def test_start_requests_reach_the_simulator_of_the_env_make_env_returns():
     # a partial reset starts only the marked slot and reports its start (torchrl keeps the other
     # rows of the request as given)
     kept = sims[0].get_state()
-    again = env.reset(TensorDict({"_reset": torch.tensor([[False], [False], [True]]), "reset_seed": torch.tensor([0, 0, 5]),
-                                  "reset_variant": torch.tensor([vid, vid, vid])}, [3]))
+    again = env.reset(
+        TensorDict(
+            {
+                "_reset": torch.tensor([[False], [False], [True]]),
+                "reset_seed": torch.tensor([0, 0, 5]),
+                "reset_variant": torch.tensor([vid, vid, vid]),
+            },
+            [3],
+        )
+    )
     assert np.array_equal(sims[2].get_state(), kept) and np.array_equal(sims[0].get_state(), kept)
     assert int(again["reset_seed"][2]) == 5
 

@@ -184,8 +184,9 @@ def test_replanning_follows_the_policy():
     reranked = RerankedPolicyConfig(base={"name": "sb3", "path": "ppo.zip"}, critic_path="c")
     assert prepare_config(dataclasses.replace(pendulum, policy=reranked)).replan_every == 1
     # a MuJoCo env has simulator state: branched evaluation stays; a chunk policy keeps its replanning
-    flow = compose("evaluate", ["task=gym", "task.id=Reacher-v5", "policy=flow", "policy.checkpoint=policy.pt", *evaluate,
-                                "replan_every=4"])
+    flow = compose(
+        "evaluate", ["task=gym", "task.id=Reacher-v5", "policy=flow", "policy.checkpoint=policy.pt", *evaluate, "replan_every=4"]
+    )
     cfg = prepare_config(flow)
     assert cfg.replan_every == 4 and cfg.policy == flow.policy and cfg.modes == ["online", "branched"]
     same = compose("collect", ["task=reach"])
@@ -201,7 +202,8 @@ def test_no_simulator_state():
         env.set_state(0, np.zeros(3))
     records = []
     RolloutRunner(make_env("gym:Pendulum-v1", num_envs=1, max_episode_steps=3), UniformBox(-2.0, 2.0), replan_every=1).run(
-        [EpisodeSpec(episode=0, variant=0, seed=0)], records.append)
+        [EpisodeSpec(episode=0, variant=0, seed=0)], records.append
+    )
     assert "sim_state" not in records[0].decisions.keys() and len(records[0].start_digest) == 16  # of the observation
 
 
@@ -323,7 +325,8 @@ def test_mujoco_rollouts_record_sim_state_that_branched_specs_resume_and_digest_
     resumed = []
     RolloutRunner(make_env("gym:Reacher-v5", num_envs=1), policy, replan_every=1, gamma=GAMMA).run(
         [EpisodeSpec(episode=9, variant=0, seed=1, state=dec["sim_state"][t].numpy(), first_chunk=dec[keys.CHUNK][t])],
-        resumed.append)
+        resumed.append,
+    )
     steps, rest = by_ep[0].steps, resumed[0].steps
     assert rest.shape[0] == env.max_steps - t and bool(rest["next", "truncated"][-1])
     assert resumed[0].start_digest == state_digest(dec["sim_state"][t].numpy())
@@ -354,9 +357,22 @@ def test_task_names_and_unknown_ids_give_clear_errors(tmp_path):
 
     out = tmp_path / "nope"
     with pytest.raises(ValueError, match="unknown gymnasium environment id 'NoSuchEnv-v0'"):
-        collect({"task": {"name": "gym", "id": "NoSuchEnv-v0"}, "policy": {"name": "sb3", "path": "x.zip"}, "out": str(out),
-                 "variant_set": "seen", "episodes": 1, "workers": 1, "envs_per_worker": 1, "seed": 0, "gamma": GAMMA,
-                 "replan_every": 8, "shard_episodes": 1, "progress": False})
+        collect(
+            {
+                "task": {"name": "gym", "id": "NoSuchEnv-v0"},
+                "policy": {"name": "sb3", "path": "x.zip"},
+                "out": str(out),
+                "variant_set": "seen",
+                "episodes": 1,
+                "workers": 1,
+                "envs_per_worker": 1,
+                "seed": 0,
+                "gamma": GAMMA,
+                "replan_every": 8,
+                "shard_episodes": 1,
+                "progress": False,
+            }
+        )
     assert not out.exists(), "the error comes before anything is written"
 
 

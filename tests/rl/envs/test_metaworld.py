@@ -25,8 +25,14 @@ TASK = "metaworld:assembly-v3"
 def _reset(env, variants, seeds=None):
     b = len(variants)
     seeds = list(range(b)) if seeds is None else seeds
-    req = TensorDict({keys.RESET: torch.ones(b, 1, dtype=torch.bool), keys.RESET_SEED: torch.tensor(seeds),
-                      keys.RESET_VARIANT: torch.tensor(variants)}, batch_size=[b])
+    req = TensorDict(
+        {
+            keys.RESET: torch.ones(b, 1, dtype=torch.bool),
+            keys.RESET_SEED: torch.tensor(seeds),
+            keys.RESET_VARIANT: torch.tensor(variants),
+        },
+        batch_size=[b],
+    )
     return env.reset(req)
 
 
@@ -67,8 +73,10 @@ def test_state_restore_continues_bit_for_bit_across_slots_and_goals():
     expert = mw.expert("assembly-v3")
     rng = np.random.default_rng(0)
     for _ in range(30):
-        td = _step(env, [np.clip(expert.get_action(td[keys.STATE][i].double().numpy()) + 0.3 * rng.normal(size=4), -1, 1)
-                         for i in range(2)])
+        td = _step(
+            env,
+            [np.clip(expert.get_action(td[keys.STATE][i].double().numpy()) + 0.3 * rng.normal(size=4), -1, 1) for i in range(2)],
+        )
     saved = [env.get_state(i) for i in range(2)]
     actions = [np.clip(rng.normal(size=(2, 4)), -1, 1) for _ in range(40)]
     first = [_step(env, a) for a in actions]
@@ -163,16 +171,33 @@ def test_bad_names_fail_with_one_clear_line():
 
 def test_cli_errors_before_work(tmp_path):
     out = tmp_path / "data"
-    run = subprocess.run([sys.executable, "-m", "rl.collect", "task=metaworld", "task.id=pick-plac-v3", "policy=scripted",
-                          f"out={out}", "episodes=2", "workers=1", "envs_per_worker=1", "progress=false"],
-                         capture_output=True, text=True, cwd=tmp_path)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "rl.collect",
+            "task=metaworld",
+            "task.id=pick-plac-v3",
+            "policy=scripted",
+            f"out={out}",
+            "episodes=2",
+            "workers=1",
+            "envs_per_worker=1",
+            "progress=false",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert run.returncode == 2, run.stderr
     last = [line for line in run.stderr.splitlines() if line.strip()][-1]
     assert "unknown Meta-World task 'pick-plac-v3'" in last and "did you mean 'pick-place-v3'" in last
     assert not out.exists()
     # Meta-World not installed: what to install, in one line
-    code = ("import sys; sys.modules['metaworld'] = None\n"
-            "from rl.envs.env import make_env\n"
-            "try:\n    make_env('metaworld:assembly-v3')\nexcept ValueError as e:\n    print(e)\n")
+    code = (
+        "import sys; sys.modules['metaworld'] = None\n"
+        "from rl.envs.env import make_env\n"
+        "try:\n    make_env('metaworld:assembly-v3')\nexcept ValueError as e:\n    print(e)\n"
+    )
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
     assert "pip install 'chunk-rerank[metaworld]'" in run.stdout and "--no-deps metaworld==3.1.1" in run.stdout

@@ -82,8 +82,9 @@ def _check_trace_pixels(sim, plain, drawn, world, w, h):
     cols, rows = np.nonzero(changed.T)
     u0, v0 = _project(sim.model, sim.data, world[0], w, h)
     u1, v1 = _project(sim.model, sim.data, world[-1], w, h)
-    assert abs(rows.mean() - (v0 + v1) / 2) < 2 and cols.min() >= min(u0, u1) - 2 and cols.max() <= max(u0, u1) + 2, \
+    assert abs(rows.mean() - (v0 + v1) / 2) < 2 and cols.min() >= min(u0, u1) - 2 and cols.max() <= max(u0, u1) + 2, (
         "pixels changed away from the projected path"
+    )
 
 
 def test_candidate_traces_are_coloured_by_score_and_the_chosen_one_is_drawn_thicker_last():
@@ -94,10 +95,13 @@ def test_candidate_traces_are_coloured_by_score_and_the_chosen_one_is_drawn_thic
     chunks[2, :, 8] = np.linspace(0, 0.1, 4)  # candidate 2 also moves the right tool
     traces = chunk_traces(sim.model, chunks, scores=np.array([5.0, -1.0, 2.0]), chosen=1, line_px=3.0, chosen_radius=0.004)
     colors = score_colors(np.array([0.0, 1.0]))
-    assert [(t.line_px, t.radius if t.line_px is None else None) for t in traces] == [(3.0, None)] * 3 + [(None, 0.004)], \
+    assert [(t.line_px, t.radius if t.line_px is None else None) for t in traces] == [(3.0, None)] * 3 + [(None, 0.004)], (
         "candidate 0, candidate 2 (both tools) as lines, then the chosen as a capsule"
+    )
     assert np.allclose(traces[0].rgba, colors[1]) and np.allclose(traces[-1].rgba, colors[0]), "highest green, lowest red"
-    assert np.allclose(score_colors(np.array([3.0, 3.0]))[0], score_colors(np.array([0.0, 0.5, 1.0]))[1]), "ties: the middle colour"
+    assert np.allclose(score_colors(np.array([3.0, 3.0]))[0], score_colors(np.array([0.0, 0.5, 1.0]))[1]), (
+        "ties: the middle colour"
+    )
 
 
 class _LiveFrames(Transform):
@@ -127,7 +131,7 @@ def test_a_replayed_recorded_episode_renders_the_frames_of_its_live_run():
     got = []
     RolloutRunner(env, make_scripted("lift_cube", noise=1.0), replan_every=8, noise_seed=5).run([spec], got.append)
     rec = got[0]
-    frames = live.frames[-(rec.steps.shape[0] + 1):]  # the reset of this episode, then one per step
+    frames = live.frames[-(rec.steps.shape[0] + 1) :]  # the reset of this episode, then one per step
     assert len(frames) == rec.steps.shape[0] + 1
 
     replay_sim = LiftCubeSim()
@@ -140,8 +144,11 @@ def test_a_replayed_recorded_episode_renders_the_frames_of_its_live_run():
             assert np.array_equal(f["top"], live_frame), f"frame {t} differs from the live run's"
         assert replay.success == rec.success and replay.steps == rec.steps.shape[0]
         assert len({f["top"].tobytes() for _, f in replayed}) > 10, "the episode moves"
-        assert [t for t, _ in replay.frames(r, stride=7)] == replay.frame_steps(7) == \
-            sorted(set(range(0, rec.steps.shape[0] + 1, 7)) | {rec.steps.shape[0]})
+        assert (
+            [t for t, _ in replay.frames(r, stride=7)]
+            == replay.frame_steps(7)
+            == sorted(set(range(0, rec.steps.shape[0] + 1, 7)) | {rec.steps.shape[0]})
+        )
     with pytest.raises(ValueError, match="joint commands"):
         EpisodeReplay(LiftCubeSim(), rec.steps[keys.ACTION][:, :6], rec.variant, spec.seed)
 
@@ -168,8 +175,9 @@ def test_a_view_crop_is_a_window_of_the_same_camera_image():
     crop = ViewCrop(centre=tuple(centre), width=2 * float(np.linalg.norm(centre - edge)))
     with SceneRenderer(sim.model, small, small, crops={"top": crop}) as r, SceneRenderer(sim.model, small, small) as plain:
         zoomed = r.render(sim.data, "top").astype(int)
-        assert np.array_equal(r.render(sim.data, "overview"), plain.render(sim.data, "overview")), \
+        assert np.array_equal(r.render(sim.data, "overview"), plain.render(sim.data, "overview")), (
             "a crop of one camera leaves the others alone"
+        )
     window = whole[row0 : row0 + small, col0 : col0 + small]
     assert zoomed.shape == window.shape
     assert np.abs(zoomed - window).mean() < 1.0, "the crop is not that window of the camera's picture"
@@ -189,5 +197,8 @@ def test_the_videos_task_view_holds_the_workspace_and_bad_crops_are_refused():
     with pytest.raises(ValueError, match="keyed by camera"):
         SceneRenderer(sim.model, 96, 96, crops={"side": TASK_VIEW})
     behind = ViewCrop(centre=(0.0, 0.05, 2.0), width=0.5)  # above the camera, which looks down
-    with SceneRenderer(sim.model, 32, 32, cameras=("top",), crops={"top": behind}) as r, pytest.raises(ValueError, match="in front"):
+    with (
+        SceneRenderer(sim.model, 32, 32, cameras=("top",), crops={"top": behind}) as r,
+        pytest.raises(ValueError, match="in front"),
+    ):
         r.render(sim.data, "top")

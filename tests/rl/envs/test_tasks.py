@@ -93,7 +93,11 @@ def test_a_solver_blow_up_without_nan_ends_the_episode_as_a_failure_not_a_succes
 def test_a_knocked_cube_spinning_fast_is_not_a_blow_up():
     sim = LiftCubeSim()
     sim.reset(LiftCubeSim.variants("seen")[0], seed=0)
-    sim.data.qvel[sim.model.jnt_dofadr[sim.model.joint("cube").id] + 3 : sim.model.jnt_dofadr[sim.model.joint("cube").id] + 6] = (0.0, 0.0, 60.0)  # rad/s, above the 39 seen in scripted lifts
+    sim.data.qvel[sim.model.jnt_dofadr[sim.model.joint("cube").id] + 3 : sim.model.jnt_dofadr[sim.model.joint("cube").id] + 6] = (
+        0.0,
+        0.0,
+        60.0,
+    )  # rad/s, above the 39 seen in scripted lifts
     sim.step(HOME_JOINTS)
     assert not sim.unstable
 

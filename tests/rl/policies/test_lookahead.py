@@ -21,8 +21,16 @@ def _pd(obs: np.ndarray) -> np.ndarray:
 def test_a_feedback_controller_becomes_a_chunk_policy_whose_chunks_replay_exactly():
     policy = LookaheadChunkPolicy("gym:Reacher-v5", _pd, chunk_len=6, noise=0.2, noise_hold=3, seed=0)
     env = make_env("gym:Reacher-v5", num_envs=1)
-    td = env.reset(TensorDict({keys.RESET: torch.ones(1, 1, dtype=torch.bool), keys.RESET_SEED: torch.tensor([3]),
-                               keys.RESET_VARIANT: torch.tensor([0])}, batch_size=[1]))
+    td = env.reset(
+        TensorDict(
+            {
+                keys.RESET: torch.ones(1, 1, dtype=torch.bool),
+                keys.RESET_SEED: torch.tensor([3]),
+                keys.RESET_VARIANT: torch.tensor([0]),
+            },
+            batch_size=[1],
+        )
+    )
     obs = td.select(keys.OBS).copy()
     obs.set(keys.SIM_STATE, torch.as_tensor(env.get_state(0))[None])
     chunk = policy.sample(obs, 2)
@@ -40,7 +48,8 @@ def test_a_feedback_controller_becomes_a_chunk_policy_whose_chunks_replay_exactl
     free = LookaheadChunkPolicy("gym:Reacher-v5", _pd, chunk_len=6)
     records = []
     RolloutRunner(make_env("gym:Reacher-v5", num_envs=2), free, replan_every=3).run(
-        [EpisodeSpec(e, 0, 10 + e) for e in range(2)], records.append)
+        [EpisodeSpec(e, 0, 10 + e) for e in range(2)], records.append
+    )
     assert [r.steps.shape[0] for r in records] == [50, 50] and all(r.decisions.shape[0] == 17 for r in records)
 
 

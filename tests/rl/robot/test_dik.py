@@ -298,8 +298,13 @@ def test_zero_quaternion_raises(kin, ik, column):
 
 
 def test_invalid_config_raises():
-    for bad in (dict(orientation_weight=-1.0), dict(iterations=0), dict(alphas=()), dict(damping=-1e-3),
-                dict(on_nonfinite="ignore")):
+    for bad in (
+        dict(orientation_weight=-1.0),
+        dict(iterations=0),
+        dict(alphas=()),
+        dict(damping=-1e-3),
+        dict(on_nonfinite="ignore"),
+    ):
         with pytest.raises(ValueError):
             DIKConfig(**bad)
 

@@ -133,8 +133,10 @@ def test_probe_sites_right_and_below_image_centre(mj_model, kin):
     # 0.8 m under the camera, offset along world +x and world -y (image right and image down for
     # this top camera, as the MJCF says); MuJoCo's projection confirms it, then the policy frame
     cx, cy, cz = mj_model.cam_pos[0]
-    model = robot_model.load_model(f'<worldbody><site name="right" pos="{cx + 0.2} {cy} {cz - 0.8}"/>'
-                                   f'<site name="below" pos="{cx} {cy - 0.2} {cz - 0.8}"/></worldbody>')
+    model = robot_model.load_model(
+        f'<worldbody><site name="right" pos="{cx + 0.2} {cy} {cz - 0.8}"/>'
+        f'<site name="below" pos="{cx} {cy - 0.2} {cz - 0.8}"/></worldbody>'
+    )
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "top")
@@ -170,8 +172,9 @@ def test_rendered_image_agrees_with_the_policy_frame(mj_model):
     """Where MuJoCo actually draws a point equals the policy frame's pinhole projection."""
     point = np.array([0.25, -0.12, 0.2])
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    run = subprocess.run([sys.executable, "-c", RENDER % " ".join(map(str, point))],
-                         capture_output=True, text=True, env=env, timeout=60)
+    run = subprocess.run(
+        [sys.executable, "-c", RENDER % " ".join(map(str, point))], capture_output=True, text=True, env=env, timeout=60
+    )
     if run.returncode == 3:
         pytest.skip(f"no offscreen OpenGL here: {run.stdout.strip()[:200]}")
     assert run.returncode == 0, run.stderr

@@ -69,8 +69,11 @@ def test_link_lengths_near_the_real_arm(mj_model):
 
 
 def test_only_pads_table_and_task_objects_collide(mj_model):
-    colliding = {_name(mj_model, mujoco.mjtObj.mjOBJ_BODY, mj_model.geom_bodyid[g]) for g in range(mj_model.ngeom)
-                 if mj_model.geom_contype[g] or mj_model.geom_conaffinity[g]}
+    colliding = {
+        _name(mj_model, mujoco.mjtObj.mjOBJ_BODY, mj_model.geom_bodyid[g])
+        for g in range(mj_model.ngeom)
+        if mj_model.geom_contype[g] or mj_model.geom_conaffinity[g]
+    }
     assert colliding == {"world"} | {f"{a}_finger_{s}" for a in robot_model.ARMS for s in "ab"}
 
 

@@ -160,8 +160,10 @@ def random_flips(q: torch.Tensor, seed: int) -> torch.Tensor:
 
 def smooth_sequence(batch=4, steps=20, seed=5) -> torch.Tensor:
     """``[batch, steps, 4]`` small rotations applied one after another: sign-continuous."""
-    start, steps_q = random_quats(batch, 1, seed=seed), unit(random_quats(batch, steps - 1, seed=seed + 1) * 0.05
-                                                              + torch.tensor([1.0, 0, 0, 0], dtype=torch.float64))
+    start, steps_q = (
+        random_quats(batch, 1, seed=seed),
+        unit(random_quats(batch, steps - 1, seed=seed + 1) * 0.05 + torch.tensor([1.0, 0, 0, 0], dtype=torch.float64)),
+    )
     seq = [start[:, 0]]
     for t in range(steps - 1):
         seq.append(quat_mul(seq[-1], steps_q[:, t]))
@@ -221,9 +223,16 @@ def test_make_pose_continuous_on_b_t_16():
     b, t = 3, 12
     left, right = smooth_sequence(b, t, seed=11), smooth_sequence(b, t, seed=12)
     g = torch.Generator().manual_seed(13)
-    poses = torch.cat([torch.rand(b, t, 3, generator=g, dtype=torch.float64), random_flips(left, 14),
-                       torch.rand(b, t, 4, generator=g, dtype=torch.float64), random_flips(right, 15),
-                       torch.rand(b, t, 1, generator=g, dtype=torch.float64)], -1)
+    poses = torch.cat(
+        [
+            torch.rand(b, t, 3, generator=g, dtype=torch.float64),
+            random_flips(left, 14),
+            torch.rand(b, t, 4, generator=g, dtype=torch.float64),
+            random_flips(right, 15),
+            torch.rand(b, t, 1, generator=g, dtype=torch.float64),
+        ],
+        -1,
+    )
     assert poses.shape == (b, t, 16)
     reference = -poses[:, 0]
     for ref in (None, reference):
@@ -255,8 +264,9 @@ def test_camera_frame_is_mujocos_camera_turned_half_a_turn_about_x(mj_model):
 
 
 def test_camera_frame_rejects_a_missing_or_moving_camera():
-    model = robot_model.load_model('<worldbody><body name="cart"><freejoint/><geom size=".02"/>'
-                                   '<camera name="onboard"/></body></worldbody>')
+    model = robot_model.load_model(
+        '<worldbody><body name="cart"><freejoint/><geom size=".02"/><camera name="onboard"/></body></worldbody>'
+    )
     with pytest.raises(ValueError, match="not in model"):
         camera_frame(model, "nope")
     with pytest.raises(ValueError, match="world body"):

@@ -15,16 +15,33 @@ from rl.data.formats.columns import leaves, same_leaf
 
 
 def _cfg(out, task, policy, episodes, **extra):
-    return {"task": task, "policy": policy, "episodes": episodes, "workers": 1, "envs_per_worker": 3,
-            "variant_set": "seen", "out": str(out), "seed": 0, "gamma": 0.99, "replan_every": 8,
-            "shard_episodes": 2, "progress": False, **extra}
+    return {
+        "task": task,
+        "policy": policy,
+        "episodes": episodes,
+        "workers": 1,
+        "envs_per_worker": 3,
+        "variant_set": "seen",
+        "out": str(out),
+        "seed": 0,
+        "gamma": 0.99,
+        "replan_every": 8,
+        "shard_episodes": 2,
+        "progress": False,
+        **extra,
+    }
 
 
 @pytest.fixture(scope="session")
 def lift(tmp_path_factory):
     out = tmp_path_factory.mktemp("formats") / "lift"
-    policy = {"name": "scripted", "_target_": "rl.policies.scripted.make_scripted", "task_name": "lift_cube",
-              "noise": 1.0, "chunk_len": 16}
+    policy = {
+        "name": "scripted",
+        "_target_": "rl.policies.scripted.make_scripted",
+        "task_name": "lift_cube",
+        "noise": 1.0,
+        "chunk_len": 16,
+    }
     return EpisodeDataset.open(collect(_cfg(out, {"name": "lift_cube", "shaped_reward": True}, policy, 5)))
 
 
@@ -34,8 +51,9 @@ def pendulum(tmp_path_factory):
     from stable_baselines3 import PPO
 
     root = tmp_path_factory.mktemp("formats")
-    PPO("MlpPolicy", "Pendulum-v1", n_steps=64, batch_size=32, seed=0, device="cpu",
-        policy_kwargs={"net_arch": [8]}).save(root / "ppo.zip")
+    PPO("MlpPolicy", "Pendulum-v1", n_steps=64, batch_size=32, seed=0, device="cpu", policy_kwargs={"net_arch": [8]}).save(
+        root / "ppo.zip"
+    )
     task = {"name": "gym", "id": "Pendulum-v1", "max_episode_steps": 25}
     return EpisodeDataset.open(collect(_cfg(root / "pendulum", task, {"name": "sb3", "path": str(root / "ppo.zip")}, 3)))
 
@@ -58,11 +76,12 @@ def decorated(lift, tmp_path_factory):
     rtg[5] = float("nan")
     ids = sorted(set(ep.tolist()))
     for i in range(0, len(ids), 3):
-        group = ids[i:i + 3]
+        group = ids[i : i + 3]
         sm, dm = torch.isin(ep, torch.tensor(group)), torch.isin(dec.get(keys.EPISODE), torch.tensor(group))
         success = [bool(steps.get(keys.SUCCESS_NEXT)[ep == e].any()) for e in group]
-        store.commit_shard(out, f"d{i:03d}", steps[sm], dec[dm], {"episodes": group, "success": success,
-                                                                    "steps": int(sm.sum()), "worker": 0})
+        store.commit_shard(
+            out, f"d{i:03d}", steps[sm], dec[dm], {"episodes": group, "success": success, "steps": int(sm.sum()), "worker": 0}
+        )
     (out / store.MANIFEST).write_text(json.dumps({**lift.manifest, "policy": {"name": "decorated"}}))
     return EpisodeDataset.open(out)
 

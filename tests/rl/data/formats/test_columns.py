@@ -14,10 +14,17 @@ def test_every_dtype_and_shape_round_trips_through_parquet(tmp_path):
     g = torch.Generator().manual_seed(0)
     x = torch.randn(6, 3, generator=g)
     x[0, 0], x[1, 1], x[2, 2] = float("nan"), -0.0, float("inf")
-    td = TensorDict({"a": x, "b": torch.randn(6, 2, 4, generator=g, dtype=torch.float64),
-                     "c": torch.arange(6), "d": torch.tensor([True, False] * 3).reshape(6, 1),
-                     ("nested", "e"): torch.arange(6, dtype=torch.int32), ("nested", "f"): torch.randn(6, 1, generator=g)},
-                    batch_size=[6])
+    td = TensorDict(
+        {
+            "a": x,
+            "b": torch.randn(6, 2, 4, generator=g, dtype=torch.float64),
+            "c": torch.arange(6),
+            "d": torch.tensor([True, False] * 3).reshape(6, 1),
+            ("nested", "e"): torch.arange(6, dtype=torch.int32),
+            ("nested", "f"): torch.randn(6, 1, generator=g),
+        },
+        batch_size=[6],
+    )
     specs = [ColumnSpec.of(k, v) for k, v in leaves(td)]
     pq.write_table(table_of(td, specs), tmp_path / "t.parquet")
     back = tensordict_of(pq.read_table(tmp_path / "t.parquet"), [ColumnSpec.from_dict(s.to_dict()) for s in specs])

@@ -13,10 +13,21 @@ TIMING = ("train_time_s", "train_samples_per_s", "wall_time_s")
 
 
 def _train(dataset, out):
-    path, metrics = train_critic_from_config({"within_state": {"states": 0},
-        "critic": {"name": "mc", "hidden_sizes": [16], "ensemble_size": 2, "epochs": 2}, "dataset": str(dataset), "seed": 0,
-        "split_by": "episode", "val_fraction": 0.4, "split_seed": 0, "logger": "none", "progress": False,
-        "torch_threads": 1, "out": str(out)})
+    path, metrics = train_critic_from_config(
+        {
+            "within_state": {"states": 0},
+            "critic": {"name": "mc", "hidden_sizes": [16], "ensemble_size": 2, "epochs": 2},
+            "dataset": str(dataset),
+            "seed": 0,
+            "split_by": "episode",
+            "val_fraction": 0.4,
+            "split_seed": 0,
+            "logger": "none",
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(out),
+        }
+    )
     return load_critic(path), {k: v for k, v in metrics.items() if k not in (*TIMING, "dataset", "dataset_hash", "config")}
 
 

@@ -21,13 +21,40 @@ from rl.data.formats.config import DataFormat, ExportConfig, ImportConfig, LeRob
 
 # LeRobot's documentation of the v3.0 format (LeRobotDataset v3.0; its loader's DatasetInfo and
 # DEFAULT_FEATURES): the fields a dataset must have, listed here independently of the writer.
-INFO_FIELDS = ("codebase_version", "robot_type", "total_episodes", "total_frames", "total_tasks", "chunks_size",
-               "data_files_size_in_mb", "video_files_size_in_mb", "fps", "splits", "data_path", "video_path", "features")
-DEFAULT_FEATURES = {"timestamp": "float32", "frame_index": "int64", "episode_index": "int64", "index": "int64",
-                    "task_index": "int64"}
+INFO_FIELDS = (
+    "codebase_version",
+    "robot_type",
+    "total_episodes",
+    "total_frames",
+    "total_tasks",
+    "chunks_size",
+    "data_files_size_in_mb",
+    "video_files_size_in_mb",
+    "fps",
+    "splits",
+    "data_path",
+    "video_path",
+    "features",
+)
+DEFAULT_FEATURES = {
+    "timestamp": "float32",
+    "frame_index": "int64",
+    "episode_index": "int64",
+    "index": "int64",
+    "task_index": "int64",
+}
 FEATURE_FIELDS = ("dtype", "shape", "names")
-EPISODE_COLUMNS = ("episode_index", "tasks", "length", "data/chunk_index", "data/file_index", "dataset_from_index",
-                   "dataset_to_index", "meta/episodes/chunk_index", "meta/episodes/file_index")
+EPISODE_COLUMNS = (
+    "episode_index",
+    "tasks",
+    "length",
+    "data/chunk_index",
+    "data/file_index",
+    "dataset_from_index",
+    "dataset_to_index",
+    "meta/episodes/chunk_index",
+    "meta/episodes/file_index",
+)
 STAT_FIELDS = ("min", "max", "mean", "std", "count")
 QUANTILES = ("q01", "q10", "q50", "q90", "q99")
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -151,7 +178,9 @@ def test_without_side_data_the_export_says_what_it_drops(lift, tmp_path):
     assert torch.equal(torch.unique(s.get(keys.EPISODE)), torch.unique(b.get(keys.EPISODE)))
     # the frames' decisions: one every 8 steps with the executed targets as chunks
     dec = back.decisions()
-    assert dec.shape[0] == lift.decisions().shape[0] and torch.equal(dec.get(keys.RETURN_TO_GO), lift.decisions().get(keys.RETURN_TO_GO))
+    assert dec.shape[0] == lift.decisions().shape[0] and torch.equal(
+        dec.get(keys.RETURN_TO_GO), lift.decisions().get(keys.RETURN_TO_GO)
+    )
     assert "sim_state" not in dec.keys() and back.manifest["task"].startswith("lerobot:")
 
 
@@ -170,22 +199,38 @@ def _write_foreign(root, lengths=(30, 25, 41), fps=10):
         "next.reward": (rng.uniform(size=n) < 0.2).astype(np.float32),
         "next.done": last,
         "next.success": last & (ep == 1),
-        "timestamp": (fi / fps).astype(np.float32), "frame_index": fi.astype(np.int64), "episode_index": ep.astype(np.int64),
-        "index": np.arange(n, dtype=np.int64), "task_index": np.zeros(n, dtype=np.int64),
+        "timestamp": (fi / fps).astype(np.float32),
+        "frame_index": fi.astype(np.int64),
+        "episode_index": ep.astype(np.int64),
+        "index": np.arange(n, dtype=np.int64),
+        "task_index": np.zeros(n, dtype=np.int64),
     }
     feats = {k: {"dtype": str(v.dtype), "shape": [v.shape[1]] if v.ndim > 1 else [1], "names": None} for k, v in cols.items()}
     feats["observation.images.top"] = {"dtype": "video", "shape": [64, 64, 3], "names": ["height", "width", "channels"]}
-    arrow = {k: (pa.FixedSizeListArray.from_arrays(pa.array(v.reshape(-1)), v.shape[1]) if v.ndim > 1 else pa.array(v))
-             for k, v in cols.items()}
+    arrow = {
+        k: (pa.FixedSizeListArray.from_arrays(pa.array(v.reshape(-1)), v.shape[1]) if v.ndim > 1 else pa.array(v))
+        for k, v in cols.items()
+    }
     table = pa.table(arrow)
     (root / "data" / "chunk-000").mkdir(parents=True)
     split = lengths[0] + lengths[1]
     pq.write_table(table.slice(split), root / "data" / "chunk-000" / "file-000.parquet")  # episode 2 first
     pq.write_table(table.slice(0, split), root / "data" / "chunk-000" / "file-001.parquet")
-    info = {"codebase_version": "v3.0", "robot_type": "so101_follower", "total_episodes": len(lengths), "total_frames": n,
-            "total_tasks": 1, "chunks_size": 1000, "data_files_size_in_mb": 100, "video_files_size_in_mb": 200, "fps": fps,
-            "splits": {"train": f"0:{len(lengths)}"}, "data_path": DATA_PATH,
-            "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4", "features": feats}
+    info = {
+        "codebase_version": "v3.0",
+        "robot_type": "so101_follower",
+        "total_episodes": len(lengths),
+        "total_frames": n,
+        "total_tasks": 1,
+        "chunks_size": 1000,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 200,
+        "fps": fps,
+        "splits": {"train": f"0:{len(lengths)}"},
+        "data_path": DATA_PATH,
+        "video_path": "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4",
+        "features": feats,
+    }
     (root / "meta").mkdir()
     (root / "meta" / "info.json").write_text(json.dumps(info))
     pq.write_table(pa.table({"task_index": [0], "task": ["pick the cube"]}), root / "meta" / "tasks.parquet")
@@ -198,7 +243,9 @@ def test_a_foreign_lerobot_dataset_imports_with_decision_rows(tmp_path):
     steps, dec = ds.steps(), ds.decisions()
     state = np.concatenate([cols["observation.state"], cols["observation.environment_state"]], 1)
     assert np.array_equal(steps.get(keys.STATE).numpy(), state)
-    assert np.array_equal(steps.get(keys.ACTION).numpy(), cols["action"]) and torch.equal(steps.get(keys.TARGET), steps.get(keys.ACTION))
+    assert np.array_equal(steps.get(keys.ACTION).numpy(), cols["action"]) and torch.equal(
+        steps.get(keys.TARGET), steps.get(keys.ACTION)
+    )
     assert np.array_equal(steps.get(keys.REWARD).numpy()[:, 0], cols["next.reward"])
     assert ds.manifest["state_layout"] == [["observation.state", 4], ["observation.environment_state", 2]]
     assert ds.manifest["episodes"] == 3 and ds.success_rate() == pytest.approx(1 / 3)
@@ -219,10 +266,19 @@ def test_a_foreign_lerobot_dataset_imports_with_decision_rows(tmp_path):
     report = json.loads((ds.root / "import_report.json").read_text())
     assert any("observation.images.top" in x for x in report["dropped"])
     assert any("repeats the last one" in x for x in report["filled"])
-    _, metrics = train_critic_from_config({"critic": {"name": "mc", "hidden_sizes": [16], "ensemble_size": 2, "epochs": 2},
-                                           "dataset": str(ds.root), "within_state": {"states": 0},
-                                           "seed": 0, "val_fraction": 0.34, "logger": "none",
-                                           "progress": False, "torch_threads": 1, "out": str(tmp_path / "critic")})
+    _, metrics = train_critic_from_config(
+        {
+            "critic": {"name": "mc", "hidden_sizes": [16], "ensemble_size": 2, "epochs": 2},
+            "dataset": str(ds.root),
+            "within_state": {"states": 0},
+            "seed": 0,
+            "val_fraction": 0.34,
+            "logger": "none",
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(tmp_path / "critic"),
+        }
+    )
     assert metrics["epochs"] == 2 and np.isfinite(metrics["val_loss"]) and (tmp_path / "critic" / "critic.pt").exists()
 
 
@@ -273,8 +329,12 @@ def test_the_entry_points_take_their_schema_and_refuse_an_unknown_key(lift, tmp_
         import_dataset({"format": "lerobot", "path": str(tmp_path / "x"), "out": str(tmp_path / "o"), "chunk_lenn": 16})
     with pytest.raises(ValueError, match="shard_episodes must be >= 1, got 0"):
         import_dataset({"format": "lerobot", "path": str(tmp_path / "x"), "out": str(tmp_path / "o"), "shard_episodes": 0})
-    cfg = ExportConfig(dataset=str(lift.root), format=DataFormat.lerobot, out=str(tmp_path / "lerobot"),
-                       lerobot=LeRobotExportConfig(fps=30, task="lift the cube"))
+    cfg = ExportConfig(
+        dataset=str(lift.root),
+        format=DataFormat.lerobot,
+        out=str(tmp_path / "lerobot"),
+        lerobot=LeRobotExportConfig(fps=30, task="lift the cube"),
+    )
     summary = export_dataset(cfg)
     tasks = pq.read_table(tmp_path / "lerobot" / "meta" / "tasks.parquet")
     assert summary["episodes"] == lift.num_episodes and tasks.column("task").to_pylist() == ["lift the cube"]

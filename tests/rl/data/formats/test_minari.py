@@ -68,8 +68,9 @@ def test_minaris_loader_reads_the_exported_robot_dataset(lift, root):
     assert dataset.action_space.shape == (12,) and float(dataset.action_space.high[5]) == pytest.approx(0.035)
     assert dataset.storage.metadata["author"] == {"a tester"} and summary["out"] == str(root / "chunk-rerank" / "lift-v3")
     ep_ids = steps.get(keys.EPISODE)
-    for episode, meta, e in zip(dataset.iterate_episodes(), dataset.storage.get_episode_metadata(range(lift.num_episodes)),
-                                lift.episode_ids()):
+    for episode, meta, e in zip(
+        dataset.iterate_episodes(), dataset.storage.get_episode_metadata(range(lift.num_episodes)), lift.episode_ids()
+    ):
         rows = steps[ep_ids == e]
         n = rows.shape[0]
         assert len(episode) == n and episode.observations["state"].shape == (n + 1, 39)
@@ -90,8 +91,12 @@ def test_a_typed_config_exports_and_imports_and_an_unknown_key_is_refused(lift, 
     with pytest.raises(ValueError, match="unknown key 'gama': did you mean 'gamma'"):
         import_dataset({"format": "minari", "path": "chunk-rerank/typed-v0", "out": str(tmp_path / "o"), "gama": 0.9})
     assert not root.exists()
-    cfg = ExportConfig(dataset=str(lift.root), format=DataFormat.minari, out=str(root), minari=MinariExportConfig(
-        dataset_id="chunk-rerank/typed-v0", data_format=MinariDataFormat.arrow, description="typed"))
+    cfg = ExportConfig(
+        dataset=str(lift.root),
+        format=DataFormat.minari,
+        out=str(root),
+        minari=MinariExportConfig(dataset_id="chunk-rerank/typed-v0", data_format=MinariDataFormat.arrow, description="typed"),
+    )
     summary = export_dataset(cfg)
     assert summary["dataset_id"] == "chunk-rerank/typed-v0"
     metadata = minari.load_dataset("chunk-rerank/typed-v0").storage.metadata
@@ -138,15 +143,20 @@ def _create(dataset_id, buffers, **kw):
 
 def test_a_minari_dataset_of_a_gymnasium_env_imports_with_decision_rows(root, tmp_path):
     rolls = _rollouts("Pendulum-v1", 3)
-    _create("them/pendulum/random-v0", [EpisodeBuffer(observations=o, actions=a, rewards=r, terminations=te, truncations=tr)
-                                         for o, a, r, te, tr in rolls], env="Pendulum-v1")
+    _create(
+        "them/pendulum/random-v0",
+        [EpisodeBuffer(observations=o, actions=a, rewards=r, terminations=te, truncations=tr) for o, a, r, te, tr in rolls],
+        env="Pendulum-v1",
+    )
     ds = _import("them/pendulum/random-v0", tmp_path / "ours", chunk_len=4, replan_every=2)
     steps, dec = ds.steps(), ds.decisions()
     assert ds.manifest["task"] == "gym:Pendulum-v1" and ds.manifest["state_layout"] == [["observation", 3]]
     assert ds.manifest["task_config"] == {"name": "gym", "id": "Pendulum-v1"}
     o, a, r, te, tr = rolls[1]
     rows = steps[steps.get(keys.EPISODE) == 1]
-    assert np.array_equal(rows.get(keys.STATE).numpy(), o[:-1]) and np.array_equal(rows.get(("next", keys.OBS, "state")).numpy(), o[1:])
+    assert np.array_equal(rows.get(keys.STATE).numpy(), o[:-1]) and np.array_equal(
+        rows.get(("next", keys.OBS, "state")).numpy(), o[1:]
+    )
     assert np.array_equal(rows.get(keys.ACTION).numpy(), a) and np.array_equal(rows.get(keys.REWARD).numpy()[:, 0], r)
     assert rows.get(keys.TRUNCATED)[-1] and not rows.get(keys.DONE)[:-1].any()
     d = dec[dec.get(keys.EPISODE) == 1]
@@ -155,22 +165,39 @@ def test_a_minari_dataset_of_a_gymnasium_env_imports_with_decision_rows(root, tm
     assert float(d.get(keys.REWARD_K)[0]) == pytest.approx(float(r[0]) + 0.99 * float(r[1]), rel=1e-6)
     report = json.loads((ds.root / "import_report.json").read_text())
     assert any("next.success: false" in x for x in report["filled"])
-    _, metrics = train_critic_from_config({"critic": {"name": "mc", "hidden_sizes": [16], "ensemble_size": 2, "epochs": 2},
-                                           "dataset": str(ds.root), "within_state": {"states": 0},
-                                           "seed": 0, "val_fraction": 0.34, "logger": "none",
-                                           "progress": False, "torch_threads": 1, "out": str(tmp_path / "critic")})
+    _, metrics = train_critic_from_config(
+        {
+            "critic": {"name": "mc", "hidden_sizes": [16], "ensemble_size": 2, "epochs": 2},
+            "dataset": str(ds.root),
+            "within_state": {"states": 0},
+            "seed": 0,
+            "val_fraction": 0.34,
+            "logger": "none",
+            "progress": False,
+            "torch_threads": 1,
+            "out": str(tmp_path / "critic"),
+        }
+    )
     assert metrics["epochs"] == 2 and np.isfinite(metrics["val_loss"])
 
 
 def test_a_dict_observation_dataset_imports_its_parts_as_the_state(root, tmp_path):
     rolls = _rollouts("Pendulum-v1", 2, seed=5, steps=12)
     goal = np.array([0.5, -0.5])
-    space = gym.spaces.Dict({"observation": gym.spaces.Box(-8, 8, (3,), np.float64),
-                             "desired_goal": gym.spaces.Box(-1, 1, (2,), np.float64)})
-    buffers = [EpisodeBuffer(observations={"observation": o.astype(np.float64), "desired_goal": np.tile(goal, (len(o), 1))},
-                             actions=a, rewards=r, terminations=te, truncations=tr,
-                             infos={"success": [False] * (len(o) - 1) + [True]})
-               for o, a, r, te, tr in rolls]
+    space = gym.spaces.Dict(
+        {"observation": gym.spaces.Box(-8, 8, (3,), np.float64), "desired_goal": gym.spaces.Box(-1, 1, (2,), np.float64)}
+    )
+    buffers = [
+        EpisodeBuffer(
+            observations={"observation": o.astype(np.float64), "desired_goal": np.tile(goal, (len(o), 1))},
+            actions=a,
+            rewards=r,
+            terminations=te,
+            truncations=tr,
+            infos={"success": [False] * (len(o) - 1) + [True]},
+        )
+        for o, a, r, te, tr in rolls
+    ]
     _create("them/goals-v0", buffers, observation_space=space, action_space=gym.spaces.Box(-2, 2, (1,), np.float32))
     ds = _import(root / "them" / "goals-v0", tmp_path / "ours")  # a dataset folder works too
     state = ds.steps().get(keys.STATE)
@@ -190,8 +217,11 @@ def test_mistakes_get_one_line_errors(lift, root, tmp_path):
     with pytest.raises(FileNotFoundError, match="not a Minari dataset"):
         import_dataset({"format": "minari", "path": str(tmp_path), "out": str(tmp_path / "o")})
     rolls = _rollouts("CartPole-v1", 1)
-    _create("them/cartpole-v0", [EpisodeBuffer(observations=o, actions=a, rewards=r, terminations=te, truncations=tr)
-                                  for o, a, r, te, tr in rolls], env="CartPole-v1")
+    _create(
+        "them/cartpole-v0",
+        [EpisodeBuffer(observations=o, actions=a, rewards=r, terminations=te, truncations=tr) for o, a, r, te, tr in rolls],
+        env="CartPole-v1",
+    )
     with pytest.raises(ValueError, match="Discrete.*Box of real-valued actions"):
         import_dataset({"format": "minari", "path": "them/cartpole-v0", "out": str(tmp_path / "o")})
     with pytest.raises(ValueError, match="Malformed dataset ID"):

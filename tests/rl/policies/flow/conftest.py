@@ -51,8 +51,17 @@ def train(prediction: str = "sample", frame: str = "relative", epochs: int = 60)
     g = torch.Generator().manual_seed(0)
     train_td, _ = make_data(4000, g)
     val_td, _ = make_data(1000, g)
-    cfg = FlowConfig(hidden=128, blocks=2, epochs=epochs, batch_size=256, lr=2e-3, prediction=prediction,
-                     chunk_frame=frame, ema=0.99, device="cpu")
+    cfg = FlowConfig(
+        hidden=128,
+        blocks=2,
+        epochs=epochs,
+        batch_size=256,
+        lr=2e-3,
+        prediction=prediction,
+        chunk_frame=frame,
+        ema=0.99,
+        device="cpu",
+    )
     policy, metrics = train_flow(cfg, train_td, val_td, progress=False, task="synthetic")
     one, _ = make_data(1, g)
     return policy, metrics, one.select("observation"), g

@@ -95,8 +95,13 @@ def test_per_row_noise_seeds_and_temperature(trained):
                 batch[keys.NOISE_SEED] = torch.tensor(seeds)
                 out = policy.sample(batch, 8)
                 for i in (i for i, s in enumerate(seeds) if s == 5):
-                    torch.testing.assert_close(out[i], alone, rtol=0.0, atol=FLOW_ROW_ATOL,
-                                               msg=lambda m: f"row {i} of seeds {seeds}, {threads} threads: {m}")
+                    torch.testing.assert_close(
+                        out[i],
+                        alone,
+                        rtol=0.0,
+                        atol=FLOW_ROW_ATOL,
+                        msg=lambda m: f"row {i} of seeds {seeds}, {threads} threads: {m}",
+                    )
                 assert (out[0] - out[1]).abs().max() > 1e-2 or seeds[0] == seeds[1]
     finally:
         torch.set_num_threads(before)
@@ -128,8 +133,10 @@ def test_one_encoder_call_and_one_film_product_per_decision(trained):
     one product, whatever n: drawing more candidates adds only the per-sample products."""
     policy, _, obs, _ = trained
     calls = {"encoder": [], "film": []}
-    hooks = [policy.net.obs_encoder.register_forward_hook(lambda m, a, o: calls["encoder"].append(a[0].shape[0])),
-             policy.net.blocks[0].film.register_forward_hook(lambda m, a, o: calls["film"].append(a[0].shape[0]))]
+    hooks = [
+        policy.net.obs_encoder.register_forward_hook(lambda m, a, o: calls["encoder"].append(a[0].shape[0])),
+        policy.net.blocks[0].film.register_forward_hook(lambda m, a, o: calls["film"].append(a[0].shape[0])),
+    ]
     try:
         policy.sample(obs, 16)
         policy.sample(obs.expand(3).clone(), 16, num_steps=4)
@@ -171,7 +178,9 @@ def test_layout_mismatch_names_fields(trained, tmp_path):
 
 def test_bad_observations_raise(trained):
     policy, _, obs, _ = trained
-    wrong = TensorDict({"observation": TensorDict({"state": torch.zeros(1, S + 2), "pose": obs["observation", "pose"]}, [1])}, [1])
+    wrong = TensorDict(
+        {"observation": TensorDict({"state": torch.zeros(1, S + 2), "pose": obs["observation", "pose"]}, [1])}, [1]
+    )
     with pytest.raises(ValueError, match=r"\[1, 5\].*state_dim=3"):
         policy.sample(wrong, 4)
     nan = obs.clone()
@@ -193,8 +202,13 @@ def test_generic_actions_without_pose_in_the_absolute_frame():
     s = torch.rand(512, 2, generator=g)
     chunk = torch.stack([s, -s], dim=1) + 0.01 * torch.randn(512, 2, 2, generator=g)  # [N, T=2, D=2]
     td = TensorDict({"observation": TensorDict({"state": s}, [512]), "chunk": chunk}, [512])
-    policy, _ = train_flow(FlowConfig(hidden=64, blocks=1, epochs=30, lr=3e-3, ema=0.9, device="cpu"), td, td[:128],
-                           progress=False, task="gym:Line-v0")
+    policy, _ = train_flow(
+        FlowConfig(hidden=64, blocks=1, epochs=30, lr=3e-3, ema=0.9, device="cpu"),
+        td,
+        td[:128],
+        progress=False,
+        task="gym:Line-v0",
+    )
     assert not policy.layout.has_pose and policy.cfg.chunk_frame == "absolute"
     obs = TensorDict({"observation": TensorDict({"state": torch.tensor([[0.2, 0.7]])}, [1])}, [1])
     out = policy.sample(obs, 64)

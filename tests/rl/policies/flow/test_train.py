@@ -63,8 +63,13 @@ def test_fine_tuning_starts_from_the_trained_policy_and_keeps_its_normalisers(tr
     val["observation", "state"] += 0.5
     cfg = FlowConfig(hidden=16, blocks=1, epochs=2, lr=1e-4, ema=0.9, device="cpu", seed=3)  # hidden, blocks: the init's
     tuned, m = train_flow(cfg, rows, val, progress=False, task="synthetic", init=policy)
-    _, fresh = train_flow(FlowConfig(hidden=128, blocks=2, epochs=1, lr=1e-4, device="cpu", chunk_frame="relative"),
-                          rows, val, progress=False, task="synthetic")
+    _, fresh = train_flow(
+        FlowConfig(hidden=128, blocks=2, epochs=1, lr=1e-4, device="cpu", chunk_frame="relative"),
+        rows,
+        val,
+        progress=False,
+        task="synthetic",
+    )
     assert m["fine_tuned"] and not fresh["fine_tuned"]
     assert (tuned.cfg.hidden, tuned.cfg.blocks, tuned.cfg.chunk_frame) == (policy.cfg.hidden, policy.cfg.blocks, "relative")
     assert (tuned.cfg.lr, tuned.cfg.epochs, tuned.cfg.seed) == (1e-4, 2, 3)
@@ -80,7 +85,9 @@ def test_fine_tuning_starts_from_the_trained_policy_and_keeps_its_normalisers(tr
 def test_fine_tuning_refuses_rows_of_another_layout(trained):
     policy, _, _, _ = trained
     s = torch.rand(16, 5)  # 5 state values, the policy was trained on 3
-    td = TensorDict({"observation": TensorDict({"state": s, "pose": torch.rand(16, 16)}, [16]), "chunk": torch.rand(16, 4, 16)}, [16])
+    td = TensorDict(
+        {"observation": TensorDict({"state": s, "pose": torch.rand(16, 16)}, [16]), "chunk": torch.rand(16, 4, 16)}, [16]
+    )
     with pytest.raises(ValueError, match="the policy to fine-tune .*state_dim"):
         train_flow(FlowConfig(epochs=1, device="cpu"), td, progress=False, task="synthetic", init=policy)
 
@@ -97,11 +104,13 @@ def test_weighted_loss_counts_each_row_by_its_weight(trained):
         only_2 = policy.flow_loss(obs, target, x0, t, torch.tensor([0.0, 0, 6, 0, 0, 0]))
     assert torch.allclose(plain, ones, rtol=1e-5) and torch.allclose(only_2, rows[2], rtol=1e-4)
     with pytest.raises(ValueError, match="weights has 3 entries for"):
-        train_flow(FlowConfig(epochs=1, device="cpu"), *_rows(8), progress=False, task="synthetic", init=policy,
-                   weights=torch.ones(3))
+        train_flow(
+            FlowConfig(epochs=1, device="cpu"), *_rows(8), progress=False, task="synthetic", init=policy, weights=torch.ones(3)
+        )
     with pytest.raises(ValueError, match="not all zero"):
-        train_flow(FlowConfig(epochs=1, device="cpu"), *_rows(8), progress=False, task="synthetic", init=policy,
-                   weights=torch.zeros(8))
+        train_flow(
+            FlowConfig(epochs=1, device="cpu"), *_rows(8), progress=False, task="synthetic", init=policy, weights=torch.zeros(8)
+        )
 
 
 def _rows(n: int):
