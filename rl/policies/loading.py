@@ -9,10 +9,13 @@ Accepted forms:
   - ``flow``: ``checkpoint`` (path), optional ``expect_layout``, ``device``. The training
     fields of ``configs/policy/flow.yaml`` (:class:`FlowConfig`) may be present and are not
     used: the checkpoint holds the trained values.
-  - ``sb3``: ``path`` (the ``.zip``), optional ``algo``, ``td3_noise_std``, ``device``,
-    ``env_action_space``.
-  - ``scripted``: ``task`` (or ``task_name``) and optional ``noise``, ``seed``, ...; passed to
-    ``rl.policies.scripted.make_scripted(task, noise=..., seed=...)``.
+  - ``sb3``: ``path`` (the ``.zip``), optional ``algo``, ``td3_noise_std``, ``device``.
+  - ``scripted``: ``task`` (or ``task_name``) and optional ``noise``, ``chunk_len``, ...; passed to
+    ``rl.policies.scripted.make_scripted``.
+  - any other registered name (:data:`rl.policies.registry.POLICIES`): its schema's fields.
+
+  A ``seed`` key seeds the built policy. Each policy's schema types the rest (an unknown key is an
+  error); the shorthands above are the registration's ``mapping`` extra.
 
 Hydra's reserved keys (``_target_`` and the like) are dropped, so the same group configs that
 ``hydra.utils.instantiate`` reads also load here.
@@ -34,6 +37,7 @@ def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw:
     """Build the policy a path or a config names (see the module docstring)."""
     from rl.policies.config import policy_config
     from rl.policies.registry import POLICIES
+    from rl.registry import resolve
 
     if isinstance(path_or_config, (str, os.PathLike)):
         return _load_path(os.fspath(path_or_config), kw)
@@ -42,23 +46,46 @@ def load(path_or_config: str | os.PathLike[str] | Mapping[str, Any] | Any, **kw:
     seed = cfg.pop("seed", None)  # not a config field: the built policy is seeded
     if "name" not in cfg:
         raise ValueError(f"policy config needs a 'name' (one of {POLICIES.names()}); got keys {sorted(cfg)}")
-    if cfg["name"] == "scripted":
-        if "task" in cfg:  # the loader's shorthand for the schema's task_name
-            cfg["task_name"] = cfg.pop("task")
-        if "task_name" not in cfg:
-            raise ValueError("policy 'scripted' needs 'task': the task name (e.g. 'reach')")
-    if cfg["name"] == "sb3" and cfg.get("path") is None:
-        raise ValueError("policy 'sb3' needs 'path': the .zip written by model.save()")
-    if cfg["name"] == "flow" and cfg.get("checkpoint") is None:
-        raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by rerank-train-policy")
-    expect = cfg.pop("expect_layout", None) if cfg["name"] == "flow" else None
-    flow_training = cfg["name"] == "flow"  # a flow config's training fields are the checkpoint's: not applied
-    policy = POLICIES.get(str(cfg["name"])).build(policy_config(_sampling_only(cfg) if flow_training else cfg))
-    if expect is not None:  # what the caller expects the checkpoint to have been trained on
-        policy.layout.check(_as_dict(expect), what=f"flow checkpoint {cfg['checkpoint']}")
+    part = POLICIES.get(str(cfg["name"]))
+    shorthand = part.extra("mapping")  # the loader's conveniences of this policy (a required key's message)
+    cfg, check = resolve(shorthand)(cfg) if shorthand is not None else (cfg, None)
+    policy = part.build(policy_config(cfg))
+    if check is not None:
+        check(policy)
     if seed is not None and hasattr(policy, "seed"):
         policy.seed(int(seed))
     return policy
+
+
+def scripted_mapping(cfg: dict[str, Any]) -> tuple[dict[str, Any], None]:
+    """``task`` as the schema's ``task_name``, which must be given."""
+    if "task" in cfg:
+        cfg["task_name"] = cfg.pop("task")
+    if "task_name" not in cfg:
+        raise ValueError("policy 'scripted' needs 'task': the task name (e.g. 'reach')")
+    return cfg, None
+
+
+def sb3_mapping(cfg: dict[str, Any]) -> tuple[dict[str, Any], None]:
+    """``path`` must be given."""
+    if cfg.get("path") is None:
+        raise ValueError("policy 'sb3' needs 'path': the .zip written by model.save()")
+    return cfg, None
+
+
+def flow_mapping(cfg: dict[str, Any]) -> tuple[dict[str, Any], Any]:
+    """``checkpoint`` must be given; the training fields (the checkpoint's) are dropped, and an
+    ``expect_layout`` is checked against the loaded checkpoint's layout."""
+    if cfg.get("checkpoint") is None:
+        raise ValueError("policy 'flow' needs 'checkpoint': the path of a .pt written by rerank-train-policy")
+    expect = cfg.pop("expect_layout", None)
+    where = f"flow checkpoint {cfg['checkpoint']}"
+
+    def check(policy: Any) -> None:
+        if expect is not None:
+            policy.layout.check(_as_dict(expect), what=where)
+
+    return _sampling_only(cfg), check
 
 
 def build_policy(policy_cfg: Any, seed: int, *, deterministic: bool = False) -> ChunkPolicy:

@@ -3,12 +3,15 @@
 One registration (:mod:`rl.registry`) per policy::
 
     POLICIES.register("flow", config="rl.policies.flow.config:FlowPolicyConfig", build="rl.policies.loading:build_flow",
-                      load="rl.policies.flow:FlowChunkPolicy.load", suffixes=(".pt", ".pth"))
+                      load="rl.policies.flow:FlowChunkPolicy.load", suffixes=(".pt", ".pth"),
+                      mapping="rl.policies.loading:flow_mapping")
 
 * ``config``: the schema ``policy=<name>`` composes, ``name`` its registered name;
 * ``build(cfg)``: the :class:`~rl.policies.base.ChunkPolicy` a typed config describes
   (:func:`rl.policies.loading.build_policy` seeds it);
-* ``load(path, **kw)`` with ``suffixes``: a policy file :func:`rl.policies.load` opens by its suffix.
+* ``load(path, **kw)`` with ``suffixes``: a policy file :func:`rl.policies.load` opens by its suffix;
+* ``mapping(cfg) -> (cfg, check)``: :func:`rl.policies.load`'s shorthands for a plain mapping
+  (a required key's message; ``check(policy)`` after building).
 
 ``rerank`` registers ``reranked`` (its :class:`~rerank.config.RerankedPolicyConfig`) through the
 ``chunk_rerank.parts`` entry point. Torch-free and import-free: the schemas and functions are
@@ -22,13 +25,19 @@ from rl.registry import Part, Registry
 
 POLICIES = Registry("policy", group="policy")
 
-POLICIES.register("scripted", config="rl.policies.config:ScriptedPolicyConfig", build="rl.policies.loading:build_scripted")
+POLICIES.register(
+    "scripted",
+    config="rl.policies.config:ScriptedPolicyConfig",
+    build="rl.policies.loading:build_scripted",
+    mapping="rl.policies.loading:scripted_mapping",
+)
 POLICIES.register(
     "flow",
     config="rl.policies.flow.config:FlowPolicyConfig",
     build="rl.policies.loading:build_flow",
     load="rl.policies.flow:FlowChunkPolicy.load",
     suffixes=(".pt", ".pth"),
+    mapping="rl.policies.loading:flow_mapping",
 )
 POLICIES.register(
     "sb3",
@@ -36,6 +45,7 @@ POLICIES.register(
     build="rl.policies.loading:build_sb3",
     load="rl.policies.sb3:SB3ChunkPolicy.load",
     suffixes=(".zip",),
+    mapping="rl.policies.loading:sb3_mapping",
 )
 
 
