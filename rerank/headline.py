@@ -187,6 +187,14 @@ def _gated(report: Mapping[str, Any], reranked: Sequence[Mapping[str, Any]]) -> 
         main_gated = report.get("main_critic") in names
     fractions = [r.get("chose_base_fraction") for r in reranked]
     always_base = bool(fractions) and all(not is_missing(f) and float(f) >= 1.0 for f in fractions)
+    selectors = _selector_names(report)
+    if main_gated and selectors and "safe" not in selectors:  # the gate acts in the safe selector only
+        return None
+    if main_gated and selectors and selectors[0] != "safe":  # the main arms are another selector's: only the safe ones fell back
+        return (
+            "Warning: the critic was gated off as untrusted (its ranking at one state was no better than random): "
+            "its safe arms executed the base's own draw."
+        )
     if main_gated:
         how = " at every decision" if always_base else ""
         return (
@@ -206,6 +214,15 @@ def _gated(report: Mapping[str, Any], reranked: Sequence[Mapping[str, Any]]) -> 
             "untrusted, or never confident enough for the safe selector): reranking changed nothing."
         )
     return None
+
+
+def _selector_names(report: Mapping[str, Any]) -> list[str]:
+    """The report's selectors by name, the main arms' first (``[]`` for a report that records none)."""
+    cfg = report.get("config") or {}
+    if "selector" not in cfg:
+        return []
+    chosen = [cfg["selector"], *(cfg.get("extra_selectors") or [])]
+    return [str(x.get("name", "")) if isinstance(x, Mapping) else str(x) for x in chosen]
 
 
 def _others(report: Mapping[str, Any]) -> str | None:

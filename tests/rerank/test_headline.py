@@ -286,3 +286,15 @@ def test_report_html_opens_with_the_headline_of_report_json_for_a_return_only_ta
         f"(paired t-test p = {fmt_p(vs['return_diff_p'])})"
     )
     assert "%" not in page.figs["base"]["v"]
+
+
+def test_a_gated_critic_under_another_selector_is_not_said_to_have_executed_the_base():
+    """The gate acts in the safe selector only: with the main arms argmax the critic's picks ran."""
+    report = _success_report(base_k=40, reranked_k=85)
+    report.update(gated_critics=["mc"], main_critic="mc", config={"selector": "argmax", "extra_selectors": []})
+    v = verdict(report)
+    assert "gated off" not in v.text and v.text.startswith("Reranking of 4 raised success from 40.0% to 85.0%")
+    report["config"]["extra_selectors"] = [{"name": "safe", "kappa": 1.0}]
+    assert "its safe arms executed the base's own draw" in verdict(report).text
+    report["config"] = {"selector": "safe", "extra_selectors": []}
+    assert verdict(report).text.startswith("Warning: the critic was gated off as untrusted")
