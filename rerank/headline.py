@@ -222,7 +222,7 @@ def _selector_names(report: Mapping[str, Any]) -> list[str]:
     if "selector" not in cfg:
         return []
     chosen = [cfg["selector"], *(cfg.get("extra_selectors") or [])]
-    return [str(x.get("name", "")) if isinstance(x, Mapping) else str(x) for x in chosen]
+    return [str(x["name"]) if isinstance(x, Mapping) else str(x) for x in chosen]
 
 
 def _others(report: Mapping[str, Any]) -> str | None:
