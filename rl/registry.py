@@ -157,6 +157,18 @@ class Registry:
         load_plugins()
         return list(self._parts)
 
+    def configured_names(self) -> list[str]:
+        """The names of the parts that have a config schema (the config-group options)."""
+        return [p.name for p in self if p.config_ref is not None]
+
+    def by_suffix(self, path: str) -> Part | None:
+        """The part whose ``suffixes`` extra ends ``path`` (a file of its own format), else ``None``."""
+        lower = str(path).lower()
+        for part in self:
+            if any(lower.endswith(s) for s in part.extra("suffixes", ())):
+                return part
+        return None
+
 
 _plugins_loaded = False
 

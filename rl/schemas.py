@@ -63,7 +63,8 @@ def _has_yaml(group: str, name: str) -> bool:
     return files("rl.configs").joinpath(group, f"{name}.yaml").is_file()
 
 
-_stored: set[tuple[str, str]] = set()
+_stored: set[tuple[str, str]] = set()  # (group, part name) of every part option stored
+_commands_stored = False
 
 
 def register() -> None:
@@ -72,17 +73,18 @@ def register() -> None:
     ``<group>=<name>``, with its schema's defaults, unless it says ``option=False`` (the robot task
     family: its tasks are the options). Each call stores what the last did not (a part registered
     in between: a test's toy critic); the rest is done once."""
+    global _commands_stored
     from importlib.metadata import entry_points
 
     from hydra.core.config_store import ConfigStore
 
     cs = ConfigStore.instance()
-    if not _stored:  # a module of several commands (rerank.commands) registers once
+    if not _commands_stored:  # a module of several commands (rerank.commands) registers once
         for entry in entry_points(group=ENTRY_POINTS):
             COMMANDS.update(entry.load()())
         for name, node in COMMANDS.items():
             cs.store(name=name, node=node)
-        _stored.add(("", ""))
+        _commands_stored = True
     for registry in registries():
         for part in registry:
             if part.config is None or (registry.group, part.name) in _stored:

@@ -75,11 +75,7 @@ def scorer_names() -> list[str]:
 def file_part(path: str) -> Part | None:
     """The critic whose own file format ``path``'s suffix names (``.zip``: ``sb3_q``), else ``None``
     (a critic checkpoint, which names its critic inside)."""
-    lower = str(path).lower()
-    for part in CRITICS:
-        if any(lower.endswith(s) for s in part.extra("suffixes", ())):
-            return part
-    return None
+    return CRITICS.by_suffix(path)
 
 
 def make_scorer(name: str, base: Any, seed: int) -> Any:

@@ -30,12 +30,11 @@ def is_gym_task(name: str) -> bool:
 
 
 def family_of(name: str) -> str | None:
-    """The family of a task name (``"gym"``, ``"metaworld"``), or None for the robot tasks."""
-    name = str(name)
-    for fam in families():
-        if name == fam or name.startswith(fam + ":"):
-            return fam
-    return None
+    """The family of a task name (``"gym"``, ``"metaworld"``), or None for the robot tasks
+    (:func:`rl.envs.families.family_part`'s prefix)."""
+    from rl.envs.families import family_part
+
+    return family_part(name).extra("prefix")
 
 
 def split_task_name(name: str, gym_id: str | None = None) -> str:

@@ -74,7 +74,7 @@ def policy_schema(name: str) -> type:
     from rl.policies.registry import POLICIES
     from rl.suggest import did_you_mean
 
-    names = [p.name for p in POLICIES if p.config_ref is not None]
+    names = POLICIES.configured_names()
     if name not in names:
         hint = did_you_mean(name, names)
         raise ValueError(
@@ -93,6 +93,6 @@ def policy_config(value: Any) -> Any:
     if not isinstance(value, Mapping) or "name" not in value:
         from rl.policies.registry import POLICIES
 
-        names = [p.name for p in POLICIES if p.config_ref is not None]
+        names = POLICIES.configured_names()
         raise ValueError(f"a policy config needs a 'name' (one of {', '.join(sorted(names))}), got {value!r}")
     return typed(policy_schema(str(value["name"])), value)

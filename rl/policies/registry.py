@@ -56,11 +56,7 @@ def policy_part(name: str) -> Part:
 
 def file_policy(path: str) -> Part | None:
     """The policy whose file suffix ``path`` has (``.pt``: flow, ``.zip``: sb3), else ``None``."""
-    lower = str(path).lower()
-    for part in POLICIES:
-        if any(lower.endswith(s) for s in part.extra("suffixes", ())):
-            return part
-    return None
+    return POLICIES.by_suffix(path)
 
 
 def file_suffixes() -> dict[str, tuple[str, ...]]:
